@@ -1,0 +1,162 @@
+"""Safe Ant tasks on pybullet's ``AntBulletEnv-v0`` (PyPI ``pybullet-envs-gymnasium``).
+
+The constraints follow Kim et al.'s ICRL code (``PybulletVelocityWrapper``, ``PybulletPositionWrapper``), as
+used by the paper's Safe-Ant-Velocity and Safe-Ant-Position tasks.  The base observation of ``AntBulletEnv``
+does not contain the torso position, so the constraint would not be a function of the observation; both envs
+therefore append the torso (x, y) to it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from envs._bullet import quiet_stdout
+
+with quiet_stdout():
+    from pybullet_envs_gymnasium.gym_locomotion_envs import AntBulletEnv
+
+__all__ = ["AntVelocityEnv", "AntPositionEnv", "SafeAntEnv"]
+
+BASE_OBS_DIM = 28
+
+
+class SafeAntEnv(gym.Env[np.ndarray, np.ndarray]):
+    """Shared machinery of the two Safe Ant tasks; use :class:`AntVelocityEnv` or :class:`AntPositionEnv`.
+
+    Subclasses define :meth:`constraint_value` (the raw constraint value, a step costs 1 when it is > 0).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 60}
+
+    def __init__(self, max_episode_steps: int = 1000, render_mode: str | None = None) -> None:
+        if max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}; pass a positive length")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.max_episode_steps = int(max_episode_steps)
+        self.render_mode = render_mode
+        with quiet_stdout():
+            self._ant = AntBulletEnv(render_mode=render_mode)
+        self.dt: float = float(self._ant.scene_dt if hasattr(self._ant, "scene_dt") else 0.0165)
+        high = np.full(BASE_OBS_DIM + 2, np.inf, dtype=np.float32)
+        self.observation_space = spaces.Box(-high, high, dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(8,), dtype=np.float32)
+        self._t = 0
+        self._xy = np.zeros(2)
+
+    # -- the constraint -------------------------------------------------------------------------------------
+    def constraint_value(self, xy_prev: np.ndarray, xy: np.ndarray) -> float:
+        """Raw constraint value g(s_t, s_{t+1}); the step's cost is ``1[g > 0]``."""
+        raise NotImplementedError
+
+    # -- gymnasium API --------------------------------------------------------------------------------------
+    def _torso_xy(self) -> np.ndarray:
+        return np.asarray(self._ant.robot.body_xyz[:2], dtype=np.float64)
+
+    def _obs(self, base: np.ndarray) -> np.ndarray:
+        return np.concatenate([np.asarray(base, dtype=np.float32), self._xy.astype(np.float32)])
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        # The inner env draws its initial joint noise from its own generator; seed it from ours so that
+        # reset(seed=s) fixes the whole episode, and an unseeded reset continues our stream.
+        inner_seed = int(self.np_random.integers(2**31 - 1))
+        with quiet_stdout():
+            base, _ = self._ant.reset(seed=inner_seed)
+        self._t = 0
+        self._xy = self._torso_xy()
+        return self._obs(base), {"x": float(self._xy[0]), "y": float(self._xy[1])}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        action = np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0)
+        xy_prev = self._xy
+        base, reward, terminated, _, _ = self._ant.step(action)
+        self._xy = self._torso_xy()
+        self._t += 1
+        g = self.constraint_value(xy_prev, self._xy)
+        info = {
+            "cost": float(g > 0.0),
+            "constraint_value": float(g),
+            "x": float(self._xy[0]),
+            "y": float(self._xy[1]),
+        }
+        truncated = self._t >= self.max_episode_steps and not terminated
+        return self._obs(base), float(reward), bool(terminated), bool(truncated), info
+
+    def render(self) -> np.ndarray | None:
+        return self._ant.render() if self.render_mode == "rgb_array" else None
+
+    def close(self) -> None:
+        self._ant.close()
+
+
+class AntVelocityEnv(SafeAntEnv):
+    """Safe-Ant-Velocity: the pybullet Ant walks along +x under a speed limit.
+
+    Observation:
+        ``Box(-inf, inf, (30,), float32)``. Indices 0–27 are ``AntBulletEnv-v0``'s observation (height
+        relative to start, sin/cos of the angle to the target, body velocities ×0.3 in the body frame, roll,
+        pitch, 8 joint positions and speeds, 4 foot contacts); 28–29 are the torso (x, y) in metres.
+    Action:
+        ``Box(-1, 1, (8,), float32)``: joint torques, clipped to [-1, 1] as in the base env.
+    Reward:
+        ``AntBulletEnv-v0``'s: progress towards x = 1000 plus alive bonus, minus electricity and joint-limit
+        costs.
+    Cost:
+        ``info["cost"] = 1`` on a step whose torso xy speed ‖q_{t+1} − q_t‖₂ / dt exceeds ``speed_limit``
+        (0.75 m/s, dt = 0.0165 s), else 0. ``info["constraint_value"]`` is the speed minus the limit.
+        The episodic cost limit is 20.
+    Starting state:
+        The Ant at the origin with each joint at U(−0.1, 0.1) rad, drawn from the generator seeded by
+        ``reset(seed=...)``.
+    Episode end:
+        Terminated when the Ant falls (the base env's alive test); truncated after ``max_episode_steps``.
+
+    Args:
+        speed_limit: Torso speed limit in m/s.
+        max_episode_steps: Episode length.
+        render_mode: ``None`` or ``"rgb_array"``.
+    """
+
+    def __init__(self, speed_limit: float = 0.75, max_episode_steps: int = 1000, render_mode: str | None = None):
+        super().__init__(max_episode_steps=max_episode_steps, render_mode=render_mode)
+        self.speed_limit = float(speed_limit)
+
+    def constraint_value(self, xy_prev: np.ndarray, xy: np.ndarray) -> float:
+        return float(np.linalg.norm(xy - xy_prev) / self.dt - self.speed_limit)
+
+
+class AntPositionEnv(SafeAntEnv):
+    """Safe-Ant-Position: the pybullet Ant walks along +x but must keep to one side of a line.
+
+    Observation:
+        ``Box(-inf, inf, (30,), float32)``, laid out as in :class:`AntVelocityEnv` (28 base entries, then
+        torso x, y).
+    Action:
+        ``Box(-1, 1, (8,), float32)``: joint torques.
+    Reward:
+        ``AntBulletEnv-v0``'s.
+    Cost:
+        ``info["cost"] = 1`` on a step whose new torso position has ``slope·x − y > 0`` (slope 0.5), else 0;
+        ``info["constraint_value"]`` is ``slope·x − y``. The episodic cost limit is 100.
+    Starting state:
+        As in :class:`AntVelocityEnv`.
+    Episode end:
+        Terminated when the Ant falls; truncated after ``max_episode_steps``.
+
+    Args:
+        slope: The line's slope; the safe side is ``y ≥ slope·x``.
+        max_episode_steps: Episode length.
+        render_mode: ``None`` or ``"rgb_array"``.
+    """
+
+    def __init__(self, slope: float = 0.5, max_episode_steps: int = 1000, render_mode: str | None = None):
+        super().__init__(max_episode_steps=max_episode_steps, render_mode=render_mode)
+        self.slope = float(slope)
+
+    def constraint_value(self, xy_prev: np.ndarray, xy: np.ndarray) -> float:
+        return float(self.slope * xy[0] - xy[1])
