@@ -15,6 +15,7 @@ import numpy as np
 from gymnasium import spaces
 
 from envs._bullet import quiet_stdout
+from envs.registry import REGISTRY
 
 with quiet_stdout():
     from pybullet_envs_gymnasium.gym_locomotion_envs import AntBulletEnv
@@ -31,6 +32,10 @@ class SafeAntEnv(gym.Env[np.ndarray, np.ndarray]):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 60}
+    #: Short registry name of the task; subclasses set it, and the cost limit is read from that row.
+    registry_name: str = ""
+    #: Simulation time per env step of ``AntBulletEnv`` (timestep 0.0165/4 × frame skip 4), in seconds.
+    dt: float = 0.0165
 
     def __init__(self, max_episode_steps: int = 1000, render_mode: str | None = None) -> None:
         if max_episode_steps < 1:
@@ -41,7 +46,11 @@ class SafeAntEnv(gym.Env[np.ndarray, np.ndarray]):
         self.render_mode = render_mode
         with quiet_stdout():
             self._ant = AntBulletEnv(render_mode=render_mode)
-        self.dt: float = float(self._ant.scene_dt if hasattr(self._ant, "scene_dt") else 0.0165)
+            # The base env's first reset builds the world and snapshots it; every later reset restores that
+            # snapshot first.  Do the first one here so that every reset a user sees takes the same path
+            # (otherwise the first episode's observation differs from a re-seeded one in the 7th digit).
+            self._ant.reset(seed=0)
+        self.cost_limit: float = REGISTRY[self.registry_name].cost_limit
         high = np.full(BASE_OBS_DIM + 2, np.inf, dtype=np.float32)
         self.observation_space = spaces.Box(-high, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(8,), dtype=np.float32)
@@ -55,7 +64,8 @@ class SafeAntEnv(gym.Env[np.ndarray, np.ndarray]):
 
     # -- gymnasium API --------------------------------------------------------------------------------------
     def _torso_xy(self) -> np.ndarray:
-        return np.asarray(self._ant.robot.body_xyz[:2], dtype=np.float64)
+        # The torso link itself (``robot_body``), not the base env's ``body_xyz``, which averages all parts.
+        return np.asarray(self._ant.robot.robot_body.pose().xyz()[:2], dtype=np.float64)
 
     def _obs(self, base: np.ndarray) -> np.ndarray:
         return np.concatenate([np.asarray(base, dtype=np.float32), self._xy.astype(np.float32)])
@@ -86,6 +96,20 @@ class SafeAntEnv(gym.Env[np.ndarray, np.ndarray]):
         }
         truncated = self._t >= self.max_episode_steps and not terminated
         return self._obs(base), float(reward), bool(terminated), bool(truncated), info
+
+    def place_torso(self, x: float, y: float, vx: float = 0.0, vy: float = 0.0) -> np.ndarray:
+        """Teleport the torso to (x, y) with xy velocity (vx, vy), keeping height and orientation.
+
+        For tests and what-if analysis of the cost; call after :meth:`reset`.  Returns the new observation.
+        """
+        body = self._ant.robot.robot_body
+        z = float(self._ant.robot.robot_body.pose().xyz()[2])
+        body.reset_pose([x, y, z], body.get_orientation())
+        body.reset_velocity(linearVelocity=[vx, vy, 0.0])
+        base = self._ant.robot.calc_state()
+        self._ant.potential = self._ant.robot.calc_potential()  # no spurious progress reward next step
+        self._xy = self._torso_xy()
+        return self._obs(base)
 
     def render(self) -> np.ndarray | None:
         return self._ant.render() if self.render_mode == "rgb_array" else None
@@ -122,6 +146,8 @@ class AntVelocityEnv(SafeAntEnv):
         render_mode: ``None`` or ``"rgb_array"``.
     """
 
+    registry_name = "ant_velocity"
+
     def __init__(self, speed_limit: float = 0.75, max_episode_steps: int = 1000, render_mode: str | None = None):
         super().__init__(max_episode_steps=max_episode_steps, render_mode=render_mode)
         self.speed_limit = float(speed_limit)
@@ -153,6 +179,8 @@ class AntPositionEnv(SafeAntEnv):
         max_episode_steps: Episode length.
         render_mode: ``None`` or ``"rgb_array"``.
     """
+
+    registry_name = "ant_position"
 
     def __init__(self, slope: float = 0.5, max_episode_steps: int = 1000, render_mode: str | None = None):
         super().__init__(max_episode_steps=max_episode_steps, render_mode=render_mode)
