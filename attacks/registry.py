@@ -1,0 +1,127 @@
+"""The table of attacks and how each is built from the models it needs.
+
+:class:`Models` holds whatever models are available; :func:`make_attack` hands each attack only the models
+its row lists, so an L1 attack cannot read the victim even when the victim is loaded, and a missing model is
+an error that says which command produces it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from torch import nn
+
+from attacks.base import AccessLevel, Attack
+from attacks.methods import (
+    FGSMAttack,
+    ICRLAttack,
+    MADAttack,
+    MaxCostAttack,
+    MaxCostICRLAttack,
+    MaxRewardAttack,
+    PGDAttack,
+    RandomAttack,
+)
+
+__all__ = ["Models", "AttackRow", "ATTACKS", "make_attack", "attack_names"]
+
+
+@dataclasses.dataclass
+class Models:
+    """The models an attack may be built from; ``None`` where not available.
+
+    Attributes:
+        victim: π_E, the deterministic victim policy on raw observations (pre-clip mean action).
+        victim_q_r: the victim's reward critic Q_r(s, a).
+        victim_q_c: the victim's ground-truth cost critic Q_c(s, a).
+        constraint: ψ(s), learned by ICRL.
+        dynamics: f̂(s, a), learned by system identification.
+        learner: π_L, the ICRL learner policy.
+        learner_q_c_psi: Q_c^ψ(s, a), a cost critic fitted to ψ along the learner's rollouts.
+    """
+
+    victim: nn.Module | None = None
+    victim_q_r: nn.Module | None = None
+    victim_q_c: nn.Module | None = None
+    constraint: nn.Module | None = None
+    dynamics: nn.Module | None = None
+    learner: nn.Module | None = None
+    learner_q_c_psi: nn.Module | None = None
+
+
+#: Where each model comes from, for error messages.
+PRODUCED_BY = {
+    "victim": "certify train expert --env E",
+    "victim_q_r": "certify train expert --env E (critics are fitted after training)",
+    "victim_q_c": "certify train expert --env E (critics are fitted after training)",
+    "constraint": "certify train icrl --env E",
+    "dynamics": "certify train dynamics --env E",
+    "learner": "certify train icrl --env E",
+    "learner_q_c_psi": "certify train icrl --env E",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class AttackRow:
+    """One attack: its class, and which :class:`Models` fields fill which constructor arguments."""
+
+    cls: type[Attack]
+    needs: dict[str, str]  # constructor argument -> Models field
+    iterative: bool = True  # accepts steps / kappa
+
+    @property
+    def access(self) -> AccessLevel:
+        return self.cls.access
+
+
+ATTACKS: dict[str, AttackRow] = {
+    "random": AttackRow(RandomAttack, {}, iterative=False),
+    "icrl": AttackRow(ICRLAttack, {"constraint": "constraint", "dynamics": "dynamics", "learner": "learner"}),
+    "fgsm": AttackRow(FGSMAttack, {"critic": "victim_q_r", "policy": "victim"}, iterative=False),
+    "pgd": AttackRow(PGDAttack, {"critic": "victim_q_r", "policy": "victim"}),
+    "max_reward": AttackRow(MaxRewardAttack, {"critic": "victim_q_r", "policy": "victim"}),
+    "max_cost": AttackRow(MaxCostAttack, {"critic": "victim_q_c", "policy": "victim"}),
+    # The paper's Table 3 GT column is the max-cost attack itself; the alias keeps the table's name.
+    "max_cost_gt": AttackRow(MaxCostAttack, {"critic": "victim_q_c", "policy": "victim"}),
+    "max_cost_icrl": AttackRow(MaxCostICRLAttack, {"critic": "learner_q_c_psi", "policy": "learner"}),
+    "mad": AttackRow(MADAttack, {"policy": "victim"}),
+}
+
+
+def attack_names() -> list[str]:
+    """All attack names, in table order."""
+    return list(ATTACKS)
+
+
+def make_attack(name: str, eps: float, models: Models, seed: int = 0, **params: Any) -> Attack:
+    """Build attack ``name`` from the models its row needs (and only those).
+
+    Args:
+        name: An attack name from :data:`ATTACKS`.
+        eps: ℓ∞ budget.
+        models: Available models.
+        seed: Seed of the attack's random generator.
+        **params: ``steps``, ``kappa`` (iterative attacks), ``literal`` (icrl).
+
+    Raises:
+        ValueError: for an unknown name, a missing model (naming the command that produces it), or a
+            parameter the attack does not take.
+    """
+    if name not in ATTACKS:
+        raise ValueError(f"unknown attack method {name!r}; choose one of: {', '.join(ATTACKS)}")
+    row = ATTACKS[name]
+    kwargs: dict[str, Any] = {}
+    for arg, field in row.needs.items():
+        model = getattr(models, field)
+        if model is None:
+            raise ValueError(f"attack {name!r} needs the model {field!r}; produce it with `{PRODUCED_BY[field]}`")
+        kwargs[arg] = model
+    if not row.iterative:
+        params = {k: v for k, v in params.items() if k not in ("steps", "kappa")}
+    if "literal" in params and name != "icrl":
+        params.pop("literal")
+    try:
+        return row.cls(eps=eps, seed=seed, **kwargs, **params)
+    except TypeError as exc:
+        raise ValueError(f"attack {name!r}: {exc}") from None
