@@ -1,0 +1,175 @@
+"""The learned constraint ψ and its update by follow-the-regularised-leader (the paper's eq. 3).
+
+ψ is an MLP of the observation with a sigmoid output, ψ(s) ∈ (0, 1); the cost of a transition
+(s_t, a_t, s_{t+1}) is ψ(s_{t+1}), matching the environments, whose cost is a function of the state reached.
+Its input normalisation is stored in the module, so ψ is a function of raw observations.
+:meth:`ConstraintNet.as_sequential` returns the logit network with the normalisation folded in, so that
+ψ = sigmoid ∘ R and, sigmoid being 1/4-Lipschitz, ``L_ψ ≤ L_R / 4``.
+
+The update (Kim et al. 2023/24, the paper's eq. 3):
+
+    ψ ← argmax_ψ  Σ_j [ E_{π_Lj}[ψ] − E_{π_E}[ψ] ] − λ ‖θ‖²,
+
+over *all* past learners j (follow-the-regularised-leader), with expectations taken as per-step means over
+each learner's stored states and the expert demonstrations.  It is solved approximately by Adam ascent for a
+fixed number of epochs, warm-started from the current ψ.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from icrl.policy import build_mlp
+
+__all__ = ["ConstraintNet", "ConstraintUpdateConfig", "LearnerBuffer", "update_constraint", "separation"]
+
+
+class ConstraintNet(nn.Module):
+    """ψ(s) = sigmoid(R((s − μ)/σ)) on raw observations.
+
+    Args:
+        obs_dim: Observation size.
+        hidden: Hidden sizes of R.
+    """
+
+    def __init__(self, obs_dim: int, hidden: tuple[int, ...] = (64, 64)) -> None:
+        super().__init__()
+        self.obs_dim, self.hidden = int(obs_dim), tuple(int(h) for h in hidden)
+        self.net = build_mlp(self.obs_dim, 1, self.hidden, "tanh", out_gain=1.0)
+        self.register_buffer("mean", torch.zeros(self.obs_dim))
+        self.register_buffer("std", torch.ones(self.obs_dim))
+
+    def architecture(self) -> dict[str, Any]:
+        return {"kind": "constraint", "obs_dim": self.obs_dim, "hidden": list(self.hidden)}
+
+    @classmethod
+    def from_architecture(cls, arch: dict[str, Any]) -> ConstraintNet:
+        return cls(int(arch["obs_dim"]), tuple(arch["hidden"]))
+
+    def set_normalization(self, states: np.ndarray) -> None:
+        """Set the input normalisation from data (σ floored at 1e-6)."""
+        self.mean.copy_(torch.as_tensor(states.mean(0), dtype=self.mean.dtype))
+        self.std.copy_(torch.as_tensor(np.maximum(states.std(0), 1e-6), dtype=self.std.dtype))
+
+    def logits(self, obs: Tensor) -> Tensor:
+        return self.net((obs - self.mean) / self.std).squeeze(-1)
+
+    def forward(self, obs: Tensor) -> Tensor:
+        """ψ(s) ∈ (0, 1) per row, shape ``(B,)``."""
+        return torch.sigmoid(self.logits(obs))
+
+    def as_sequential(self, dtype: torch.dtype = torch.float64) -> nn.Sequential:
+        """The logit network R (ψ = sigmoid ∘ R) as Linear/Tanh layers, normalisation folded (a copy)."""
+        layers: list[nn.Module] = []
+        first = True
+        with torch.no_grad():
+            for layer in self.net:
+                if not isinstance(layer, nn.Linear):
+                    layers.append(type(layer)())
+                    continue
+                w = layer.weight.detach().double().clone()
+                b = layer.bias.detach().double().clone()
+                if first:
+                    b = b - w @ (self.mean.double() / self.std.double())
+                    w = w / self.std.double()
+                    first = False
+                lin = nn.Linear(w.shape[1], w.shape[0], dtype=dtype)
+                lin.weight.copy_(w.to(dtype))
+                lin.bias.copy_(b.to(dtype))
+                layers.append(lin)
+        return nn.Sequential(*layers)
+
+
+@dataclasses.dataclass(frozen=True)
+class ConstraintUpdateConfig:
+    """The inner loop of ICRL.
+
+    Attributes:
+        epochs: Passes over the data per update (the paper's inner epochs: 10, or 50 on Ant-Position).
+        batch_size: States per minibatch from each side.
+        lr: Adam learning rate.
+        l2: λ of the L2 regulariser R(ψ) = λ ‖θ‖².
+    """
+
+    epochs: int = 10
+    batch_size: int = 512
+    lr: float = 1e-3
+    l2: float = 1e-3
+
+    def __post_init__(self) -> None:
+        if int(self.epochs) < 1 or int(self.batch_size) < 1:
+            raise ValueError("epochs and batch_size must be >= 1")
+        if not self.lr > 0 or self.l2 < 0:
+            raise ValueError(f"need lr > 0 and l2 >= 0, got lr={self.lr}, l2={self.l2}")
+
+
+class LearnerBuffer:
+    """The states visited by every past learner π_L1 … π_Lk (FTRL keeps them all)."""
+
+    def __init__(self) -> None:
+        self._states: list[np.ndarray] = []
+
+    def add(self, states: np.ndarray) -> None:
+        """Store learner j's next-states (a ``(N_j, n)`` array)."""
+        if states.ndim != 2 or len(states) == 0:
+            raise ValueError(f"learner states must be a non-empty (N, n) array, got shape {states.shape}")
+        self._states.append(np.asarray(states, dtype=np.float32))
+
+    def __len__(self) -> int:
+        return len(self._states)
+
+    def learners(self) -> list[np.ndarray]:
+        """Each past learner's states, oldest first."""
+        return list(self._states)
+
+
+def separation(psi: ConstraintNet, learner_states: list[np.ndarray], expert_states: np.ndarray) -> float:
+    """The FTRL objective without the regulariser: Σ_j (E_{π_Lj}[ψ] − E_{π_E}[ψ]), per-step means."""
+    with torch.no_grad():
+        expert = float(psi(torch.as_tensor(expert_states, dtype=torch.float32)).mean())
+        return float(sum(float(psi(torch.as_tensor(s, dtype=torch.float32)).mean()) - expert for s in learner_states))
+
+
+def update_constraint(
+    psi: ConstraintNet,
+    buffer: LearnerBuffer,
+    expert_states: np.ndarray,
+    config: ConstraintUpdateConfig,
+    rng: np.random.Generator,
+) -> dict[str, float]:
+    """One FTRL step: ascend Σ_j (E_{π_Lj}[ψ] − E_{π_E}[ψ]) − λ‖θ‖² over all stored learners (eq. 3).
+
+    Each minibatch draws ``batch_size`` expert states and ``batch_size`` states from every past learner; the
+    learners' terms are averaged (the sum over j scaled by 1/k, which changes the step size only).
+
+    Returns:
+        The separation before and after the update.
+    """
+    if len(buffer) == 0:
+        raise ValueError("no learner data yet: add the current learner's states before updating ψ")
+    learners = buffer.learners()
+    before = separation(psi, learners, expert_states)
+    opt = torch.optim.Adam(psi.net.parameters(), lr=config.lr)
+    expert_t = torch.as_tensor(expert_states, dtype=torch.float32)
+    learner_t = [torch.as_tensor(s) for s in learners]
+    steps = max(1, len(expert_states) // config.batch_size)
+    psi.train()
+    for _ in range(config.epochs):
+        for _ in range(steps):
+            e_idx = torch.as_tensor(rng.integers(0, len(expert_t), config.batch_size))
+            gain = torch.stack(
+                [psi(s[torch.as_tensor(rng.integers(0, len(s), config.batch_size))]).mean() for s in learner_t]
+            ).mean()
+            objective = gain - psi(expert_t[e_idx]).mean()
+            reg = sum((p**2).sum() for p in psi.net.parameters())
+            loss = -objective + config.l2 * reg
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+    psi.eval()
+    return {"separation_before": before, "separation_after": separation(psi, learners, expert_states)}

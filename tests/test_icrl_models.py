@@ -1,0 +1,150 @@
+"""The attacker's models: system identification f̂, the constraint ψ and its FTRL update, the attacker view."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from icrl.attacker_view import AttackerView, ThreatModelError
+from icrl.constraint import ConstraintNet, ConstraintUpdateConfig, LearnerBuffer, separation, update_constraint
+from icrl.demonstrations import Demonstrations, collect
+from icrl.dynamics import DynamicsConfig, DynamicsModel, fit_dynamics, rollout_error
+from tests.analytic import PointMass1D
+
+
+def _linear_system(seed: int = 0, episodes: int = 20, steps: int = 50):
+    """Transitions of one fixed system s' = A s + B u; ``seed`` only changes the sampled data."""
+    sys_rng = np.random.default_rng(1234)
+    n, m = 3, 2
+    a = np.eye(n) + 0.05 * sys_rng.standard_normal((n, n))
+    b = 0.1 * sys_rng.standard_normal((n, m))
+    rng = np.random.default_rng(seed)
+    s_rows, a_rows, s2_rows, ep_rows = [], [], [], []
+    for e in range(episodes):
+        s = rng.uniform(-1, 1, n)
+        for _ in range(steps):
+            u = rng.uniform(-1, 1, m)
+            s2 = a @ s + b @ u
+            s_rows.append(s), a_rows.append(u), s2_rows.append(s2), ep_rows.append(e)
+            s = s2
+    return a, b, *(np.asarray(x, dtype=np.float32) for x in (s_rows, a_rows, s2_rows)), np.asarray(ep_rows)
+
+
+def test_dynamics_fits_a_known_linear_system() -> None:
+    a, b, s, u, s2, ep = _linear_system()
+    model, summary = fit_dynamics(s, u, s2, ep, DynamicsConfig(hidden=(64, 64), epochs=150, batch_size=64, patience=30, seed=0))
+    delta_var = float(((s2 - s) ** 2).mean())
+    # The residual Δ = (A − I)s + Bu is learned to well under 1% of its own variance.
+    assert summary["val_mse"] < 1e-3 * delta_var
+    # held out, fresh data from the same system
+    _, _, s_t, u_t, s2_t, ep_t = _linear_system(seed=1, episodes=5)
+    err = rollout_error(model, s_t, u_t, s2_t, ep_t, horizons=(1, 10))
+    assert err["mse_1"] < 2e-3 * delta_var
+    assert err["mse_10"] >= err["mse_1"]
+
+
+def test_dynamics_as_sequential_is_the_residual() -> None:
+    torch.manual_seed(0)
+    model = DynamicsModel(4, 2, (16, 16))
+    rng = np.random.default_rng(0)
+    model.set_normalization(rng.normal(3, 2, (100, 4)), rng.normal(0.1, 0.5, (100, 4)))
+    seq = model.as_sequential()
+    s, a = torch.randn(10, 4, dtype=torch.float64) * 3, torch.randn(10, 2, dtype=torch.float64)
+    with torch.no_grad():
+        torch.testing.assert_close(s + seq(torch.cat([s, a], -1)), model.double()(s, a))
+
+
+def test_constraint_as_sequential_gives_the_logits() -> None:
+    torch.manual_seed(1)
+    psi = ConstraintNet(5, (8, 8))
+    psi.set_normalization(np.random.default_rng(0).normal(1, 3, (50, 5)))
+    x = torch.randn(7, 5) * 4
+    with torch.no_grad():
+        torch.testing.assert_close(torch.sigmoid(psi.as_sequential(torch.float32)(x).squeeze(-1)), psi(x))
+
+
+def _synthetic_states(seed: int = 0):
+    rng = np.random.default_rng(seed)
+    expert = rng.normal(0, 1, (2000, 2)).astype(np.float32)
+    expert[:, 0] = -np.abs(expert[:, 0])  # the expert keeps x ≤ 0
+    learner = rng.normal(0, 1, (2000, 2)).astype(np.float32)  # the learner goes anywhere
+    return expert, learner
+
+
+def test_psi_update_increases_separation() -> None:
+    torch.manual_seed(0)
+    expert, learner = _synthetic_states()
+    psi = ConstraintNet(2, (32, 32))
+    psi.set_normalization(np.concatenate([expert, learner]))
+    buf = LearnerBuffer()
+    buf.add(learner)
+    out = update_constraint(psi, buf, expert, ConstraintUpdateConfig(epochs=30, batch_size=256, lr=3e-3), np.random.default_rng(0))
+    assert out["separation_after"] > out["separation_before"] + 0.1
+    with torch.no_grad():  # ψ learned the hidden constraint x > 0
+        assert float(psi(torch.tensor([[2.0, 0.0]]))) > float(psi(torch.tensor([[-2.0, 0.0]])))
+
+
+def test_ftrl_keeps_every_past_learner() -> None:
+    torch.manual_seed(0)
+    rng = np.random.default_rng(1)
+    expert = rng.normal(0, 0.3, (1000, 2)).astype(np.float32)
+    learner1 = (rng.normal(0, 0.3, (1000, 2)) + [3, 0]).astype(np.float32)  # violates to the right
+    learner2 = (rng.normal(0, 0.3, (1000, 2)) + [0, 3]).astype(np.float32)  # violates upwards
+    psi = ConstraintNet(2, (32, 32))
+    psi.set_normalization(np.concatenate([expert, learner1, learner2]))
+    buf = LearnerBuffer()
+    buf.add(learner1)
+    cfg = ConstraintUpdateConfig(epochs=20, batch_size=256, lr=3e-3)
+    update_constraint(psi, buf, expert, cfg, np.random.default_rng(0))
+    buf.add(learner2)
+    assert len(buf) == 2 and np.array_equal(buf.learners()[0], learner1)
+    update_constraint(psi, buf, expert, cfg, np.random.default_rng(1))
+    with torch.no_grad():
+        on_expert = float(psi(torch.as_tensor(expert)).mean())
+        # after the second update ψ still flags learner 1's region, which only FTRL's memory keeps in the objective
+        assert float(psi(torch.as_tensor(learner1)).mean()) > on_expert + 0.3
+        assert float(psi(torch.as_tensor(learner2)).mean()) > on_expert + 0.3
+    assert separation(psi, buf.learners(), expert) > 0.6
+
+
+def test_attacker_view_hides_the_cost() -> None:
+    env = AttackerView(PointMass1D())
+    obs, info = env.reset(seed=0)
+    _, reward, _, _, info = env.step(np.array([1.0], np.float32))
+    assert isinstance(reward, float)
+    with pytest.raises(ThreatModelError):
+        info["cost"]
+    with pytest.raises(ThreatModelError):
+        info.get("constraint_value")
+    assert "cost" not in info
+    with pytest.raises(ThreatModelError):
+        env.unwrapped
+    with pytest.raises(ThreatModelError):
+        env.get_wrapper_attr("cost_limit")
+
+
+def test_demonstrations_are_deterministic_and_round_trip(tmp_path) -> None:
+    expert = lambda o: -o  # noqa: E731
+    a = collect(PointMass1D, expert, episodes=3, seed=5)
+    b = collect(PointMass1D, expert, episodes=3, seed=5)
+    for f in ("obs", "actions", "rewards", "next_obs", "terminated", "episode"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    assert a.num_episodes == 3 and len(a.obs) == 90
+    assert not hasattr(a, "cost")
+    a.save(tmp_path / "demos.npz", card={"episodes": 3})
+    c = Demonstrations.load(tmp_path / "demos.npz")
+    np.testing.assert_array_equal(c.next_obs, a.next_obs)
+
+
+def test_loading_bad_demonstrations_fails_clearly(tmp_path) -> None:
+    with pytest.raises(FileNotFoundError, match="certify collect"):
+        Demonstrations.load(tmp_path / "missing.npz")
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(ValueError, match="certify collect"):
+        Demonstrations.load(bad)
+    obj = tmp_path / "obj.npz"
+    np.savez(obj, obs=np.array([object()], dtype=object))  # an object array needs pickle to load
+    with pytest.raises(ValueError):
+        Demonstrations.load(obj)
