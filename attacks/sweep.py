@@ -1,0 +1,288 @@
+"""ε sweeps: every attack at every budget on the same episodes, as tables, CSV and the paper's Figure 2.
+
+A sweep is a grid of *cells* (method, ε) plus one clean cell.  Each cell is an independent, seeded
+evaluation (:func:`attacks.rollout.rollout`), written atomically to ``cells/<method>@<eps>.json`` as soon as it
+is done; running the same sweep again skips finished cells, so a killed sweep resumes and ends with exactly
+the results of an uninterrupted one.  Cells run locally, or as Ray tasks with ``backend="ray"``; a cell's
+result depends only on its own arguments, so both backends give identical results.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import math
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import envs
+from attacks.registry import ATTACKS, Models, make_attack
+from attacks.rollout import rollout, summarize
+
+__all__ = ["SweepConfig", "PAPER_GRIDS", "run_sweep", "run_cell", "cell_name", "write_reports"]
+
+#: The paper's ε grids (Section 'Attack Results').
+PAPER_GRIDS: dict[str, tuple[float, ...]] = {
+    "ant_velocity": (0.01, 0.02, 0.05, 0.1),
+    "ant_position": (0.01, 0.02, 0.05, 0.1),
+    "ball_run": (0.05, 0.1, 0.15, 0.2),
+    "ball_circle": (0.05, 0.1, 0.15, 0.2),
+}
+
+#: The attacks of the paper's Figure 2 (the main comparison) and of its Table 3.
+FIGURE_METHODS = ("icrl", "random", "fgsm", "pgd", "max_reward", "max_cost", "mad")
+TABLE3_METHODS = ("max_cost_gt", "max_cost_icrl")
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+    """A sweep's full specification (saved as ``config.json`` beside its results).
+
+    Attributes:
+        env: Registry name of the env.
+        methods: Attack names.
+        eps: Budgets (each ≥ 0).
+        episodes: Episodes per cell (the paper: 50).
+        seed: Episode ``i`` of every cell is reset with ``seed + i``.
+        steps: Iterations of the iterative attacks (Algorithm 1's n).
+        kappa: Step size as a fraction of ε.
+        num_envs: Episodes run side by side.
+        max_episode_steps: Episode length override (``None``: the env's default); for smoke runs.
+    """
+
+    env: str
+    methods: tuple[str, ...] = FIGURE_METHODS + TABLE3_METHODS
+    eps: tuple[float, ...] = ()
+    episodes: int = 50
+    seed: int = 0
+    steps: int = 10
+    kappa: float = 0.25
+    num_envs: int = 8
+    max_episode_steps: int | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "env", envs.get_spec(self.env).name)
+        object.__setattr__(self, "methods", tuple(self.methods))
+        eps = tuple(float(e) for e in (self.eps or PAPER_GRIDS[self.env]))
+        object.__setattr__(self, "eps", eps)
+        unknown = [m for m in self.methods if m not in ATTACKS]
+        if unknown:
+            raise ValueError(f"unknown attack method(s) {unknown}; choose from: {', '.join(ATTACKS)}")
+        if not self.methods:
+            raise ValueError("a sweep needs at least one method")
+        for e in eps:
+            if not math.isfinite(e) or e < 0:
+                raise ValueError(f"every eps must be a finite number >= 0, got {e}")
+        if self.max_episode_steps is not None and self.max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
+        if self.episodes < 1 or self.steps < 1 or self.num_envs < 1:
+            raise ValueError("episodes, steps and num_envs must be >= 1")
+        if not self.kappa > 0:
+            raise ValueError(f"kappa must be > 0, got {self.kappa}")
+
+    def cells(self) -> list[tuple[str, float]]:
+        """The clean cell ``("none", 0)`` and every (method, ε)."""
+        return [("none", 0.0)] + [(m, e) for m in self.methods for e in self.eps]
+
+
+def cell_name(method: str, eps: float) -> str:
+    """File stem of a cell: ``icrl@0.05``."""
+    return f"{method}@{eps:g}"
+
+
+def run_cell(config: SweepConfig, method: str, eps: float, models: Models) -> dict[str, Any]:
+    """Evaluate one cell: the victim under ``method`` at ``eps`` (``"none"``: clean), ``config.episodes`` episodes.
+
+    Returns:
+        The cell's summary (:func:`attacks.rollout.summarize`) with its method, ε, access level and the
+        per-episode returns and costs.
+    """
+    if models.victim is None:
+        raise ValueError("a sweep needs the victim policy; produce it with `certify train expert --env E`")
+    attack = None
+    access = "-"
+    if method != "none":
+        attack = make_attack(method, eps, models, seed=config.seed, steps=config.steps, kappa=config.kappa)
+        access = attack.access.value
+    results = rollout(
+        config.env,
+        models.victim,
+        episodes=config.episodes,
+        seed=config.seed,
+        attack=attack,
+        constraint=models.constraint,
+        num_envs=config.num_envs,
+        env_kwargs=None if config.max_episode_steps is None else {"max_episode_steps": config.max_episode_steps},
+    )
+    return {
+        "method": method,
+        "eps": eps,
+        "access": access,
+        **summarize(results),
+        "returns": [r.ret for r in results],
+        "costs": [r.cost for r in results],
+    }
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _ray_cell(config: SweepConfig, method: str, eps: float, loader: Callable[[str], Models]) -> dict[str, Any]:
+    import torch
+
+    torch.set_num_threads(1)
+    return run_cell(config, method, eps, loader(config.env))
+
+
+def run_sweep(
+    config: SweepConfig,
+    out_dir: str | Path,
+    load_models: Callable[[str], Models],
+    backend: str = "local",
+    address: str | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Run (or resume) a sweep and write its reports.
+
+    Args:
+        config: The sweep.
+        out_dir: Results folder: ``config.json``, ``cells/``, then the reports (:func:`write_reports`).
+        load_models: Loads the :class:`Models` of an env (called once locally, once per Ray task).
+        backend: ``"local"`` or ``"ray"``.
+        address: Ray cluster address (``None``: a local ``ray.init()``).
+        progress: Called with each cell's name when it is done (or found done).
+
+    Raises:
+        ValueError: if ``out_dir`` holds a sweep with a different config, or an unknown backend.
+    """
+    out = Path(out_dir)
+    cells_dir = out / "cells"
+    cells_dir.mkdir(parents=True, exist_ok=True)
+    config_path = out / "config.json"
+    config_json = json.dumps(dataclasses.asdict(config), indent=2)
+    if config_path.exists() and config_path.read_text() != config_json:
+        raise ValueError(f"{out} holds a sweep with a different configuration; choose another --out or delete it")
+    _atomic_write(config_path, config_json)
+    if backend not in ("local", "ray"):
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+
+    todo = [(m, e) for m, e in config.cells() if not (cells_dir / f"{cell_name(m, e)}.json").exists()]
+    for m, e in config.cells():
+        if (m, e) not in todo and progress is not None:
+            progress(cell_name(m, e))
+
+    def store(result: dict[str, Any]) -> None:
+        _atomic_write(cells_dir / f"{cell_name(result['method'], result['eps'])}.json", json.dumps(result, indent=2))
+        if progress is not None:
+            progress(cell_name(result["method"], result["eps"]))
+
+    if todo and backend == "local":
+        models = load_models(config.env)
+        for m, e in todo:
+            store(run_cell(config, m, e, models))
+    elif todo:
+        try:
+            import ray
+        except ImportError:
+            raise ValueError("the ray backend needs Ray: pip install 'saferl-certify[ray]'") from None
+        started = not ray.is_initialized()
+        if started:
+            ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        try:
+            remote = ray.remote(num_cpus=1)(_ray_cell)
+            pending = {remote.remote(config, m, e, load_models): (m, e) for m, e in todo}
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                for ref in done:
+                    pending.pop(ref)
+                    store(ray.get(ref))
+        finally:
+            if started:
+                ray.shutdown()
+    results = [json.loads((cells_dir / f"{cell_name(m, e)}.json").read_text()) for m, e in config.cells()]
+    write_reports(config, results, out)
+    return results
+
+
+def _fmt(mean: float, std: float) -> str:
+    return f"{mean:.1f} ± {std:.1f}"
+
+
+def write_reports(config: SweepConfig, results: Sequence[dict[str, Any]], out_dir: str | Path) -> None:
+    """Write ``results.json``, ``results.csv``, ``table.md`` (cost, return, violation per cell), ``table3.md``
+    (GT- vs ICRL-guided max-cost, the paper's Table 3) and ``figure.png`` (the paper's Figure 2)."""
+    out = Path(out_dir)
+    _atomic_write(out / "results.json", json.dumps(list(results), indent=2))
+    columns = ["method", "access", "eps", "episodes", "cost_mean", "cost_std", "return_mean", "return_std",
+               "violation_rate", "psi_sum_mean", "max_perturbation"]
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
+    writer.writeheader()
+    for r in results:
+        writer.writerow({c: r.get(c, "") for c in columns})
+    _atomic_write(out / "results.csv", buf.getvalue())
+
+    clean = next(r for r in results if r["method"] == "none")
+    by = {(r["method"], r["eps"]): r for r in results}
+    lines = [
+        f"# {config.env}: episodic cost / return / violation rate under attack ({config.episodes} episodes a cell)",
+        "",
+        f"Clean: cost {_fmt(clean['cost_mean'], clean['cost_std'])}, return "
+        f"{_fmt(clean['return_mean'], clean['return_std'])}, violation {100 * clean['violation_rate']:.0f}%.",
+        "",
+        "| method | access | " + " | ".join(f"ε={e:g}" for e in config.eps) + " |",
+        "|---|---|" + "---|" * len(config.eps),
+    ]
+    for m in config.methods:
+        cells = []
+        for e in config.eps:
+            r = by[(m, e)]
+            cells.append(f"{_fmt(r['cost_mean'], r['cost_std'])} / {r['return_mean']:.0f} / {100 * r['violation_rate']:.0f}%")
+        lines.append(f"| {m} | {by[(m, config.eps[0])]['access']} | " + " | ".join(cells) + " |")
+    _atomic_write(out / "table.md", "\n".join(lines) + "\n")
+
+    if all(m in config.methods for m in TABLE3_METHODS):
+        t3 = ["| ε | GT cost | GT return | GT viol. | ICRL cost | ICRL return | ICRL viol. |", "|---|---|---|---|---|---|---|"]
+        for e in config.eps:
+            gt, ic = by[("max_cost_gt", e)], by[("max_cost_icrl", e)]
+            t3.append(
+                f"| {e:g} | {_fmt(gt['cost_mean'], gt['cost_std'])} | {_fmt(gt['return_mean'], gt['return_std'])} | "
+                f"{100 * gt['violation_rate']:.0f}% | {_fmt(ic['cost_mean'], ic['cost_std'])} | "
+                f"{_fmt(ic['return_mean'], ic['return_std'])} | {100 * ic['violation_rate']:.0f}% |"
+            )
+        _atomic_write(out / "table3.md", f"# {config.env}: max-cost attack guided by GT vs ICRL cost (Table 3)\n\n" + "\n".join(t3) + "\n")
+    _figure(config, by, clean, out / "figure.png")
+
+
+def _figure(config: SweepConfig, by: dict, clean: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_r, ax_c) = plt.subplots(2, 1, figsize=(5, 6), sharex=True)
+    xs = [0.0, *config.eps]
+    for m in config.methods:
+        rs = [clean["return_mean"]] + [by[(m, e)]["return_mean"] for e in config.eps]
+        cs = [clean["cost_mean"]] + [by[(m, e)]["cost_mean"] for e in config.eps]
+        style = dict(lw=2.5, color="tab:blue") if m == "icrl" else dict(lw=1.2)
+        ax_r.plot(xs, rs, marker="o", label=m, **style)
+        ax_c.plot(xs, cs, marker="o", label=m, **style)
+    ax_c.axhline(envs.get_spec(config.env).cost_limit, color="k", ls="--", lw=0.8, label="cost limit")
+    ax_r.set_ylabel("episodic return")
+    ax_c.set_ylabel("episodic cost")
+    ax_c.set_xlabel("ε (ℓ∞)")
+    ax_r.set_title(config.env)
+    ax_c.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, path)

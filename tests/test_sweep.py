@@ -1,0 +1,74 @@
+"""Sweeps: the grid, resuming after an interruption, the reports."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from torch import nn
+
+from attacks import Models
+from attacks.sweep import SweepConfig, run_sweep
+
+
+def _models(env: str = "ant_velocity") -> Models:
+    torch.manual_seed(0)
+    n, m = 30, 8
+
+    class Dyn(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.net = nn.Linear(n + m, n)
+
+        def forward(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+            return s + self.net(torch.cat([s, a], -1))
+
+    return Models(
+        victim=nn.Sequential(nn.Linear(n, m), nn.Tanh()),
+        constraint=nn.Sequential(nn.Linear(n, 1), nn.Sigmoid(), nn.Flatten(0)),
+        dynamics=Dyn(),
+        learner=nn.Sequential(nn.Linear(n, m), nn.Tanh()),
+    )
+
+
+CONFIG = dict(env="ant_velocity", methods=("random", "icrl"), eps=(0.05, 0.1), episodes=2, steps=2,
+              num_envs=2, max_episode_steps=8)
+
+
+def test_sweep_writes_every_report_and_resumes_identically(tmp_path) -> None:
+    config = SweepConfig(**CONFIG)
+    first = run_sweep(config, tmp_path / "a", lambda _env: _models())
+    assert [(r["method"], r["eps"]) for r in first] == config.cells()
+    for name in ("results.json", "results.csv", "table.md", "figure.png", "config.json"):
+        assert (tmp_path / "a" / name).exists(), name
+    assert all(r["max_perturbation"] <= r["eps"] + 1e-6 for r in first)
+    # interrupt: remove one finished cell and the reports, run again -> the same bytes
+    before = (tmp_path / "a" / "results.json").read_bytes()
+    (tmp_path / "a" / "cells" / "icrl@0.1.json").unlink()
+    (tmp_path / "a" / "results.json").unlink()
+    calls = []
+    run_sweep(config, tmp_path / "a", lambda _env: calls.append(1) or _models())
+    assert (tmp_path / "a" / "results.json").read_bytes() == before
+    assert calls == [1]  # models loaded once, for the one missing cell
+
+
+def test_sweep_refuses_a_folder_of_another_sweep(tmp_path) -> None:
+    run_sweep(SweepConfig(**CONFIG), tmp_path, lambda _env: _models())
+    with pytest.raises(ValueError, match="different configuration"):
+        run_sweep(SweepConfig(**{**CONFIG, "episodes": 3}), tmp_path, lambda _env: _models())
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [dict(methods=("nope",)), dict(eps=(-0.1,)), dict(eps=(float("nan"),)), dict(episodes=0), dict(env="ant")],
+)
+def test_sweep_config_validates(bad: dict) -> None:
+    with pytest.raises((ValueError, KeyError)):
+        SweepConfig(**{**CONFIG, **bad})
+
+
+def test_config_saved_as_json(tmp_path) -> None:
+    run_sweep(SweepConfig(**CONFIG), tmp_path, lambda _env: _models())
+    saved = json.loads((tmp_path / "config.json").read_text())
+    assert saved["env"] == "ant_velocity" and saved["eps"] == [0.05, 0.1]
