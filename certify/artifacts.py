@@ -1,0 +1,545 @@
+"""Trained networks on disk: safetensors weights plus a JSON card, loaded with validation and never unpickled.
+
+Every artifact is two files with the same stem::
+
+    expert.safetensors   the tensors (safetensors format: a JSON header and raw little-endian data; loading
+                         it cannot run code, unlike ``torch.load``/pickle)
+    expert.json          the card: what it is (kind, env, architecture, tensor names and shapes, SHA-256 of
+                         the weights file) and how it was made (command, seed, git revision, wall time,
+                         environment steps, metrics, config, library versions, creation time)
+
+:func:`load_artifact` checks, in this order, before it builds anything: the weights file exists; it is a
+well-formed safetensors file (a pickle/``torch.save`` file or a truncated file is refused, with the file
+named and the fix given); the card exists and is a valid card of the expected kind; the weights' SHA-256
+equals the card's. :func:`load_policy`/:func:`load_critics` then check that tensor names and shapes match the
+architecture in the card and that the network's input size matches the env's observation size. Every
+failure raises :class:`ArtifactError`.
+
+Shipped artifacts (package data) live in ``certify/models/<env>/`` (:func:`models_dir`); the expert policy of
+an env is ``certify/models/<env>/expert.safetensors`` (:func:`shipped_policy_path`).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import safetensors
+import safetensors.torch
+import torch
+from torch import nn
+
+__all__ = [
+    "ArtifactError",
+    "FORMAT",
+    "FORMAT_VERSION",
+    "models_dir",
+    "shipped_policy_path",
+    "card_path",
+    "git_revision",
+    "atomic_write_bytes",
+    "atomic_write_json",
+    "read_safetensors",
+    "write_safetensors",
+    "safetensors_metadata",
+    "save_artifact",
+    "load_artifact",
+    "read_card",
+    "save_policy",
+    "load_policy",
+    "load_shipped_policy",
+    "save_critics",
+    "load_critics",
+]
+
+FORMAT = "saferl-certify/artifact"
+FORMAT_VERSION = 1
+
+_MODELS_ROOT = Path(__file__).resolve().parent / "models"
+_REQUIRED_CARD_KEYS = ("format", "format_version", "kind", "env", "architecture", "tensors", "sha256")
+_MAX_HEADER_BYTES = 100 * 1024 * 1024
+
+
+class ArtifactError(Exception):
+    """A trained artifact is missing, corrupt, unsafe, or does not fit; the message says how to fix it."""
+
+
+# -- locations ----------------------------------------------------------------------------------------------
+def models_dir(env: str, create: bool = False) -> Path:
+    """The directory of shipped artifacts of ``env``: ``certify/models/<env>/`` inside the package.
+
+    Args:
+        env: Registry short name or gymnasium id (normalised to the short name).
+        create: Create the directory if missing.
+    """
+    import envs as envs_pkg  # local: keep `import certify.artifacts` light
+
+    name = envs_pkg.get_spec(env).name
+    path = _MODELS_ROOT / name
+    if create:
+        path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def shipped_policy_path(env: str) -> Path:
+    """Where the shipped expert (victim) policy of ``env`` lives: ``certify/models/<env>/expert.safetensors``."""
+    return models_dir(env) / "expert.safetensors"
+
+
+def _weights_path(path: str | os.PathLike[str], default_stem: str) -> Path:
+    """``dir`` → ``dir/<default_stem>.safetensors``; ``x`` → ``x.safetensors``; ``x.safetensors`` unchanged."""
+    p = Path(path)
+    if p.is_dir():
+        return p / f"{default_stem}.safetensors"
+    if p.suffix != ".safetensors":
+        if p.suffix == ".json":
+            return p.with_suffix(".safetensors")
+        return p.with_name(p.name + ".safetensors")
+    return p
+
+
+def card_path(weights: str | os.PathLike[str]) -> Path:
+    """The card beside a weights file: same stem, ``.json``."""
+    return Path(weights).with_suffix(".json")
+
+
+def _retrain_hint(env: str | None) -> str:
+    if env:
+        return f"re-run `certify train expert --env {env}` (or restore the file from the package/run directory)"
+    return "re-create it with the command that produced it (see the card's 'command'), e.g. `certify train expert`"
+
+
+# -- provenance ----------------------------------------------------------------------------------------------
+def git_revision() -> str:
+    """``git rev-parse HEAD`` of the source tree this package is imported from, or ``"unknown"``."""
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=False,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    rev = out.stdout.strip()
+    return rev if out.returncode == 0 and len(rev) >= 7 else "unknown"
+
+
+def _library_versions() -> dict[str, str]:
+    versions = {"python": sys.version.split()[0], "torch": torch.__version__, "numpy": np.__version__}
+    try:
+        import gymnasium
+
+        versions["gymnasium"] = gymnasium.__version__
+    except ImportError:  # pragma: no cover - gymnasium is a dependency
+        pass
+    versions["safetensors"] = getattr(safetensors, "__version__", "unknown")
+    return versions
+
+
+# -- atomic writes -------------------------------------------------------------------------------------------
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically: a temporary file in the same directory, fsync, ``os.replace``.
+
+    A reader (or a killed writer) sees either the old file or the complete new one, never a partial file.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def atomic_write_json(path: str | os.PathLike[str], obj: Any) -> Path:
+    """Write ``obj`` as indented JSON to ``path`` atomically (see :func:`atomic_write_bytes`)."""
+    text = json.dumps(obj, indent=2, sort_keys=False, allow_nan=True) + "\n"
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+# -- safetensors, read defensively ---------------------------------------------------------------------------
+def _sniff_unsafe(head: bytes) -> str | None:
+    """Name the format of a file that is clearly not safetensors (pickle, torch.save zip), else ``None``."""
+    if len(head) >= 2 and head[0] == 0x80 and 2 <= head[1] <= 5:
+        return "a Python pickle"
+    if head.startswith(b"PK\x03\x04"):
+        return "a zip archive (torch.save format, which contains a pickle)"
+    if head.startswith(b"\x93NUMPY"):
+        return "a numpy .npy file"
+    return None
+
+
+def read_safetensors(path: str | os.PathLike[str], hint: str | None = None) -> tuple[dict[str, torch.Tensor], bytes]:
+    """Read a safetensors file after checking that it is one; nothing in the file is ever executed.
+
+    Args:
+        path: The ``.safetensors`` file.
+        hint: What to do about a bad file (appended to the error message).
+
+    Returns:
+        The tensors and the raw file bytes (for hashing).
+
+    Raises:
+        ArtifactError: missing file, a pickle/zip/npy file, a truncated or malformed file.
+    """
+    path = Path(path)
+    fix = f"; {hint}" if hint else ""
+    if not path.is_file():
+        raise ArtifactError(f"artifact {path} does not exist{fix}")
+    data = path.read_bytes()
+    unsafe = _sniff_unsafe(data[:8])
+    if unsafe is not None:
+        raise ArtifactError(
+            f"{path} is {unsafe}, not a safetensors file; refusing to load it (unpickling can run arbitrary "
+            f"code){fix}"
+        )
+    if len(data) < 8:
+        raise ArtifactError(f"{path} is truncated ({len(data)} bytes, no safetensors header){fix}")
+    header_len = int.from_bytes(data[:8], "little")
+    if header_len > min(len(data) - 8, _MAX_HEADER_BYTES):
+        raise ArtifactError(
+            f"{path} is truncated or not a safetensors file (header length {header_len} > {len(data) - 8} bytes "
+            f"available){fix}"
+        )
+    try:
+        header = json.loads(data[8 : 8 + header_len].decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ArtifactError(f"{path} has a malformed safetensors header ({exc}){fix}") from None
+    if not isinstance(header, dict):
+        raise ArtifactError(f"{path} has a malformed safetensors header (not a JSON object){fix}")
+    body = len(data) - 8 - header_len
+    ends = [
+        entry["data_offsets"][1]
+        for name, entry in header.items()
+        if name != "__metadata__" and isinstance(entry, dict) and isinstance(entry.get("data_offsets"), list)
+    ]
+    if ends and max(ends) > body:
+        raise ArtifactError(f"{path} is truncated (tensor data needs {max(ends)} bytes, file has {body}){fix}")
+    try:
+        tensors = safetensors.torch.load(data)
+    except Exception as exc:  # safetensors raises its own error types; all mean "bad file"
+        raise ArtifactError(f"{path} is not a valid safetensors file ({exc}){fix}") from None
+    return tensors, data
+
+
+def safetensors_metadata(data: bytes) -> dict[str, str]:
+    """The ``__metadata__`` string map of a safetensors file's bytes (already checked by :func:`read_safetensors`)."""
+    header_len = int.from_bytes(data[:8], "little")
+    meta = json.loads(data[8 : 8 + header_len].decode("utf-8")).get("__metadata__") or {}
+    return {str(k): str(v) for k, v in meta.items()}
+
+
+def write_safetensors(
+    path: str | os.PathLike[str], tensors: Mapping[str, torch.Tensor], metadata: Mapping[str, str] | None = None
+) -> bytes:
+    """Write tensors to a safetensors file atomically; returns the bytes written."""
+    clean = {k: v.detach().contiguous().cpu() for k, v in tensors.items()}
+    data = safetensors.torch.save(clean, metadata=dict(metadata) if metadata else None)
+    atomic_write_bytes(path, data)
+    return data
+
+
+# -- generic artifacts ---------------------------------------------------------------------------------------
+def _jsonable(obj: Any) -> Any:
+    """Turn numpy scalars/arrays, tuples and Paths into plain JSON values."""
+    if isinstance(obj, Mapping):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def save_artifact(
+    path: str | os.PathLike[str],
+    tensors: Mapping[str, torch.Tensor],
+    *,
+    kind: str,
+    env: str,
+    architecture: Mapping[str, Any],
+    command: str | None = None,
+    seed: int | None = None,
+    wall_time_s: float | None = None,
+    steps: int | None = None,
+    metrics: Mapping[str, Any] | None = None,
+    config: Mapping[str, Any] | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write ``<path>.safetensors`` and its card ``<path>.json`` (each atomically; weights first).
+
+    Args:
+        path: The weights file (``.safetensors`` added if missing).
+        tensors: Name → tensor.
+        kind: What the artifact is (``"gaussian_policy"``, ``"value_critics"``, …).
+        env: The env it belongs to.
+        architecture: JSON description from which the loader rebuilds the network.
+        command: The command that produced it (default: this process's ``sys.argv``).
+        seed: The seed that produced it.
+        wall_time_s: Wall-clock time spent producing it.
+        steps: Environment steps used.
+        metrics: Evaluation metrics.
+        config: The full configuration used.
+        extra: More card fields.
+
+    Returns:
+        The weights path.
+    """
+    weights = _weights_path(path, kind)
+    data = write_safetensors(weights, tensors)
+    card: dict[str, Any] = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "kind": kind,
+        "env": env,
+        "architecture": _jsonable(dict(architecture)),
+        "tensors": {k: list(v.shape) for k, v in tensors.items()},
+        "sha256": hashlib.sha256(data).hexdigest(),
+        "weights_file": weights.name,
+        "command": command if command is not None else " ".join(sys.argv),
+        "seed": seed,
+        "git_revision": git_revision(),
+        "wall_time_s": wall_time_s,
+        "steps": steps,
+        "metrics": _jsonable(dict(metrics or {})),
+        "config": _jsonable(dict(config or {})),
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "library_versions": _library_versions(),
+    }
+    if extra:
+        card.update(_jsonable(dict(extra)))
+    atomic_write_json(card_path(weights), card)
+    return weights
+
+
+def read_card(path: str | os.PathLike[str], hint: str | None = None) -> dict[str, Any]:
+    """Read and check the JSON card of an artifact (``path`` is the weights file or the card).
+
+    Raises:
+        ArtifactError: missing, unparsable or incomplete card.
+    """
+    card_file = card_path(_weights_path(path, "policy"))
+    fix = f"; {hint}" if hint else ""
+    if not card_file.is_file():
+        raise ArtifactError(f"the card {card_file} of artifact {card_file.with_suffix('.safetensors')} is missing{fix}")
+    try:
+        card = json.loads(card_file.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ArtifactError(f"the card {card_file} is not valid JSON ({exc}){fix}") from None
+    if not isinstance(card, dict):
+        raise ArtifactError(f"the card {card_file} is not a JSON object{fix}")
+    missing = [k for k in _REQUIRED_CARD_KEYS if k not in card]
+    if missing:
+        raise ArtifactError(f"the card {card_file} lacks {', '.join(missing)}{fix}")
+    if card["format"] != FORMAT or card["format_version"] != FORMAT_VERSION:
+        raise ArtifactError(
+            f"the card {card_file} is format {card['format']!r} v{card['format_version']}, expected {FORMAT!r} "
+            f"v{FORMAT_VERSION}{fix}"
+        )
+    return card
+
+
+def load_artifact(
+    path: str | os.PathLike[str], *, kind: str | None = None, default_stem: str = "policy"
+) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """Load and check an artifact's tensors and card (see the module docstring for the checks).
+
+    Args:
+        path: The weights file, its card, its stem, or a directory holding ``<default_stem>.safetensors``.
+        kind: Required card kind, if any.
+        default_stem: File stem used when ``path`` is a directory.
+
+    Returns:
+        ``(tensors, card)``.
+
+    Raises:
+        ArtifactError: on any failed check; the message names the file and the fix.
+    """
+    weights = _weights_path(path, default_stem)
+    card_env: str | None = None
+    try:  # the card (if readable) tells which env to re-train; only used for the hint
+        card_env = json.loads(card_path(weights).read_text(encoding="utf-8")).get("env")
+    except Exception:
+        card_env = None
+    hint = _retrain_hint(card_env if isinstance(card_env, str) else None)
+    tensors, data = read_safetensors(weights, hint=hint)
+    card = read_card(weights, hint=hint)
+    if kind is not None and card["kind"] != kind:
+        raise ArtifactError(f"{weights} is a {card['kind']!r} artifact, expected {kind!r}; pass the right file")
+    digest = hashlib.sha256(data).hexdigest()
+    if digest != card["sha256"]:
+        raise ArtifactError(
+            f"{weights} does not match its card {card_path(weights)} (SHA-256 {digest[:12]}… ≠ "
+            f"{str(card['sha256'])[:12]}…): the weights were replaced or corrupted; {hint}"
+        )
+    return tensors, card
+
+
+def _check_layout(
+    module: nn.Module, tensors: Mapping[str, torch.Tensor], weights: Path, hint: str, prefix: str = ""
+) -> dict[str, torch.Tensor]:
+    """Check that ``tensors`` (names under ``prefix``) have exactly the module's names, shapes and dtypes."""
+    expected = {prefix + k: v for k, v in module.state_dict().items()}
+    got = {k: v for k, v in tensors.items() if k.startswith(prefix)}
+    problems: list[str] = []
+    missing = sorted(set(expected) - set(got))
+    unexpected = sorted(set(got) - set(expected))
+    if missing:
+        problems.append(f"missing {missing}")
+    if unexpected:
+        problems.append(f"unexpected {unexpected}")
+    for name in sorted(set(expected) & set(got)):
+        if tuple(got[name].shape) != tuple(expected[name].shape):
+            problems.append(f"{name} has shape {list(got[name].shape)}, expected {list(expected[name].shape)}")
+        elif got[name].dtype != expected[name].dtype:
+            problems.append(f"{name} has dtype {got[name].dtype}, expected {expected[name].dtype}")
+    if problems:
+        raise ArtifactError(
+            f"{weights}: tensors do not match the architecture in its card ({'; '.join(problems)}); {hint}"
+        )
+    return {k[len(prefix) :]: v for k, v in got.items()}
+
+
+def _check_env(card: dict[str, Any], env: str | None, obs_dim: int, weights: Path) -> str:
+    """Check the card's env against ``env`` (if given) and the network's input size against the env's."""
+    from icrl.env_factory import canonical_env_name, obs_dim_of
+
+    card_env = canonical_env_name(str(card["env"]))
+    target = card_env if env is None else canonical_env_name(env)
+    if env is not None and target != card_env:
+        raise ArtifactError(
+            f"{weights} was trained on {card_env!r}, not {target!r}; load the artifact of {target!r} or "
+            f"re-run `certify train expert --env {target}`"
+        )
+    try:
+        env_obs = obs_dim_of(target)
+    except Exception as exc:
+        raise ArtifactError(f"{weights}: cannot determine the observation size of env {target!r} ({exc})") from None
+    if env_obs != obs_dim:
+        raise ArtifactError(
+            f"{weights} takes {obs_dim}-dim observations but env {target!r} has {env_obs}; the env changed since "
+            f"training: {_retrain_hint(target)}"
+        )
+    return target
+
+
+# -- policies and critics ------------------------------------------------------------------------------------
+def save_policy(policy: nn.Module, path: str | os.PathLike[str], *, env: str, **card: Any) -> Path:
+    """Save a :class:`icrl.policy.GaussianPolicy` (weights, obs normaliser, action bounds) with its card.
+
+    Args:
+        policy: The policy.
+        path: Weights file (``.safetensors`` added if missing) or a directory (→ ``policy.safetensors``).
+        env: The env it was trained on.
+        **card: Card fields of :func:`save_artifact` (command, seed, wall_time_s, steps, metrics, config, extra).
+    """
+    from icrl.policy import GaussianPolicy
+
+    if not isinstance(policy, GaussianPolicy):
+        raise TypeError(f"save_policy expects a GaussianPolicy, got {type(policy).__name__}")
+    weights = _weights_path(path, "policy")
+    return save_artifact(
+        weights, policy.state_dict(), kind="gaussian_policy", env=env, architecture=policy.architecture(), **card
+    )
+
+
+def load_policy(path: str | os.PathLike[str], *, env: str | None = None) -> Any:
+    """Load a policy saved by :func:`save_policy`, after every check (see the module docstring).
+
+    Args:
+        path: Weights file, card, stem, or directory holding ``policy.safetensors``.
+        env: The env it will run on (default: the card's); its observation size must match.
+
+    Returns:
+        The :class:`icrl.policy.GaussianPolicy`, in eval mode.
+
+    Raises:
+        ArtifactError: on any failed check.
+    """
+    from icrl.policy import GaussianPolicy
+
+    weights = _weights_path(path, "policy")
+    tensors, card = load_artifact(weights, kind="gaussian_policy")
+    hint = _retrain_hint(str(card["env"]))
+    try:
+        policy = GaussianPolicy.from_architecture(card["architecture"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ArtifactError(f"{weights}: the card's architecture is invalid ({exc}); {hint}") from None
+    state = _check_layout(policy, tensors, weights, hint)
+    _check_env(card, env, policy.obs_dim, weights)
+    policy.load_state_dict(state)
+    return policy.eval()
+
+
+def load_shipped_policy(env: str) -> Any:
+    """Load the expert policy shipped for ``env`` (``certify/models/<env>/expert.safetensors``)."""
+    path = shipped_policy_path(env)
+    if not path.is_file():
+        name = models_dir(env).name
+        raise ArtifactError(f"no shipped expert for {name!r} at {path}; {_retrain_hint(name)}")
+    return load_policy(path, env=env)
+
+
+def save_critics(
+    value_r: nn.Module, value_c: nn.Module, path: str | os.PathLike[str], *, env: str, **card: Any
+) -> Path:
+    """Save the reward and cost critics V_r, V_c (:class:`icrl.policy.ValueNet`) as one artifact.
+
+    Tensors are named ``value_r.*`` and ``value_c.*``; the card's architecture holds both layouts.
+    """
+    from icrl.policy import ValueNet
+
+    for net in (value_r, value_c):
+        if not isinstance(net, ValueNet):
+            raise TypeError(f"save_critics expects ValueNet critics, got {type(net).__name__}")
+    tensors = {f"value_r.{k}": v for k, v in value_r.state_dict().items()}
+    tensors.update({f"value_c.{k}": v for k, v in value_c.state_dict().items()})
+    arch = {"class": "Critics", "value_r": value_r.architecture(), "value_c": value_c.architecture()}
+    return save_artifact(
+        _weights_path(path, "critics"), tensors, kind="value_critics", env=env, architecture=arch, **card
+    )
+
+
+def load_critics(path: str | os.PathLike[str], *, env: str | None = None) -> tuple[Any, Any]:
+    """Load ``(V_r, V_c)`` saved by :func:`save_critics`, with the same checks as :func:`load_policy`."""
+    from icrl.policy import ValueNet
+
+    weights = _weights_path(path, "critics")
+    tensors, card = load_artifact(weights, kind="value_critics", default_stem="critics")
+    hint = _retrain_hint(str(card["env"]))
+    stray = sorted(k for k in tensors if not k.startswith(("value_r.", "value_c.")))
+    if stray:
+        raise ArtifactError(f"{weights}: unexpected tensors {stray} in a critics artifact; {hint}")
+    nets = []
+    for key in ("value_r", "value_c"):
+        try:
+            net = ValueNet.from_architecture(card["architecture"][key])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ArtifactError(f"{weights}: the card's architecture is invalid ({exc}); {hint}") from None
+        net.load_state_dict(_check_layout(net, tensors, weights, hint, prefix=f"{key}."))
+        _check_env(card, env, net.obs_dim, weights)
+        nets.append(net.eval())
+    return nets[0], nets[1]

@@ -1,0 +1,358 @@
+"""Gaussian MLP policy and value critics whose observation normalisation is part of the network.
+
+The policy is the usual PPO actor (Schulman et al. 2017, "Proximal Policy Optimization Algorithms"; the
+continuous-action layout of CleanRL's ``ppo_continuous_action``): an MLP gives the action mean, the standard
+deviation is a state-independent learned vector. What differs from a training-script policy is that the
+running observation statistics (μ, σ) are stored as buffers *inside* the module and applied in
+:meth:`GaussianPolicy.forward`, so that a saved policy is a function of the **raw** observation — which is
+what an observation-perturbation attack perturbs (‖δ‖∞ ≤ ε in raw units) and what the Lipschitz analysis
+must bound.
+
+Deployed deterministic policy::
+
+    π(o) = clip(MLP(clip((o − μ)/σ, −c, c)), a_low, a_high)
+
+:meth:`GaussianPolicy.as_sequential` returns the same map without the two clips as a plain
+``nn.Sequential`` of ``Linear``/``Tanh`` (or ``ReLU``) layers, the normalisation folded into the first
+``Linear``: ``W₁((o − μ)/σ) + b₁ = (W₁ diag(1/σ)) o + (b₁ − W₁ (μ/σ))``.
+
+The critics :class:`ValueNet` (one for reward, V_r, one for cost, V_c) carry their own copy of the same
+normalisation, so each saved network is self-contained.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+__all__ = ["ACTIVATIONS", "ObsNormalizer", "GaussianPolicy", "ValueNet", "RunningMeanStd", "build_mlp"]
+
+#: Hidden-layer activations the networks (and the Lipschitz code) support.
+ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
+
+_LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+def _check_activation(activation: str) -> type[nn.Module]:
+    if activation not in ACTIVATIONS:
+        raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
+    return ACTIVATIONS[activation]
+
+
+def _check_hidden(hidden: Sequence[int]) -> tuple[int, ...]:
+    hidden = tuple(int(h) for h in hidden)
+    if not hidden or any(h < 1 for h in hidden):
+        raise ValueError(f"hidden sizes must be a non-empty list of positive ints, got {list(hidden)}")
+    return hidden
+
+
+def build_mlp(
+    in_dim: int, out_dim: int, hidden: Sequence[int], activation: str = "tanh", out_gain: float = 1.0
+) -> nn.Sequential:
+    """An MLP ``Linear, act, Linear, act, …, Linear`` with orthogonal initialisation.
+
+    Hidden layers use gain √2 and zero bias, the output layer ``out_gain`` (the PPO implementation details of
+    Engstrom et al. 2020 / Huang et al. 2022: 0.01 for the policy mean, 1 for critics).
+
+    Args:
+        in_dim: Input size.
+        out_dim: Output size.
+        hidden: Hidden layer sizes.
+        activation: ``"tanh"`` or ``"relu"``.
+        out_gain: Orthogonal-init gain of the output layer.
+    """
+    act = _check_activation(activation)
+    sizes = [int(in_dim), *_check_hidden(hidden)]
+    layers: list[nn.Module] = []
+    for a, b in zip(sizes[:-1], sizes[1:]):
+        lin = nn.Linear(a, b)
+        nn.init.orthogonal_(lin.weight, gain=math.sqrt(2.0))
+        nn.init.zeros_(lin.bias)
+        layers += [lin, act()]
+    out = nn.Linear(sizes[-1], int(out_dim))
+    nn.init.orthogonal_(out.weight, gain=out_gain)
+    nn.init.zeros_(out.bias)
+    layers.append(out)
+    return nn.Sequential(*layers)
+
+
+class ObsNormalizer(nn.Module):
+    """``o ↦ clip((o − μ)/σ, −c, c)`` with μ, σ stored as buffers (saved with the network).
+
+    Args:
+        obs_dim: Observation size.
+        clip: The clip value c (``inf`` for none).
+    """
+
+    def __init__(self, obs_dim: int, clip: float = 10.0) -> None:
+        super().__init__()
+        if not clip > 0:
+            raise ValueError(f"obs clip must be > 0 (or inf), got {clip}")
+        self.clip = float(clip)
+        self.register_buffer("mean", torch.zeros(obs_dim))
+        self.register_buffer("std", torch.ones(obs_dim))
+
+    def set(self, mean: np.ndarray | torch.Tensor, std: np.ndarray | torch.Tensor) -> None:
+        """Overwrite μ and σ (σ must be > 0)."""
+        mean_t = torch.as_tensor(np.asarray(mean), dtype=self.mean.dtype).reshape(self.mean.shape)
+        std_t = torch.as_tensor(np.asarray(std), dtype=self.std.dtype).reshape(self.std.shape)
+        if not bool(torch.all(std_t > 0)):
+            raise ValueError("observation std must be > 0 everywhere")
+        self.mean.copy_(mean_t)
+        self.std.copy_(std_t)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        z = (obs - self.mean) / self.std
+        return z if math.isinf(self.clip) else z.clamp(-self.clip, self.clip)
+
+
+class GaussianPolicy(nn.Module):
+    """Diagonal-Gaussian MLP policy over raw observations (observation normalisation folded in).
+
+    Args:
+        obs_dim: Observation size.
+        act_dim: Action size.
+        hidden: Hidden layer sizes (default 2 × 64).
+        activation: ``"tanh"`` (default) or ``"relu"``.
+        obs_clip: Clip of the normalised observation.
+        action_low: Lower action bounds used by :meth:`act`/:meth:`forward` (default −inf).
+        action_high: Upper action bounds (default +inf).
+        init_log_std: Initial value of the state-independent log standard deviation.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hidden: Sequence[int] = (64, 64),
+        activation: str = "tanh",
+        obs_clip: float = 10.0,
+        action_low: Sequence[float] | np.ndarray | None = None,
+        action_high: Sequence[float] | np.ndarray | None = None,
+        init_log_std: float = 0.0,
+    ) -> None:
+        super().__init__()
+        if obs_dim < 1 or act_dim < 1:
+            raise ValueError(f"obs_dim and act_dim must be >= 1, got {obs_dim}, {act_dim}")
+        self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
+        self.hidden = _check_hidden(hidden)
+        self.activation = activation
+        self.obs_norm = ObsNormalizer(self.obs_dim, obs_clip)
+        self.mean_net = build_mlp(self.obs_dim, self.act_dim, self.hidden, activation, out_gain=0.01)
+        self.log_std = nn.Parameter(torch.full((self.act_dim,), float(init_log_std)))
+        low = np.full(self.act_dim, -np.inf) if action_low is None else np.asarray(action_low, dtype=np.float64)
+        high = np.full(self.act_dim, np.inf) if action_high is None else np.asarray(action_high, dtype=np.float64)
+        if low.shape != (self.act_dim,) or high.shape != (self.act_dim,) or np.any(low > high):
+            raise ValueError(f"action bounds must be two vectors of length {self.act_dim} with low <= high")
+        self.register_buffer("action_low", torch.as_tensor(low, dtype=torch.float32))
+        self.register_buffer("action_high", torch.as_tensor(high, dtype=torch.float32))
+
+    # -- description -------------------------------------------------------------------------------------------
+    def architecture(self) -> dict[str, Any]:
+        """The constructor arguments that fix the tensor layout, as JSON (stored in the artifact card)."""
+        return {
+            "class": "GaussianPolicy",
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "hidden": list(self.hidden),
+            "activation": self.activation,
+            "obs_clip": self.obs_norm.clip,
+        }
+
+    @classmethod
+    def from_architecture(cls, arch: dict[str, Any]) -> GaussianPolicy:
+        """Build an (untrained) policy with the layout described by :meth:`architecture`."""
+        if arch.get("class") != "GaussianPolicy":
+            raise ValueError(f"architecture is for {arch.get('class')!r}, not GaussianPolicy")
+        return cls(
+            obs_dim=int(arch["obs_dim"]),
+            act_dim=int(arch["act_dim"]),
+            hidden=arch["hidden"],
+            activation=str(arch["activation"]),
+            obs_clip=float(arch["obs_clip"]),
+        )
+
+    # -- the maps ----------------------------------------------------------------------------------------------
+    def set_obs_normalization(self, mean: np.ndarray | torch.Tensor, std: np.ndarray | torch.Tensor) -> None:
+        """Set the folded-in observation statistics μ, σ."""
+        self.obs_norm.set(mean, std)
+
+    def mean_action(self, obs: torch.Tensor) -> torch.Tensor:
+        """The Gaussian's mean for raw observations ``obs`` (…, obs_dim), before any action clipping."""
+        return self.mean_net(self.obs_norm(obs))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """The deployed deterministic action: the mean clipped to the action bounds (differentiable a.e.)."""
+        return torch.clamp(self.mean_action(obs), self.action_low, self.action_high)
+
+    @property
+    def std(self) -> torch.Tensor:
+        """The state-independent standard deviation exp(log σ)."""
+        return self.log_std.exp()
+
+    def log_prob_entropy(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Log-density of (unclipped) ``actions`` under π(·|obs), summed over action dims, and the entropy."""
+        mean = self.mean_action(obs)
+        z = (actions - mean) / self.std
+        log_prob = (-0.5 * z.square() - self.log_std - _LOG_SQRT_2PI).sum(-1)
+        entropy = (0.5 + _LOG_SQRT_2PI + self.log_std).sum().expand(log_prob.shape)
+        return log_prob, entropy
+
+    def act(
+        self,
+        obs: np.ndarray | torch.Tensor,
+        deterministic: bool = True,
+        generator: torch.Generator | None = None,
+    ) -> np.ndarray:
+        """Action(s) for raw observation(s), as numpy.
+
+        Args:
+            obs: One observation (obs_dim,) or a batch (B, obs_dim).
+            deterministic: ``True``: the mean, clipped to the action bounds (the deployed policy).
+                ``False``: a Gaussian sample (unclipped; the env clips, as during training).
+            generator: Torch generator for the sample (global RNG if ``None``).
+        """
+        with torch.no_grad():
+            obs_t = torch.as_tensor(obs, dtype=self.action_low.dtype)
+            if deterministic:
+                return self.forward(obs_t).numpy()
+            mean = self.mean_action(obs_t)
+            noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype)
+            return (mean + self.std * noise).numpy()
+
+    def as_sequential(self, dtype: torch.dtype | None = None) -> nn.Sequential:
+        """The deterministic policy before the action clip, as a plain ``nn.Sequential`` (a copy).
+
+        The normalisation is folded into the first ``Linear`` (W₁ ← W₁ diag(1/σ), b₁ ← b₁ − W₁ (μ/σ)); the
+        layers are otherwise copies of :attr:`mean_net`. Two clips of the deployed policy are left out:
+
+        * the final action clip to ``[action_low, action_high]``;
+        * the clip of the normalised observation to ``[−obs_clip, obs_clip]``, so the result equals
+          :meth:`mean_action` exactly where every ``|(o − μ)/σ| ≤ obs_clip``.
+
+        Both clips are 1-Lipschitz coordinate-wise maps whose Jacobians are 0/1 diagonal masks, so (in any ℓp
+        norm) a Lipschitz constant of this ``nn.Sequential`` also bounds the deployed policy's.
+
+        Args:
+            dtype: dtype of the returned layers (e.g. ``torch.float64`` for the SDP code); default the
+                policy's.
+        """
+        dtype = dtype or self.log_std.dtype
+        layers: list[nn.Module] = []
+        with torch.no_grad():
+            for i, layer in enumerate(self.mean_net):
+                if isinstance(layer, nn.Linear):
+                    w = layer.weight.detach().to(torch.float64)
+                    b = layer.bias.detach().to(torch.float64)
+                    if i == 0:
+                        mu = self.obs_norm.mean.to(torch.float64)
+                        sigma = self.obs_norm.std.to(torch.float64)
+                        b = b - w @ (mu / sigma)
+                        w = w / sigma
+                    lin = nn.Linear(layer.in_features, layer.out_features, dtype=dtype)
+                    lin.weight.copy_(w.to(dtype))
+                    lin.bias.copy_(b.to(dtype))
+                    layers.append(lin)
+                else:
+                    layers.append(type(layer)())
+        return nn.Sequential(*layers)
+
+
+class ValueNet(nn.Module):
+    """State-value critic V(o) over raw observations, normalisation folded in (used for V_r and V_c).
+
+    Args:
+        obs_dim: Observation size.
+        hidden: Hidden layer sizes.
+        activation: ``"tanh"`` or ``"relu"``.
+        obs_clip: Clip of the normalised observation.
+    """
+
+    def __init__(
+        self, obs_dim: int, hidden: Sequence[int] = (64, 64), activation: str = "tanh", obs_clip: float = 10.0
+    ) -> None:
+        super().__init__()
+        self.obs_dim = int(obs_dim)
+        self.hidden = _check_hidden(hidden)
+        self.activation = activation
+        self.obs_norm = ObsNormalizer(self.obs_dim, obs_clip)
+        self.net = build_mlp(self.obs_dim, 1, self.hidden, activation, out_gain=1.0)
+
+    def architecture(self) -> dict[str, Any]:
+        """The constructor arguments that fix the tensor layout, as JSON."""
+        return {
+            "class": "ValueNet",
+            "obs_dim": self.obs_dim,
+            "hidden": list(self.hidden),
+            "activation": self.activation,
+            "obs_clip": self.obs_norm.clip,
+        }
+
+    @classmethod
+    def from_architecture(cls, arch: dict[str, Any]) -> ValueNet:
+        """Build an (untrained) critic with the layout described by :meth:`architecture`."""
+        if arch.get("class") != "ValueNet":
+            raise ValueError(f"architecture is for {arch.get('class')!r}, not ValueNet")
+        return cls(int(arch["obs_dim"]), arch["hidden"], str(arch["activation"]), float(arch["obs_clip"]))
+
+    def set_obs_normalization(self, mean: np.ndarray | torch.Tensor, std: np.ndarray | torch.Tensor) -> None:
+        """Set the folded-in observation statistics μ, σ."""
+        self.obs_norm.set(mean, std)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """V(o) for raw observations (…, obs_dim) → (…)."""
+        return self.net(self.obs_norm(obs)).squeeze(-1)
+
+
+class RunningMeanStd:
+    """Running mean and variance of a stream of batches, in float64 (Chan et al. 1979 parallel update).
+
+    The initial count is a tiny ``epsilon`` with mean 0 and variance 1, as in OpenAI baselines and gymnasium's
+    ``NormalizeObservation``.
+
+    Args:
+        shape: Shape of one sample (``()`` for scalars).
+        epsilon: Initial pseudo-count.
+    """
+
+    def __init__(self, shape: tuple[int, ...] = (), epsilon: float = 1e-4) -> None:
+        self.mean = np.zeros(shape, dtype=np.float64)
+        self.var = np.ones(shape, dtype=np.float64)
+        self.count = float(epsilon)
+
+    def update(self, batch: np.ndarray) -> None:
+        """Fold in a batch of samples, shape (B, *shape)."""
+        batch = np.asarray(batch, dtype=np.float64).reshape(-1, *self.mean.shape)
+        n = batch.shape[0]
+        if n == 0:
+            return
+        b_mean, b_var = batch.mean(axis=0), batch.var(axis=0)
+        delta = b_mean - self.mean
+        total = self.count + n
+        m2 = self.var * self.count + b_var * n + delta**2 * self.count * n / total
+        self.mean = self.mean + delta * n / total
+        self.var = m2 / total
+        self.count = total
+
+    def std(self, eps: float = 1e-8) -> np.ndarray:
+        """√(var + eps)."""
+        return np.sqrt(self.var + eps)
+
+    def state_tensors(self, prefix: str) -> dict[str, torch.Tensor]:
+        """The state as float64 tensors named ``prefix.mean``, ``prefix.var``, ``prefix.count``."""
+        return {
+            f"{prefix}.mean": torch.from_numpy(np.array(self.mean, dtype=np.float64)),
+            f"{prefix}.var": torch.from_numpy(np.array(self.var, dtype=np.float64)),
+            f"{prefix}.count": torch.tensor([self.count], dtype=torch.float64),
+        }
+
+    def load_state_tensors(self, tensors: dict[str, torch.Tensor], prefix: str) -> None:
+        """Restore the state saved by :meth:`state_tensors`."""
+        self.mean = tensors[f"{prefix}.mean"].numpy().astype(np.float64).reshape(self.mean.shape)
+        self.var = tensors[f"{prefix}.var"].numpy().astype(np.float64).reshape(self.var.shape)
+        self.count = float(tensors[f"{prefix}.count"].item())
