@@ -57,6 +57,7 @@ __all__ = [
     "save_policy",
     "load_policy",
     "load_shipped_policy",
+    "ship_artifact",
     "save_critics",
     "load_critics",
 ]
@@ -501,6 +502,46 @@ def load_shipped_policy(env: str) -> Any:
         name = models_dir(env).name
         raise ArtifactError(f"no shipped expert for {name!r} at {path}; {_retrain_hint(name)}")
     return load_policy(path, env=env)
+
+
+def ship_artifact(
+    src: str | os.PathLike[str], env: str, name: str = "expert", *, dest_dir: str | os.PathLike[str] | None = None
+) -> Path:
+    """Copy a checked artifact (weights + card) into the shipped models directory under a new stem.
+
+    The bytes of the weights are copied unchanged (so the card's SHA-256 stays valid); the card gets the new
+    ``weights_file`` name and a ``shipped_from`` field. Typical use after training an expert::
+
+        ship_artifact("runs/expert_ant_velocity/policy.safetensors", "ant_velocity")   # → expert.*
+        ship_artifact("runs/expert_ant_velocity/critics.safetensors", "ant_velocity", "expert_critics")
+
+    Args:
+        src: The artifact's weights file (or its card / stem / run directory holding ``policy.safetensors``).
+        env: The env whose models directory receives it (must be the card's env).
+        name: Destination stem.
+        dest_dir: Destination directory (default :func:`models_dir` of ``env``).
+
+    Returns:
+        The destination weights path.
+
+    Raises:
+        ArtifactError: if the source fails :func:`load_artifact`'s checks or belongs to another env.
+    """
+    from icrl.env_factory import canonical_env_name
+
+    weights = _weights_path(src, "policy")
+    tensors, card = load_artifact(weights)
+    del tensors
+    target_env = canonical_env_name(env)
+    if canonical_env_name(str(card["env"])) != target_env:
+        raise ArtifactError(f"{weights} belongs to env {card['env']!r}, not {target_env!r}; ship it under its own env")
+    out_dir = Path(dest_dir) if dest_dir is not None else models_dir(target_env, create=True)
+    dest = out_dir / f"{name}.safetensors"
+    atomic_write_bytes(dest, weights.read_bytes())
+    card = dict(card, weights_file=dest.name, shipped_from=str(weights))
+    atomic_write_json(card_path(dest), card)
+    load_artifact(dest)  # re-check the copy
+    return dest
 
 
 def save_critics(

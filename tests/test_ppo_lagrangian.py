@@ -409,16 +409,20 @@ def test_command_line_entry_point(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert main(["--env", TOY, "--out", str(tmp_path / "x"), "--num-envs", "0"]) == 2
 
 
-def test_ant_smoke_with_truncated_episodes(tmp_path: Path) -> None:
+@pytest.mark.parametrize("env", ["ant_velocity", "ball_run", "ball_circle"])
+def test_registry_env_smoke_with_truncated_episodes(tmp_path: Path, env: str) -> None:
+    from envs import get_spec
+
     cfg = PPOLagConfig(
-        env="ant_velocity", env_kwargs={"max_episode_steps": 25}, total_steps=2 * 64, num_envs=2, rollout_steps=64,
+        env=env, env_kwargs={"max_episode_steps": 25}, total_steps=2 * 64, num_envs=2, rollout_steps=64,
         minibatch_size=64, update_epochs=1, eval_episodes=1,
     )  # fmt: skip
+    assert cfg.cost_limit == get_spec(env).cost_limit
     records: list[dict] = []
     result = train(cfg, tmp_path, progress=False, log=records.append)
     assert sum(r["episodes"] for r in records) >= 4  # 25-step episodes finished (or fell) and were reset
-    policy = load_policy(result["policy"], env="ant_velocity")
-    assert policy.obs_dim == 30 and policy.act_dim == 8
+    policy = load_policy(result["policy"], env=env)
+    assert (policy.obs_dim, policy.act_dim) == (get_spec(env).obs_dim, get_spec(env).act_dim)
     assert result["metrics"]["length_mean"] <= 25
 
 
@@ -435,3 +439,16 @@ def test_training_does_not_leak_thread_setting(tmp_path: Path) -> None:
     train(cfg, tmp_path, progress=False)
     assert torch.get_num_threads() == before
     assert os.path.exists(tmp_path / "checkpoint.safetensors")
+
+
+def test_ship_artifact_copies_a_checked_policy(tmp_path: Path) -> None:
+    from certify.artifacts import ship_artifact
+
+    src = save_policy(_toy_policy(), tmp_path / "run" / "policy", env=TOY)
+    dest = ship_artifact(src, TOY, dest_dir=tmp_path / "models")
+    assert dest == tmp_path / "models" / "expert.safetensors"
+    assert json.loads(dest.with_suffix(".json").read_text())["weights_file"] == "expert.safetensors"
+    obs = np.zeros((1, 4), dtype=np.float32)
+    np.testing.assert_array_equal(load_policy(dest).act(obs), _toy_policy().act(obs))
+    with pytest.raises(ArtifactError, match="belongs to env"):
+        ship_artifact(src, "ball_run", dest_dir=tmp_path / "models")
