@@ -18,7 +18,9 @@ from icrl.env_factory import cost_limit_of, make_env
 __all__ = ["evaluate", "summarize_episodes"]
 
 
-def summarize_episodes(returns: list[float], costs: list[float], lengths: list[int], cost_limit: float) -> dict[str, Any]:
+def summarize_episodes(
+    returns: list[float], costs: list[float], lengths: list[int], cost_limit: float
+) -> dict[str, Any]:
     """Mean/std of episodic return and cost, and the violation rate (cost > ``cost_limit``)."""
     r = np.asarray(returns, dtype=np.float64)
     c = np.asarray(costs, dtype=np.float64)

@@ -228,8 +228,8 @@ class GaussianPolicy(nn.Module):
     def as_sequential(self, dtype: torch.dtype | None = None) -> nn.Sequential:
         """The deterministic policy before the action clip, as a plain ``nn.Sequential`` (a copy).
 
-        The normalisation is folded into the first ``Linear`` (W₁ ← W₁ diag(1/σ), b₁ ← b₁ − W₁ (μ/σ)); the
-        layers are otherwise copies of :attr:`mean_net`. Two clips of the deployed policy are left out:
+        The normalisation is folded into the first ``Linear`` (W₁ ← W₁ diag(1/σ), b₁ ← b₁ − W₁ (μ/σ));
+        the layers are otherwise copies of :attr:`mean_net`. Two clips of the deployed policy are left out:
 
         * the final action clip to ``[action_low, action_high]``;
         * the clip of the normalised observation to ``[−obs_clip, obs_clip]``, so the result equals

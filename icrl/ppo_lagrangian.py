@@ -51,6 +51,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
@@ -62,7 +63,16 @@ from icrl.evaluate import evaluate
 from icrl.lagrange import Lagrange, LagrangeController, PIDLagrange
 from icrl.policy import ACTIVATIONS, GaussianPolicy, RunningMeanStd, ValueNet
 
-__all__ = ["PPOLagConfig", "train", "gae", "next_values", "config_to_command", "make_lagrange", "load_checkpoint_config", "main"]
+__all__ = [
+    "PPOLagConfig",
+    "train",
+    "gae",
+    "next_values",
+    "config_to_command",
+    "make_lagrange",
+    "load_checkpoint_config",
+    "main",
+]
 
 CHECKPOINT_FORMAT = "saferl-certify/ppo-lagrangian-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -415,7 +425,8 @@ def config_to_command(config: PPOLagConfig, out_dir: str | os.PathLike[str]) -> 
         if f.name == "env":
             continue
         value = getattr(config, f.name)
-        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default  # type: ignore[misc]
+        has_factory = f.default_factory is not dataclasses.MISSING
+        default = f.default_factory() if has_factory else f.default  # type: ignore[misc]
         if f.name == "hidden":
             default = tuple(default)
         if value == default or (f.name == "cost_limit" and value == _default_cost_limit(config)):
@@ -478,17 +489,33 @@ def _train(
 ) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     command = command or config_to_command(cfg, out)
+    envs: list[gym.Env] = []
+    try:
+        for _ in range(cfg.num_envs):
+            envs.append(make_env(cfg.env, **cfg.env_kwargs))
+        return _train_on(cfg, envs, out, progress, log, resume, command)
+    finally:
+        for env in envs:
+            env.close()
+
+
+def _train_on(
+    cfg: PPOLagConfig,
+    envs: list[gym.Env],
+    out: Path,
+    progress: bool,
+    log: Callable[[dict[str, Any]], None] | None,
+    resume: bool,
+    command: str,
+) -> dict[str, Any]:
     T, N, B = cfg.rollout_steps, cfg.num_envs, cfg.batch_size
     num_epochs = cfg.num_epochs
-
-    # -- envs ------------------------------------------------------------------------------------------------
-    envs = [make_env(cfg.env, **cfg.env_kwargs) for _ in range(N)]
     obs_space, act_space = envs[0].observation_space, envs[0].action_space
     if obs_space.shape is None or len(obs_space.shape) != 1 or act_space.shape is None or len(act_space.shape) != 1:
         raise ValueError(f"env {cfg.env!r} must have flat Box observation and action spaces")
     obs_dim, act_dim = int(obs_space.shape[0]), int(act_space.shape[0])
 
-    # -- networks, optimiser, multiplier, normalisers, RNGs ---------------------------------------------------------------
+    # -- networks, optimiser, multiplier, normalisers, RNGs ----------------------------------------------------
     torch.manual_seed(cfg.seed)
     policy = GaussianPolicy(
         obs_dim, act_dim, cfg.hidden, cfg.activation, cfg.obs_clip,
@@ -513,7 +540,9 @@ def _train(
         if state.get("format") != CHECKPOINT_FORMAT or state.get("version") != CHECKPOINT_VERSION:
             raise artifacts.ArtifactError(f"{ckpt_path} is not a PPO-Lagrangian checkpoint of this version")
         saved, current = state["config"], cfg.to_dict()
-        diff = sorted(k for k in set(saved) | set(current) if saved.get(k) != current.get(k) and k not in _RESUMABLE_CHANGES)
+        diff = sorted(
+            k for k in set(saved) | set(current) if saved.get(k) != current.get(k) and k not in _RESUMABLE_CHANGES
+        )
         if diff:
             raise ValueError(
                 f"{ckpt_path} was written with a different config (differs in {diff}); resume with the same "
@@ -527,7 +556,8 @@ def _train(
         noise_gen.set_state(tensors["rng.noise"])
         rng.bit_generator.state = state["numpy_rng"]
         lagrange.load_state_dict(state["lagrange"])
-        start_epoch, global_step, wall_before = int(state["epoch"]), int(state["global_step"]), float(state["wall_time_s"])
+        start_epoch, global_step = int(state["epoch"]), int(state["global_step"])
+        wall_before = float(state["wall_time_s"])
         kept = []
         if log_path.exists():  # drop records of epochs after the checkpoint (written before the kill)
             kept = [ln for ln in log_path.read_text().splitlines() if ln and json.loads(ln)["epoch"] <= start_epoch]
@@ -620,7 +650,9 @@ def _train(
                         try:
                             c = float(info["cost"])
                         except KeyError:
-                            raise ValueError(f"env {cfg.env!r} does not report info['cost']; it cannot be trained on") from None
+                            raise ValueError(
+                                f"env {cfg.env!r} does not report info['cost']; it cannot be trained on"
+                            ) from None
                         rew_buf[t, i], cost_buf[t, i] = r, c
                         ep_ret[i] += r
                         ep_cost[i] += c
@@ -659,7 +691,7 @@ def _train(
             adv_r, ret_r = gae(rewards, vals[0], next_vals[0], term_buf, done_buf, cfg.gamma, cfg.lam)
             adv_c, ret_c = gae(cost_buf, vals[1], next_vals[1], term_buf, done_buf, cfg.cost_gamma, cfg.cost_lam)
 
-            # ---- 3. multiplier update from the finished episodes' mean cost ----------------------------------------------
+            # ---- 3. multiplier update from the finished episodes' mean cost -----------------------------------
             ep_costs = [c for _, c, _ in finished]
             if ep_costs:
                 lagrange.update(float(np.mean(ep_costs)))
@@ -679,7 +711,8 @@ def _train(
             b_logp = logp_buf.reshape(B)
             b_ret_r = torch.as_tensor(ret_r.reshape(-1), dtype=torch.float32)
             b_ret_c = torch.as_tensor(ret_c.reshape(-1), dtype=torch.float32)
-            stats: dict[str, list[float]] = {k: [] for k in ("pg_loss", "v_loss_r", "v_loss_c", "entropy", "approx_kl", "clipfrac")}
+            stat_names = ("pg_loss", "v_loss_r", "v_loss_c", "entropy", "approx_kl", "clipfrac")
+            stats: dict[str, list[float]] = {k: [] for k in stat_names}
             for _ in range(cfg.update_epochs):
                 perm = torch.from_numpy(rng.permutation(B))
                 kl_sum, kl_n = 0.0, 0
@@ -701,20 +734,19 @@ def _train(
                     with torch.no_grad():
                         approx_kl = float(((ratio - 1.0) - log_ratio).mean())
                         clipfrac = float(((ratio - 1.0).abs() > cfg.clip).float().mean())
-                    for k, v in (("pg_loss", pg_loss), ("v_loss_r", v_loss_r), ("v_loss_c", v_loss_c), ("entropy", ent)):
-                        stats[k].append(float(v.detach()))
-                    stats["approx_kl"].append(approx_kl)
-                    stats["clipfrac"].append(clipfrac)
+                    values_mb = (pg_loss.item(), v_loss_r.item(), v_loss_c.item(), ent.item(), approx_kl, clipfrac)
+                    for k, v in zip(stat_names, values_mb):
+                        stats[k].append(v)
                     kl_sum, kl_n = kl_sum + approx_kl, kl_n + 1
                 if cfg.target_kl is not None and kl_sum / kl_n > cfg.target_kl:
                     break
 
-            # ---- 5. observation statistics (after the update: the update saw the rollout's normalisation) ---------------
+            # ---- 5. observation statistics (after the update, which saw the rollout's normalisation) ----------
             if cfg.normalize_obs:
                 obs_rms.update(obs_buf.reshape(B, obs_dim).numpy())
                 sync_normalizers()
 
-            # ---- log, checkpoint ---------------------------------------------------------------------------------------
+            # ---- log, checkpoint ----------------------------------------------------------------------------
             epoch_time = time.perf_counter() - t_epoch
             wall = wall_before + time.perf_counter() - t_start
             record = {
@@ -750,8 +782,6 @@ def _train(
                 log(record)
     finally:
         bar.close()
-        for env in envs:
-            env.close()
 
     # -- evaluation and artifacts --------------------------------------------------------------------------------------
     if start_epoch == num_epochs and not record:  # already finished earlier: take the last logged record
@@ -834,13 +864,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--env is required (or a --config that names it)")
     try:
         config = PPOLagConfig.from_dict(values)
-        result = train(config, args.out, progress=not args.no_progress, resume=not args.fresh,
-                       command=shlex.join(["python", "-m", "icrl.ppo_lagrangian", *(argv if argv is not None else sys.argv[1:])]))  # fmt: skip
+        command = shlex.join(["python", "-m", "icrl.ppo_lagrangian", *(sys.argv[1:] if argv is None else argv)])
+        result = train(config, args.out, progress=not args.no_progress, resume=not args.fresh, command=command)
     except (ValueError, artifacts.ArtifactError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    summary = {k: result["metrics"].get(k) for k in ("reward_mean", "reward_std", "cost_mean", "cost_std", "violation_rate")}
-    print(json.dumps({"policy": str(result["policy"]), "steps": result["steps"], "wall_time_s": result["wall_time_s"], **summary}, indent=2))
+    summary = {"policy": str(result["policy"]), "steps": result["steps"], "wall_time_s": result["wall_time_s"]}
+    for key in ("reward_mean", "reward_std", "cost_mean", "cost_std", "violation_rate"):
+        summary[key] = result["metrics"].get(key)
+    print(json.dumps(summary, indent=2))
     return 0
 
 
