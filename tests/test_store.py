@@ -1,0 +1,66 @@
+"""The per-env artifact store: every role saves and loads with its checks; missing roles name their command."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from certify.artifacts import ArtifactError
+from certify.store import ROLES, load_models, load_role, role_path, save_role
+from icrl.constraint import ConstraintNet
+from icrl.critics import QCritic
+from icrl.dynamics import DynamicsModel
+from icrl.policy import GaussianPolicy
+
+ENV = "ball_run"
+N, M = 7, 2
+
+
+def _module(role: str) -> torch.nn.Module:
+    torch.manual_seed(hash(role) % 1000)
+    cls = ROLES[role][0]
+    if cls == "GaussianPolicy":
+        return GaussianPolicy(N, M, (8, 8), action_low=[-1, -1], action_high=[1, 1])
+    if cls == "QCritic":
+        return QCritic(N, M, (8,))
+    if cls == "ConstraintNet":
+        return ConstraintNet(N, (8,))
+    return DynamicsModel(N, M, (8,))
+
+
+@pytest.mark.parametrize("role", list(ROLES))
+def test_every_role_round_trips(tmp_path, role: str) -> None:
+    module = _module(role)
+    for p in module.parameters():
+        torch.nn.init.normal_(p)
+    save_role(module, ENV, role, root=tmp_path, seed=0)
+    loaded = load_role(ENV, role, root=tmp_path)
+    assert type(loaded) is type(module)
+    for (k, a), (_, b) in zip(module.state_dict().items(), loaded.state_dict().items()):
+        torch.testing.assert_close(a, b, msg=k)
+
+
+def test_missing_role_names_the_command(tmp_path) -> None:
+    with pytest.raises(ArtifactError, match="certify train dynamics --env ball_run"):
+        load_role(ENV, "dynamics", root=tmp_path)
+
+
+def test_wrong_env_is_refused(tmp_path) -> None:
+    save_role(_module("constraint"), ENV, "constraint", root=tmp_path)
+    # an ant artifact directory holding a 7-dim ball network
+    (tmp_path / "ant").mkdir()
+    for suffix in (".safetensors", ".json"):
+        (tmp_path / "ant" / f"constraint{suffix}").write_bytes(role_path(ENV, "constraint", tmp_path).with_suffix(suffix).read_bytes())
+    with pytest.raises(ArtifactError):
+        load_role("ant_velocity", "constraint", root=tmp_path / "ant")
+
+
+def test_load_models_bundles_what_exists(tmp_path) -> None:
+    for role in ("expert", "constraint", "dynamics"):
+        save_role(_module(role), ENV, role, root=tmp_path)
+    models = load_models(ENV, root=tmp_path)
+    assert models.victim is not None and models.constraint is not None and models.dynamics is not None
+    assert models.learner is None and models.victim_q_r is None
+    obs = torch.randn(3, N) * 10
+    out = models.victim(obs)
+    assert out.shape == (3, M)
