@@ -12,7 +12,7 @@ PPO of Schulman et al. 2017; GAE of Schulman et al. 2016; PID multiplier of Stoo
    epoch (no update if none finished): λ ← max(0, λ + η (J_c − d)) or its PID form (:mod:`icrl.lagrange`).
 4. PPO clipped-surrogate update for ``update_epochs`` passes over shuffled minibatches with the penalised
    advantage  A = (Â_r − λ Â_c) / (1 + λ),  Â_r standardised and Â_c centred per batch (as OmniSafe's
-   PPOLag), plus MSE losses of V_r and V_c and an entropy bonus; one Adam optimiser, gradient-norm clip.
+   PPOLag), plus MSE losses of V_r and V_c and an entropy bonus; Adam, gradient norm clipped per network.
 5. The running observation statistics are updated with the epoch's observations *after* the update, so
    that the update sees the same normalisation as the rollout. They live inside the policy (buffers), so the
    saved policy is a function of raw observations (:mod:`icrl.policy`).
@@ -103,7 +103,7 @@ class PPOLagConfig:
         clip: PPO ratio clip ε.
         ent_coef: Entropy bonus coefficient.
         vf_coef: Weight of the (summed) critic losses.
-        max_grad_norm: Global gradient-norm clip.
+        max_grad_norm: Gradient-norm clip, applied to actor, V_r and V_c separately.
         target_kl: Stop the epoch's update passes early when the approximate KL exceeds this (``None``: off).
         normalize_obs: Keep running observation statistics (folded into the saved policy).
         normalize_reward: Scale rewards by the running std of the discounted return (learning only).
@@ -523,7 +523,11 @@ def _train_on(
     )  # fmt: skip
     value_r = ValueNet(obs_dim, cfg.hidden, cfg.activation, cfg.obs_clip)
     value_c = ValueNet(obs_dim, cfg.hidden, cfg.activation, cfg.obs_clip)
-    params = [*policy.parameters(), *value_r.parameters(), *value_c.parameters()]
+    # The three networks share no parameters and each loss term touches one network, so one Adam over all of
+    # them is three independent optimisers; the gradient norm is clipped per network, so that a large cost-
+    # critic gradient cannot shrink the actor's step.
+    param_sets = [list(policy.parameters()), list(value_r.parameters()), list(value_c.parameters())]
+    params = [p for ps in param_sets for p in ps]
     optimizer = torch.optim.Adam(params, lr=cfg.lr, eps=1e-5, fused=True)  # fused: ~3x faster steps on CPU
     lagrange = make_lagrange(cfg)
     obs_rms = RunningMeanStd((obs_dim,))
@@ -729,7 +733,8 @@ def _train_on(
                     loss = pg_loss - cfg.ent_coef * ent + cfg.vf_coef * (v_loss_r + v_loss_c)
                     optimizer.zero_grad(set_to_none=True)
                     loss.backward()
-                    nn.utils.clip_grad_norm_(params, cfg.max_grad_norm, foreach=True)
+                    for ps in param_sets:
+                        nn.utils.clip_grad_norm_(ps, cfg.max_grad_norm, foreach=True)
                     optimizer.step()
                     with torch.no_grad():
                         approx_kl = float(((ratio - 1.0) - log_ratio).mean())
