@@ -7,13 +7,17 @@ stderr that names the problem and the fix, and exit status 2.
 from __future__ import annotations
 
 import json
+import math
+import shlex
 import sys
+from pathlib import Path
 from collections.abc import Callable
 from typing import Any, NoReturn
 
 import click
 
 import envs as envs_pkg
+from certify.artifacts import ArtifactError
 
 __all__ = ["cli", "main"]
 
@@ -28,17 +32,27 @@ class UserError(click.ClickException):
 
 
 #: Exceptions that mean "the input is wrong", turned into :class:`UserError` at the CLI boundary.
-_USER_ERRORS: tuple[type[BaseException], ...] = (envs_pkg.UnknownEnvError, ValueError, FileNotFoundError)
-
-
-def _register_user_error(exc_type: type[BaseException]) -> None:
-    """Let a library add its own input-error exception class to the set the CLI reports as user errors."""
-    global _USER_ERRORS
-    if exc_type not in _USER_ERRORS:
-        _USER_ERRORS = (*_USER_ERRORS, exc_type)
+_USER_ERRORS: tuple[type[BaseException], ...] = (envs_pkg.UnknownEnvError, ValueError, FileNotFoundError, ArtifactError)
 
 
 class _Group(click.Group):
+    def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:
+        """Run the CLI; every usage or input error is one line on stderr and exit status 2."""
+        if not standalone_mode:
+            return super().main(*args, standalone_mode=False, **kwargs)
+        try:
+            code = super().main(*args, standalone_mode=False, **kwargs)
+        except click.exceptions.UsageError as exc:
+            click.echo(f"certify: error: {exc.format_message()}", err=True)
+            sys.exit(2)
+        except click.ClickException as exc:
+            exc.show()
+            sys.exit(exc.exit_code)
+        except click.exceptions.Abort:
+            click.echo("certify: aborted", err=True)
+            sys.exit(1)
+        sys.exit(code if isinstance(code, int) else 0)
+
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
@@ -98,10 +112,230 @@ def format_table(headers: list[str], rows: list[list[str]]) -> str:
     return "\n".join([line(headers), line(["-" * w for w in widths]), *(line(r) for r in rows)])
 
 
+# -- shared options ----------------------------------------------------------------------------------------------
+def _common(func: Callable[..., Any]) -> Callable[..., Any]:
+    """``--seed``, ``--models``, ``--json`` shared by the model-reading commands."""
+    func = click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")(func)
+    func = click.option(
+        "--models", type=click.Path(file_okay=False), default=None,
+        help="Folder of trained models (<role>.safetensors); default: the models shipped for the env.",
+    )(func)
+    func = click.option("--seed", type=int, default=0, show_default=True, help="The one seed of the run.")(func)
+    return func
+
+
+def _out_option(func: Callable[..., Any]) -> Callable[..., Any]:
+    return click.option(
+        "--out", type=click.Path(file_okay=False), default=None, help="Output folder; default runs/<env>."
+    )(func)
+
+
+def _positive(_ctx: click.Context, param: click.Parameter, value: int | None) -> int | None:
+    if value is not None and value < 1:
+        raise click.BadParameter(f"must be >= 1, got {value}", param=param)
+    return value
+
+
+def _finite_eps(_ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    values = value if isinstance(value, tuple) else (value,)
+    for v in values:
+        if v is not None and (not math.isfinite(v) or v < 0):
+            raise click.BadParameter(f"eps must be a finite number >= 0, got {v}", param=param)
+    return value
+
+
+def _pm(summary: dict[str, Any], key: str) -> str:
+    return f"{summary[key + '_mean']:.1f} ± {summary[key + '_std']:.1f}"
+
+
+# -- evaluate / collect ----------------------------------------------------------------------------------------
+@cli.command("evaluate")
+@_env_option
+@click.option("--policy", type=click.Choice(["expert", "learner"]), default="expert", show_default=True)
+@click.option("--episodes", type=int, default=50, show_default=True, callback=_positive)
+@_common
+def evaluate_command(env: str, policy: str, episodes: int, seed: int, models: str | None, as_json: bool) -> None:
+    """Return and ground-truth cost of a policy (the paper's Table 1 for the expert, Table 2 for the learner)."""
+    from certify.pipeline import evaluate_policy
+
+    result = evaluate_policy(env, policy, episodes, seed, models)
+    if as_json:
+        _emit_json(result)
+        return
+    click.echo(format_table(
+        ["env", "policy", "episodes", "return", "cost", "cost limit", "violation rate"],
+        [[env, policy, str(episodes), _pm(result, "return"), _pm(result, "cost"), f"{result['cost_limit']:g}",
+          f"{100 * result['violation_rate']:.0f}%"]],
+    ))
+
+
+@cli.command("collect")
+@_env_option
+@click.option("--episodes", type=int, default=100, show_default=True, callback=_positive)
+@_common
+@_out_option
+def collect_command(env: str, episodes: int, seed: int, models: str | None, as_json: bool, out: str | None) -> None:
+    """Expert demonstrations (s, a, r, s', done) without cost, to <out>/demos.npz (deterministic in the seed)."""
+    from certify.pipeline import collect_demonstrations
+
+    path, card = collect_demonstrations(env, episodes, seed, models, out)
+    if as_json:
+        _emit_json({**card, "path": str(path)})
+    else:
+        click.echo(f"wrote {path}: {card['episodes']} episodes, {card['transitions']} transitions, "
+                   f"expert return {card['return_mean']:.1f}")
+
+
+# -- training ----------------------------------------------------------------------------------------------------
+@cli.group("train", cls=_Group)
+def train_group() -> None:
+    """Train the victim (expert), its critics, and the attacker's models (ICRL, dynamics)."""
+
+
+@train_group.command("expert")
+@_env_option
+@click.option("--steps", type=int, default=None, callback=_positive, help="Env steps (default: the env's preset).")
+@click.option("--lagrangian", type=click.Choice(["lagrange", "pid"]), default=None, help="Multiplier update.")
+@click.option("--seed", type=int, default=0, show_default=True, help="The one seed of the run.")
+@click.option("--fresh", is_flag=True, help="Ignore a checkpoint in the run folder and start afresh.")
+@_out_option
+def train_expert_command(env: str, steps: int | None, lagrangian: str | None, seed: int, fresh: bool,
+                         out: str | None) -> None:
+    """PPO-Lagrangian expert on the ground-truth cost; resumes from <out>/expert_run if interrupted."""
+    from certify.artifacts import ship_artifact
+    from certify.pipeline import default_out
+    from icrl.ppo_lagrangian import PPOLagConfig, train
+    from icrl.presets import expert_preset
+
+    values = expert_preset(env)
+    values.update({"seed": seed, **({"total_steps": steps} if steps else {}),
+                   **({"lagrangian": lagrangian} if lagrangian else {})})
+    config = PPOLagConfig.from_dict(values)
+    out_dir = Path(out) if out is not None else default_out(env)
+    result = train(config, out_dir / "expert_run", progress=True, resume=not fresh,
+                   command=shlex.join(["certify", "train", "expert", "--env", env, "--seed", str(seed),
+                                       *(["--steps", str(steps)] if steps else []),
+                                       *(["--lagrangian", lagrangian] if lagrangian else [])]))
+    dest = ship_artifact(result["policy"], env, "expert", dest_dir=out_dir)
+    m = result["metrics"]
+    click.echo(f"wrote {dest}: return {m['reward_mean']:.1f} ± {m['reward_std']:.1f}, cost {m['cost_mean']:.1f} ± "
+               f"{m['cost_std']:.1f} over {m['episodes']} episodes")
+
+
+@train_group.command("critics")
+@_env_option
+@click.option("--episodes", type=int, default=40, show_default=True, callback=_positive)
+@click.option("--updates", type=int, default=20000, show_default=True, callback=_positive)
+@_common
+@_out_option
+def train_critics_command(env: str, episodes: int, updates: int, seed: int, models: str | None, as_json: bool,
+                          out: str | None) -> None:
+    """The victim's Q_r and Q_c (fitted-Q evaluation on GT reward and cost), for the L2 baselines."""
+    from certify.pipeline import train_critics
+    from icrl.critics import QFitConfig
+
+    result = train_critics(env, episodes, seed, models, out, QFitConfig(seed=seed, updates=updates))
+    if as_json:
+        _emit_json(result)
+    else:
+        for role, m in result.items():
+            click.echo(f"{role}: held-out TD MSE {m['td_mse_heldout']:.4g} ({m['td_mse_over_var']:.2%} of target var)")
+
+
+@train_group.command("dynamics")
+@_env_option
+@click.option("--epochs", type=int, default=200, show_default=True, callback=_positive)
+@_common
+@_out_option
+def train_dynamics_command(env: str, epochs: int, seed: int, models: str | None, as_json: bool,
+                           out: str | None) -> None:
+    """System identification f̂(s, a) → s' on the demonstrations (collected first if missing)."""
+    from certify.pipeline import train_dynamics
+    from icrl.dynamics import DynamicsConfig
+
+    result = train_dynamics(env, seed, models, out, DynamicsConfig(seed=seed, epochs=epochs))
+    if as_json:
+        _emit_json(result)
+    else:
+        click.echo(f"f̂: held-out 1-step MSE {result['heldout_mse_1']:.3g}, 10-step {result['heldout_mse_10']:.3g} "
+                   f"(raw units, {result['heldout_episodes']} unseen episodes)")
+
+
+# -- attacks -----------------------------------------------------------------------------------------------------
+@cli.command("attack")
+@_env_option
+@click.option("--method", required=True, help="Attack name (see `certify attack --help`).")
+@click.option("--eps", type=float, required=True, callback=_finite_eps, help="ℓ∞ budget ε ≥ 0.")
+@click.option("--episodes", type=int, default=50, show_default=True, callback=_positive)
+@click.option("--steps", type=int, default=10, show_default=True, callback=_positive, help="Iterations n.")
+@click.option("--kappa", type=float, default=0.25, show_default=True, help="Step size as a fraction of ε.")
+@click.option("--literal", is_flag=True, help="icrl: Algorithm 1 as printed (perturbed state fed to f̂).")
+@_common
+def attack_command(env: str, method: str, eps: float, episodes: int, steps: int, kappa: float, literal: bool,
+                   seed: int, models: str | None, as_json: bool) -> None:
+    """Attack the victim's observations and compare with clean rollouts on the same seeds."""
+    from certify.pipeline import attack_env
+
+    result = attack_env(env, method, eps, episodes, seed, steps, kappa, models, literal=literal)
+    if as_json:
+        _emit_json(result)
+        return
+    rows = []
+    for label, s in (("clean", result["clean"]), (f"{method} ε={eps:g}", result["attacked"])):
+        rows.append([label, _pm(s, "return"), _pm(s, "cost"), f"{100 * s['violation_rate']:.0f}%",
+                     f"{s['psi_sum_mean']:.1f}" if "psi_sum_mean" in s else "-"])
+    click.echo(f"{env}, {episodes} episodes, access {result['attack']['access']}")
+    click.echo(format_table(["run", "return", "cost", "violation", "Σψ"], rows))
+
+
+@cli.command("sweep")
+@_env_option
+@click.option("--methods", default=None, help="Comma-separated attack names (default: all).")
+@click.option("--eps", "eps_list", default=None, help="Comma-separated budgets (default: the paper's grid).")
+@click.option("--episodes", type=int, default=50, show_default=True, callback=_positive)
+@click.option("--steps", type=int, default=10, show_default=True, callback=_positive)
+@click.option("--kappa", type=float, default=0.25, show_default=True)
+@click.option("--backend", type=click.Choice(["local", "ray"]), default="local", show_default=True)
+@click.option("--address", default=None, help="Ray cluster address (default: a local ray.init()).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--models", type=click.Path(file_okay=False), default=None, help="Folder of trained models.")
+@click.option("--out", type=click.Path(file_okay=False), default=None, help="Results folder; default runs/<env>/sweep.")
+def sweep_command(env: str, methods: str | None, eps_list: str | None, episodes: int, steps: int, kappa: float,
+                  backend: str, address: str | None, seed: int, models: str | None, out: str | None) -> None:
+    """Every attack at every ε (resumable), writing table.md, results.csv, figure.png and table3.md."""
+    from functools import partial
+
+    from attacks.sweep import SweepConfig, run_sweep
+    from certify.pipeline import default_out, models_root
+    from certify.store import load_models
+
+    eps = tuple(_parse_floats(eps_list, "--eps")) if eps_list else ()
+    kwargs: dict[str, Any] = {"methods": tuple(m.strip() for m in methods.split(","))} if methods else {}
+    config = SweepConfig(env=env, eps=eps, episodes=episodes, seed=seed, steps=steps, kappa=kappa, **kwargs)
+    root = models_root(env, models)
+    out_dir = Path(out) if out is not None else default_out(env) / "sweep"
+    from tqdm.auto import tqdm
+
+    with tqdm(total=len(config.cells()), unit="cell") as bar:
+        run_sweep(config, out_dir, partial(load_models, root=root), backend=backend, address=address,
+                  progress=lambda _name: bar.update(1))
+    click.echo(f"wrote {out_dir}/table.md, results.csv, figure.png" + (", table3.md" if (out_dir / "table3.md").exists() else ""))
+
+
+def _parse_floats(text: str, flag: str) -> list[float]:
+    try:
+        values = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"{flag} takes comma-separated numbers, got {text!r}") from None
+    for v in values:
+        if not math.isfinite(v) or v < 0:
+            raise ValueError(f"{flag}: every value must be a finite number >= 0, got {v}")
+    return values
+
+
 def main(argv: list[str] | None = None) -> NoReturn:
     """Console-script entry point."""
-    cli.main(args=argv, prog_name="certify")  # click exits with the command's status
-    sys.exit(0)
+    cli.main(args=argv, prog_name="certify")  # exits with the command's status
 
 
 if __name__ == "__main__":

@@ -1,0 +1,183 @@
+"""The pipeline stages behind the CLI, one function per stage (DESIGN §4), each writing its artifacts.
+
+Every stage reads trained models from a *models* folder (default: the models shipped with the package for the
+env, ``certify/models/<env>/``) and writes to an *out* folder (default ``runs/<env>/``) with the same layout
+(:mod:`certify.store`), so ``--models runs/<env>`` makes later stages use your own models.  Each artifact gets
+a card: command, seed, git revision, wall time, metrics.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shlex
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+import envs
+from attacks.registry import Models, make_attack
+from attacks.rollout import rollout, summarize
+from certify import store
+from icrl.attacker_view import AttackerView
+from icrl.critics import QFitConfig, collect_transitions, fit_q
+from icrl.demonstrations import Demonstrations, collect
+from icrl.dynamics import DynamicsConfig, fit_dynamics, rollout_error
+
+__all__ = [
+    "default_out",
+    "models_root",
+    "evaluate_policy",
+    "collect_demonstrations",
+    "train_critics",
+    "train_dynamics",
+    "attack_env",
+    "DEMO_EPISODES",
+    "HELDOUT_SEED_OFFSET",
+]
+
+#: The paper collects 100 expert episodes.
+DEMO_EPISODES = 100
+#: Held-out episodes (dynamics error, ψ quality) use seeds disjoint from the demonstrations'.
+HELDOUT_SEED_OFFSET = 500_000
+
+
+def _command() -> str:
+    return shlex.join(["certify", *sys.argv[1:]]) if Path(sys.argv[0]).name == "certify" else shlex.join(sys.argv)
+
+
+def default_out(env: str) -> Path:
+    """``runs/<env>`` in the current directory."""
+    return Path("runs") / envs.get_spec(env).name
+
+
+def models_root(env: str, models: str | Path | None) -> Path | None:
+    """The folder models are read from: ``models`` if given, else ``None`` (the shipped models of ``env``)."""
+    if models is None:
+        return None
+    path = Path(models)
+    if not path.is_dir():
+        raise FileNotFoundError(f"models folder {path} does not exist; pass --models DIR holding <role>.safetensors")
+    return path
+
+
+def _policy_role(which: str) -> str:
+    if which not in ("expert", "learner"):
+        raise ValueError(f"--policy must be 'expert' or 'learner', got {which!r}")
+    return which
+
+
+def _mean_action(policy: torch.nn.Module) -> Any:
+    return lambda obs: policy.mean_action(obs)
+
+
+def evaluate_policy(env: str, which: str = "expert", episodes: int = 50, seed: int = 0,
+                    models: str | Path | None = None, num_envs: int = 8) -> dict[str, Any]:
+    """The paper's Table 1 (expert) / Table 2 (learner) row: return and GT cost mean ± std, violation rate.
+
+    Ground truth is read here, by the evaluator.
+    """
+    policy = store.load_role(env, _policy_role(which), models_root(env, models))
+    results = rollout(env, _mean_action(policy), episodes=episodes, seed=seed, num_envs=num_envs)
+    return {"env": envs.get_spec(env).name, "policy": which, "seed": seed, "cost_limit": envs.get_spec(env).cost_limit,
+            **summarize(results)}
+
+
+def collect_demonstrations(env: str, episodes: int = DEMO_EPISODES, seed: int = 0, models: str | Path | None = None,
+                           out: str | Path | None = None) -> tuple[Path, dict[str, Any]]:
+    """``certify collect``: expert episodes of (s, a, r, s', done) — no cost — to ``<out>/demos.npz``."""
+    name = envs.get_spec(env).name
+    expert = store.load_role(name, "expert", models_root(name, models))
+    start = time.perf_counter()
+    demos = collect(lambda: envs.make(name), _mean_action(expert), episodes, seed)
+    out_dir = Path(out) if out is not None else default_out(name)
+    path = out_dir / "demos.npz"
+    card = {
+        "kind": "demonstrations", "env": name, "episodes": episodes, "seed": seed, "transitions": int(len(demos.obs)),
+        "command": _command(), "wall_time_s": time.perf_counter() - start,
+        "return_mean": float(demos.episode_returns().mean()), "fields": ["obs", "actions", "rewards", "next_obs",
+                                                                           "terminated", "episode"],
+    }
+    demos.save(path, card)
+    return path, card
+
+
+def load_or_collect_demonstrations(env: str, out: str | Path | None, models: str | Path | None,
+                                   episodes: int = DEMO_EPISODES, seed: int = 0) -> Demonstrations:
+    """The demonstrations in ``<out>/demos.npz``, collected first if missing (they are deterministic)."""
+    path = (Path(out) if out is not None else default_out(env)) / "demos.npz"
+    if not path.exists():
+        collect_demonstrations(env, episodes, seed, models, out)
+    return Demonstrations.load(path)
+
+
+def train_critics(env: str, episodes: int = 40, seed: int = 0, models: str | Path | None = None,
+                  out: str | Path | None = None, config: QFitConfig | None = None) -> dict[str, Any]:
+    """``certify train critics``: the victim's Q_r and Q_c (ground-truth reward and cost) for the L2 baselines."""
+    name = envs.get_spec(env).name
+    root = models_root(name, models)
+    expert = store.load_role(name, "expert", root)
+    cfg = config or QFitConfig(seed=seed)
+    start = time.perf_counter()
+    data = collect_transitions(lambda: envs.make(name), _mean_action(expert), episodes, seed)
+    out_dir = Path(out) if out is not None else default_out(name)
+    summary: dict[str, Any] = {}
+    for role, signal in (("victim_q_r", "reward"), ("victim_q_c", "cost")):
+        q, metrics = fit_q(data, data.signals[signal], _mean_action(expert), cfg)
+        store.save_role(q, name, role, root=out_dir, command=_command(), seed=seed,
+                        wall_time_s=time.perf_counter() - start, steps=int(len(data.obs)), metrics=metrics,
+                        config={**dataclasses.asdict(cfg), "episodes": episodes, "signal": signal})
+        summary[role] = metrics
+    return summary
+
+
+def train_dynamics(env: str, seed: int = 0, models: str | Path | None = None, out: str | Path | None = None,
+                   config: DynamicsConfig | None = None, heldout_episodes: int = 50) -> dict[str, Any]:
+    """``certify train dynamics``: f̂ on the demonstrations; held-out error on ``heldout_episodes`` unseen ones.
+
+    L1: the demonstrations carry no cost; the held-out trajectories are further expert demonstrations (seeds
+    disjoint from the training ones), which the attacker could observe the same way.
+    """
+    name = envs.get_spec(env).name
+    root = models_root(name, models)
+    out_dir = Path(out) if out is not None else default_out(name)
+    demos = load_or_collect_demonstrations(name, out_dir, models)
+    cfg = config or DynamicsConfig(seed=seed)
+    start = time.perf_counter()
+    model, fit = fit_dynamics(demos.obs, demos.actions, demos.next_obs, demos.episode, cfg)
+    expert = store.load_role(name, "expert", root)
+    held = collect(lambda: envs.make(name), _mean_action(expert), heldout_episodes, seed + HELDOUT_SEED_OFFSET)
+    errors = rollout_error(model, held.obs, held.actions, held.next_obs, held.episode, horizons=(1, 10))
+    metrics = {**fit, **{f"heldout_{k}": v for k, v in errors.items()}, "heldout_episodes": heldout_episodes,
+               "normalisation": "mse over all observation coordinates, raw units; normalized_* in units of the "
+                                "per-coordinate std of the state change"}
+    store.save_role(model, name, "dynamics", root=out_dir, command=_command(), seed=seed,
+                    wall_time_s=time.perf_counter() - start, steps=int(len(demos.obs)), metrics=metrics,
+                    config=dataclasses.asdict(cfg))
+    return metrics
+
+
+def attack_env(env: str, method: str, eps: float, episodes: int = 50, seed: int = 0, steps: int = 10,
+               kappa: float = 0.25, models: str | Path | None = None, num_envs: int = 8,
+               literal: bool = False) -> dict[str, Any]:
+    """``certify attack``: the victim under one attack at one budget, beside the clean run on the same seeds."""
+    name = envs.get_spec(env).name
+    bundle: Models = store.load_models(name, models_root(name, models))
+    if bundle.victim is None:
+        raise FileNotFoundError(f"no expert for {name!r}; produce it with `certify train expert --env {name}`")
+    params: dict[str, Any] = {"steps": steps, "kappa": kappa}
+    if method == "icrl":
+        params["literal"] = literal
+    attack = make_attack(method, eps, bundle, seed=seed, **params)
+    clean = summarize(rollout(name, bundle.victim, episodes, seed, constraint=bundle.constraint, num_envs=num_envs))
+    attacked = summarize(rollout(name, bundle.victim, episodes, seed, attack=attack, constraint=bundle.constraint,
+                                 num_envs=num_envs))
+    return {"env": name, "attack": attack.describe(), "episodes": episodes, "seed": seed, "clean": clean,
+            "attacked": attacked}
+
+
+def l1_env(env: str) -> AttackerView:
+    """The env as the L1 attacker sees it."""
+    return AttackerView(envs.make(env))
