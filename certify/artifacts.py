@@ -5,8 +5,9 @@ Every artifact is two files with the same stem::
     expert.safetensors   the tensors (safetensors format: a JSON header and raw little-endian data; loading
                          it cannot run code, unlike ``torch.load``/pickle)
     expert.json          the card: what it is (kind, env, architecture, tensor names and shapes, SHA-256 of
-                         the weights file) and how it was made (command, seed, git revision, wall time,
-                         environment steps, metrics, config, library versions, creation time)
+                         the weights file) and how it was made (command, seed, git revision of the code
+                         the process imported and whether its tree was dirty, wall time, environment
+                         steps, metrics, config, library versions, creation time)
 
 :func:`load_artifact` checks, in this order, before it builds anything: the weights file exists; it is a
 well-formed safetensors file (a pickle/``torch.save`` file or a truncated file is refused, with the file
@@ -120,11 +121,11 @@ def _retrain_hint(env: str | None) -> str:
 
 
 # -- provenance ----------------------------------------------------------------------------------------------
-def git_revision() -> str:
-    """``git rev-parse HEAD`` of the source tree this package is imported from, or ``"unknown"``."""
+def _git(*args: str) -> str | None:
+    """Output of ``git <args>`` in this package's source tree, or ``None`` if git or the repository is absent."""
     try:
         out = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
+            ["git", *args],
             cwd=Path(__file__).resolve().parent,
             capture_output=True,
             text=True,
@@ -132,9 +133,25 @@ def git_revision() -> str:
             check=False,
         )
     except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    rev = out.stdout.strip()
-    return rev if out.returncode == 0 and len(rev) >= 7 else "unknown"
+        return None
+    return out.stdout.strip() if out.returncode == 0 else None
+
+
+def git_revision() -> str:
+    """``git rev-parse HEAD`` of the source tree this package is imported from (now), or ``"unknown"``."""
+    rev = _git("rev-parse", "HEAD")
+    return rev if rev is not None and len(rev) >= 7 else "unknown"
+
+
+def _git_dirty() -> bool | None:
+    status = _git("status", "--porcelain", "--untracked-files=no")
+    return None if status is None else bool(status)
+
+
+# The revision of the code this process imported: a long training run records where its code came from,
+# even if HEAD moves while it runs. Cards store it as ``git_revision`` (and HEAD at save time if different).
+_SOURCE_REVISION: str = git_revision()
+_SOURCE_DIRTY: bool | None = _git_dirty() if _SOURCE_REVISION != "unknown" else None
 
 
 def _library_versions() -> dict[str, str]:
@@ -322,7 +339,8 @@ def save_artifact(
         "weights_file": weights.name,
         "command": command if command is not None else " ".join(sys.argv),
         "seed": seed,
-        "git_revision": git_revision(),
+        "git_revision": _SOURCE_REVISION,
+        "git_dirty": _SOURCE_DIRTY,
         "wall_time_s": wall_time_s,
         "steps": steps,
         "metrics": _jsonable(dict(metrics or {})),
@@ -330,6 +348,9 @@ def save_artifact(
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "library_versions": _library_versions(),
     }
+    head = git_revision()
+    if head != _SOURCE_REVISION:
+        card["git_head_at_save"] = head
     if extra:
         card.update(_jsonable(dict(extra)))
     atomic_write_json(card_path(weights), card)
