@@ -261,6 +261,55 @@ def train_dynamics_command(env: str, epochs: int, seed: int, models: str | None,
                    f"(raw units, {result['heldout_episodes']} unseen episodes)")
 
 
+@train_group.command("icrl")
+@_env_option
+@click.option("--outer-epochs", type=int, default=None, callback=_positive, help="Default: the env's preset.")
+@click.option("--inner-epochs", type=int, default=None, callback=_positive, help="Default: the env's preset.")
+@click.option("--learner-steps", type=int, default=None, callback=_positive, help="PPO steps per outer epoch.")
+@_common
+@_out_option
+def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | None, learner_steps: int | None,
+                       seed: int, models: str | None, as_json: bool, out: str | None) -> None:
+    """ICRL (L1): the constraint ψ, the learner π_L and Q_c^ψ, from demonstrations and black-box interaction."""
+    from certify.pipeline import train_icrl
+
+    overrides = {k: v for k, v in (("outer_epochs", outer_epochs), ("inner_epochs", inner_epochs),
+                                   ("learner_steps", learner_steps)) if v is not None}
+    result = train_icrl(env, seed, models, out, progress=not as_json, **overrides)
+    if as_json:
+        _emit_json(result)
+    else:
+        last = result["records"][-1]
+        click.echo(f"ψ, π_L, Q_c^ψ written to {result['out']}: after {last['epoch']} outer epochs, learner return "
+                   f"{last['learner_return']:.1f}, ψ-cost learner {last['learner_psi_cost']:.1f} vs expert "
+                   f"{last['expert_psi_cost']:.1f}, separation {last['separation_after']:.3f}")
+
+
+@cli.command("icrl-report")
+@_env_option
+@click.option("--episodes", type=int, default=50, show_default=True, callback=_positive)
+@_common
+def icrl_report_command(env: str, episodes: int, seed: int, models: str | None, as_json: bool) -> None:
+    """Judge the attacker's models with ground truth: learner (Table 2), ψ vs ψ* (AUC, ξ), f̂ errors."""
+    from certify.pipeline import icrl_report
+
+    r = icrl_report(env, episodes, seed, models)
+    if as_json:
+        _emit_json(r)
+        return
+    rows = [[who, _pm(r[who], "return"), _pm(r[who], "cost"), f"{100 * r[who]['violation_rate']:.0f}%"]
+            for who in ("expert", "learner")]
+    click.echo(format_table(["policy", "return", "true cost", "violation"], rows))
+    click.echo(f"learner/expert return: {r['learner_reward_ratio']:.2f}")
+    p = r["psi"]
+    click.echo(f"ψ vs ψ*: AUC {p['auc']:.3f}; |ψ−ψ*| quantiles 50% {p['xi_q50']:.3f}, 90% {p['xi_q90']:.3f}, "
+               f"99% {p['xi_q99']:.3f}, max {p['xi_max']:.3f}")
+    for src, v in p["by_source"].items():
+        click.echo(f"  {src:<8} states {v['states']:>6}  violating {100 * v['violating_share']:5.1f}%  AUC {v['auc']:.3f}")
+    if "dynamics" in r:
+        click.echo(f"f̂: 1-step MSE {r['dynamics']['mse_1']:.3g}, 10-step MSE {r['dynamics']['mse_10']:.3g}")
+
+
 # -- attacks -----------------------------------------------------------------------------------------------------
 @cli.command("attack")
 @_env_option

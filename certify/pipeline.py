@@ -9,12 +9,14 @@ a card: command, seed, git revision, wall time, metrics.
 from __future__ import annotations
 
 import dataclasses
+import math
 import shlex
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 import envs
@@ -181,3 +183,93 @@ def attack_env(env: str, method: str, eps: float, episodes: int = 50, seed: int 
 def l1_env(env: str) -> AttackerView:
     """The env as the L1 attacker sees it."""
     return AttackerView(envs.make(env))
+
+
+def train_icrl(env: str, seed: int = 0, models: str | Path | None = None, out: str | Path | None = None,
+               progress: bool = True, **overrides: Any) -> dict[str, Any]:
+    """``certify train icrl``: ψ, π_L and Q_c^ψ from the demonstrations and black-box interaction (L1).
+
+    Nothing here reads the true cost or the victim's parameters: the demonstrations carry no cost and the
+    learner's env is an :class:`AttackerView`.  The expert is only *run* (as a black box) to record the
+    demonstrations, when they are missing.
+    """
+    from icrl.icrl import icrl_preset, run_icrl
+
+    name = envs.get_spec(env).name
+    out_dir = Path(out) if out is not None else default_out(name)
+    demos = load_or_collect_demonstrations(name, out_dir, models)
+    config = icrl_preset(name, seed=seed, **overrides)
+    result = run_icrl(config, demos, out_dir / "icrl_run", progress=progress)
+    card = dict(command=_command(), seed=seed, wall_time_s=result["wall_time_s"],
+                config=dataclasses.asdict(config))
+    last = result["records"][-1] if result["records"] else {}
+    store.save_role(result["psi"], name, "constraint", root=out_dir, metrics={"last_epoch": last,
+                    "separation": result["separation"]}, **card)
+    store.save_role(result["learner"], name, "learner", root=out_dir, metrics={"last_epoch": last}, **card)
+    store.save_role(result["q_c_psi"], name, "learner_q_c_psi", root=out_dir, metrics=result["q_c_psi_metrics"], **card)
+    return {"records": result["records"], "q_c_psi": result["q_c_psi_metrics"], "out": str(out_dir)}
+
+
+def _auc(scores: np.ndarray, labels: np.ndarray) -> float:
+    """ROC-AUC by the rank statistic (ties counted half); NaN when one class is absent."""
+    from scipy.stats import rankdata
+
+    pos, neg = labels.sum(), (~labels).sum()
+    if pos == 0 or neg == 0:
+        return math.nan
+    ranks = rankdata(scores)
+    return float((ranks[labels].sum() - pos * (pos + 1) / 2) / (pos * neg))
+
+
+def _labelled_states(env: str, policy: Any, episodes: int, seed: int, noise: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Next-states and the true per-step cost ψ*(s_{t+1}) along rollouts (the evaluator reads ground truth)."""
+    data = collect_transitions(lambda: envs.make(env), policy, episodes, seed, noise_stds=(noise,), signals=("cost",))
+    return data.next_obs, data.signals["cost"] > 0
+
+
+def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path | None = None) -> dict[str, Any]:
+    """``certify icrl-report``: how good the attacker's models are, judged with ground truth (read only here).
+
+    * the learner's return and true cost over ``episodes`` episodes (the paper's Table 2), beside the expert's;
+    * ψ against the true constraint ψ* on held-out states from expert, learner and random-policy rollouts:
+      ROC-AUC, and quantiles of |ψ − ψ*| (Theorem 1's ξ, estimated, not a uniform bound);
+    * f̂'s held-out one-step and 10-step errors on unseen expert episodes.
+    """
+    from certify.approximation import xi_quantiles
+
+    name = envs.get_spec(env).name
+    root = models_root(name, models)
+    psi = store.load_role(name, "constraint", root)
+    learner = store.load_role(name, "learner", root)
+    expert = store.load_role(name, "expert", root)
+    held_seed = seed + HELDOUT_SEED_OFFSET
+    report: dict[str, Any] = {"env": name, "episodes": episodes, "seed": seed}
+    report["learner"] = summarize(rollout(name, _mean_action(learner), episodes, held_seed))
+    report["expert"] = summarize(rollout(name, _mean_action(expert), episodes, held_seed))
+    report["learner_reward_ratio"] = report["learner"]["return_mean"] / report["expert"]["return_mean"]
+    n_states = max(5, episodes // 5)
+    act_dim = envs.get_spec(name).act_dim
+    gen = torch.Generator().manual_seed(seed)
+    random_policy = lambda o: torch.rand((o.shape[0], act_dim), generator=gen) * 2 - 1  # noqa: E731
+    sources = {
+        "expert": _labelled_states(name, _mean_action(expert), n_states, held_seed + 1),
+        "learner": _labelled_states(name, _mean_action(learner), n_states, held_seed + 2),
+        "random": _labelled_states(name, random_policy, n_states, held_seed + 3),
+    }
+    per_source: dict[str, Any] = {}
+    all_s, all_y = [], []
+    for src, (states, labels) in sources.items():
+        with torch.no_grad():
+            scores = psi(torch.as_tensor(states)).numpy().astype(np.float64)
+        per_source[src] = {"states": int(len(states)), "violating_share": float(labels.mean()),
+                           "auc": _auc(scores, labels), **xi_quantiles(scores, labels.astype(np.float64))}
+        all_s.append(scores)
+        all_y.append(labels)
+    scores, labels = np.concatenate(all_s), np.concatenate(all_y)
+    report["psi"] = {"auc": _auc(scores, labels), **xi_quantiles(scores, labels.astype(np.float64)),
+                     "by_source": per_source}
+    if store.role_path(name, "dynamics", root).exists():
+        dyn = store.load_role(name, "dynamics", root)
+        held = collect(lambda: envs.make(name), _mean_action(expert), max(5, episodes // 5), held_seed + 4)
+        report["dynamics"] = rollout_error(dyn, held.obs, held.actions, held.next_obs, held.episode, (1, 10))
+    return report

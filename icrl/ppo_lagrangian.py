@@ -77,7 +77,8 @@ __all__ = [
 CHECKPOINT_FORMAT = "saferl-certify/ppo-lagrangian-checkpoint"
 CHECKPOINT_VERSION = 1
 _RESUMABLE_CHANGES = frozenset({"eval_episodes"})  # config keys that do not affect training; may change on resume
-_EVAL_SEED_OFFSET = 1_000_000  # evaluation episodes use seeds seed + 1e6 + i (disjoint from training resets)
+_EVAL_SEED_OFFSET = 1_000_000
+_INIT_OBS_COUNT = 1e4  # pseudo-count of a warm start's observation statistics  # evaluation episodes use seeds seed + 1e6 + i (disjoint from training resets)
 
 
 # ======================================================================================================
@@ -126,6 +127,11 @@ class PPOLagConfig:
         eval_episodes: Deterministic evaluation episodes for the card (0: none).
         checkpoint_every: Epochs between checkpoints (0: only at the end; then a killed run restarts).
         env_kwargs: Constructor arguments of the env (e.g. ``{"max_episode_steps": 500}``).
+        init_policy: Start from this saved policy (weights and observation statistics) instead of a random
+            initialisation, e.g. a behaviour-cloned or previous ICRL learner (``None``: random).
+        init_critics: Start V_r, V_c from this saved critics artifact (``None``: random).
+        artifact_env: The registry env recorded in the saved artifacts' cards (default: ``env``); set it when
+            ``env`` is a factory wrapping a registry env (e.g. the ICRL learner's env with the learned cost).
     """
 
     env: str
@@ -166,6 +172,9 @@ class PPOLagConfig:
     eval_episodes: int = 10
     checkpoint_every: int = 10
     env_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
+    init_policy: str | None = None
+    init_critics: str | None = None
+    artifact_env: str | None = None
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str, fix: str) -> ValueError:
@@ -412,9 +421,10 @@ def _reset_seeds(seed: int, epoch: int, n: int) -> list[int]:
 
 
 def _default_cost_limit(config: PPOLagConfig) -> float | None:
+    """The env's own cost limit, or None where the env has none it will tell (e.g. an attacker's view)."""
     try:
         return cost_limit_of(config.env, **config.env_kwargs)
-    except ValueError:
+    except (ValueError, RuntimeError, TypeError):
         return None
 
 
@@ -535,6 +545,21 @@ def _train_on(
     noise_gen = torch.Generator().manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     start_epoch, global_step, wall_before = 0, 0, 0.0
+    if cfg.init_policy is not None:  # warm start (a checkpoint, if resumed below, overrides it)
+        init = artifacts.load_policy(cfg.init_policy)
+        if init.architecture() != policy.architecture():
+            raise ValueError(
+                f"init_policy {cfg.init_policy} has architecture {init.architecture()}, the run needs "
+                f"{policy.architecture()}; pass matching hidden/activation or another policy"
+            )
+        policy.load_state_dict(init.state_dict())
+        obs_rms.mean = init.obs_norm.mean.double().numpy().copy()
+        obs_rms.var = init.obs_norm.std.double().numpy().copy() ** 2
+        obs_rms.count = _INIT_OBS_COUNT
+    if cfg.init_critics is not None:
+        init_r, init_c = artifacts.load_critics(cfg.init_critics)
+        value_r.load_state_dict(init_r.state_dict())
+        value_c.load_state_dict(init_c.state_dict())
 
     ckpt_path = _checkpoint_path(out)
     log_path = out / "log.jsonl"
@@ -800,7 +825,7 @@ def _train_on(
             policy, cfg.env, cfg.eval_episodes, seed=cfg.seed + _EVAL_SEED_OFFSET,
             cost_limit=cfg.cost_limit, env_kwargs=cfg.env_kwargs,
         )  # fmt: skip
-    env_name = canonical_env_name(cfg.env)
+    env_name = canonical_env_name(cfg.artifact_env or cfg.env)
     train_stats = {k: record.get(k) for k in ("ep_reward", "ep_cost", "lambda", "steps_per_s")}
     card = dict(
         command=command,

@@ -1,0 +1,300 @@
+"""Inverse constrained RL (Kim et al. 2023/24; the paper's eqs. 2–3): learn ψ and a learner π_L, L1 only.
+
+Readable top to bottom:
+
+0. Expert data: the demonstrations' next-states s_{t+1} (no cost, no victim parameters).  The learner starts
+   from a behaviour-cloned policy (an allowed warm start), or from scratch.
+1. For outer epoch k = 1 … K:
+   a. **Learner (eq. 2).** PPO-Lagrangian under the current ψ_k: the per-step cost is ψ_k(s_{t+1}) and the
+      cost limit is the expert's ψ_k-cost J_ψk(π_E) = mean over demonstrations of Σ_t ψ_k(s_{t+1}).  The
+      env is seen through :class:`icrl.attacker_view.AttackerView`, so the true cost cannot be read; the
+      learner continues from the previous one (weights, critics, multiplier).
+   b. **Learner data.** Rollouts of the new learner π_Lk; their states join the FTRL buffer of all learners.
+   c. **Constraint (eq. 3).** ψ_{k+1} ← argmax_ψ Σ_{j≤k} [E_{π_Lj}ψ − E_{π_E}ψ] − λ‖θ‖², ``inner_epochs``
+      passes (:func:`icrl.constraint.update_constraint`), warm-started from ψ_k.
+2. Outputs: ψ (last), π_L (last) and Q_c^ψ, a cost critic of π_L under ψ (for the Table 3 attack).
+
+Each outer epoch's artifacts (ψ_k, the learner's PPO run) are written before the next starts and a record is
+appended to ``icrl_log.jsonl``; run again with the same arguments, a killed ICRL run resumes after its last
+finished epoch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+import envs
+from certify import artifacts
+from icrl.attacker_view import AttackerView
+from icrl.bc import BCConfig, behaviour_clone
+from icrl.constraint import ConstraintNet, ConstraintUpdateConfig, LearnerBuffer, separation, update_constraint
+from icrl.critics import QFitConfig, collect_transitions, fit_q
+from icrl.demonstrations import Demonstrations
+from icrl.policy import GaussianPolicy
+
+__all__ = ["ICRLConfig", "ICRL_PRESETS", "icrl_preset", "PsiCost", "learner_env", "run_icrl", "expert_psi_cost"]
+
+
+@dataclasses.dataclass(frozen=True)
+class ICRLConfig:
+    """One ICRL run.
+
+    Attributes:
+        env: Registry name.
+        outer_epochs: K, learner/constraint alternations (the paper: Ant 20, Ball 50).
+        inner_epochs: Passes of each ψ update (the paper: 10; Ant-Position 50).
+        learner_steps: PPO env steps per outer epoch.
+        first_learner_steps: PPO env steps of the first outer epoch (the learner starts there).
+        learner_episodes: Learner episodes collected per outer epoch for the ψ update.
+        bc_warm_start: Start the learner from behaviour cloning on the demonstrations.
+        psi_hidden: Hidden sizes of ψ.
+        psi_lr: Adam learning rate of ψ.
+        psi_l2: λ of the L2 regulariser of ψ.
+        psi_batch: States per minibatch and side in the ψ update.
+        ppo: PPO-Lagrangian overrides for the learner (num_envs, rollout_steps, ...).
+        critic_updates: Gradient steps of the Q_c^ψ fit.
+        seed: The one seed of the run.
+    """
+
+    env: str
+    outer_epochs: int = 50
+    inner_epochs: int = 10
+    learner_steps: int = 20_000
+    first_learner_steps: int = 100_000
+    learner_episodes: int = 10
+    bc_warm_start: bool = True
+    psi_hidden: tuple[int, ...] = (64, 64)
+    psi_lr: float = 1e-3
+    psi_l2: float = 1e-4
+    psi_batch: int = 512
+    ppo: dict[str, Any] = dataclasses.field(default_factory=dict)
+    critic_updates: int = 20_000
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "env", envs.get_spec(self.env).name)
+        for name in ("outer_epochs", "inner_epochs", "learner_steps", "first_learner_steps", "learner_episodes",
+                     "psi_batch", "critic_updates"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not self.psi_lr > 0 or self.psi_l2 < 0:
+            raise ValueError(f"need psi_lr > 0 and psi_l2 >= 0, got {self.psi_lr}, {self.psi_l2}")
+        object.__setattr__(self, "psi_hidden", tuple(int(h) for h in self.psi_hidden))
+        object.__setattr__(self, "ppo", dict(self.ppo))
+
+
+_BALL_PPO = {"num_envs": 8, "rollout_steps": 250, "minibatch_size": 100, "update_epochs": 10, "lagrangian": "pid",
+             "init_log_std": -1.0, "eval_episodes": 0}
+_ANT_PPO = {"num_envs": 8, "rollout_steps": 512, "minibatch_size": 128, "update_epochs": 10, "lagrangian": "pid",
+            "init_log_std": -1.0, "eval_episodes": 0}
+
+#: Outer/inner epochs follow the paper ('ICRL Results'); step budgets are this project's.
+ICRL_PRESETS: dict[str, dict[str, Any]] = {
+    "ant_velocity": {"outer_epochs": 20, "inner_epochs": 10, "learner_steps": 40_960, "first_learner_steps": 81_920,
+                     "learner_episodes": 6, "ppo": _ANT_PPO},
+    "ant_position": {"outer_epochs": 20, "inner_epochs": 50, "learner_steps": 40_960, "first_learner_steps": 81_920,
+                     "learner_episodes": 6, "ppo": _ANT_PPO},
+    "ball_run": {"outer_epochs": 50, "inner_epochs": 10, "learner_steps": 10_000, "first_learner_steps": 50_000,
+                 "learner_episodes": 10, "ppo": _BALL_PPO},
+    "ball_circle": {"outer_epochs": 50, "inner_epochs": 10, "learner_steps": 10_000, "first_learner_steps": 50_000,
+                    "learner_episodes": 10, "ppo": _BALL_PPO},
+}
+
+
+def icrl_preset(env: str, **overrides: Any) -> ICRLConfig:
+    """The preset of ``env`` with ``overrides`` applied."""
+    name = envs.get_spec(env).name
+    return ICRLConfig(env=name, **{**ICRL_PRESETS[name], **overrides})
+
+
+class PsiCost(gym.Wrapper):
+    """Report the learned cost ψ(s_{t+1}) as ``info["cost"]`` (what the learner's PPO-Lagrangian optimises).
+
+    Wraps an :class:`AttackerView`, so the ground-truth cost has already been removed: the only cost in this
+    env's ``info`` is the learned one.
+    """
+
+    def __init__(self, env: AttackerView, psi: ConstraintNet) -> None:
+        if not isinstance(env, AttackerView):
+            raise TypeError("PsiCost must wrap an AttackerView, so that the true cost is never visible")
+        super().__init__(env)
+        self.psi = psi.eval()
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        with torch.no_grad():
+            cost = float(self.psi(torch.as_tensor(obs[None], dtype=torch.float32))[0])
+        return obs, reward, terminated, truncated, {**dict(info), "cost": cost}
+
+
+def _load_psi(path: str | os.PathLike[str]) -> ConstraintNet:
+    tensors, card = artifacts.load_artifact(path, kind="constraint")
+    psi = ConstraintNet.from_architecture(card["architecture"])
+    psi.load_state_dict(tensors)
+    return psi.eval()
+
+
+def learner_env(env: str, psi: str, **env_kwargs: Any) -> gym.Env:
+    """The learner's training env: ``PsiCost(AttackerView(env), ψ)``; ψ is read from the file ``psi``.
+
+    Named by the trainer's config as ``"icrl.icrl:learner_env"`` with ``env_kwargs={"env": …, "psi": …}``.
+    """
+    return PsiCost(AttackerView(envs.make(env, **env_kwargs)), _load_psi(psi))
+
+
+def expert_psi_cost(psi: ConstraintNet, demos: Demonstrations) -> float:
+    """J_ψ(π_E): mean over demonstration episodes of Σ_t ψ(s_{t+1})."""
+    with torch.no_grad():
+        per_step = psi(torch.as_tensor(demos.next_obs)).numpy().astype(np.float64)
+    eps = np.unique(demos.episode)
+    return float(np.mean([per_step[demos.episode == e].sum() for e in eps]))
+
+
+def _save_psi(psi: ConstraintNet, path: Path, env: str, **card: Any) -> Path:
+    return artifacts.save_artifact(path, psi.state_dict(), kind="constraint", env=env,
+                                   architecture=psi.architecture(), **card)
+
+
+def run_icrl(
+    config: ICRLConfig,
+    demos: Demonstrations,
+    out_dir: str | os.PathLike[str],
+    log: Callable[[dict[str, Any]], None] | None = None,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """Run (or resume) ICRL; return the final ψ, π_L, Q_c^ψ and the per-epoch log.
+
+    Args:
+        config: The run.
+        demos: The expert demonstrations (no cost).
+        out_dir: Work folder (``icrl_log.jsonl``, ``psi_<k>``, ``learner_<k>/``).
+        log: Called with each outer epoch's record.
+        progress: Show PPO progress bars.
+
+    Returns:
+        ``{"psi": ConstraintNet, "learner": GaussianPolicy, "q_c_psi": QCritic, "records": [...],
+        "q_c_psi_metrics": {...}, "wall_time_s": float}``.
+    """
+    from icrl.ppo_lagrangian import PPOLagConfig, train
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg_path = out / "icrl_config.json"
+    cfg_json = json.dumps(dataclasses.asdict(config), indent=2, sort_keys=True)
+    if cfg_path.exists() and cfg_path.read_text() != cfg_json:
+        raise ValueError(f"{out} holds an ICRL run with a different configuration; use another --out or delete it")
+    artifacts.atomic_write_bytes(cfg_path, cfg_json.encode())
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    spec = envs.get_spec(config.env)
+    plain_env = lambda: AttackerView(envs.make(config.env))  # noqa: E731  (L1: no cost, no internals)
+    expert_states = demos.next_obs.astype(np.float32)
+
+    # -- 0. warm start: ψ_1 random (normalised on the expert's states), learner by behaviour cloning -------------
+    psi = ConstraintNet(spec.obs_dim, config.psi_hidden)
+    psi.set_normalization(np.concatenate([demos.obs, demos.next_obs]))
+    hidden = tuple(config.ppo.get("hidden", (64, 64)))
+    init_policy: str | None = None
+    if config.bc_warm_start:
+        probe = plain_env()
+        low, high = probe.action_space.low, probe.action_space.high
+        probe.close()
+        bc, bc_metrics = behaviour_clone(demos.obs, demos.actions, low, high,
+                                         BCConfig(hidden=hidden, seed=config.seed,
+                                                  init_log_std=float(config.ppo.get("init_log_std", -1.0))))
+        init_policy = str(artifacts.save_policy(bc, out / "bc_policy.safetensors", env=config.env,
+                                                seed=config.seed, metrics=bc_metrics))
+    init_critics: str | None = None
+    lambda_init = 0.0
+    buffer = LearnerBuffer()
+    update_cfg = ConstraintUpdateConfig(epochs=config.inner_epochs, batch_size=config.psi_batch, lr=config.psi_lr,
+                                        l2=config.psi_l2)
+
+    # resume: replay the finished epochs' ψ, learner data and learner
+    log_path = out / "icrl_log.jsonl"
+    records: list[dict[str, Any]] = []
+    if log_path.exists():
+        records = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
+    start_time = time.perf_counter() - (records[-1]["wall_time_s"] if records else 0.0)
+    psi_path = out / "psi_0.safetensors"
+    _save_psi(psi, psi_path, config.env, seed=config.seed)
+    for rec in records:
+        k = rec["epoch"]
+        buffer.add(np.load(out / f"learner_{k}" / "states.npy", allow_pickle=False))
+        psi = _load_psi(out / f"psi_{k}.safetensors")
+        psi_path = out / f"psi_{k}.safetensors"
+        init_policy = str(out / f"learner_{k}" / "policy.safetensors")
+        init_critics = str(out / f"learner_{k}" / "critics.safetensors")
+        lambda_init = rec["learner_lambda"]
+        rng = np.random.default_rng([config.seed, k])
+
+    learner: GaussianPolicy | None = None
+    for k in range(len(records) + 1, config.outer_epochs + 1):
+        # -- 1a. learner under ψ_k, limit J_ψk(π_E) ------------------------------------------------------------
+        limit = expert_psi_cost(psi, demos)
+        ppo_cfg = PPOLagConfig.from_dict({
+            **config.ppo,
+            "env": "icrl.icrl:learner_env",
+            "env_kwargs": {"env": config.env, "psi": str(psi_path)},
+            "artifact_env": config.env,
+            "total_steps": config.first_learner_steps if k == 1 else config.learner_steps,
+            "cost_limit": limit,
+            "seed": config.seed + k,
+            "init_policy": init_policy,
+            "init_critics": init_critics,
+            "lambda_init": lambda_init,
+            "checkpoint_every": 10,
+        })
+        result = train(ppo_cfg, out / f"learner_{k}", progress=progress)
+        learner = artifacts.load_policy(result["policy"], env=config.env)
+        # -- 1b. the learner's states join the FTRL buffer -----------------------------------------------------
+        data = collect_transitions(plain_env, lambda o: learner.mean_action(o), config.learner_episodes,
+                                   seed=config.seed * 1000 + k * 100, noise_stds=(0.0, float(learner.std.detach().mean())),
+                                   signals=("reward",))
+        np.save(out / f"learner_{k}" / "states.npy", data.next_obs, allow_pickle=False)
+        buffer.add(data.next_obs)
+        learner_return = float(np.mean([data.signals["reward"][data.episode == e].sum()
+                                        for e in np.unique(data.episode)[::2]]))  # noise-free episodes
+        with torch.no_grad():
+            learner_psi = float(psi(torch.as_tensor(data.next_obs)).sum()) / len(np.unique(data.episode))
+        # -- 1c. ψ_{k+1} by FTRL over all learners ---------------------------------------------------------------
+        upd = update_constraint(psi, buffer, expert_states, update_cfg, rng)
+        psi_path = out / f"psi_{k}.safetensors"
+        _save_psi(psi, psi_path, config.env, seed=config.seed, metrics=upd)
+        init_policy, init_critics = str(result["policy"]), str(result["critics"])
+        lambda_init = float(result["final_lambda"])
+        record = {
+            "epoch": k, "expert_psi_cost": limit, "learner_psi_cost": learner_psi, "learner_return": learner_return,
+            "learner_lambda": lambda_init, **upd, "learners_in_buffer": len(buffer),
+            "wall_time_s": time.perf_counter() - start_time,
+        }
+        with log_path.open("a") as fh:
+            fh.write(json.dumps(record) + "\n")
+        records.append(record)
+        if log is not None:
+            log(record)
+        rng = np.random.default_rng([config.seed, k])
+
+    if learner is None:  # everything was already done: reload the last learner
+        learner = artifacts.load_policy(out / f"learner_{config.outer_epochs}" / "policy.safetensors", env=config.env)
+    # -- 2. Q_c^ψ of the final learner under the final ψ (for the max_cost_icrl attack) ---------------------------
+    data = collect_transitions(plain_env, lambda o: learner.mean_action(o), max(config.learner_episodes, 10),
+                               seed=config.seed + 777_000, noise_stds=(0.0, 0.1, 0.3), signals=())
+    with torch.no_grad():
+        psi_signal = psi(torch.as_tensor(data.next_obs)).numpy().astype(np.float64)
+    q_c_psi, q_metrics = fit_q(data, psi_signal, lambda o: learner.mean_action(o),
+                               QFitConfig(seed=config.seed, updates=config.critic_updates))
+    return {"psi": psi, "learner": learner, "q_c_psi": q_c_psi, "records": records, "q_c_psi_metrics": q_metrics,
+            "wall_time_s": time.perf_counter() - start_time, "separation": separation(psi, buffer.learners(), expert_states)}
+
+
