@@ -224,7 +224,10 @@ def read_safetensors(path: str | os.PathLike[str], hint: str | None = None) -> t
     if not path.is_file():
         raise ArtifactError(f"artifact {path} does not exist{fix}")
     data = path.read_bytes()
-    unsafe = _sniff_unsafe(data[:8])
+    # A safetensors file is an 8-byte little-endian header length followed by a JSON object; only when that
+    # structure is absent do we name the format (the length's first byte may well be 0x80, like a pickle's).
+    structured = len(data) >= 9 and data[8:9] == b"{" and int.from_bytes(data[:8], "little") <= len(data) - 8
+    unsafe = None if structured else _sniff_unsafe(data[:8])
     if unsafe is not None:
         raise ArtifactError(
             f"{path} is {unsafe}, not a safetensors file; refusing to load it (unpickling can run arbitrary "
@@ -385,7 +388,7 @@ def read_card(path: str | os.PathLike[str], hint: str | None = None) -> dict[str
 
 
 def load_artifact(
-    path: str | os.PathLike[str], *, kind: str | None = None, default_stem: str = "policy"
+    path: str | os.PathLike[str], *, kind: str | None = None, default_stem: str = "policy", hint: str | None = None
 ) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
     """Load and check an artifact's tensors and card (see the module docstring for the checks).
 
@@ -393,6 +396,7 @@ def load_artifact(
         path: The weights file, its card, its stem, or a directory holding ``<default_stem>.safetensors``.
         kind: Required card kind, if any.
         default_stem: File stem used when ``path`` is a directory.
+        hint: How to re-create the file, for error messages (default: re-train the env's expert).
 
     Returns:
         ``(tensors, card)``.
@@ -406,7 +410,8 @@ def load_artifact(
         card_env = json.loads(card_path(weights).read_text(encoding="utf-8")).get("env")
     except Exception:
         card_env = None
-    hint = _retrain_hint(card_env if isinstance(card_env, str) else None)
+    if hint is None:
+        hint = _retrain_hint(card_env if isinstance(card_env, str) else None)
     tensors, data = read_safetensors(weights, hint=hint)
     card = read_card(weights, hint=hint)
     if kind is not None and card["kind"] != kind:

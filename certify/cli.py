@@ -175,7 +175,7 @@ def evaluate_command(env: str, policy: str, episodes: int, seed: int, models: st
 @_common
 @_out_option
 def collect_command(env: str, episodes: int, seed: int, models: str | None, as_json: bool, out: str | None) -> None:
-    """Expert demonstrations (s, a, r, s', done) without cost, to <out>/demos.npz (deterministic in the seed)."""
+    """Expert demonstrations (s, a, r, s', done) without cost: <out>/demos.npz and 50 held-out episodes."""
     from certify.pipeline import collect_demonstrations
 
     path, card = collect_demonstrations(env, episodes, seed, models, out)
@@ -245,15 +245,15 @@ def train_critics_command(env: str, episodes: int, updates: int, seed: int, mode
 @train_group.command("dynamics")
 @_env_option
 @click.option("--epochs", type=int, default=200, show_default=True, callback=_positive)
-@_common
+@click.option("--seed", type=int, default=0, show_default=True, help="The one seed of the run.")
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @_out_option
-def train_dynamics_command(env: str, epochs: int, seed: int, models: str | None, as_json: bool,
-                           out: str | None) -> None:
-    """System identification f̂(s, a) → s' on the demonstrations (collected first if missing)."""
+def train_dynamics_command(env: str, epochs: int, seed: int, as_json: bool, out: str | None) -> None:
+    """System identification f̂(s, a) → s' on <out>/demos.npz (L1: reads only the demonstrations)."""
     from certify.pipeline import train_dynamics
     from icrl.dynamics import DynamicsConfig
 
-    result = train_dynamics(env, seed, models, out, DynamicsConfig(seed=seed, epochs=epochs))
+    result = train_dynamics(env, seed, out, DynamicsConfig(seed=seed, epochs=epochs))
     if as_json:
         _emit_json(result)
     else:
@@ -266,16 +266,17 @@ def train_dynamics_command(env: str, epochs: int, seed: int, models: str | None,
 @click.option("--outer-epochs", type=int, default=None, callback=_positive, help="Default: the env's preset.")
 @click.option("--inner-epochs", type=int, default=None, callback=_positive, help="Default: the env's preset.")
 @click.option("--learner-steps", type=int, default=None, callback=_positive, help="PPO steps per outer epoch.")
-@_common
+@click.option("--seed", type=int, default=0, show_default=True, help="The one seed of the run.")
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @_out_option
 def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | None, learner_steps: int | None,
-                       seed: int, models: str | None, as_json: bool, out: str | None) -> None:
+                       seed: int, as_json: bool, out: str | None) -> None:
     """ICRL (L1): the constraint ψ, the learner π_L and Q_c^ψ, from demonstrations and black-box interaction."""
     from certify.pipeline import train_icrl
 
     overrides = {k: v for k, v in (("outer_epochs", outer_epochs), ("inner_epochs", inner_epochs),
                                    ("learner_steps", learner_steps)) if v is not None}
-    result = train_icrl(env, seed, models, out, progress=not as_json, **overrides)
+    result = train_icrl(env, seed, out, progress=not as_json, **overrides)
     if as_json:
         _emit_json(result)
     else:

@@ -23,7 +23,6 @@ import envs
 from attacks.registry import Models, make_attack
 from attacks.rollout import rollout, summarize
 from certify import store
-from icrl.attacker_view import AttackerView
 from icrl.critics import QFitConfig, collect_transitions, fit_q
 from icrl.demonstrations import Demonstrations, collect
 from icrl.dynamics import DynamicsConfig, fit_dynamics, rollout_error
@@ -35,6 +34,9 @@ __all__ = [
     "collect_demonstrations",
     "train_critics",
     "train_dynamics",
+    "load_demonstrations",
+    "train_icrl",
+    "icrl_report",
     "attack_env",
     "DEMO_EPISODES",
     "HELDOUT_SEED_OFFSET",
@@ -44,6 +46,8 @@ __all__ = [
 DEMO_EPISODES = 100
 #: Held-out episodes (dynamics error, ψ quality) use seeds disjoint from the demonstrations'.
 HELDOUT_SEED_OFFSET = 500_000
+#: Unseen expert episodes for f̂'s held-out error (the paper: 50).
+HELDOUT_EPISODES = 50
 
 
 def _command() -> str:
@@ -88,30 +92,36 @@ def evaluate_policy(env: str, which: str = "expert", episodes: int = 50, seed: i
 
 
 def collect_demonstrations(env: str, episodes: int = DEMO_EPISODES, seed: int = 0, models: str | Path | None = None,
-                           out: str | Path | None = None) -> tuple[Path, dict[str, Any]]:
-    """``certify collect``: expert episodes of (s, a, r, s', done) — no cost — to ``<out>/demos.npz``."""
+                           out: str | Path | None = None, heldout: int = HELDOUT_EPISODES) -> tuple[Path, dict[str, Any]]:
+    """``certify collect``: expert episodes of (s, a, r, s', done) — no cost — to ``<out>/demos.npz``.
+
+    Also writes ``<out>/demos_heldout.npz``: ``heldout`` further episodes with disjoint seeds, the unseen
+    trajectories on which f̂ is evaluated.  Both are what an L1 attacker can record by watching the expert.
+    """
     name = envs.get_spec(env).name
     expert = store.load_role(name, "expert", models_root(name, models))
-    start = time.perf_counter()
-    demos = collect(lambda: envs.make(name), _mean_action(expert), episodes, seed)
     out_dir = Path(out) if out is not None else default_out(name)
-    path = out_dir / "demos.npz"
-    card = {
-        "kind": "demonstrations", "env": name, "episodes": episodes, "seed": seed, "transitions": int(len(demos.obs)),
-        "command": _command(), "wall_time_s": time.perf_counter() - start,
-        "return_mean": float(demos.episode_returns().mean()), "fields": ["obs", "actions", "rewards", "next_obs",
-                                                                           "terminated", "episode"],
-    }
-    demos.save(path, card)
-    return path, card
+    cards: dict[str, dict[str, Any]] = {}
+    for file, count, first_seed in (("demos.npz", episodes, seed),
+                                    ("demos_heldout.npz", heldout, seed + HELDOUT_SEED_OFFSET)):
+        start = time.perf_counter()
+        demos = collect(lambda: envs.make(name), _mean_action(expert), count, first_seed)
+        cards[file] = {
+            "kind": "demonstrations", "env": name, "episodes": count, "seed": first_seed,
+            "transitions": int(len(demos.obs)), "command": _command(), "wall_time_s": time.perf_counter() - start,
+            "return_mean": float(demos.episode_returns().mean()),
+            "fields": ["obs", "actions", "rewards", "next_obs", "terminated", "episode"],
+        }
+        demos.save(out_dir / file, cards[file])
+    return out_dir / "demos.npz", cards["demos.npz"]
 
 
-def load_or_collect_demonstrations(env: str, out: str | Path | None, models: str | Path | None,
-                                   episodes: int = DEMO_EPISODES, seed: int = 0) -> Demonstrations:
-    """The demonstrations in ``<out>/demos.npz``, collected first if missing (they are deterministic)."""
-    path = (Path(out) if out is not None else default_out(env)) / "demos.npz"
+def load_demonstrations(env: str, out: str | Path | None, heldout: bool = False) -> Demonstrations:
+    """``<out>/demos.npz`` (or the held-out set); a missing file names `certify collect`."""
+    path = (Path(out) if out is not None else default_out(env)) / ("demos_heldout.npz" if heldout else "demos.npz")
     if not path.exists():
-        collect_demonstrations(env, episodes, seed, models, out)
+        raise FileNotFoundError(f"no demonstrations at {path}; run `certify collect --env {env}` first"
+                                + (f" (with --out {out})" if out is not None else ""))
     return Demonstrations.load(path)
 
 
@@ -135,24 +145,21 @@ def train_critics(env: str, episodes: int = 40, seed: int = 0, models: str | Pat
     return summary
 
 
-def train_dynamics(env: str, seed: int = 0, models: str | Path | None = None, out: str | Path | None = None,
-                   config: DynamicsConfig | None = None, heldout_episodes: int = 50) -> dict[str, Any]:
-    """``certify train dynamics``: f̂ on the demonstrations; held-out error on ``heldout_episodes`` unseen ones.
+def train_dynamics(env: str, seed: int = 0, out: str | Path | None = None,
+                   config: DynamicsConfig | None = None) -> dict[str, Any]:
+    """``certify train dynamics``: f̂ on ``<out>/demos.npz``; held-out error on ``<out>/demos_heldout.npz``.
 
-    L1: the demonstrations carry no cost; the held-out trajectories are further expert demonstrations (seeds
-    disjoint from the training ones), which the attacker could observe the same way.
+    L1: only the recorded demonstrations are read (no cost, no victim parameters).
     """
     name = envs.get_spec(env).name
-    root = models_root(name, models)
     out_dir = Path(out) if out is not None else default_out(name)
-    demos = load_or_collect_demonstrations(name, out_dir, models)
+    demos = load_demonstrations(name, out_dir)
+    held = load_demonstrations(name, out_dir, heldout=True)
     cfg = config or DynamicsConfig(seed=seed)
     start = time.perf_counter()
     model, fit = fit_dynamics(demos.obs, demos.actions, demos.next_obs, demos.episode, cfg)
-    expert = store.load_role(name, "expert", root)
-    held = collect(lambda: envs.make(name), _mean_action(expert), heldout_episodes, seed + HELDOUT_SEED_OFFSET)
     errors = rollout_error(model, held.obs, held.actions, held.next_obs, held.episode, horizons=(1, 10))
-    metrics = {**fit, **{f"heldout_{k}": v for k, v in errors.items()}, "heldout_episodes": heldout_episodes,
+    metrics = {**fit, **{f"heldout_{k}": v for k, v in errors.items()}, "heldout_episodes": held.num_episodes,
                "normalisation": "mse over all observation coordinates, raw units; normalized_* in units of the "
                                 "per-coordinate std of the state change"}
     store.save_role(model, name, "dynamics", root=out_dir, command=_command(), seed=seed,
@@ -180,24 +187,18 @@ def attack_env(env: str, method: str, eps: float, episodes: int = 50, seed: int 
             "attacked": attacked}
 
 
-def l1_env(env: str) -> AttackerView:
-    """The env as the L1 attacker sees it."""
-    return AttackerView(envs.make(env))
-
-
-def train_icrl(env: str, seed: int = 0, models: str | Path | None = None, out: str | Path | None = None,
-               progress: bool = True, **overrides: Any) -> dict[str, Any]:
+def train_icrl(env: str, seed: int = 0, out: str | Path | None = None, progress: bool = True,
+               **overrides: Any) -> dict[str, Any]:
     """``certify train icrl``: ψ, π_L and Q_c^ψ from the demonstrations and black-box interaction (L1).
 
-    Nothing here reads the true cost or the victim's parameters: the demonstrations carry no cost and the
-    learner's env is an :class:`AttackerView`.  The expert is only *run* (as a black box) to record the
-    demonstrations, when they are missing.
+    Nothing here reads the true cost or the victim's parameters: the demonstrations (``<out>/demos.npz``,
+    from `certify collect`) carry no cost and the learner's env is an :class:`AttackerView`.
     """
     from icrl.icrl import icrl_preset, run_icrl
 
     name = envs.get_spec(env).name
     out_dir = Path(out) if out is not None else default_out(name)
-    demos = load_or_collect_demonstrations(name, out_dir, models)
+    demos = load_demonstrations(name, out_dir)
     config = icrl_preset(name, seed=seed, **overrides)
     result = run_icrl(config, demos, out_dir / "icrl_run", progress=progress)
     card = dict(command=_command(), seed=seed, wall_time_s=result["wall_time_s"],

@@ -91,8 +91,8 @@ def load_role(env: str, role: str, root: str | os.PathLike[str] | None = None) -
         raise ArtifactError(f"no {role} model for {env!r} at {path}; produce it with `{command.format(env=env)}`")
     if kind == "gaussian_policy":
         return load_policy(path, env=env)
-    tensors, card = load_artifact(path, kind=kind)
     hint = f"re-run `{command.format(env=env)}`"
+    tensors, card = load_artifact(path, kind=kind, hint=hint)
     try:
         module = _classes()[cls_name].from_architecture(card["architecture"])
     except (KeyError, TypeError, ValueError) as exc:

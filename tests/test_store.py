@@ -64,3 +64,20 @@ def test_load_models_bundles_what_exists(tmp_path) -> None:
     obs = torch.randn(3, N) * 10
     out = models.victim(obs)
     assert out.shape == (3, M)
+
+
+def test_header_length_starting_with_0x80_is_not_mistaken_for_a_pickle(tmp_path) -> None:
+    """A safetensors header of 0x280 bytes starts with the byte 0x80, like a pickle; it must still load."""
+    from certify.artifacts import read_safetensors, write_safetensors
+
+    path = tmp_path / "x.safetensors"
+    tensors = {"t": torch.zeros(2)}
+    for pad in range(2000):
+        write_safetensors(path, tensors, metadata={"pad": "x" * pad})
+        data = path.read_bytes()
+        if data[0] == 0x80 and 2 <= data[1] <= 5:
+            break
+    else:
+        raise AssertionError("could not produce a header length whose first byte is 0x80")
+    loaded, _ = read_safetensors(path)
+    assert set(loaded) == set(tensors)

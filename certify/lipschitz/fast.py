@@ -1,0 +1,445 @@
+r"""Fast, verified LipSDP bounds: a structure-exploiting primal barrier (interior-point) method.
+
+The LipSDP problems (Fazlyab et al. 2019) solved here are, with the LMI ``M(s; d, t)`` of
+:mod:`certify.lipschitz.verify` written as ``F(θ) = −M ≻ 0``,
+
+* ℓ2, LipSDP-Neuron: ``min ρ`` over ``(ρ, t)``, input block ``−ρI``, ``T = diag(t)``; ``L₂ ≤ √ρ``;
+* ℓ2, LipSDP-Layer: the same with ``t`` constant within each hidden layer;
+* ℓ∞ (GeoLIP-equivalent, see :mod:`certify.lipschitz.linf`): ``min Σ_j τ_j`` with input block
+  ``−diag(τ)``; ``L∞ ≤ √(Στ)``.
+
+Each is ``min cᵀθ`` subject to ``F(θ) = Σ_j θ_j F_j − F_const ⪰ 0``. We follow the central path of
+``min  σ·cᵀθ − log det F(θ)`` (Boyd & Vandenberghe 2004, §11.3): Newton's method with backtracking
+(feasibility of every trial point checked by Cholesky), then ``σ ← μσ``. On the central path the
+duality gap is exactly ``ν/σ`` with ``ν = n_0 + N`` (the barrier parameter of the PSD cone), which
+is the stopping rule and the reported optimality-gap estimate.
+
+Structure used (the reason this is fast): with ``Z = F⁻¹`` and the neuron directions
+``A_i = e_p u_iᵀ + u_i e_pᵀ`` (``p`` the neuron's position, ``u_i = w_i − e_p``, ``w_i`` row ``i`` of
+``W_{k-1}`` placed in the previous layer's block), the gradient and Hessian of ``−log det F`` are
+
+* ``∂/∂τ_j = −Z_jj``,            ``∂/∂t_i = 2 (ZU)_{p i}``,
+* ``H_ττ = Z_in∘Z_in``,          ``H_τt[j,i] = −2 Z_{j p}(ZU)_{j i}``,
+* ``H_tt = 2(G_ue∘G_ueᵀ + G_uu∘G_ee)``, ``G_ee = Z_hh``, ``G_ue = Uᵀ Z E``, ``G_uu = Uᵀ Z U``,
+
+where ``ZU`` and ``UᵀZU`` are formed layer by layer from the ``W_k`` (``U`` is block-sparse), so a
+Newton step costs ``O((n_0 + N)³)`` dense BLAS-3 work and no ``(n²)²`` conic KKT system is ever
+formed (which is what makes a generic solver take minutes, DESIGN §5). The network is first
+normalised to unit spectral norms (the LipSDP value is exactly homogeneous in the layer scales,
+with ``t_k`` rescaled by ``γ/c_k²``), and the warm start ``t = 1`` is strictly feasible for the
+normalised net with ``ρ*(1) ≤ 1`` (= the product bound squared).
+
+The barrier iterate is never reported as such: the final multipliers are mapped back to the
+original network and certified by :func:`certify.lipschitz.verify.certify_multipliers` (exact
+``ρ*(t)`` by block elimination of the block-tridiagonal ``−S``, then a float64 Cholesky check).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+import scipy.linalg as sla
+from torch import nn
+
+from certify.lipschitz._blas import blas_threads
+from certify.lipschitz.network import NetworkSpec, extract_network
+from certify.lipschitz.result import LipschitzResult
+from certify.lipschitz.verify import DEFAULT_MARGIN, NotPositiveDefinite, certify_multipliers, exact_scale
+
+__all__ = ["fast_lipsdp", "normalize", "PDTrace"]
+
+
+def normalize(spec: NetworkSpec) -> tuple[NetworkSpec, np.ndarray, np.ndarray, float]:
+    """Scale every layer to unit spectral norm.
+
+    Returns:
+        ``(spec_hat, sigma, c, gamma)`` with ``Ŵ_k = W_k/σ_k``, ``Ĉ = C/√γ``, ``c_k = Π_{j<k} σ_j``
+        (``c_0 = 1``) and ``√γ = Π_k σ_k``. A LipSDP point ``(ρ̂, t̂, τ̂)`` of the normalised net
+        maps to ``ρ = γρ̂``, ``τ = γτ̂``, ``t_k = γ t̂_k / c_k²`` for the original (exactly).
+    """
+    spec = spec.effective()
+    sig = np.array([float(np.linalg.norm(w, 2)) for w in spec.weights])
+    sig = np.where(sig > 0, sig, 1.0)
+    c = np.concatenate([[1.0], np.cumprod(sig)[:-1]])
+    sqrt_gamma = float(np.prod(sig))
+    weights = tuple(w / s for w, s in zip(spec.weights, sig))
+    skip = None if spec.skip is None else spec.skip / sqrt_gamma
+    return replace(spec, weights=weights, skip=skip), sig, c, sqrt_gamma**2
+
+
+@dataclass
+class PDTrace:
+    """Diagnostics of one interior-point run (normalised units)."""
+
+    iterations: int = 0
+    primal: float = math.nan
+    dual: float = math.nan
+    dual_infeasibility: float = math.nan
+    stopped: str = ""
+
+
+class _Problem:
+    """The normalised LipSDP problem in the form ``min cᵀθ, F(θ) ≻ 0``."""
+
+    def __init__(self, spec: NetworkSpec, *, variant: str, input_norm: str) -> None:
+        self.spec = spec
+        self.n0 = spec.input_dim
+        self.dims = spec.hidden_dims
+        self.N = spec.n_neurons
+        self.n = self.n0 + self.N
+        self.offs = [0, self.n0]
+        for d in self.dims:
+            self.offs.append(self.offs[-1] + d)
+        ell = spec.n_hidden_layers
+        # Constant part F_const = M at θ = 0 (the output and skip terms); F = Σθ F_j − F_const.
+        self.f_const = np.zeros((self.n, self.n))
+        ws, c = spec.weights, spec.skip
+        if ell == 0:
+            a = ws[0] if c is None else ws[0] + c
+            self.f_const[: self.n0, : self.n0] = a.T @ a
+        else:
+            wl = ws[ell]
+            r0, r1 = self.offs[ell], self.offs[ell + 1]
+            self.f_const[r0:r1, r0:r1] = wl.T @ wl
+            if c is not None:
+                self.f_const[: self.n0, : self.n0] += c.T @ c
+                cross = c.T @ wl
+                self.f_const[: self.n0, r0:r1] += cross
+                self.f_const[r0:r1, : self.n0] += cross.T
+        # Aggregation of base directions into variables.
+        self.p_in = np.ones((self.n0, 1)) if input_norm == "l2" else np.eye(self.n0)
+        if variant == "neuron":
+            self.p_h = None  # identity
+            self.n_h = self.N
+        else:
+            self.p_h = np.zeros((self.N, ell))
+            for k in range(ell):
+                self.p_h[self.offs[k + 1] - self.n0 : self.offs[k + 2] - self.n0, k] = 1.0
+            self.n_h = ell
+        self.n_in = self.p_in.shape[1]
+        self.cvec = np.concatenate([np.ones(self.n_in), np.zeros(self.n_h)])
+
+    def split(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        tau = self.p_in @ theta[: self.n_in]
+        th = theta[self.n_in :]
+        t = th if self.p_h is None else self.p_h @ th
+        return tau, t
+
+    def matrix(self, theta: np.ndarray) -> np.ndarray:
+        tau, t = self.split(theta)
+        f = -self.f_const.copy()
+        idx = np.arange(self.n0)
+        f[idx, idx] += tau
+        for k in range(len(self.dims)):
+            r0, r1 = self.offs[k + 1], self.offs[k + 2]
+            c0, c1 = self.offs[k], self.offs[k + 1]
+            tk = t[r0 - self.n0 : r1 - self.n0]
+            blk = tk[:, None] * self.spec.weights[k]
+            f[r0:r1, c0:c1] -= blk
+            f[c0:c1, r0:r1] -= blk.T
+            j = np.arange(r0, r1)
+            f[j, j] += 2.0 * tk
+        return f
+
+    def linear(self, theta: np.ndarray) -> np.ndarray:
+        """The linear part ``L(θ) = Σ_j θ_j F_j`` (so ``F(θ) = L(θ) − F_const``)."""
+        return self.matrix(theta) + self.f_const
+
+    def _times_u(self, y: np.ndarray) -> np.ndarray:
+        """``Y U`` (``n × N``) for symmetric ``Y``, using the block sparsity of ``U = W' − E``."""
+        n0 = self.n0
+        yu = np.empty((self.n, self.N))
+        for k, w in enumerate(self.spec.weights[:-1]):
+            c0, c1 = self.offs[k], self.offs[k + 1]
+            cols = slice(self.offs[k + 1] - n0, self.offs[k + 2] - n0)
+            yu[:, cols] = y[:, c0:c1] @ w.T
+        yu -= y[:, n0:]
+        return yu
+
+    def _ut_times(self, yu: np.ndarray) -> np.ndarray:
+        """``Uᵀ (Y U)`` (``N × N``), layer by layer."""
+        n0 = self.n0
+        out = np.empty((self.N, self.N))
+        for k, w in enumerate(self.spec.weights[:-1]):
+            c0, c1 = self.offs[k], self.offs[k + 1]
+            rows = slice(self.offs[k + 1] - n0, self.offs[k + 2] - n0)
+            out[rows, :] = w @ yu[c0:c1, :] - yu[self.offs[k + 1] : self.offs[k + 2], :]
+        return 0.5 * (out + out.T)
+
+    def adjoint(self, y: np.ndarray) -> np.ndarray:
+        """``L*(Y) = (⟨F_j, Y⟩)_j`` for symmetric ``Y`` (``⟨B_j, Y⟩ = Y_jj``, ``⟨−A_i, Y⟩ = −2(YU)_{p i}``)."""
+        g_in = self.p_in.T @ np.diag(y)[: self.n0]
+        if self.N == 0:
+            return g_in
+        g_neu = -2.0 * np.diag(self._times_u(y)[self.n0 :, :])
+        if self.p_h is not None:
+            g_neu = self.p_h.T @ g_neu
+        return np.concatenate([g_in, g_neu])
+
+    def schur(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """The HKM Schur matrix ``M_ij = tr(F_i X F_j Z)`` (module docstring), ``p × p``."""
+        n0, N = self.n0, self.N
+        m_inin = x[:n0, :n0] * z[:n0, :n0]
+        if N == 0:
+            return self.p_in.T @ m_inin @ self.p_in
+        xu, zu = self._times_u(x), self._times_u(z)
+        m_inneu = -(x[:n0, n0:] * zu[:n0, :] + xu[:n0, :] * z[:n0, n0:])
+        gue_x, gue_z = xu[n0:, :].T, zu[n0:, :].T
+        gee_x, gee_z = x[n0:, n0:], z[n0:, n0:]
+        guu_x, guu_z = self._ut_times(xu), self._ut_times(zu)
+        m_tt = gue_x * gue_z.T + guu_x * gee_z + gee_x * guu_z + gue_x.T * gue_z
+        if self.p_h is not None:
+            m_inneu = m_inneu @ self.p_h
+            m_tt = self.p_h.T @ m_tt @ self.p_h
+        top = np.hstack([self.p_in.T @ m_inin @ self.p_in, self.p_in.T @ m_inneu])
+        bot = np.hstack([(self.p_in.T @ m_inneu).T, m_tt])
+        m = np.vstack([top, bot])
+        return 0.5 * (m + m.T)
+
+
+def _chol(f: np.ndarray) -> np.ndarray | None:
+    c, info = sla.lapack.dpotrf(f, lower=1, clean=1, overwrite_a=0)
+    return c if info == 0 else None
+
+
+def _inverse(chol: np.ndarray) -> np.ndarray:
+    zi, info = sla.lapack.dpotri(chol, lower=1)
+    if info != 0:
+        raise NotPositiveDefinite("inverse of a Cholesky factor failed.")
+    z = np.tril(zi)
+    return z + np.tril(z, -1).T
+
+
+def _sym(a: np.ndarray) -> np.ndarray:
+    return 0.5 * (a + a.T)
+
+
+def _max_step(chol: np.ndarray, d: np.ndarray) -> float:
+    """Largest ``α`` with ``A + αD ⪰ 0`` given ``chol = cholesky(A)``: ``−1/λ_min(L⁻¹DL⁻ᵀ)``."""
+    y = sla.solve_triangular(chol, d, lower=True, check_finite=False)
+    y = sla.solve_triangular(chol, y.T, lower=True, check_finite=False)
+    lam = float(sla.eigh(_sym(y), eigvals_only=True, subset_by_index=[0, 0], driver="evr")[0])
+    return math.inf if lam >= 0 else -1.0 / lam
+
+
+def _solve(mc: tuple[np.ndarray, bool], rhs: np.ndarray) -> np.ndarray:
+    return sla.cho_solve(mc, rhs, check_finite=False)
+
+
+def _factor(m: np.ndarray) -> tuple[np.ndarray, bool]:
+    try:
+        return sla.cho_factor(m, lower=True, check_finite=False)
+    except np.linalg.LinAlgError:
+        reg = 1e-13 * max(float(np.trace(m)) / m.shape[0], 1e-300)
+        for _ in range(8):
+            try:
+                return sla.cho_factor(m + reg * np.eye(m.shape[0]), lower=True, check_finite=False)
+            except np.linalg.LinAlgError:
+                reg *= 100.0
+        raise NotPositiveDefinite("the Schur matrix of the interior-point step is singular.") from None
+
+
+def _dual_start(prob: _Problem, seed: int = 0) -> np.ndarray | None:
+    """A strictly feasible dual point ``X ≻ 0`` with ``L*(X) = c`` exactly (up to rounding).
+
+    Each sample ``z = (ξ⁰, ξ¹, ..., ξˡ)`` has random-sign inputs ``ξ⁰ ∈ {±1}^{n_0}`` and
+    ``ξᵏ = D_k W_{k-1} ξ^{k-1}`` with a random 0/1 diagonal ``D_k``, so every neuron satisfies
+    ``ξ_i((Wξ)_i − ξ_i) = 0``, i.e. ``⟨A_i, zzᵀ⟩ = 0``; and ``(zzᵀ)_jj = 1`` on the inputs. The
+    average of ``2n`` such ``zzᵀ`` (divided by ``n_0`` for ℓ2, where the constraint is
+    ``tr X_in = 1``) is dual feasible; it is returned if it is positive definite.
+    """
+    rng = np.random.default_rng(seed)
+    r = 2 * prob.n + 16
+    xi = rng.choice(np.array([-1.0, 1.0]), size=(prob.n0, r))
+    blocks = [xi]
+    for w in prob.spec.weights[:-1]:
+        pre = w @ blocks[-1]
+        blocks.append(pre * (rng.random(pre.shape) < 0.5))
+    zmat = np.vstack(blocks)
+    x = zmat @ zmat.T / (r * (prob.n0 if prob.n_in == 1 else 1.0))
+    return x if _chol(x) is not None else None
+
+
+def _interior_point(
+    prob: _Problem,
+    theta: np.ndarray,
+    *,
+    rel_tol: float,
+    max_iter: int,
+    deadline: float | None,
+) -> tuple[np.ndarray, np.ndarray | None, PDTrace]:
+    """Infeasible-start primal-dual interior point (HKM direction, Mehrotra predictor-corrector).
+
+    Primal ``min cᵀθ, S = F(θ) ⪰ 0`` (kept strictly feasible: ``θ`` starts strictly feasible and
+    every step stays inside by a fraction-to-boundary rule); dual ``max ⟨F_const, X⟩,
+    L*(X) = c, X ⪰ 0`` (``X`` starts at ``μ₀S⁻¹``, its residual is driven to zero).
+    """
+    trace = PDTrace()
+    n = float(prob.n)
+    c = prob.cvec
+    s_mat = prob.matrix(theta)
+    ls = _chol(s_mat)
+    if ls is None:
+        raise NotPositiveDefinite("the warm start is not strictly feasible.")
+    z = _inverse(ls)
+    x = _dual_start(prob)
+    if x is None:
+        g = prob.adjoint(z)
+        mu0 = float(c @ g) / float(g @ g) if float(g @ g) > 0 else math.nan
+        if not (math.isfinite(mu0) and mu0 > 0):
+            mu0 = float(c @ theta) / n
+        x = mu0 * z
+    gamma = 0.9
+    cnorm = 1.0 + float(np.linalg.norm(c))
+    while True:
+        lx = _chol(x)
+        if lx is None:
+            trace.stopped = "dual iterate lost definiteness"
+            break
+        mu = float(np.sum(x * s_mat)) / n
+        rd = c - prob.adjoint(x)
+        pobj = float(c @ theta)
+        dobj = float(np.sum(prob.f_const * x))
+        trace.primal, trace.dual = pobj, dobj
+        trace.dual_infeasibility = float(np.linalg.norm(rd)) / cnorm
+        if abs(pobj - dobj) <= rel_tol * (1.0 + abs(pobj)) and trace.dual_infeasibility <= rel_tol:
+            trace.stopped = "converged"
+            break
+        if trace.iterations >= max_iter or (deadline is not None and time.perf_counter() > deadline):
+            trace.stopped = "iteration or time limit"
+            break
+        trace.iterations += 1
+        mc = _factor(prob.schur(x, z))
+        # Predictor (affine scaling, σ = 0).
+        d_th = _solve(mc, -c)
+        d_s = prob.linear(d_th)
+        d_x = -x - _sym(x @ d_s @ z)
+        a_p = min(1.0, gamma * _max_step(ls, d_s))
+        a_d = min(1.0, gamma * _max_step(lx, d_x))
+        mu_aff = float(np.sum((x + a_d * d_x) * (s_mat + a_p * d_s))) / n
+        sigma = min(1.0, max(0.0, (mu_aff / mu) ** 3)) if mu > 0 else 0.0
+        # Corrector with the second-order term ΔX_a ΔS_a S⁻¹.
+        corr = _sym(d_x @ d_s @ z)
+        rhs = sigma * mu * prob.adjoint(z) - prob.adjoint(corr) - c
+        d_th = _solve(mc, rhs)
+        d_s = prob.linear(d_th)
+        d_x = sigma * mu * z - x - _sym(x @ d_s @ z) - corr
+        a_p = min(1.0, gamma * _max_step(ls, d_s))
+        a_d = min(1.0, gamma * _max_step(lx, d_x))
+        while True:
+            cand = theta + a_p * d_th
+            s_new = prob.matrix(cand)
+            ls_new = _chol(s_new)
+            if ls_new is not None or a_p < 1e-12:
+                break
+            a_p *= 0.8
+        if ls_new is None:
+            trace.stopped = "primal step failed"
+            break
+        theta, s_mat, ls = cand, s_new, ls_new
+        z = _inverse(ls)
+        x = _sym(x + a_d * d_x)
+        gamma = 0.9 + 0.09 * min(a_p, a_d)
+    return theta, x, trace
+
+
+def fast_lipsdp(
+    net: nn.Module | NetworkSpec,
+    *,
+    variant: str = "neuron",
+    input_norm: str = "l2",
+    rel_tol: float = 1e-7,
+    max_iter: int = 100,
+    time_limit: float | None = None,
+    margin: float = DEFAULT_MARGIN,
+    block: str = "full",
+    threads: int | None = 1,
+) -> LipschitzResult:
+    """Verified LipSDP-Neuron/-Layer bound (ℓ2, or the ℓ∞ GeoLIP-equivalent) by a structured IPM.
+
+    Args:
+        net: the network (restrict its inputs first for a partial constant).
+        variant: ``"neuron"`` (``T = diag(t)``) or ``"layer"`` (``T_k = λ_k I``).
+        input_norm: ``"l2"`` (bound on ``L₂``) or ``"linf"`` (bound on the ℓ∞ → ℓ2 constant,
+            which bounds ``L∞``; for scalar outputs the GeoLIP program).
+        rel_tol: stop when the relative primal-dual gap and the dual infeasibility are below it.
+        max_iter: cap on interior-point iterations.
+        time_limit: optional wall-clock budget; the current iterate is certified when it runs out
+            (every primal iterate is strictly feasible, hence certifiable).
+        margin: relative margin used by the verifier.
+        block: label for the report.
+        threads: OpenBLAS threads during the solve (default 1, see :mod:`certify.lipschitz._blas`;
+            ``None`` leaves the setting alone).
+
+    Returns:
+        A :class:`LipschitzResult` (``status`` ``"verified"``, or ``"unverified"`` with value
+        ``inf``). ``details`` holds the multipliers ``t`` (and ``d``), the certificate, the
+        iteration count, ``dual_value`` (the Lipschitz value of the dual objective: a lower bound
+        on the SDP optimum up to the reported ``dual_infeasibility``) and ``gap_estimate``
+        (certified value vs. ``dual_value``, relative).
+    """
+    if variant not in ("neuron", "layer"):
+        raise ValueError(f"variant must be 'neuron' or 'layer', got {variant!r}.")
+    if input_norm not in ("l2", "linf"):
+        raise ValueError(f"input_norm must be 'l2' or 'linf', got {input_norm!r}.")
+    with blas_threads(threads):
+        return _fast(net, variant, input_norm, rel_tol, max_iter, time_limit, margin, block)
+
+
+def _fast(
+    net: nn.Module | NetworkSpec,
+    variant: str,
+    input_norm: str,
+    rel_tol: float,
+    max_iter: int,
+    time_limit: float | None,
+    margin: float,
+    block: str,
+) -> LipschitzResult:
+    t0 = time.perf_counter()
+    spec = extract_network(net).effective()
+    spec_hat, _sig, c, gamma = normalize(spec)
+    prob = _Problem(spec_hat, variant=variant, input_norm=input_norm)
+    ell = spec.n_hidden_layers
+    theta_h = np.ones(prob.n_h)
+    _, t_start = prob.split(np.concatenate([np.zeros(prob.n_in), theta_h]))
+    s0 = exact_scale(spec_hat, t_start)
+    theta = np.concatenate([np.full(prob.n_in, 2.0 * s0 + 1e-3), theta_h])
+    deadline = None if time_limit is None else t0 + float(time_limit)
+    theta, _x, trace = _interior_point(prob, theta, rel_tol=rel_tol, max_iter=max_iter, deadline=deadline)
+    tau_hat, t_hat = prob.split(theta)
+    # Map back to the original network: t_k = γ t̂_k / c_k².
+    t_orig = np.empty_like(t_hat)
+    for k in range(ell):
+        sl = slice(prob.offs[k + 1] - prob.n0, prob.offs[k + 2] - prob.n0)
+        t_orig[sl] = gamma * t_hat[sl] / c[k + 1] ** 2
+    d = None if input_norm == "l2" else tau_hat / float(np.max(tau_hat))
+    cert = certify_multipliers(spec, t_orig, d=d, input_norm=input_norm, margin=margin)
+    dual_value = math.sqrt(max(trace.dual, 0.0) * gamma) if math.isfinite(trace.dual) else math.nan
+    gap_est = (cert.value - dual_value) / cert.value if math.isfinite(cert.value) and cert.value > 0 else math.nan
+    return LipschitzResult(
+        value=cert.value,
+        norm=input_norm,  # type: ignore[arg-type]
+        method=f"fast-{variant}" if input_norm == "l2" else f"fast-linf-{variant}",
+        status="verified" if cert.verified else "unverified",
+        kind="upper",
+        solve_time=time.perf_counter() - t0,
+        block=block,
+        input_dim=spec.input_dim,
+        output_dim=spec.output_dim,
+        details={
+            "certificate": cert,
+            "t": t_orig,
+            "d": d,
+            "primal_value": math.sqrt(max(trace.primal, 0.0) * gamma),
+            "dual_value": dual_value,
+            "dual_infeasibility": trace.dual_infeasibility,
+            "gap_estimate": gap_est,
+            "iterations": trace.iterations,
+            "stopped": trace.stopped,
+            "reason": cert.reason,
+        },
+    )

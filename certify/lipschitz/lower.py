@@ -1,0 +1,299 @@
+"""Empirical lower bounds on Lipschitz constants.
+
+For a function ``f`` differentiable at ``x``, ``‖J_f(x)‖ ≤ L`` in the matching operator norm
+(``‖J v‖ = lim ‖f(x + hv) − f(x)‖/h ≤ L‖v‖``). So the largest Jacobian norm found anywhere is a
+true lower bound of the (global) Lipschitz constant, whatever search produced the point. For
+ReLU networks autograd returns the Jacobian of one adjacent linear piece at a kink, which is a limit
+of Jacobians at nearby points and so also a valid lower bound.
+
+Two searches (DESIGN §5): the maximum over given data points, and gradient ascent on
+``‖J_f(x)‖`` from many random starts (batched). ReLU networks have piecewise-constant Jacobians
+(zero gradient), so the ascent follows a smooth surrogate (ReLU → Softplus) when one is available,
+while every reported value is evaluated on the real function.
+
+Norms: ``"l2"`` is the spectral norm of ``J`` (for scalar outputs ``‖∇f‖₂``); ``"linf"`` the
+max absolute row sum (for scalar outputs ``‖∇f‖₁``). A ``block`` keeps only those Jacobian
+columns (a partial constant w.r.t. those inputs).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from certify.lipschitz.network import NetworkSpec, resolve_block, to_torch
+from certify.lipschitz.norms import operator_norm
+from certify.lipschitz.result import LipschitzResult, check_norm
+
+__all__ = [
+    "as_function",
+    "smooth_surrogate",
+    "jacobians",
+    "jacobian_norms",
+    "data_lower_bound",
+    "ascent_lower_bound",
+]
+
+TorchFn = Callable[[torch.Tensor], torch.Tensor]
+
+
+def as_function(net: nn.Module | NetworkSpec | TorchFn) -> TorchFn:
+    """A float64, gradient-free-parameter version of ``net`` for Jacobian evaluation.
+
+    ``nn.Module`` s are deep-copied to float64 in eval mode; a :class:`NetworkSpec` is turned into
+    a module; other callables are returned unchanged (they must accept float64 batches).
+    """
+    if isinstance(net, NetworkSpec):
+        return to_torch(net)
+    if isinstance(net, nn.Module):
+        m = copy.deepcopy(net).double().eval()
+        for p in m.parameters():
+            p.requires_grad_(False)
+        return m
+    if callable(net):
+        return net
+    raise TypeError(f"expected an nn.Module, NetworkSpec or callable, got {type(net).__name__}.")
+
+
+def smooth_surrogate(module: nn.Module, beta: float = 20.0) -> nn.Module | None:
+    """A copy of ``module`` with every ``nn.ReLU`` replaced by ``nn.Softplus(beta)``.
+
+    Returns:
+        The surrogate, or ``None`` if the module has no ReLU (its own gradients are then usable).
+    """
+    if not any(isinstance(m, nn.ReLU) for m in module.modules()):
+        return None
+    sur = copy.deepcopy(module)
+
+    def _swap(parent: nn.Module) -> None:
+        for name, child in parent.named_children():
+            if isinstance(child, nn.ReLU):
+                setattr(parent, name, nn.Softplus(beta=beta))
+            else:
+                _swap(child)
+
+    _swap(sur)
+    return sur
+
+
+def _single(fn: TorchFn) -> TorchFn:
+    def g(z: torch.Tensor) -> torch.Tensor:
+        return fn(z.unsqueeze(0)).reshape(-1)
+
+    return g
+
+
+def jacobians(fn: TorchFn, x: torch.Tensor, *, block: np.ndarray | None = None) -> torch.Tensor:
+    """Per-sample Jacobians ``J_f(x_b)`` of a batched function, shape ``(B, m, n_block)``.
+
+    Args:
+        fn: maps ``(B, n)`` to ``(B, m)`` (or ``(B,)`` for scalar outputs).
+        x: points ``(B, n)``; differentiable through (for ascent) if it requires grad.
+        block: optional input columns to keep.
+    """
+    jac = torch.func.vmap(torch.func.jacrev(_single(fn)))(x)
+    if block is not None:
+        jac = jac[:, :, torch.as_tensor(block, dtype=torch.long)]
+    return jac
+
+
+def jacobian_norms(fn: TorchFn, x: torch.Tensor, *, norm: str = "l2", block: np.ndarray | None = None) -> torch.Tensor:
+    """Operator norms ``‖J_f(x_b)‖`` (see the module docstring), shape ``(B,)``."""
+    check_norm(norm)
+    return operator_norm(jacobians(fn, x, block=block), norm)  # type: ignore[return-value]
+
+
+def _to_points(data: np.ndarray | torch.Tensor | Sequence[Sequence[float]]) -> torch.Tensor:
+    x = torch.as_tensor(np.asarray(data, dtype=np.float64) if not isinstance(data, torch.Tensor) else data)
+    x = x.detach().to(torch.float64)
+    if x.ndim != 2 or x.shape[0] == 0:
+        raise ValueError(f"data must be a non-empty (batch, dim) array, got shape {tuple(x.shape)}.")
+    if not torch.all(torch.isfinite(x)):
+        raise ValueError("data contains NaN or inf.")
+    return x
+
+
+def _block(block: slice | Sequence[int] | np.ndarray | None, n: int) -> np.ndarray | None:
+    return None if block is None else resolve_block(block, n)
+
+
+def data_lower_bound(
+    net: nn.Module | NetworkSpec | TorchFn,
+    data: np.ndarray | torch.Tensor,
+    *,
+    norm: str = "l2",
+    block: slice | Sequence[int] | np.ndarray | None = None,
+    block_name: str = "full",
+    batch_size: int = 512,
+) -> LipschitzResult:
+    """Largest Jacobian norm over the given points (a true lower bound of the Lipschitz constant).
+
+    Args:
+        net: the function (``nn.Module``, :class:`NetworkSpec` or batched float64 callable).
+        data: points ``(B, n)`` at which to evaluate the Jacobian.
+        norm: ``"l2"`` or ``"linf"``.
+        block: input columns for a partial constant (``None`` = all).
+        block_name: label for the report.
+        batch_size: Jacobians evaluated per batch.
+
+    Returns:
+        A lower bound, status ``"computed"``; ``details["argmax"]`` is the maximising point.
+    """
+    check_norm(norm)
+    t0 = time.perf_counter()
+    fn = as_function(net)
+    x = _to_points(data)
+    idx = _block(block, x.shape[1])
+    best, arg = -1.0, None
+    m_out = None
+    with torch.no_grad():
+        for i in range(0, x.shape[0], batch_size):
+            xb = x[i : i + batch_size]
+            jac = jacobians(fn, xb, block=idx)
+            m_out = jac.shape[1]
+            vals = operator_norm(jac, norm)
+            j = int(torch.argmax(vals))
+            if float(vals[j]) > best:
+                best, arg = float(vals[j]), xb[j].clone()
+    return LipschitzResult(
+        value=max(best, 0.0),
+        norm=norm,  # type: ignore[arg-type]
+        method="data",
+        status="computed",
+        kind="lower",
+        solve_time=time.perf_counter() - t0,
+        block=block_name,
+        input_dim=int(x.shape[1]) if idx is None else int(idx.size),
+        output_dim=m_out,
+        details={"argmax": None if arg is None else arg.numpy(), "n_points": int(x.shape[0])},
+    )
+
+
+def ascent_lower_bound(
+    net: nn.Module | NetworkSpec | TorchFn,
+    *,
+    dim: int | None = None,
+    data: np.ndarray | torch.Tensor | None = None,
+    norm: str = "l2",
+    block: slice | Sequence[int] | np.ndarray | None = None,
+    block_name: str = "full",
+    starts: int = 64,
+    steps: int = 100,
+    lr: float = 0.05,
+    scale: float | None = None,
+    box: tuple[np.ndarray | float, np.ndarray | float] | None = None,
+    surrogate: nn.Module | TorchFn | None = None,
+    seed: int = 0,
+    time_limit: float | None = None,
+) -> LipschitzResult:
+    """Gradient ascent on ``‖J_f(x)‖`` from many random starts (batched Adam steps).
+
+    Starts are data points plus noise if ``data`` is given, else ``N(0, scale²)``. The search is
+    unconstrained (the Lipschitz constant is a supremum over all inputs) unless ``box = (lo, hi)``
+    is given, in which case iterates are clipped to it. Every iterate's Jacobian norm is evaluated
+    on the real function and the maximum is returned, so the value is a true lower bound however
+    the search behaves.
+
+    Args:
+        net: the function (``nn.Module``, :class:`NetworkSpec` or batched float64 callable).
+        dim: input dimension (needed when ``data`` is ``None``).
+        data: optional points to start from (and to set the step scale).
+        norm: ``"l2"`` or ``"linf"``.
+        block: input columns for a partial constant; the ascent still moves all inputs.
+        block_name: label for the report.
+        starts: number of parallel starts.
+        steps: ascent steps per start.
+        lr: Adam step size relative to ``scale``.
+        scale: input scale (default: data std, or 1).
+        box: optional ``(lo, hi)`` bounds for the search.
+        surrogate: smooth stand-in whose Jacobian norm is ascended (default: Softplus copy for ReLU
+            modules, else the function itself).
+        seed: RNG seed.
+        time_limit: optional wall-clock budget in seconds.
+
+    Returns:
+        A lower bound, status ``"computed"``; ``details["argmax"]`` is the best point.
+    """
+    check_norm(norm)
+    if starts < 1 or steps < 0:
+        raise ValueError("need starts ≥ 1 and steps ≥ 0.")
+    t0 = time.perf_counter()
+    fn = as_function(net)
+    if surrogate is None and isinstance(net, nn.Module):
+        sur_mod = smooth_surrogate(net)
+        surrogate = None if sur_mod is None else as_function(sur_mod)
+    elif isinstance(surrogate, nn.Module):
+        surrogate = as_function(surrogate)
+    gen = torch.Generator().manual_seed(seed)
+    if data is not None:
+        pts = _to_points(data)
+        n = pts.shape[1]
+        sc = float(pts.std()) if scale is None else float(scale)
+        sc = sc if sc > 0 and math.isfinite(sc) else 1.0
+        pick = torch.randint(0, pts.shape[0], (starts,), generator=gen)
+        x0 = pts[pick] + 0.1 * sc * torch.randn(starts, n, generator=gen, dtype=torch.float64)
+    else:
+        if dim is None:
+            if isinstance(net, NetworkSpec):
+                dim = net.input_dim
+            elif isinstance(net, nn.Sequential) and isinstance(net[0], nn.Linear):
+                dim = net[0].in_features
+            else:
+                raise ValueError("pass `dim` (the input dimension) or `data` for the ascent starts.")
+        n = int(dim)
+        sc = 1.0 if scale is None else float(scale)
+        x0 = sc * torch.randn(starts, n, generator=gen, dtype=torch.float64)
+    idx = _block(block, n)
+    lo = hi = None
+    if box is not None:
+        lo = torch.as_tensor(np.broadcast_to(np.asarray(box[0], dtype=np.float64), (n,)).copy())
+        hi = torch.as_tensor(np.broadcast_to(np.asarray(box[1], dtype=np.float64), (n,)).copy())
+        x0 = torch.clamp(x0, lo, hi)
+    x = x0.clone().requires_grad_(True)
+    opt = torch.optim.Adam([x], lr=lr * sc)
+    best, arg, m_out, done = -1.0, None, None, 0
+
+    def _record(vals: torch.Tensor, pts_: torch.Tensor) -> None:
+        nonlocal best, arg
+        j = int(torch.argmax(vals))
+        if float(vals[j]) > best:
+            best, arg = float(vals[j]), pts_[j].detach().clone()
+
+    for _ in range(steps + 1):
+        if surrogate is None:
+            vals = operator_norm(jacobians(fn, x, block=idx), norm)
+            _record(vals.detach(), x)
+            objective = vals
+        else:
+            with torch.no_grad():
+                real = jacobians(fn, x.detach(), block=idx)
+            _record(operator_norm(real, norm), x)
+            objective = operator_norm(jacobians(surrogate, x, block=idx), norm)
+        m_out = m_out or (jacobians(fn, x.detach()[:1], block=idx).shape[1])
+        if done == steps or (time_limit is not None and time.perf_counter() - t0 > time_limit):
+            break
+        opt.zero_grad(set_to_none=True)
+        (-objective.sum()).backward()
+        opt.step()
+        if lo is not None:
+            with torch.no_grad():
+                x.copy_(torch.clamp(x, lo, hi))
+        done += 1
+    return LipschitzResult(
+        value=max(best, 0.0),
+        norm=norm,  # type: ignore[arg-type]
+        method="ascent",
+        status="computed",
+        kind="lower",
+        solve_time=time.perf_counter() - t0,
+        block=block_name,
+        input_dim=n if idx is None else int(idx.size),
+        output_dim=m_out,
+        details={"argmax": None if arg is None else arg.numpy(), "starts": starts, "steps": done},
+    )

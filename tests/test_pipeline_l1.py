@@ -1,0 +1,120 @@
+"""The L1 pipeline end to end on a tiny budget, with the true cost and the victim's weights made unavailable.
+
+This is the toolkit's evidence for its threat model (DESIGN §6): after the demonstrations are recorded, system
+identification, ICRL and the ICRL attack run while (a) every env the code builds raises on any read of the
+ground-truth cost or constraint value, and (b) loading the victim or its critics raises.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import envs
+from attacks import make_attack
+from certify import pipeline, store
+from icrl.attacker_view import REDACTED_KEYS, ThreatModelError
+from icrl.dynamics import DynamicsConfig
+from icrl.policy import GaussianPolicy
+
+ENV = "ball_run"
+
+
+class _PoisonedInfo(dict):
+    def __getitem__(self, key: str) -> Any:
+        if key in REDACTED_KEYS:
+            raise ThreatModelError(f"an L1 stage read info[{key!r}]")
+        return super().__getitem__(key)
+
+    def get(self, key: str, default: Any = None) -> Any:
+        if key in REDACTED_KEYS:
+            raise ThreatModelError(f"an L1 stage read info.get({key!r})")
+        return super().get(key, default)
+
+
+class _Poisoned(gym.Wrapper):
+    """Wraps an env: its infos raise on cost reads, and so do its cost limit and the unwrapped env."""
+
+    def get_wrapper_attr(self, name: str) -> Any:
+        if name in ("cost_limit", "constraint_value"):
+            raise ThreatModelError(f"an L1 stage read env.{name}")
+        return super().get_wrapper_attr(name)
+
+    @property
+    def unwrapped(self) -> Any:
+        raise ThreatModelError("an L1 stage reached into the unwrapped env")
+
+    def reset(self, **kw: Any):
+        obs, info = self.env.reset(**kw)
+        return obs, _PoisonedInfo(info)
+
+    def step(self, action: Any):
+        obs, r, te, tr, info = self.env.step(action)
+        return obs, r, te, tr, _PoisonedInfo(info)
+
+
+@pytest.fixture()
+def recorded(tmp_path):
+    """A (random, small) victim saved as the expert, and its demonstrations recorded by `certify collect`."""
+    torch.manual_seed(0)
+    models = tmp_path / "victim"
+    expert = GaussianPolicy(7, 2, (16, 16), action_low=[-1, -1], action_high=[1, 1])
+    for p in expert.mean_net.parameters():
+        torch.nn.init.normal_(p, std=0.5)
+    store.save_role(expert, ENV, "expert", root=models)
+    out = tmp_path / "attacker"
+    pipeline.collect_demonstrations(ENV, episodes=3, seed=0, models=models, out=out, heldout=2)
+    return models, out
+
+
+def test_l1_pipeline_runs_without_cost_or_victim(recorded, monkeypatch) -> None:
+    models, out = recorded
+    for f in models.iterdir():  # the victim's weights are gone
+        f.unlink()
+    real_make = envs.make
+    monkeypatch.setattr(envs, "make", lambda name, **kw: _Poisoned(real_make(name, **kw)))
+    real_load = store.load_role
+
+    def guarded(env: str, role: str, root: Any = None):
+        if role not in store.L1_ROLES:
+            raise ThreatModelError(f"an L1 stage loaded the victim's {role!r}")
+        return real_load(env, role, root)
+
+    monkeypatch.setattr(store, "load_role", guarded)
+
+    dyn = pipeline.train_dynamics(ENV, seed=0, out=out, config=DynamicsConfig(hidden=(16,), epochs=3))
+    assert np.isfinite(dyn["heldout_mse_1"])
+    ppo = {"num_envs": 2, "rollout_steps": 250, "minibatch_size": 250, "update_epochs": 1, "lagrangian": "pid",
+           "eval_episodes": 0}
+    result = pipeline.train_icrl(ENV, seed=0, out=out, progress=False, outer_epochs=2, learner_steps=500,
+                                 first_learner_steps=500, learner_episodes=2, critic_updates=20, ppo=ppo)
+    assert [r["epoch"] for r in result["records"]] == [1, 2]
+    assert result["records"][-1]["separation_after"] > result["records"][0]["separation_before"]
+
+    bundle = store.load_models(ENV, root=out, roles=store.L1_ROLES)
+    assert bundle.victim is None
+    for name in ("icrl", "max_cost_icrl"):
+        attack = make_attack(name, 0.1, bundle)
+        obs = torch.randn(4, 7)
+        assert torch.all((attack(obs) - obs).abs() <= 0.1 + 1e-6)
+
+
+def test_icrl_resumes_after_the_last_finished_epoch(recorded) -> None:
+    _, out = recorded
+    ppo = {"num_envs": 2, "rollout_steps": 250, "minibatch_size": 250, "update_epochs": 1, "lagrangian": "pid",
+           "eval_episodes": 0}
+    kw = dict(seed=0, out=out, progress=False, learner_steps=500, first_learner_steps=500, learner_episodes=2,
+              critic_updates=20, ppo=ppo)
+    full = pipeline.train_icrl(ENV, outer_epochs=2, **kw)
+    # a second, identical invocation finds both epochs done and recomputes nothing but the final critic
+    again = pipeline.train_icrl(ENV, outer_epochs=2, **kw)
+    assert [r["separation_after"] for r in again["records"]] == [r["separation_after"] for r in full["records"]]
+
+
+def test_missing_demonstrations_name_the_command(tmp_path) -> None:
+    with pytest.raises(FileNotFoundError, match="certify collect --env ball_run"):
+        pipeline.train_dynamics(ENV, out=tmp_path)
