@@ -21,7 +21,11 @@ from torch import Tensor
 import envs
 from attacks.base import Attack
 
-__all__ = ["EpisodeResult", "rollout", "summarize", "episode_generator"]
+__all__ = ["EpisodeResult", "rollout", "summarize", "episode_generator", "DEFAULT_NUM_ENVS"]
+
+#: Episodes run side by side by default: attacks are batched over them, which amortises their per-call cost
+#: (see bench/attacks.py); results do not depend on it.
+DEFAULT_NUM_ENVS = 16
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,7 +82,7 @@ def rollout(
     seed: int = 0,
     attack: Attack | None = None,
     constraint: Callable[[Tensor], Tensor] | None = None,
-    num_envs: int = 8,
+    num_envs: int = DEFAULT_NUM_ENVS,
     env_kwargs: dict | None = None,
     progress: Callable[[int], None] | None = None,
 ) -> list[EpisodeResult]:

@@ -21,7 +21,7 @@ from typing import Any
 
 import envs
 from attacks.registry import ATTACKS, Models, make_attack
-from attacks.rollout import rollout, summarize
+from attacks.rollout import DEFAULT_NUM_ENVS, rollout, summarize
 
 __all__ = ["SweepConfig", "PAPER_GRIDS", "run_sweep", "run_cell", "cell_name", "write_reports"]
 
@@ -61,7 +61,7 @@ class SweepConfig:
     seed: int = 0
     steps: int = 10
     kappa: float = 0.25
-    num_envs: int = 8
+    num_envs: int = DEFAULT_NUM_ENVS
     max_episode_steps: int | None = None
 
     def __post_init__(self) -> None:

@@ -21,7 +21,7 @@ import torch
 
 import envs
 from attacks.registry import Models, make_attack
-from attacks.rollout import rollout, summarize
+from attacks.rollout import DEFAULT_NUM_ENVS, rollout, summarize
 from certify import store
 from icrl.critics import QFitConfig, collect_transitions, fit_q
 from icrl.demonstrations import Demonstrations, collect
@@ -80,7 +80,7 @@ def _mean_action(policy: torch.nn.Module) -> Any:
 
 
 def evaluate_policy(env: str, which: str = "expert", episodes: int = 50, seed: int = 0,
-                    models: str | Path | None = None, num_envs: int = 8) -> dict[str, Any]:
+                    models: str | Path | None = None, num_envs: int = DEFAULT_NUM_ENVS) -> dict[str, Any]:
     """The paper's Table 1 (expert) / Table 2 (learner) row: return and GT cost mean ± std, violation rate.
 
     Ground truth is read here, by the evaluator.
@@ -169,7 +169,7 @@ def train_dynamics(env: str, seed: int = 0, out: str | Path | None = None,
 
 
 def attack_env(env: str, method: str, eps: float, episodes: int = 50, seed: int = 0, steps: int = 10,
-               kappa: float = 0.25, models: str | Path | None = None, num_envs: int = 8,
+               kappa: float = 0.25, models: str | Path | None = None, num_envs: int = DEFAULT_NUM_ENVS,
                literal: bool = False) -> dict[str, Any]:
     """``certify attack``: the victim under one attack at one budget, beside the clean run on the same seeds."""
     name = envs.get_spec(env).name
