@@ -1,0 +1,327 @@
+"""Lipschitz constants of the closed loop and of the composed cost (DESIGN §5).
+
+Conventions: the dynamics model and the constraint network take the concatenation ``[s, a]``
+(state first); the policy maps an observation ``o`` (same space as ``s``) to an action. All
+constants in one formula must share a norm (``"l2"`` or ``"linf"``, see
+:mod:`certify.lipschitz.norms` to convert). Squashing or clipping the policy's output to the
+action box is 1-Lipschitz, so bounds for the unclipped policy hold for the clipped one.
+
+Upper bounds (triangle inequality on ``J = J_s + J_a J_π``):
+
+* closed loop ``g(s) = f(s, π(s))``:           ``L_g ≤ L_{f,s} + L_{f,a} · L_π``
+* cost along the policy ``h(s) = ψ(s, π(s))``: ``L_h ≤ L_{ψ,s} + L_{ψ,a} · L_π``
+* observation sensitivity of ``f(s, π(o))`` w.r.t. ``o`` (``s`` fixed): ``L_o ≤ L_{f,a} · L_π``
+
+Lower bounds are Jacobian norms of the *composed* functions on data (true lower bounds of the
+composite constants, see :mod:`certify.lipschitz.lower`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from certify.lipschitz.estimate import estimate
+from certify.lipschitz.lower import TorchFn, as_function, data_lower_bound
+from certify.lipschitz.network import NetworkSpec, extract_network, to_torch
+from certify.lipschitz.result import LipschitzResult, check_norm
+
+__all__ = [
+    "closed_loop_constant",
+    "state_action_constant",
+    "observation_sensitivity",
+    "composed_functions",
+    "composite_lower_bounds",
+    "SystemConstants",
+    "system_constants",
+]
+
+Const = LipschitzResult | float
+
+
+def _as_result(x: Const, norm: str | None, name: str) -> LipschitzResult:
+    if isinstance(x, LipschitzResult):
+        if norm is not None and x.norm != norm:
+            raise ValueError(
+                f"{name} is an {x.norm} constant but {norm} was asked for; convert it first with "
+                "certify.lipschitz.norms.convert_result."
+            )
+        return x
+    if norm is None:
+        raise ValueError(f"{name} is a bare number; pass norm='l2' or 'linf' to say what it measures.")
+    v = float(x)
+    if not (v >= 0):
+        raise ValueError(f"{name} must be a non-negative number, got {x}.")
+    return LipschitzResult(value=v, norm=check_norm(norm), method="given", status="computed", kind="upper")
+
+
+def _combine(
+    parts: dict[str, Const], norm: str | None, value_fn: Callable[[dict[str, float]], float], method: str,
+    input_dim: int | None, output_dim: int | None,
+) -> LipschitzResult:
+    first = next((p for p in parts.values() if isinstance(p, LipschitzResult)), None)
+    norm = norm if norm is not None else (first.norm if first is not None else None)
+    res = {k: _as_result(v, norm, k) for k, v in parts.items()}
+    norms = {r.norm for r in res.values()}
+    if len(norms) != 1:
+        raise ValueError(f"constants mix norms {sorted(norms)}; convert them to one norm first.")
+    lowers = [k for k, r in res.items() if r.kind != "upper"]
+    if lowers:
+        raise ValueError(f"{lowers} are lower bounds; composite upper bounds need upper bounds.")
+    unverified = any(r.status == "unverified" or not math.isfinite(r.value) for r in res.values())
+    value = math.inf if unverified else value_fn({k: r.value for k, r in res.items()})
+    status = "unverified" if unverified else ("verified" if any(r.status == "verified" for r in res.values()) else "computed")
+    return LipschitzResult(
+        value=value,
+        norm=norms.pop(),  # type: ignore[arg-type]
+        method=method,
+        status=status,  # type: ignore[arg-type]
+        kind="upper",
+        input_dim=input_dim,
+        output_dim=output_dim,
+        details={"parts": res},
+    )
+
+
+def closed_loop_constant(L_f_s: Const, L_f_a: Const, L_pi: Const, *, norm: str | None = None) -> LipschitzResult:
+    """``L_g ≤ L_{f,s} + L_{f,a} L_π`` for ``g(s) = f(s, π(s))`` (DESIGN §5).
+
+    Args:
+        L_f_s: dynamics w.r.t. the state (upper bound).
+        L_f_a: dynamics w.r.t. the action.
+        L_pi: policy.
+        norm: required if any argument is a bare float.
+    """
+    dims = _dims(L_f_s, L_f_s)
+    return _combine(
+        {"L_f_s": L_f_s, "L_f_a": L_f_a, "L_pi": L_pi}, norm,
+        lambda v: v["L_f_s"] + v["L_f_a"] * v["L_pi"], "composite: L_f,s + L_f,a*L_pi", *dims,
+    )
+
+
+def state_action_constant(L_psi_s: Const, L_psi_a: Const, L_pi: Const, *, norm: str | None = None) -> LipschitzResult:
+    """``L_h ≤ L_{ψ,s} + L_{ψ,a} L_π`` for ``h(s) = ψ(s, π(s))`` (DESIGN §5, sound Lemma 2)."""
+    dims = _dims(L_psi_s, L_psi_s)
+    return _combine(
+        {"L_psi_s": L_psi_s, "L_psi_a": L_psi_a, "L_pi": L_pi}, norm,
+        lambda v: v["L_psi_s"] + v["L_psi_a"] * v["L_pi"], "composite: L_psi,s + L_psi,a*L_pi", *dims,
+    )
+
+
+def observation_sensitivity(L_f_a: Const, L_pi: Const, *, norm: str | None = None) -> LipschitzResult:
+    """``L_o ≤ L_{f,a} L_π``: sensitivity of ``f(s, π(o))`` to the observation ``o`` (DESIGN §5)."""
+    dims = (_dims(L_pi, L_pi)[0], _dims(L_f_a, L_f_a)[1])
+    return _combine(
+        {"L_f_a": L_f_a, "L_pi": L_pi}, norm, lambda v: v["L_f_a"] * v["L_pi"], "composite: L_f,a*L_pi", *dims
+    )
+
+
+def _dims(a: Const, b: Const) -> tuple[int | None, int | None]:
+    ia = a.input_dim if isinstance(a, LipschitzResult) else None
+    ob = b.output_dim if isinstance(b, LipschitzResult) else None
+    return ia, ob
+
+
+def composed_functions(f: TorchFn, pi: TorchFn, psi: TorchFn | None = None, *, psi_uses_action: bool = True) -> dict[str, TorchFn]:
+    """The composed maps whose Jacobians give composite lower bounds.
+
+    Returns:
+        ``{"g": s ↦ f([s, π(s)]), "h": s ↦ ψ([s, π(s)]) (or ψ(s)), "o": [s, o] ↦ f([s, π(o)])}``;
+        the Lipschitz constant of ``"o"`` w.r.t. its second half is ``L_o``.
+    """
+
+    def g(s: torch.Tensor) -> torch.Tensor:
+        return f(torch.cat([s, pi(s)], dim=-1))
+
+    def o(so: torch.Tensor) -> torch.Tensor:
+        n = so.shape[-1] // 2
+        return f(torch.cat([so[..., :n], pi(so[..., n:])], dim=-1))
+
+    out: dict[str, TorchFn] = {"g": g, "o": o}
+    if psi is not None:
+        if psi_uses_action:
+
+            def h(s: torch.Tensor) -> torch.Tensor:
+                return psi(torch.cat([s, pi(s)], dim=-1))
+
+        else:
+
+            def h(s: torch.Tensor) -> torch.Tensor:
+                return psi(s)
+
+        out["h"] = h
+    return out
+
+
+def composite_lower_bounds(
+    f: nn.Module | NetworkSpec | TorchFn,
+    pi: nn.Module | NetworkSpec | TorchFn,
+    psi: nn.Module | NetworkSpec | TorchFn | None,
+    states: np.ndarray | torch.Tensor,
+    *,
+    norm: str = "l2",
+    psi_uses_action: bool = True,
+) -> dict[str, LipschitzResult]:
+    """Jacobian-norm lower bounds of ``L_g``, ``L_h`` and ``L_o`` on the given states.
+
+    ``L_o`` is evaluated at ``o = s`` (the clean observation), i.e. ``‖J_{f,a}(s, π(s)) J_π(s)‖``.
+    """
+    check_norm(norm)
+    fns = composed_functions(as_function(f), as_function(pi), None if psi is None else as_function(psi), psi_uses_action=psi_uses_action)
+    x = torch.as_tensor(np.asarray(states, dtype=np.float64)) if not isinstance(states, torch.Tensor) else states.to(torch.float64)
+    n = x.shape[1]
+    out = {
+        "g": data_lower_bound(fns["g"], x, norm=norm, block_name="closed_loop"),
+        "o": data_lower_bound(fns["o"], torch.cat([x, x], dim=1), norm=norm, block=np.arange(n, 2 * n), block_name="observation"),
+    }
+    if "h" in fns:
+        out["h"] = data_lower_bound(fns["h"], x, norm=norm, block_name="cost_along_policy")
+    return out
+
+
+@dataclass
+class SystemConstants:
+    """Every constant the bounds need, each as (lower, upper), in one norm.
+
+    Attributes:
+        norm: ``"l2"`` or ``"linf"``.
+        state_dim, action_dim: dimensions.
+        lower: name → lower-bound result (``L_f_s, L_f_a, L_pi, L_psi_s, L_psi_a, L_g, L_h, L_o``;
+            ``L_psi_a`` is 0 for a state-only cost).
+        upper: name → upper-bound result (same names; composites from the formulas above).
+        method: the upper-bound method used for the networks.
+    """
+
+    norm: str
+    state_dim: int
+    action_dim: int
+    lower: dict[str, LipschitzResult]
+    upper: dict[str, LipschitzResult]
+    method: str
+    details: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    def violations(self, rtol: float = 1e-9) -> list[str]:
+        """Names whose lower bound exceeds the upper bound (should be empty)."""
+        return [k for k in self.upper if k in self.lower and self.lower[k].value > self.upper[k].value * (1 + rtol)]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly summary."""
+        return {
+            "norm": self.norm,
+            "method": self.method,
+            "state_dim": self.state_dim,
+            "action_dim": self.action_dim,
+            "constants": {
+                k: {"lower": self.lower[k].value if k in self.lower else None, "upper": self.upper[k].value}
+                for k in self.upper
+            },
+        }
+
+
+def _zero(norm: str, n_in: int) -> LipschitzResult:
+    return LipschitzResult(value=0.0, norm=norm, method="exact (no dependence)", status="computed", kind="upper", input_dim=n_in, output_dim=1)  # type: ignore[arg-type]
+
+
+def system_constants(
+    f_net: nn.Module | NetworkSpec,
+    pi_net: nn.Module | NetworkSpec,
+    psi_net: nn.Module | NetworkSpec,
+    *,
+    state_dim: int,
+    states: np.ndarray | torch.Tensor,
+    norm: str = "l2",
+    method: str = "fast",
+    f_skip: np.ndarray | None = None,
+    psi_uses_action: bool = True,
+    lower_methods: Sequence[str] = ("data",),
+) -> SystemConstants:
+    """Upper and lower bounds of all constants of DESIGN §5 for one (f̂, π, ψ) triple.
+
+    Args:
+        f_net: dynamics MLP on ``[s, a]`` (its output is the next state, or the residual if
+            ``f_skip`` is given).
+        pi_net: policy MLP on the observation.
+        psi_net: constraint MLP on ``[s, a]`` (or on ``s`` if ``psi_uses_action`` is false).
+        state_dim: ``n_s``.
+        states: states ``(B, n_s)`` for lower bounds (the composed functions are evaluated there;
+            actions are ``π(s)``).
+        norm: ``"l2"`` or ``"linf"``.
+        method: upper-bound method for each network (see :func:`certify.lipschitz.estimate`).
+        f_skip: linear skip of the dynamics, e.g. ``residual_skip(n_s, n_s + n_a)``.
+        psi_uses_action: whether ψ takes ``[s, a]``.
+        lower_methods: lower-bound methods for the individual networks.
+
+    Returns:
+        A :class:`SystemConstants`.
+    """
+    check_norm(norm)
+    t0 = time.perf_counter()
+    f_spec = extract_network(f_net, skip=f_skip)
+    pi_spec = extract_network(pi_net)
+    psi_spec = extract_network(psi_net)
+    n_s = int(state_dim)
+    n_a = pi_spec.output_dim
+    if f_spec.input_dim != n_s + n_a or f_spec.output_dim != n_s:
+        raise ValueError(
+            f"dynamics maps {f_spec.input_dim} → {f_spec.output_dim}, expected [s, a] ({n_s}+{n_a}) → s ({n_s})."
+        )
+    if pi_spec.input_dim != n_s:
+        raise ValueError(f"policy takes {pi_spec.input_dim} inputs, expected the state dimension {n_s}.")
+    expected_psi = n_s + n_a if psi_uses_action else n_s
+    if psi_spec.input_dim != expected_psi or psi_spec.output_dim != 1:
+        raise ValueError(f"ψ maps {psi_spec.input_dim} → {psi_spec.output_dim}, expected {expected_psi} → 1.")
+    x = torch.as_tensor(np.asarray(states, dtype=np.float64)) if not isinstance(states, torch.Tensor) else states.to(torch.float64)
+    f_fn, pi_fn, psi_fn = to_torch(f_spec), to_torch(pi_spec), to_torch(psi_spec)
+    with torch.no_grad():
+        acts = pi_fn(x)
+    sa = torch.cat([x, acts], dim=1)
+    methods = tuple(lower_methods) + (method,)
+    state_blk, act_blk = slice(0, n_s), slice(n_s, n_s + n_a)
+    rep_f = estimate(f_spec, blocks={"state": state_blk, "action": act_blk}, data=sa, methods=methods, norm=norm, fn=f_fn)
+    rep_pi = estimate(pi_spec, data=x, methods=methods, norm=norm, fn=pi_fn)
+    psi_data = sa if psi_uses_action else x
+    psi_blocks = {"state": state_blk, "action": act_blk} if psi_uses_action else {}
+    rep_psi = estimate(psi_spec, blocks=psi_blocks, data=psi_data, methods=methods, norm=norm, fn=psi_fn)
+
+    def _best(rep: Any, block: str, kind: str) -> LipschitzResult:
+        r = rep.best_upper(block) if kind == "upper" else rep.best_lower(block)
+        if r is None:
+            raise ValueError(f"no {kind} bound was produced for block {block!r}; check `method`/`lower_methods`.")
+        return r
+
+    upper = {
+        "L_f_s": _best(rep_f, "state", "upper"),
+        "L_f_a": _best(rep_f, "action", "upper"),
+        "L_pi": _best(rep_pi, "full", "upper"),
+        "L_psi_s": _best(rep_psi, "state" if psi_uses_action else "full", "upper"),
+        "L_psi_a": _best(rep_psi, "action", "upper") if psi_uses_action else _zero(norm, n_a),
+    }
+    lower = {
+        "L_f_s": _best(rep_f, "state", "lower"),
+        "L_f_a": _best(rep_f, "action", "lower"),
+        "L_pi": _best(rep_pi, "full", "lower"),
+        "L_psi_s": _best(rep_psi, "state" if psi_uses_action else "full", "lower"),
+    }
+    if psi_uses_action:
+        lower["L_psi_a"] = _best(rep_psi, "action", "lower")
+    upper["L_g"] = closed_loop_constant(upper["L_f_s"], upper["L_f_a"], upper["L_pi"])
+    upper["L_h"] = state_action_constant(upper["L_psi_s"], upper["L_psi_a"], upper["L_pi"])
+    upper["L_o"] = observation_sensitivity(upper["L_f_a"], upper["L_pi"])
+    comp = composite_lower_bounds(f_fn, pi_fn, psi_fn, x, norm=norm, psi_uses_action=psi_uses_action)
+    lower["L_g"], lower["L_h"], lower["L_o"] = comp["g"], comp["h"], comp["o"]
+    return SystemConstants(
+        norm=norm,
+        state_dim=n_s,
+        action_dim=n_a,
+        lower=lower,
+        upper=upper,
+        method=method,
+        details={"reports": {"f": rep_f, "pi": rep_pi, "psi": rep_psi}, "time": time.perf_counter() - t0},
+    )

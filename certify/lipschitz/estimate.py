@@ -1,0 +1,211 @@
+"""One entry point: lower and upper Lipschitz bounds of a network, per input block.
+
+Method names (``methods=``):
+
+* lower bounds: ``"data"`` (max Jacobian norm over ``data``), ``"ascent"`` (gradient ascent on the
+  Jacobian norm from many starts);
+* upper bounds: ``"product"`` (product of layer norms), ``"fast"`` / ``"fast-layer"`` (verified
+  LipSDP-Neuron/-Layer by the structured interior-point solver; for ``norm="linf"`` the
+  GeoLIP-equivalent ℓ∞ program, per output row), ``"lipsdp"`` / ``"lipsdp-layer"`` /
+  ``"lipsdp-scs"`` (cvxpy reference; ℓ2, converted by ``√n`` for ℓ∞), ``"geolip"`` (cvxpy GeoLIP,
+  ℓ∞ only), ``"convert"`` (ℓ∞ only: the fast ℓ2 bound times ``√n``).
+
+Norms are ``"l2"`` (ℓ2 → ℓ2) or ``"linf"`` (ℓ∞ → ℓ∞; for scalar outputs ``sup ‖∇f‖₁``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from certify.lipschitz.fast import fast_lipsdp
+from certify.lipschitz.linf import geolip, linf_fast, linf_from_l2
+from certify.lipschitz.lipsdp import lipsdp
+from certify.lipschitz.lower import TorchFn, as_function, ascent_lower_bound, data_lower_bound, smooth_surrogate
+from certify.lipschitz.network import NetworkSpec, extract_network, resolve_block, to_torch
+from certify.lipschitz.norms import convert_result
+from certify.lipschitz.product import product_bound
+from certify.lipschitz.result import LipschitzResult, check_norm
+
+__all__ = ["estimate", "LipschitzReport", "DEFAULT_METHODS", "METHODS"]
+
+DEFAULT_METHODS: tuple[str, ...] = ("data", "ascent", "product", "fast")
+METHODS: tuple[str, ...] = (
+    "data",
+    "ascent",
+    "product",
+    "fast",
+    "fast-layer",
+    "lipsdp",
+    "lipsdp-layer",
+    "lipsdp-scs",
+    "geolip",
+    "convert",
+)
+
+
+@dataclass
+class LipschitzReport:
+    """All estimates for one network, with the best bounds per block.
+
+    Attributes:
+        results: every :class:`LipschitzResult` computed (all blocks, all methods).
+        norm: the norm of all results.
+        blocks: block name → input indices (``"full"`` is every input).
+    """
+
+    results: list[LipschitzResult]
+    norm: str
+    blocks: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def for_block(self, block: str = "full") -> list[LipschitzResult]:
+        """Results for one block."""
+        return [r for r in self.results if r.block == block]
+
+    def best_upper(self, block: str = "full") -> LipschitzResult | None:
+        """The smallest certified upper bound of a block (``None`` if there is none)."""
+        ups = [r for r in self.for_block(block) if r.certified]
+        return min(ups, key=lambda r: r.value) if ups else None
+
+    def best_lower(self, block: str = "full") -> LipschitzResult | None:
+        """The largest lower bound of a block (``None`` if there is none)."""
+        lows = [r for r in self.for_block(block) if r.kind == "lower"]
+        return max(lows, key=lambda r: r.value) if lows else None
+
+    def consistent(self, block: str = "full", rtol: float = 1e-9) -> bool:
+        """``best lower ≤ best upper`` (always true unless something is wrong)."""
+        lo, up = self.best_lower(block), self.best_upper(block)
+        return lo is None or up is None or lo.value <= up.value * (1.0 + rtol)
+
+    def table(self) -> str:
+        """A plain-text table of all results."""
+        lines = [f"{'block':<10} {'kind':<6} {'method':<28} {'value':>14} {'status':<11} {'time[s]':>8}"]
+        for r in self.results:
+            lines.append(
+                f"{r.block:<10} {r.kind:<6} {r.method:<28} {r.value:>14.6g} {r.status:<11} {r.solve_time:>8.3f}"
+            )
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly summary."""
+        out: dict[str, Any] = {"norm": self.norm, "results": [r.to_dict() for r in self.results], "best": {}}
+        for b in self.blocks:
+            lo, up = self.best_lower(b), self.best_upper(b)
+            out["best"][b] = {
+                "lower": None if lo is None else lo.value,
+                "upper": None if up is None else up.value,
+                "upper_method": None if up is None else up.method,
+            }
+        return out
+
+
+def _upper(spec: NetworkSpec, method: str, norm: str, name: str, solver_opts: Mapping[str, Any]) -> LipschitzResult:
+    if method == "product":
+        return product_bound(spec, norm=norm, block=name)
+    if method in ("fast", "fast-layer"):
+        variant = "neuron" if method == "fast" else "layer"
+        if norm == "l2":
+            return fast_lipsdp(spec, variant=variant, block=name)
+        return linf_fast(spec, variant=variant, block=name)
+    if method in ("lipsdp", "lipsdp-layer", "lipsdp-scs"):
+        variant = "layer" if method == "lipsdp-layer" else "neuron"
+        solver = "SCS" if method == "lipsdp-scs" else "CLARABEL"
+        res = lipsdp(spec, variant=variant, solver=solver, solver_opts=solver_opts, block=name)
+        if norm == "l2":
+            return res
+        return convert_result(res, "linf") if res.certified else replace(res, norm="linf")
+    if method == "geolip":
+        if norm != "linf":
+            raise ValueError("'geolip' is an ℓ∞ method; use norm='linf' (or 'fast'/'lipsdp' for ℓ2).")
+        return geolip(spec, solver_opts=solver_opts, block=name)
+    if method == "convert":
+        if norm != "linf":
+            raise ValueError("'convert' turns an ℓ2 bound into an ℓ∞ one; use norm='linf'.")
+        return linf_from_l2(fast_lipsdp(spec, block=name))
+    raise ValueError(f"unknown method {method!r}; choose from {METHODS}.")
+
+
+def estimate(
+    net: nn.Module | NetworkSpec,
+    *,
+    blocks: Mapping[str, slice | Sequence[int] | np.ndarray] | None = None,
+    data: np.ndarray | torch.Tensor | None = None,
+    methods: Sequence[str] = DEFAULT_METHODS,
+    norm: str = "l2",
+    skip: np.ndarray | torch.Tensor | None = None,
+    fn: TorchFn | None = None,
+    ascent_starts: int = 64,
+    ascent_steps: int = 100,
+    seed: int = 0,
+    solver_opts: Mapping[str, Any] | None = None,
+) -> LipschitzReport:
+    """Lower and upper Lipschitz bounds of ``net`` for the full input and for each block.
+
+    Args:
+        net: an ``nn.Sequential`` of Linear/Tanh/ReLU (optional final Sigmoid) or a
+            :class:`NetworkSpec`.
+        blocks: optional named input blocks for partial constants, e.g.
+            ``{"state": slice(0, 30), "action": slice(30, 38)}``; ``"full"`` is always included.
+        data: points ``(B, n)`` for the ``"data"`` lower bound and the ascent starts.
+        methods: which methods to run (module docstring).
+        norm: ``"l2"`` or ``"linf"``.
+        skip: optional linear skip ``C`` (the modelled function is ``net(x) + Cx``).
+        fn: the function for lower bounds (default: ``net`` itself, with the skip); pass the real
+            model if it differs from the Sequential (it must equal ``net(x) + Cx``).
+        ascent_starts: parallel starts of the ascent.
+        ascent_steps: steps of the ascent.
+        seed: RNG seed of the ascent.
+        solver_opts: passed to the cvxpy solvers.
+
+    Returns:
+        A :class:`LipschitzReport`.
+
+    Raises:
+        ValueError: for unknown methods, a bad norm, bad blocks, or ``"data"`` without data.
+    """
+    check_norm(norm)
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"unknown method(s) {unknown}; choose from {METHODS}.")
+    if "data" in methods and data is None:
+        raise ValueError("method 'data' needs `data` (points at which to evaluate Jacobians).")
+    spec = extract_network(net, skip=skip)
+    if fn is None:
+        fn = to_torch(spec) if (skip is not None or isinstance(net, NetworkSpec)) else as_function(net)
+    all_blocks: dict[str, np.ndarray] = {"full": np.arange(spec.input_dim)}
+    for name, blk in (blocks or {}).items():
+        if name == "full":
+            raise ValueError("block name 'full' is reserved for all inputs.")
+        all_blocks[name] = resolve_block(blk, spec.input_dim)
+    # ReLU Jacobians are piecewise constant: ascend a Softplus copy, evaluate the real function.
+    sur = smooth_surrogate(fn) if isinstance(fn, nn.Module) else None
+    results: list[LipschitzResult] = []
+    for name, idx in all_blocks.items():
+        sub = spec if name == "full" else spec.restrict_inputs(idx)
+        col = None if name == "full" else idx
+        for m in methods:
+            if m == "data":
+                results.append(data_lower_bound(fn, data, norm=norm, block=col, block_name=name))
+            elif m == "ascent":
+                results.append(
+                    ascent_lower_bound(
+                        fn,
+                        dim=spec.input_dim,
+                        data=data,
+                        norm=norm,
+                        block=col,
+                        block_name=name,
+                        starts=ascent_starts,
+                        steps=ascent_steps,
+                        surrogate=sur,
+                        seed=seed,
+                    )
+                )
+            else:
+                results.append(_upper(sub, m, norm, name, solver_opts or {}))
+    return LipschitzReport(results=results, norm=norm, blocks=all_blocks)

@@ -1,0 +1,240 @@
+r"""ℓ∞-native Lipschitz upper bounds (the attack's threat model is ‖δ‖∞ ≤ ε).
+
+For a scalar output ``f``, the ℓ∞ → |·| constant is ``sup_x ‖∇f(x)‖₁``. Two sound routes:
+
+1. **Conversion** (always available): ``L∞ ≤ √n₀ · L₂`` (:mod:`certify.lipschitz.norms`).
+2. **GeoLIP** (Wang, Prakriya, Jha 2022, "A Quantitative Geometric Approach to Neural-Network
+   Smoothness", the dual program of their ℓ∞-FGL SDP): with the output row ``u`` (and skip row
+   ``c``), variables ``L, τ ∈ R^{n₀}_{≥0}, t ≥ 0``, homogenising coordinate ``z₀`` and
+   ``ζ = (z₀, ξ⁰, ξ¹, ..., ξˡ)``::
+
+       G = [[ −(L − Στ),  bᵀ ],      b = (c, 0, ..., 0, u)
+            [  b,         K  ]] ≼ 0, K = LipSDP block matrix with input block −diag(τ) and
+                                         no output term (see verify.py)
+
+   and ``L∞ ≤ L/2`` (S-procedure: ``2uᵀΔf ≤ L − Στ + Στ_jΔ_j² ≤ L`` for ``‖Δ‖∞ ≤ 1``).
+
+   *Equivalence used for verification and for the fast solver.* With ``β = bᵀ(−K)⁻¹b``, the
+   smallest feasible ``L`` is ``Στ + β``, and rescaling ``(τ, t) → (cτ, ct)`` gives the optimum
+   over scales ``L/2 = √(βΣτ)``. On the other hand ``K + bbᵀ`` is exactly the quadratic-form LMI
+   ``M(s = 1; d = τ, t)`` of :mod:`certify.lipschitz.verify`, and ``K + bbᵀ ≼ 0`` iff
+   ``bᵀ(−K)⁻¹b ≤ 1``. So ``(βτ, βt)`` is feasible for the quadratic form with value
+   ``√(Σ βτ) = √(βΣτ)``: the two programs have the same optimum, GeoLIP's multipliers are
+   certified by mapping them to ``(βτ, βt)`` and calling ``certify_multipliers(..., input_norm=
+   "linf")``, and :func:`certify.lipschitz.fast.fast_lipsdp` with ``input_norm="linf"`` solves
+   the same problem fast.
+
+For vector outputs the ℓ∞ → ℓ∞ constant is ``max_i`` of the scalar constants of the rows
+(``per_output=True``); a single ℓ∞ → ℓ2 bound (which also bounds ℓ∞ → ℓ∞) is the cheaper
+alternative.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import cvxpy as cp
+import numpy as np
+from torch import nn
+
+from certify.lipschitz.fast import fast_lipsdp
+from certify.lipschitz.lipsdp import repair_multipliers
+from certify.lipschitz.network import NetworkSpec, extract_network
+from certify.lipschitz.norms import convert_result
+from certify.lipschitz.result import LipschitzResult
+from certify.lipschitz.verify import DEFAULT_MARGIN, Certificate, certify_multipliers, lmi_matrix
+
+__all__ = ["geolip", "geolip_matrix", "linf_fast", "linf_from_l2"]
+
+
+def _output_vector(spec: NetworkSpec) -> np.ndarray:
+    """``b = (c, 0, ..., u)`` for a scalar-output spec (``l ≥ 0``)."""
+    n0 = spec.input_dim
+    b = np.zeros(n0 + spec.n_neurons)
+    u = spec.weights[-1][0]
+    if spec.n_hidden_layers == 0:
+        b[:n0] = u
+    else:
+        b[n0 + spec.n_neurons - spec.hidden_dims[-1] :] = u
+    if spec.skip is not None:
+        b[:n0] += spec.skip[0]
+    return b
+
+
+def _k_matrix(spec: NetworkSpec, t: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """``K``: the quadratic-form LMI at ``s = 1, d = τ`` minus its output term ``bbᵀ``."""
+    b = _output_vector(spec)
+    return lmi_matrix(spec, t, 1.0, tau) - np.outer(b, b)
+
+
+def geolip_matrix(spec: NetworkSpec, big_l: cp.Expression, tau: cp.Expression, t_layers: list[cp.Expression]) -> cp.Expression:
+    """GeoLIP's dual-program matrix ``G`` (module docstring) as a cvxpy expression (scalar output)."""
+    n0 = spec.input_dim
+    dims = (n0,) + spec.hidden_dims
+    ell = spec.n_hidden_layers
+    b = _output_vector(spec)
+    size = [1, *dims]
+    blocks: list[list[Any]] = [[np.zeros((size[i], size[j])) for j in range(ell + 2)] for i in range(ell + 2)]
+    blocks[0][0] = cp.reshape(-(big_l - cp.sum(tau)), (1, 1), order="F")
+    offs = np.cumsum([0, *dims])
+    for k in range(ell + 1):
+        seg = b[offs[k] : offs[k + 1]]
+        blocks[0][k + 1] = seg.reshape(1, -1)
+        blocks[k + 1][0] = seg.reshape(-1, 1)
+    blocks[1][1] = -cp.diag(tau)
+    ws = spec.weights
+    for k in range(1, ell + 1):
+        tk = t_layers[k - 1]
+        blk = cp.multiply(cp.reshape(tk, (dims[k], 1), order="F"), ws[k - 1])
+        blocks[k + 1][k] = blk
+        blocks[k][k + 1] = blk.T
+        blocks[k + 1][k + 1] = -2.0 * cp.diag(tk)
+    return cp.bmat(blocks)
+
+
+def _certify_geolip(spec: NetworkSpec, t: np.ndarray, tau: np.ndarray, margin: float) -> Certificate:
+    """Map GeoLIP multipliers ``(τ, t)`` to ``(βτ, βt)`` and certify them (module docstring)."""
+    bad = Certificate("unverified", math.inf, "linf", math.nan, math.nan, t, tau, margin, reason="")
+    if not (np.all(np.isfinite(tau)) and np.all(tau > 0)):
+        return Certificate(**{**bad.__dict__, "reason": "GeoLIP input multipliers τ must be positive."})
+    # At the optimum −K is often singular (only its input block is "tight"); inflating τ by a
+    # small relative δ makes it definite (the hidden block 2T is definite), and the verifier
+    # recomputes the exact value for whatever multipliers are passed on.
+    chol = None
+    for delta in (0.0, 1e-9, 1e-7, 1e-5, 1e-3):
+        try:
+            chol = np.linalg.cholesky(-_k_matrix(spec, t, tau * (1.0 + delta)))
+            tau = tau * (1.0 + delta)
+            break
+        except np.linalg.LinAlgError:
+            continue
+    if chol is None:
+        return Certificate(**{**bad.__dict__, "reason": "−K is not positive definite for the solver's (τ, t)."})
+    b = _output_vector(spec)
+    y = np.linalg.solve(chol, b)
+    beta = float(y @ y)
+    if not (beta > 0 and math.isfinite(beta)):
+        return Certificate(**{**bad.__dict__, "reason": f"β = bᵀ(−K)⁻¹b = {beta} is not positive."})
+    return certify_multipliers(spec, beta * t, d=tau / float(np.max(tau)), input_norm="linf", margin=margin)
+
+
+def geolip(
+    net: nn.Module | NetworkSpec,
+    *,
+    output: int | None = None,
+    variant: str = "neuron",
+    solver: str = "CLARABEL",
+    solver_opts: Mapping[str, Any] | None = None,
+    margin: float = DEFAULT_MARGIN,
+    block: str = "full",
+) -> LipschitzResult:
+    """GeoLIP's ℓ∞ SDP (dual program) via cvxpy, verified; max over outputs for vector nets.
+
+    Args:
+        net: the network (restrict its inputs first for a partial constant).
+        output: one output row; ``None`` = every row, reporting the maximum (the ℓ∞ → ℓ∞ constant).
+        variant: ``"neuron"`` (``T = diag(t)``) or ``"layer"``.
+        solver: ``"CLARABEL"`` or ``"SCS"``.
+        solver_opts: passed to ``cvxpy.Problem.solve``.
+        margin: relative margin used by the verifier.
+        block: label for the report.
+
+    Returns:
+        An ℓ∞ upper bound (``status`` ``"verified"`` only if every row was certified).
+    """
+    if variant not in ("neuron", "layer"):
+        raise ValueError(f"variant must be 'neuron' or 'layer', got {variant!r}.")
+    t0 = time.perf_counter()
+    spec = extract_network(net).effective()
+    rows = range(spec.output_dim) if output is None else [output]
+    certs, solver_vals = [], []
+    for i in rows:
+        row = spec.select_outputs([i])
+        big_l = cp.Variable()
+        tau = cp.Variable(row.input_dim, nonneg=True)
+        if variant == "neuron":
+            t_layers = [cp.Variable(n, nonneg=True) for n in row.hidden_dims]
+        else:
+            lam = [cp.Variable(nonneg=True) for _ in row.hidden_dims]
+            t_layers = [lam[k] * np.ones(n) for k, n in enumerate(row.hidden_dims)]
+        g = geolip_matrix(row, big_l, tau, t_layers)
+        prob = cp.Problem(cp.Minimize(big_l), [0.5 * (g + g.T) << 0])
+        try:
+            prob.solve(solver=solver.upper(), **dict(solver_opts or {}))
+        except cp.error.SolverError as exc:
+            certs.append(Certificate("unverified", math.inf, "linf", math.nan, math.nan, np.zeros(0), None, margin, reason=str(exc)))
+            solver_vals.append(math.nan)
+            continue
+        solver_vals.append(float(big_l.value) / 2 if big_l.value is not None else math.nan)
+        tv = (
+            np.concatenate([np.asarray(tl.value, dtype=np.float64).reshape(-1) for tl in t_layers])
+            if row.n_hidden_layers
+            else np.zeros(0)
+        )
+        if tau.value is None or (tv.size and not np.all(np.isfinite(tv))):
+            certs.append(Certificate("unverified", math.inf, "linf", math.nan, math.nan, tv, None, margin, reason=f"solver status {prob.status}"))
+            continue
+        tv = repair_multipliers(row, tv) if tv.size else tv
+        tau_v = np.maximum(np.asarray(tau.value, dtype=np.float64), 1e-12 * max(float(np.max(tau.value)), 1e-300))
+        certs.append(_certify_geolip(row, tv, tau_v, margin))
+    verified = all(c.verified for c in certs)
+    value = max(c.value for c in certs) if verified else math.inf
+    return LipschitzResult(
+        value=value,
+        norm="linf",
+        method=f"geolip-{variant}-{solver.lower()}",
+        status="verified" if verified else "unverified",
+        kind="upper",
+        solve_time=time.perf_counter() - t0,
+        block=block,
+        input_dim=spec.input_dim,
+        output_dim=spec.output_dim,
+        details={"certificates": certs, "solver_values": solver_vals, "reason": "; ".join(c.reason for c in certs if c.reason)},
+    )
+
+
+def linf_fast(
+    net: nn.Module | NetworkSpec,
+    *,
+    variant: str = "neuron",
+    per_output: bool = True,
+    block: str = "full",
+    **kwargs: Any,
+) -> LipschitzResult:
+    """The GeoLIP-equivalent ℓ∞ bound by the fast interior-point solver.
+
+    Args:
+        net: the network.
+        variant: ``"neuron"`` or ``"layer"``.
+        per_output: for vector outputs, bound each row separately and take the maximum (the
+            ℓ∞ → ℓ∞ constant; one solve per row); otherwise one ℓ∞ → ℓ2 bound.
+        block: label for the report.
+        **kwargs: passed to :func:`certify.lipschitz.fast.fast_lipsdp`.
+    """
+    t0 = time.perf_counter()
+    spec = extract_network(net).effective()
+    if spec.output_dim == 1 or not per_output:
+        res = fast_lipsdp(spec, variant=variant, input_norm="linf", block=block, **kwargs)
+        return res
+    parts = [fast_lipsdp(spec.select_outputs([i]), variant=variant, input_norm="linf", **kwargs) for i in range(spec.output_dim)]
+    verified = all(p.status == "verified" for p in parts)
+    return LipschitzResult(
+        value=max(p.value for p in parts) if verified else math.inf,
+        norm="linf",
+        method=f"fast-linf-{variant}-per-output",
+        status="verified" if verified else "unverified",
+        kind="upper",
+        solve_time=time.perf_counter() - t0,
+        block=block,
+        input_dim=spec.input_dim,
+        output_dim=spec.output_dim,
+        details={"rows": parts},
+    )
+
+
+def linf_from_l2(result: LipschitzResult) -> LipschitzResult:
+    """The sound conversion ``L∞ ≤ √n₀ L₂`` of an ℓ2 upper bound (see :mod:`certify.lipschitz.norms`)."""
+    return convert_result(result, "linf")
