@@ -14,25 +14,29 @@ from collections.abc import Iterator
 
 
 @contextlib.contextmanager
-def quiet_stdout() -> Iterator[None]:
-    """Redirect file descriptor 1 to the null device inside the block (C-level prints included)."""
+def quiet_stdout(fds: tuple[int, ...] = (1,)) -> Iterator[None]:
+    """Redirect file descriptors ``fds`` (default: stdout) to the null device inside the block, C prints included."""
     try:
         sys.stdout.flush()
-        saved = os.dup(1)
-    except (OSError, ValueError):  # no real fd 1 (e.g. captured by a test harness)
+        sys.stderr.flush()
+        saved = [os.dup(fd) for fd in fds]
+    except (OSError, ValueError):  # no real descriptors (e.g. captured by a test harness)
         yield
         return
     null = os.open(os.devnull, os.O_WRONLY)
     try:
-        os.dup2(null, 1)
+        for fd in fds:
+            os.dup2(null, fd)
         yield
     finally:
         sys.stdout.flush()
-        os.dup2(saved, 1)
-        os.close(saved)
+        sys.stderr.flush()
+        for fd, copy in zip(fds, saved):
+            os.dup2(copy, fd)
+            os.close(copy)
         os.close(null)
 
 
-with quiet_stdout():
+with quiet_stdout((1, 2)):  # the import prints its build time on stderr
     import pybullet  # noqa: F401  (imported here once, quietly)
     import pybullet_utils.bullet_client  # noqa: F401
