@@ -1,35 +1,43 @@
-r"""Fast, verified LipSDP bounds: a structure-exploiting primal barrier (interior-point) method.
+r"""Fast, verified LipSDP bounds: a structure-exploiting primal-dual interior-point method.
 
 The LipSDP problems (Fazlyab et al. 2019) solved here are, with the LMI ``M(s; d, t)`` of
-:mod:`certify.lipschitz.verify` written as ``F(θ) = −M ≻ 0``,
+:mod:`certify.lipschitz.verify` written as ``S(θ) = −M ⪰ 0``,
 
-* ℓ2, LipSDP-Neuron: ``min ρ`` over ``(ρ, t)``, input block ``−ρI``, ``T = diag(t)``; ``L₂ ≤ √ρ``;
+* ℓ2, LipSDP-Neuron: ``min ρ`` over ``θ = (ρ, t)``, input block ``−ρI``, ``T = diag(t)``;
+  ``L₂ ≤ √ρ``;
 * ℓ2, LipSDP-Layer: the same with ``t`` constant within each hidden layer;
 * ℓ∞ (GeoLIP-equivalent, see :mod:`certify.lipschitz.linf`): ``min Σ_j τ_j`` with input block
   ``−diag(τ)``; ``L∞ ≤ √(Στ)``.
 
-Each is ``min cᵀθ`` subject to ``F(θ) = Σ_j θ_j F_j − F_const ⪰ 0``. We follow the central path of
-``min  σ·cᵀθ − log det F(θ)`` (Boyd & Vandenberghe 2004, §11.3): Newton's method with backtracking
-(feasibility of every trial point checked by Cholesky), then ``σ ← μσ``. On the central path the
-duality gap is exactly ``ν/σ`` with ``ν = n_0 + N`` (the barrier parameter of the PSD cone), which
-is the stopping rule and the reported optimality-gap estimate.
+Each is ``min cᵀθ`` s.t. ``S(θ) = L(θ) − F_const ⪰ 0`` with ``L(θ) = Σ_j θ_j F_j``
+(``F_τj = e_j e_jᵀ``, ``F_ti = −A_i``); its dual is ``max ⟨F_const, X⟩`` s.t. ``L*(X) = c``,
+``X ⪰ 0``. We run a primal-dual path-following method (HKM search direction, Mehrotra
+predictor-corrector, fraction-to-the-boundary steps; e.g. Todd, Toh & Tütüncü 1998, SDPT3):
 
-Structure used (the reason this is fast): with ``Z = F⁻¹`` and the neuron directions
-``A_i = e_p u_iᵀ + u_i e_pᵀ`` (``p`` the neuron's position, ``u_i = w_i − e_p``, ``w_i`` row ``i`` of
-``W_{k-1}`` placed in the previous layer's block), the gradient and Hessian of ``−log det F`` are
+* the primal iterate stays strictly feasible (every iterate is a certifiable LipSDP point);
+* the dual starts strictly feasible too: averages of ``zzᵀ`` over "activation-pattern" vectors
+  ``z = (ξ⁰, D_1W_0ξ⁰, ...)`` with ``D_k`` random 0/1 diagonals satisfy every neuron's constraint
+  ``⟨A_i, X⟩ = 0`` exactly, so the dual objective is a lower bound on the SDP optimum (up to the
+  reported rounding-level dual infeasibility) and the gap is a certified distance to optimality;
+* the Newton system is the ``p × p`` Schur matrix ``M_ij = tr(F_i X F_j S⁻¹)``.
 
-* ``∂/∂τ_j = −Z_jj``,            ``∂/∂t_i = 2 (ZU)_{p i}``,
-* ``H_ττ = Z_in∘Z_in``,          ``H_τt[j,i] = −2 Z_{j p}(ZU)_{j i}``,
-* ``H_tt = 2(G_ue∘G_ueᵀ + G_uu∘G_ee)``, ``G_ee = Z_hh``, ``G_ue = Uᵀ Z E``, ``G_uu = Uᵀ Z U``,
+Structure used (the reason this is fast): with the neuron directions ``A_i = e_p u_iᵀ + u_i e_pᵀ``
+(``p`` the neuron's position, ``u_i = w_i − e_p``, ``w_i`` row ``i`` of ``W_{k-1}`` placed in the
+previous layer's block, so that ``ζᵀA_iζ = 2ξ_i(w_i·ξ^{k−1} − ξ_i)``) and ``Y ∈ {X, Z = S⁻¹}``:
 
-where ``ZU`` and ``UᵀZU`` are formed layer by layer from the ``W_k`` (``U`` is block-sparse), so a
-Newton step costs ``O((n_0 + N)³)`` dense BLAS-3 work and no ``(n²)²`` conic KKT system is ever
-formed (which is what makes a generic solver take minutes, DESIGN §5). The network is first
+* ``M_ττ = X_in ∘ Z_in``,  ``M_τt[j,i] = −(X_{jp}(ZU)_{ji} + (XU)_{ji} Z_{pj})``,
+* ``M_tt = G^X_ue∘(G^Z_ue)ᵀ + G^X_uu∘G^Z_ee + G^X_ee∘G^Z_uu + (G^X_ue)ᵀ∘G^Z_ue``, with
+  ``G^Y_ee = Y_hh``, ``G^Y_ue = (YU)_hᵀ``, ``G^Y_uu = Uᵀ Y U``,
+
+where ``YU`` and ``UᵀYU`` are formed layer by layer from the ``W_k`` (``U`` is block-sparse). An
+iteration is ``O((n_0 + N)³)`` dense BLAS-3 work; no ``(n²)²`` conic KKT system is ever formed
+(which is what makes a generic conic solver take minutes at 2×64, DESIGN §5). The network is first
 normalised to unit spectral norms (the LipSDP value is exactly homogeneous in the layer scales,
-with ``t_k`` rescaled by ``γ/c_k²``), and the warm start ``t = 1`` is strictly feasible for the
-normalised net with ``ρ*(1) ≤ 1`` (= the product bound squared).
+with ``t_k`` rescaled by ``γ/c_k²``); the warm start ``t = 1`` is strictly feasible for the
+normalised net with ``ρ*(1) ≤ 1`` (the product bound squared), so the result never exceeds the
+product bound.
 
-The barrier iterate is never reported as such: the final multipliers are mapped back to the
+The interior-point iterate is never reported as such: the final multipliers are mapped back to the
 original network and certified by :func:`certify.lipschitz.verify.certify_multipliers` (exact
 ``ρ*(t)`` by block elimination of the block-tridiagonal ``−S``, then a float64 Cholesky check).
 """

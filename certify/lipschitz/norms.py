@@ -117,7 +117,3 @@ def perturbation_radius(eps: float, *, threat_norm: str, norm: str, dim: int) ->
     if threat_norm == "linf" and norm == "l2":
         return float(eps) * math.sqrt(dim)
     return float(eps)
-
-
-def _norm_literal(norm: str) -> Norm:
-    return check_norm(norm)

@@ -20,6 +20,7 @@ import time
 import numpy as np
 from torch import nn
 
+from certify.lipschitz._blas import blas_threads
 from certify.lipschitz.network import NetworkSpec, extract_network
 from certify.lipschitz.norms import operator_norm
 from certify.lipschitz.result import LipschitzResult, check_norm
@@ -54,12 +55,13 @@ def product_bound(net: nn.Module | NetworkSpec, *, norm: str = "l2", block: str 
     check_norm(norm)
     t0 = time.perf_counter()
     spec = extract_network(net).effective()
-    norms = layer_norms(spec, norm)
-    value = float(np.prod(norms))
-    skip_norm = 0.0
-    if spec.skip is not None:
-        skip_norm = float(operator_norm(spec.skip, norm)) * (1.0 + 8.0 * max(spec.skip.shape) * _U)
-        value = (value + skip_norm) * (1.0 + 2 * _U)
+    with blas_threads(1):
+        norms = layer_norms(spec, norm)
+        value = float(np.prod(norms))
+        skip_norm = 0.0
+        if spec.skip is not None:
+            skip_norm = float(operator_norm(spec.skip, norm)) * (1.0 + 8.0 * max(spec.skip.shape) * _U)
+            value = (value + skip_norm) * (1.0 + 2 * _U)
     return LipschitzResult(
         value=value,
         norm=norm,  # type: ignore[arg-type]

@@ -47,8 +47,8 @@ and ``−S ≻ 0`` iff every ``P_k`` has a Cholesky factor. With ``B = Rᵀ`` (b
 
 **Floating-point check.** ``M`` is assembled densely in float64 and ``A = −M(s_cert)`` with
 ``s_cert = s*(1 + margin)`` (plus a floor covering the shift below) must have a Cholesky factor
-after subtracting ``c·I``, where ``c = γ_{n+1}/(1 − 2γ_{n+1})·tr(A) + γ_{m+3}‖|M|‖_F + 4n(2n +
-max A_ii)η`` bounds the Cholesky backward error (the form of Rump 2006, "Verification of positive
+after subtracting ``c·I``, where ``c = γ_{n+1}/(1 − 2γ_{n+1})·tr(A) + γ_{m+3}‖|M|‖_F + 4n(2(n+2) +
+max A_ii)η`` bounds the Cholesky backward error (following Rump 2006, "Verification of positive
 definiteness", BIT 46) plus the rounding error of assembling ``M`` (``|M|`` assembled from
 absolute values, ``m`` the output dimension, ``γ_k = ku/(1 − ku)``, ``u = 2⁻⁵³``, ``η = 2⁻¹⁰⁷⁴``).
 """
@@ -62,6 +62,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg as sla
 
+from certify.lipschitz._blas import blas_threads
 from certify.lipschitz.network import NetworkSpec
 
 __all__ = [
@@ -307,7 +308,7 @@ def _shift(a: np.ndarray, m_abs_fro: float, n_out: int) -> float:
     n = a.shape[0]
     g = _gamma(n + 1)
     return g / (1.0 - 2.0 * g) * float(np.trace(a)) + _gamma(n_out + 3) * m_abs_fro + 4.0 * n * (
-        2.0 * n + float(np.max(np.diag(a)))
+        2.0 * (n + 2) + float(np.max(np.diag(a)))
     ) * _ETA
 
 
@@ -391,6 +392,17 @@ def certify_multipliers(
     """
     if not (margin >= 0 and math.isfinite(margin)):
         raise ValueError(f"margin must be a finite non-negative number, got {margin}.")
+    with blas_threads(1):
+        return _certify(spec, t, d, input_norm, margin)
+
+
+def _certify(
+    spec: NetworkSpec,
+    t: np.ndarray | Sequence[float],
+    d: np.ndarray | Sequence[float] | None,
+    input_norm: str,
+    margin: float,
+) -> Certificate:
     spec, tv, d_keep, dv, reason = _prepare(spec, t, d, input_norm)
     if reason:
         return _unverified(tv, d_keep, input_norm, margin, reason)
@@ -433,6 +445,17 @@ def check_certificate(
         ``"verified"`` with value ``√s`` (ℓ2) / ``√(sΣd)`` (ℓ∞) if ``M(s) ≼ 0`` is confirmed by the
         shifted float64 Cholesky check, otherwise ``"unverified"`` with ``value = inf``.
     """
+    with blas_threads(1):
+        return _check(spec, t, s, d, input_norm)
+
+
+def _check(
+    spec: NetworkSpec,
+    t: np.ndarray | Sequence[float],
+    s: float,
+    d: np.ndarray | Sequence[float] | None,
+    input_norm: str,
+) -> Certificate:
     spec, tv, d_keep, dv, reason = _prepare(spec, t, d, input_norm)
     if reason:
         return _unverified(tv, d_keep, input_norm, 0.0, reason)
