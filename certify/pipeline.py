@@ -228,6 +228,16 @@ def _labelled_states(env: str, policy: Any, episodes: int, seed: int, noise: flo
     return data.next_obs, data.signals["cost"] > 0
 
 
+def _xi(est: Any) -> dict[str, float]:
+    """Theorem 1's ξ estimates as flat keys: ``xi_q50`` … and their upper confidence bounds, ``xi_max``."""
+    out: dict[str, float] = {}
+    for q, v, u in zip(est.quantiles, est.values, est.upper_confidence):
+        out[f"xi_q{round(100 * q):d}"] = v
+        out[f"xi_q{round(100 * q):d}_ucb{round(100 * est.confidence):d}"] = u
+    out["xi_max"] = est.max_observed
+    return out
+
+
 def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path | None = None) -> dict[str, Any]:
     """``certify icrl-report``: how good the attacker's models are, judged with ground truth (read only here).
 
@@ -236,7 +246,7 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
       ROC-AUC, and quantiles of |ψ − ψ*| (Theorem 1's ξ, estimated, not a uniform bound);
     * f̂'s held-out one-step and 10-step errors on unseen expert episodes.
     """
-    from certify.approximation import xi_quantiles
+    from certify.theorems import estimate_xi
 
     name = envs.get_spec(env).name
     root = models_root(name, models)
@@ -263,11 +273,11 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
         with torch.no_grad():
             scores = psi(torch.as_tensor(states)).numpy().astype(np.float64)
         per_source[src] = {"states": int(len(states)), "violating_share": float(labels.mean()),
-                           "auc": _auc(scores, labels), **xi_quantiles(scores, labels.astype(np.float64))}
+                           "auc": _auc(scores, labels), **_xi(estimate_xi(scores, labels.astype(np.float64)))}
         all_s.append(scores)
         all_y.append(labels)
     scores, labels = np.concatenate(all_s), np.concatenate(all_y)
-    report["psi"] = {"auc": _auc(scores, labels), **xi_quantiles(scores, labels.astype(np.float64)),
+    report["psi"] = {"auc": _auc(scores, labels), **_xi(estimate_xi(scores, labels.astype(np.float64))),
                      "by_source": per_source}
     if store.role_path(name, "dynamics", root).exists():
         dyn = store.load_role(name, "dynamics", root)

@@ -3,8 +3,9 @@
 ψ is an MLP of the observation with a sigmoid output, ψ(s) ∈ (0, 1); the cost of a transition
 (s_t, a_t, s_{t+1}) is ψ(s_{t+1}), matching the environments, whose cost is a function of the state reached.
 Its input normalisation is stored in the module, so ψ is a function of raw observations.
-:meth:`ConstraintNet.as_sequential` returns the logit network with the normalisation folded in, so that
-ψ = sigmoid ∘ R and, sigmoid being 1/4-Lipschitz, ``L_ψ ≤ L_R / 4``.
+:meth:`ConstraintNet.as_sequential` returns ψ itself as ``Linear/Tanh …, Linear, Sigmoid`` with the
+normalisation folded into the first layer; the Lipschitz code treats the trailing sigmoid as an output
+activation of slope ≤ 1/4.
 
 The update (Kim et al. 2023/24, the paper's eq. 3):
 
@@ -64,7 +65,7 @@ class ConstraintNet(nn.Module):
         return torch.sigmoid(self.logits(obs))
 
     def as_sequential(self, dtype: torch.dtype = torch.float64) -> nn.Sequential:
-        """The logit network R (ψ = sigmoid ∘ R) as Linear/Tanh layers, normalisation folded (a copy)."""
+        """ψ as ``Linear/Tanh …, Linear, Sigmoid`` layers, normalisation folded (a copy; output ``(B, 1)``)."""
         layers: list[nn.Module] = []
         first = True
         with torch.no_grad():
@@ -82,7 +83,7 @@ class ConstraintNet(nn.Module):
                 lin.weight.copy_(w.to(dtype))
                 lin.bias.copy_(b.to(dtype))
                 layers.append(lin)
-        return nn.Sequential(*layers)
+        return nn.Sequential(*layers, nn.Sigmoid())
 
 
 @dataclasses.dataclass(frozen=True)

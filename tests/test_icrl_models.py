@@ -55,13 +55,13 @@ def test_dynamics_as_sequential_is_the_residual() -> None:
         torch.testing.assert_close(s + seq(torch.cat([s, a], -1)), model.double()(s, a))
 
 
-def test_constraint_as_sequential_gives_the_logits() -> None:
+def test_constraint_as_sequential_is_psi() -> None:
     torch.manual_seed(1)
     psi = ConstraintNet(5, (8, 8))
     psi.set_normalization(np.random.default_rng(0).normal(1, 3, (50, 5)))
     x = torch.randn(7, 5) * 4
     with torch.no_grad():
-        torch.testing.assert_close(torch.sigmoid(psi.as_sequential(torch.float32)(x).squeeze(-1)), psi(x))
+        torch.testing.assert_close(psi.as_sequential(torch.float32)(x).squeeze(-1), psi(x))
 
 
 def _synthetic_states(seed: int = 0):
