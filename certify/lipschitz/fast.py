@@ -225,11 +225,9 @@ def _sym(a: np.ndarray) -> np.ndarray:
     return 0.5 * (a + a.T)
 
 
-def _max_step(chol: np.ndarray, d: np.ndarray) -> float:
-    """Largest ``α`` with ``A + αD ⪰ 0`` given ``chol = cholesky(A)``: ``−1/λ_min(L⁻¹DL⁻ᵀ)``."""
-    y = sla.solve_triangular(chol, d, lower=True, check_finite=False)
-    y = sla.solve_triangular(chol, y.T, lower=True, check_finite=False)
-    lam = float(sla.eigh(_sym(y), eigvals_only=True, subset_by_index=[0, 0], driver="evr")[0])
+def _max_step(a: np.ndarray, d: np.ndarray) -> float:
+    """Largest ``α`` with ``A + αD ⪰ 0`` for ``A ≻ 0``: ``−1/λ_min`` of the pencil ``D v = λ A v``."""
+    lam = float(sla.eigh(d, a, eigvals_only=True, subset_by_index=[0, 0], driver="gvx", check_finite=False)[0])
     return math.inf if lam >= 0 else -1.0 / lam
 
 
@@ -279,11 +277,13 @@ def _interior_point(
     max_iter: int,
     deadline: float | None,
 ) -> tuple[np.ndarray, np.ndarray | None, PDTrace]:
-    """Infeasible-start primal-dual interior point (HKM direction, Mehrotra predictor-corrector).
+    """Primal-dual interior point (HKM direction, Mehrotra predictor-corrector).
 
     Primal ``min cᵀθ, S = F(θ) ⪰ 0`` (kept strictly feasible: ``θ`` starts strictly feasible and
-    every step stays inside by a fraction-to-boundary rule); dual ``max ⟨F_const, X⟩,
-    L*(X) = c, X ⪰ 0`` (``X`` starts at ``μ₀S⁻¹``, its residual is driven to zero).
+    every step stays inside by a fraction-to-boundary rule, re-checked by Cholesky); dual
+    ``max ⟨F_const, X⟩, L*(X) = c, X ⪰ 0``, started at the strictly feasible point of
+    :func:`_dual_start` (which the Newton steps keep feasible), or, if that point is singular
+    (e.g. a neuron with all-zero weights), at ``μ₀S⁻¹`` with its residual driven to zero.
     """
     trace = PDTrace()
     n = float(prob.n)
@@ -325,8 +325,8 @@ def _interior_point(
         d_th = _solve(mc, -c)
         d_s = prob.linear(d_th)
         d_x = -x - _sym(x @ d_s @ z)
-        a_p = min(1.0, gamma * _max_step(ls, d_s))
-        a_d = min(1.0, gamma * _max_step(lx, d_x))
+        a_p = min(1.0, gamma * _max_step(s_mat, d_s))
+        a_d = min(1.0, gamma * _max_step(x, d_x))
         mu_aff = float(np.sum((x + a_d * d_x) * (s_mat + a_p * d_s))) / n
         sigma = min(1.0, max(0.0, (mu_aff / mu) ** 3)) if mu > 0 else 0.0
         # Corrector with the second-order term ΔX_a ΔS_a S⁻¹.
@@ -335,8 +335,8 @@ def _interior_point(
         d_th = _solve(mc, rhs)
         d_s = prob.linear(d_th)
         d_x = sigma * mu * z - x - _sym(x @ d_s @ z) - corr
-        a_p = min(1.0, gamma * _max_step(ls, d_s))
-        a_d = min(1.0, gamma * _max_step(lx, d_x))
+        a_p = min(1.0, gamma * _max_step(s_mat, d_s))
+        a_d = min(1.0, gamma * _max_step(x, d_x))
         while True:
             cand = theta + a_p * d_th
             s_new = prob.matrix(cand)
