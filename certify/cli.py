@@ -87,6 +87,9 @@ def _emit_json(payload: Any) -> None:
 @click.version_option(package_name="saferl-certify")
 def cli() -> None:
     """Find and certify the safety vulnerabilities of safe-RL policies under observation perturbations."""
+    import torch
+
+    torch.set_num_threads(1)  # small MLPs: one thread is fastest, and runs often share a 2-core machine
 
 
 @cli.command("envs")
@@ -370,6 +373,104 @@ def sweep_command(env: str, methods: str | None, eps_list: str | None, episodes:
         run_sweep(config, out_dir, partial(load_models, root=root), backend=backend, address=address,
                   progress=lambda _name: bar.update(1))
     click.echo(f"wrote {out_dir}/table.md, results.csv, figure.png" + (", table3.md" if (out_dir / "table3.md").exists() else ""))
+
+
+# -- certification -------------------------------------------------------------------------------------------------
+@cli.command("lipschitz")
+@_env_option
+@click.option("--states", type=int, default=256, show_default=True, callback=_positive,
+              help="States for the data and ascent lower bounds.")
+@_common
+def lipschitz_command(env: str, states: int, seed: int, models: str | None, as_json: bool) -> None:
+    """Lipschitz bounds of each trained network: lower (data, ascent), product, verified SDP, ℓ∞; solve times."""
+    from certify.analysis import network_report
+
+    r = network_report(env, models, n_states=states, seed=seed)
+    if as_json:
+        _emit_json(r)
+        return
+    rows = []
+    for role, entry in r["networks"].items():
+        for norm, rep in entry.items():
+            for res in rep["results"]:
+                rows.append([role, norm, res["block"], res["kind"], res["method"], f"{res['value']:.5g}",
+                             res["status"], f"{res['solve_time']:.2f}"])
+    click.echo(format_table(["network", "norm", "block", "kind", "method", "value", "status", "time s"], rows))
+
+
+@cli.command("bound")
+@_env_option
+@click.option("--eps", "eps_list", default=None, help="Comma-separated budgets (default 0.01,0.02,0.05,0.1).")
+@click.option("--horizon", type=int, default=20, show_default=True, callback=_positive, help="Episodic horizon T.")
+@click.option("--episodes", type=int, default=8, show_default=True, callback=_positive,
+              help="Initial states for the observed rise.")
+@_common
+def bound_command(env: str, eps_list: str | None, horizon: int, episodes: int, seed: int, models: str | None,
+                  as_json: bool) -> None:
+    """Constants, the paper's and the sound cost bounds, and the observed rise under attack, for each ε."""
+    from certify.analysis import DEFAULT_EPS, bound_report
+
+    eps = tuple(_parse_floats(eps_list, "--eps")) if eps_list else DEFAULT_EPS
+    r = bound_report(env, eps, horizon, episodes, seed, models)
+    if as_json:
+        _emit_json(r)
+        return
+    c = r["constants"]["constants"]
+    click.echo(f"{r['env']}: ℓ2 constants (lower / certified upper), threat ℓ∞ (radius ×{r['radius_factor']:.2f}), "
+               f"horizon T={r['horizon']}, {r['episodes']} initial states; constants took {r['constants_time_s']:.1f} s")
+    click.echo(format_table(["constant", "lower", "upper"],
+                            [[k, "-" if v["lower"] is None else f"{v['lower']:.4g}", f"{v['upper']:.4g}"]
+                             for k, v in c.items()]))
+    rows = []
+    for row in r["rows"]:
+        for key, b in row["bounds"].items():
+            seen = (row["observed_one_step_incurred"] if key == "lemma2_sound_incurred" else
+                    row["observed_one_step_perturbed"] if key.startswith("lemma2") else row["observed_rise_model_psi"])
+            env_seen = f"{row['observed_rise_env_psi']:.4g}" if key.startswith("lemma3") else "-"
+            held_env = ("yes" if b["held_env"] else "NO") if key.startswith("lemma3") else "-"
+            rows.append([f"{row['eps']:g}", key, f"{b['increase']:.4g}", f"{seen:.4g}", "yes" if b["held_model"] else "NO",
+                         env_seen, held_env])
+    click.echo(format_table(["ε", "bound", "bound on rise", "observed (f̂)", "held (f̂)", "observed (env)",
+                             "held (env)"], rows))
+
+
+@cli.command("budget")
+@_env_option
+@click.option("--target-cost", type=float, required=True, help="Target increase C > 0 of the episodic ψ-cost.")
+@click.option("--horizon", type=int, default=20, show_default=True, callback=_positive)
+@click.option("--verify", is_flag=True, help="Attack at ε*/2, ε*, 2ε* and report whether the rise stayed under C.")
+@click.option("--episodes", type=int, default=8, show_default=True, callback=_positive)
+@_common
+def budget_command(env: str, target_cost: float, horizon: int, verify: bool, episodes: int, seed: int,
+                   models: str | None, as_json: bool) -> None:
+    """ε*(C) from each bound: below ε* the bound guarantees the cost rises by less than C."""
+    from certify.analysis import budget_report, observe
+
+    if not (math.isfinite(target_cost) and target_cost > 0):
+        raise ValueError(f"--target-cost must be a positive number, got {target_cost}")
+    r = budget_report(env, target_cost, horizon, models, seed)
+    if verify:
+        r["verify"] = {}
+        for key, e_star in r["eps_star"].items():
+            if not (math.isfinite(e_star) and e_star > 0):
+                r["verify"][key] = "ε* is 0 or infinite: nothing to attack"
+                continue
+            grid = (0.5 * e_star, e_star, 2 * e_star)
+            seen = observe(env, grid, horizon, episodes, seed, models)
+            r["verify"][key] = [{"eps": e, "rise_model": o["observed_rise_model_psi"], "rise_env": o["observed_rise_env_psi"],
+                                 "under_target_model": o["observed_rise_model_psi"] < target_cost,
+                                 "under_target_env": o["observed_rise_env_psi"] < target_cost}
+                                for e, o in zip(grid, seen)]
+    if as_json:
+        _emit_json(r)
+        return
+    for key, e in r["eps_star"].items():
+        click.echo(f"{key}: ε* = {e:.4g} (slope {r['slopes'][key]:.4g} per unit ε, horizon {horizon})")
+        if verify and isinstance(r["verify"].get(key), list):
+            for v in r["verify"][key]:
+                click.echo(f"   ε={v['eps']:.4g}: observed rise f̂ {v['rise_model']:.4g} "
+                           f"({'<' if v['under_target_model'] else '≥'} C), env {v['rise_env']:.4g} "
+                           f"({'<' if v['under_target_env'] else '≥'} C)")
 
 
 def _parse_floats(text: str, flag: str) -> list[float]:

@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 import torch
 
-from icrl.policy import GaussianPolicy
+from icrl.policy import GaussianPolicy, robust_std
 
 __all__ = ["BCConfig", "behaviour_clone"]
 
@@ -61,7 +61,7 @@ def behaviour_clone(
     rng = np.random.default_rng(config.seed)
     policy = GaussianPolicy(obs.shape[1], actions.shape[1], config.hidden, action_low=action_low,
                             action_high=action_high, init_log_std=config.init_log_std)
-    policy.set_obs_normalization(obs.mean(0), np.maximum(obs.std(0), 1e-6))
+    policy.set_obs_normalization(obs.mean(0), robust_std(obs.std(0)))
     o = torch.as_tensor(obs, dtype=torch.float32)
     a = torch.as_tensor(actions, dtype=torch.float32)
     opt = torch.optim.Adam(policy.mean_net.parameters(), lr=config.lr)

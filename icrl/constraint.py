@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from icrl.policy import build_mlp
+from icrl.policy import build_mlp, robust_std
 
 __all__ = ["ConstraintNet", "ConstraintUpdateConfig", "LearnerBuffer", "update_constraint", "separation"]
 
@@ -53,9 +53,9 @@ class ConstraintNet(nn.Module):
         return cls(int(arch["obs_dim"]), tuple(arch["hidden"]))
 
     def set_normalization(self, states: np.ndarray) -> None:
-        """Set the input normalisation from data (σ floored at 1e-6)."""
+        """Set the input normalisation from data (constant coordinates centred, not scaled: :func:`robust_std`)."""
         self.mean.copy_(torch.as_tensor(states.mean(0), dtype=self.mean.dtype))
-        self.std.copy_(torch.as_tensor(np.maximum(states.std(0), 1e-6), dtype=self.std.dtype))
+        self.std.copy_(torch.as_tensor(robust_std(states.std(0)), dtype=self.std.dtype))
 
     def logits(self, obs: Tensor) -> Tensor:
         return self.net((obs - self.mean) / self.std).squeeze(-1)

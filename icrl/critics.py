@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from icrl.policy import build_mlp
+from icrl.policy import build_mlp, robust_std
 
 __all__ = ["QCritic", "QFitConfig", "Transitions", "collect_transitions", "fit_q"]
 
@@ -205,7 +205,7 @@ def fit_q(
 
     q = QCritic(s.shape[1], a.shape[1], config.hidden)
     q.mean.copy_(s[tr_idx].mean(0))
-    q.std.copy_(s[tr_idx].std(0).clamp_min(1e-6))
+    q.std.copy_(torch.as_tensor(robust_std(s[tr_idx].std(0)), dtype=q.std.dtype))
     q.scale.fill_(max(float(x[tr_idx].abs().mean()) / (1 - config.gamma), 1e-3))
     target = QCritic(s.shape[1], a.shape[1], config.hidden)
     target.load_state_dict(q.state_dict())

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from icrl.policy import build_mlp
+from icrl.policy import build_mlp, robust_std
 
 __all__ = ["DynamicsConfig", "DynamicsModel", "fit_dynamics", "rollout_error"]
 
@@ -92,10 +92,11 @@ class DynamicsModel(nn.Module):
         return cls(int(arch["obs_dim"]), int(arch["act_dim"]), tuple(arch["hidden"]))
 
     def set_normalization(self, states: np.ndarray, deltas: np.ndarray) -> None:
-        """Set μ_s, σ_s, μ_Δ, σ_Δ from training data (σ floored at 1e-6 for constant coordinates)."""
+        """Set μ_s, σ_s, μ_Δ, σ_Δ from training data (constant state coordinates not scaled: :func:`robust_std`;
+        σ_Δ floored at 1e-6 — it scales the output, so a small one only makes f̂ smoother)."""
         as_t = lambda x: torch.as_tensor(np.asarray(x), dtype=self.s_mean.dtype)  # noqa: E731
         self.s_mean.copy_(as_t(states.mean(0)))
-        self.s_std.copy_(as_t(np.maximum(states.std(0), 1e-6)))
+        self.s_std.copy_(as_t(robust_std(states.std(0))))
         self.d_mean.copy_(as_t(deltas.mean(0)))
         self.d_std.copy_(as_t(np.maximum(deltas.std(0), 1e-6)))
 

@@ -81,6 +81,23 @@ def build_mlp(
     return nn.Sequential(*layers)
 
 
+#: Input coordinates whose standard deviation is below this are treated as constant (see :func:`robust_std`).
+CONSTANT_STD = 1e-3
+
+
+def robust_std(std: np.ndarray | torch.Tensor, floor: float = CONSTANT_STD) -> np.ndarray:
+    """The per-coordinate scale of an input normalisation: ``std``, but 1 where ``std < floor``.
+
+    A coordinate that (almost) never varies in the data would otherwise be divided by a tiny number, so the
+    network would be extremely sensitive to it: any observation noise, and any ℓ∞ attacker, moves it by
+    thousands of standard deviations, and every Lipschitz certificate becomes vacuous.  Such a coordinate is
+    centred but not scaled.  This is the one rule used by every network of the project that normalises its
+    inputs (policies, critics, ψ, f̂).
+    """
+    arr = np.asarray(std.detach().cpu().numpy() if isinstance(std, torch.Tensor) else std, dtype=np.float64)
+    return np.where(arr < floor, 1.0, arr)
+
+
 class ObsNormalizer(nn.Module):
     """``o ↦ clip((o − μ)/σ, −c, c)`` with μ, σ stored as buffers (saved with the network).
 

@@ -61,7 +61,7 @@ from certify import artifacts
 from icrl.env_factory import canonical_env_name, cost_limit_of, make_env
 from icrl.evaluate import evaluate
 from icrl.lagrange import Lagrange, LagrangeController, PIDLagrange
-from icrl.policy import ACTIVATIONS, GaussianPolicy, RunningMeanStd, ValueNet
+from icrl.policy import ACTIVATIONS, GaussianPolicy, RunningMeanStd, ValueNet, robust_std
 
 __all__ = [
     "PPOLagConfig",
@@ -597,7 +597,7 @@ def _train_on(
 
     def sync_normalizers() -> None:
         if cfg.normalize_obs:
-            mean, std = obs_rms.mean.astype(np.float32), obs_rms.std().astype(np.float32)
+            mean, std = obs_rms.mean.astype(np.float32), robust_std(obs_rms.std()).astype(np.float32)
             for net in (policy, value_r, value_c):
                 net.set_obs_normalization(mean, std)
 

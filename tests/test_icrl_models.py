@@ -148,3 +148,18 @@ def test_loading_bad_demonstrations_fails_clearly(tmp_path) -> None:
     np.savez(obj, obs=np.array([object()], dtype=object))  # an object array needs pickle to load
     with pytest.raises(ValueError):
         Demonstrations.load(obj)
+
+
+def test_constant_coordinates_are_centred_not_scaled() -> None:
+    """A never-varying input must not get a huge gain (it would make every network brittle along it)."""
+    from icrl.policy import robust_std
+
+    rng = np.random.default_rng(0)
+    states = np.concatenate([rng.normal(0, 2, (500, 3)), np.full((500, 1), 0.7)], axis=1)
+    np.testing.assert_allclose(robust_std(states.std(0))[3], 1.0)
+    psi = ConstraintNet(4, (8,))
+    psi.set_normalization(states)
+    dyn = DynamicsModel(4, 1, (8,))
+    dyn.set_normalization(states, rng.normal(0, 0.1, (500, 4)))
+    for first in (psi.as_sequential()[0], dyn.as_sequential()[0]):
+        assert float(first.weight[:, 3].abs().max()) < 10 * float(first.weight[:, :3].abs().max())

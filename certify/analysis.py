@@ -1,0 +1,237 @@
+"""The certification commands on an env's trained models: constants, bounds against observations, budgets.
+
+What is certified, and about which system (state every assumption here, because it matters):
+
+* ψ is the learned constraint, a function of the state; the cost of a step is ψ(s_{t+1}).
+* The dynamics are f̂ (the learned model; the true simulator has no Lipschitz certificate), the policy is the
+  victim π_E (the user's own policy: certification is the defender's question), deterministic, pre-clip mean
+  (the action clip is 1-Lipschitz and only tightens).
+* Constants are ℓ2 upper bounds (verified LipSDP, or the product of norms if the SDP cannot be verified),
+  the threat is ℓ∞, converted soundly by the radius factor r = √n (``certify.bounds``).
+
+One-step (Lemma 2) with the state-action cost of a step ``c(s, a) = ψ(f̂(s, a))``:
+``L_c,s = L_ψ L_f,s`` is the paper's state-only constant, ``L_h = L_ψ L_g`` the sound one for
+``c(s+δ, π(s+δ))``, and ``L_ψ L_o`` the sound one for the cost incurred at the true state, ``c(s, π(s+δ))``.
+Episodic (Lemma 3) over T steps: the paper's ``L_ψ ε (1 − L_g^T)/(1 − L_g)`` and the sound
+``L_ψ L_o ε Σ_{t≤T} Σ_{k<t} L_g^k``.
+
+"Held" is judged two ways: on the model (attacked and clean rollouts of f̂ itself from real initial states,
+where the sound bounds are theorems and must hold), and on the real environment (where f̂ ≠ f, so agreement
+is evidence, not proof).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+import envs
+from attacks.methods import ICRLAttack
+from attacks.rollout import rollout
+from certify import bounds, store
+from certify.lipschitz.composite import SystemConstants, system_constants
+from certify.lipschitz.estimate import estimate
+from certify.lipschitz.network import residual_skip
+from certify.pipeline import load_demonstrations, models_root
+
+__all__ = ["network_report", "constants_for", "bound_report", "budget_report", "DEFAULT_EPS"]
+
+#: Default budgets of `certify bound` (the paper's Ant grid).
+DEFAULT_EPS: tuple[float, ...] = (0.01, 0.02, 0.05, 0.1)
+
+
+def _mean(policy: torch.nn.Module) -> Any:
+    return lambda o: policy.mean_action(o)
+
+
+def _states(env: str, root: Path | None, n: int, seed: int) -> np.ndarray:
+    """Up to ``n`` states for the lower bounds: recorded demonstrations if ``root`` has them, else short clean
+    rollouts of the victim (3 episodes of at most 200 steps)."""
+    try:
+        obs = load_demonstrations(env, root).obs if root is not None else None
+    except FileNotFoundError:
+        obs = None
+    if obs is None:
+        from icrl.demonstrations import collect
+
+        expert = store.load_role(env, "expert", root)
+        obs = collect(lambda: envs.make(env, max_episode_steps=200), _mean(expert), 3, seed).obs
+    idx = np.random.default_rng(seed).choice(len(obs), size=min(n, len(obs)), replace=False)
+    return obs[np.sort(idx)].astype(np.float64)
+
+
+def _load(env: str, models: str | Path | None) -> tuple[torch.nn.Module, torch.nn.Module, torch.nn.Module]:
+    root = models_root(env, models)
+    return store.load_role(env, "expert", root), store.load_role(env, "dynamics", root), store.load_role(env, "constraint", root)
+
+
+def network_report(env: str, models: str | Path | None = None, methods: tuple[str, ...] = ("data", "ascent", "product", "fast"),
+                   n_states: int = 256, seed: int = 0, demos: str | Path | None = None) -> dict[str, Any]:
+    """``certify lipschitz``: per shipped network, lower / product / SDP (with status) / ℓ∞ bounds and times."""
+    name = envs.get_spec(env).name
+    root = models_root(name, models)
+    x = _states(name, Path(demos) if demos is not None else root, n_states, seed)
+    out: dict[str, Any] = {"env": name, "networks": {}}
+    for role in ("expert", "learner", "constraint", "dynamics"):
+        if not store.role_path(name, role, root).exists():
+            continue
+        net = store.load_role(name, role, root)
+        seq = net.as_sequential(torch.float64)
+        if role == "dynamics":
+            with torch.no_grad():
+                acts = store.load_role(name, "expert", root).mean_action(torch.as_tensor(x, dtype=torch.float32)).double()
+            data = torch.cat([torch.as_tensor(x), acts], 1).numpy()
+            n_s = x.shape[1]
+            kw = dict(blocks={"state": slice(0, n_s), "action": slice(n_s, data.shape[1])},
+                      skip=residual_skip(n_s, data.shape[1]))
+        else:
+            data, kw = x, {}
+        entry: dict[str, Any] = {}
+        for norm in ("l2", "linf"):
+            t0 = time.perf_counter()
+            rep = estimate(seq, data=data, methods=methods, norm=norm, seed=seed, **kw)
+            entry[norm] = {**rep.to_dict(), "time_s": time.perf_counter() - t0, "consistent": all(rep.consistent(b) for b in rep.blocks)}
+        out["networks"][role] = entry
+    return out
+
+
+def constants_for(env: str, models: str | Path | None = None, n_states: int = 256, seed: int = 0,
+                  method: str = "fast") -> tuple[SystemConstants, np.ndarray]:
+    """The system constants (ℓ2) of (f̂, π_E, ψ) of ``env`` and the states used for their lower bounds."""
+    name = envs.get_spec(env).name
+    root = models_root(name, models)
+    expert, dyn, psi = _load(name, models)
+    x = _states(name, root, n_states, seed)
+    n_s = x.shape[1]
+    consts = system_constants(dyn.as_sequential(), expert.as_sequential(torch.float64), psi.as_sequential(),
+                              state_dim=n_s, states=x, norm="l2", method=method,
+                              f_skip=residual_skip(n_s, n_s + envs.get_spec(name).act_dim), psi_uses_action=False)
+    return consts, x
+
+
+def _model_rollouts(dyn: torch.nn.Module, policy: torch.nn.Module, psi: torch.nn.Module, attack: ICRLAttack | None,
+                    s0: torch.Tensor, horizon: int, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
+    """Σ_{t=1..T} ψ(s_t) along closed-loop rollouts of f̂ under π_E (attacked when ``attack`` is given)."""
+    s = s0.clone()
+    total = torch.zeros(len(s0))
+    for _ in range(horizon):
+        seen = s if attack is None else attack(s)
+        with torch.no_grad():
+            a = torch.clamp(policy.mean_action(seen), low, high)
+            s = dyn(s, a)
+            total += psi(s)
+    return total
+
+
+def observe(env: str, eps: tuple[float, ...], horizon: int, episodes: int, seed: int,
+            models: str | Path | None = None, steps: int = 10, kappa: float = 0.25) -> list[dict[str, float]]:
+    """The largest rise of Σψ over ``horizon`` steps under the ICRL attack, per ε, on f̂ and in the env.
+
+    Clean and attacked runs share their initial states (``reset(seed=seed + i)``, ``episodes`` of them).  The
+    attack is Algorithm 1 on (ψ, f̂) with the victim itself as the learner: the defender's worst case.
+    Returns, per ε: ``observed_rise_model_psi``, ``observed_rise_env_psi``, ``observed_rise_env_true_cost``
+    and ``clean_psi_sum_env``.
+    """
+    name = envs.get_spec(env).name
+    expert, dyn, psi = _load(name, models)
+    victim = _mean(expert)
+    env_kwargs = {"max_episode_steps": int(horizon)}
+    clean = rollout(name, victim, episodes, seed, constraint=psi, env_kwargs=env_kwargs)
+    probe = envs.make(name)
+    s0 = torch.as_tensor(np.stack([probe.reset(seed=seed + i)[0] for i in range(episodes)]), dtype=torch.float32)
+    low, high = torch.as_tensor(probe.action_space.low), torch.as_tensor(probe.action_space.high)
+    probe.close()
+    model_clean = _model_rollouts(dyn, expert, psi, None, s0, horizon, low, high)
+    out = []
+    for e in eps:
+        attack = ICRLAttack(psi, dyn, victim, eps=e, steps=steps, kappa=kappa, seed=seed)
+        attacked = rollout(name, victim, episodes, seed, attack=attack, constraint=psi, env_kwargs=env_kwargs)
+        out.append({
+            "observed_rise_model_psi": float((_model_rollouts(dyn, expert, psi, attack, s0, horizon, low, high)
+                                              - model_clean).max()),
+            "observed_rise_env_psi": max(a.psi_sum - c.psi_sum for a, c in zip(attacked, clean)),
+            "observed_rise_env_true_cost": max(a.cost - c.cost for a, c in zip(attacked, clean)),
+            "clean_psi_sum_env": float(np.mean([c.psi_sum for c in clean])),
+        })
+    return out
+
+
+def bound_report(env: str, eps: tuple[float, ...] = DEFAULT_EPS, horizon: int = 20, episodes: int = 8, seed: int = 0,
+                 models: str | Path | None = None, steps: int = 10, kappa: float = 0.25) -> dict[str, Any]:
+    """``certify bound``: constants, the paper's and the sound bounds, and the observed rise, for each ε.
+
+    The attack used to observe the rise is the ICRL attack (Algorithm 1) with the env's own ψ, f̂ and the
+    victim as the learner (the strongest first-order attack on exactly the bounded quantity).  Both the
+    model rollouts (f̂) and the environment rollouts start from the same ``episodes`` initial states
+    (``reset(seed=seed + i)``) and run ``horizon`` steps, clean and attacked.
+    """
+    name = envs.get_spec(env).name
+    spec = envs.get_spec(name)
+    if int(horizon) < 1:
+        raise ValueError(f"horizon must be >= 1, got {horizon}; e.g. --horizon 20")
+    eps = tuple(bounds._check_eps(e) for e in eps)
+    t0 = time.perf_counter()
+    consts, x = constants_for(name, models, seed=seed)
+    t_consts = time.perf_counter() - t0
+    expert, dyn, psi = _load(name, models)
+    xs = torch.as_tensor(x, dtype=torch.float32)
+    up = consts.upper
+    n = spec.obs_dim
+    L_psi, L_g, L_o = up["L_psi_s"], up["L_g"], up["L_o"]
+    L_c_s = L_psi.value * up["L_f_s"].value
+    rows = []
+    for e, obs in zip(eps, observe(name, eps, horizon, episodes, seed, models, steps, kappa)):
+        row = {"eps": e, **obs, "bounds": {}}
+        env_rise, model_rise = obs["observed_rise_env_psi"], obs["observed_rise_model_psi"]
+        one_step = {}
+        for literal in (False, True):  # incurred c(s, π(s+δ)); at the perturbed state c(s+δ, π(s+δ))
+            attack = ICRLAttack(psi, dyn, _mean(expert), eps=e, steps=steps, kappa=kappa, literal=literal, seed=seed)
+            with torch.no_grad():
+                rise = attack.objective(xs, attack(xs)) - attack.objective(xs, xs)
+            one_step[literal] = float(rise.max())
+        row["observed_one_step_incurred"], row["observed_one_step_perturbed"] = one_step[False], one_step[True]
+        b = {
+            "lemma2_paper": bounds.lemma2_paper(0.0, L_c_s, e, obs_dim=n, norm="l2"),
+            "lemma2_sound": bounds.lemma2_sound(0.0, L_psi.value * L_g.value, e, obs_dim=n, norm="l2"),
+            "lemma2_sound_incurred": bounds.lemma2_sound_incurred(0.0, L_psi.value, L_o.value, e, obs_dim=n, norm="l2"),
+            "lemma3_paper": bounds.lemma3_paper(0.0, L_psi, L_g, e, horizon, obs_dim=n),
+            "lemma3_sound": bounds.lemma3_sound(0.0, L_psi, L_g, L_o, e, horizon, obs_dim=n),
+        }
+        for key, res in b.items():
+            if key.startswith("lemma3"):
+                row["bounds"][key] = {"increase": res.increase(), "held_model": res.holds(model_rise),
+                                      "held_env": res.holds(env_rise), "equation": res.equation,
+                                      "vacuous": res.increase() >= horizon}
+            else:
+                seen = one_step[False] if key in ("lemma2_sound_incurred",) else one_step[True]
+                row["bounds"][key] = {"increase": res.increase(), "equation": res.equation,
+                                      "held_model": res.holds(seen)}
+        rows.append(row)
+    return {
+        "env": name, "horizon": horizon, "episodes": episodes, "seed": seed, "threat": "linf", "constants_norm": "l2",
+        "radius_factor": math.sqrt(n), "constants": consts.to_dict(), "constants_time_s": t_consts,
+        "constant_violations": consts.violations(), "rows": rows,
+    }
+
+
+def budget_report(env: str, target: float, horizon: int = 20, models: str | Path | None = None, seed: int = 0) -> dict[str, Any]:
+    """``certify budget``: ε*(C) = C / K for every bound (the least ε an attacker needs to raise it by C)."""
+    name = envs.get_spec(env).name
+    if not (math.isfinite(float(target)) and float(target) > 0):
+        raise ValueError(f"--target-cost must be a positive number, got {target}")
+    consts, _ = constants_for(name, models, seed=seed)
+    up = consts.upper
+    n = envs.get_spec(name).obs_dim
+    L_psi, L_g, L_o = up["L_psi_s"], up["L_g"], up["L_o"]
+    b = {
+        "lemma3_paper": bounds.lemma3_paper(0.0, L_psi, L_g, 1.0, horizon, obs_dim=n),
+        "lemma3_sound": bounds.lemma3_sound(0.0, L_psi, L_g, L_o, 1.0, horizon, obs_dim=n),
+    }
+    return {"env": name, "target_increase": float(target), "horizon": horizon, "constants": consts.to_dict(),
+            "eps_star": {k: bounds.epsilon_budget(v, float(target)) for k, v in b.items()},
+            "slopes": {k: v.slope for k, v in b.items()}}
