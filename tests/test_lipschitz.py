@@ -234,6 +234,26 @@ def test_verifier_rejects_too_small_rho_and_corrupted_multipliers() -> None:
         schur_matrix(spec, starved)
 
 
+def test_cvxpy_lmi_expressions_match_the_numeric_lmi() -> None:
+    import cvxpy as cp
+
+    from certify.lipschitz.linf import _output_vector, geolip_matrix
+    from certify.lipschitz.lipsdp import lmi_expression
+
+    spec = extract_network(make_net(41, 3, [4, 5], 2), skip=residual_skip(2, 3))
+    t = np.random.default_rng(0).uniform(0.5, 2.0, spec.n_neurons)
+    ts = [cp.Constant(t[:4]), cp.Constant(t[4:])]
+    np.testing.assert_allclose(lmi_expression(spec, cp.Constant(1.7), ts).value, lmi_matrix(spec, t, 1.7), atol=1e-12)
+    row = spec.select_outputs([1])
+    tau = np.random.default_rng(1).uniform(0.5, 2.0, 3)
+    g = geolip_matrix(row, cp.Constant(3.0), cp.Constant(tau), ts).value
+    b = _output_vector(row)
+    k = lmi_matrix(row, t, 1.0, tau) - np.outer(b, b)  # GeoLIP's K: the LMI without its output term
+    np.testing.assert_allclose(g[1:, 1:], k, atol=1e-12)
+    np.testing.assert_allclose(g[0, 1:], b, atol=1e-12)
+    assert g[0, 0] == pytest.approx(-(3.0 - tau.sum()))
+
+
 # --------------------------------------------------------------------------------------------
 # Partial constants, splitting, norms
 # --------------------------------------------------------------------------------------------

@@ -55,7 +55,7 @@ from torch import nn
 from certify.lipschitz._blas import blas_threads
 from certify.lipschitz.network import NetworkSpec, extract_network
 from certify.lipschitz.result import LipschitzResult
-from certify.lipschitz.verify import DEFAULT_MARGIN, NotPositiveDefinite, certify_multipliers, exact_scale
+from certify.lipschitz.verify import DEFAULT_MARGIN, NotPositiveDefinite, certify_multipliers, exact_scale, lmi_matrix
 
 __all__ = ["fast_lipsdp", "normalize", "PDTrace"]
 
@@ -102,21 +102,8 @@ class _Problem:
         for d in self.dims:
             self.offs.append(self.offs[-1] + d)
         ell = spec.n_hidden_layers
-        # Constant part F_const = M at θ = 0 (the output and skip terms); F = Σθ F_j − F_const.
-        self.f_const = np.zeros((self.n, self.n))
-        ws, c = spec.weights, spec.skip
-        if ell == 0:
-            a = ws[0] if c is None else ws[0] + c
-            self.f_const[: self.n0, : self.n0] = a.T @ a
-        else:
-            wl = ws[ell]
-            r0, r1 = self.offs[ell], self.offs[ell + 1]
-            self.f_const[r0:r1, r0:r1] = wl.T @ wl
-            if c is not None:
-                self.f_const[: self.n0, : self.n0] += c.T @ c
-                cross = c.T @ wl
-                self.f_const[: self.n0, r0:r1] += cross
-                self.f_const[r0:r1, : self.n0] += cross.T
+        # Constant part F_const = M(s = 0, t = 0) (the output and skip terms): F(θ) = L(θ) − F_const.
+        self.f_const = lmi_matrix(spec, np.zeros(self.N), 0.0)
         # Aggregation of base directions into variables.
         self.p_in = np.ones((self.n0, 1)) if input_norm == "l2" else np.eye(self.n0)
         if variant == "neuron":
@@ -131,26 +118,16 @@ class _Problem:
         self.cvec = np.concatenate([np.ones(self.n_in), np.zeros(self.n_h)])
 
     def split(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The input weights ``τ`` (``ρ·1`` for ℓ2) and the per-neuron multipliers ``t`` of ``θ``."""
         tau = self.p_in @ theta[: self.n_in]
         th = theta[self.n_in :]
         t = th if self.p_h is None else self.p_h @ th
         return tau, t
 
     def matrix(self, theta: np.ndarray) -> np.ndarray:
+        """``F(θ) = −M(1; τ, t)`` (the LMI of :func:`certify.lipschitz.verify.lmi_matrix`)."""
         tau, t = self.split(theta)
-        f = -self.f_const.copy()
-        idx = np.arange(self.n0)
-        f[idx, idx] += tau
-        for k in range(len(self.dims)):
-            r0, r1 = self.offs[k + 1], self.offs[k + 2]
-            c0, c1 = self.offs[k], self.offs[k + 1]
-            tk = t[r0 - self.n0 : r1 - self.n0]
-            blk = tk[:, None] * self.spec.weights[k]
-            f[r0:r1, c0:c1] -= blk
-            f[c0:c1, r0:r1] -= blk.T
-            j = np.arange(r0, r1)
-            f[j, j] += 2.0 * tk
-        return f
+        return -lmi_matrix(self.spec, t, 1.0, tau)
 
     def linear(self, theta: np.ndarray) -> np.ndarray:
         """The linear part ``L(θ) = Σ_j θ_j F_j`` (so ``F(θ) = L(θ) − F_const``)."""
