@@ -162,13 +162,15 @@ def observe(env: str, eps: tuple[float, ...], horizon: int, episodes: int, seed:
 
 
 def bound_report(env: str, eps: tuple[float, ...] = DEFAULT_EPS, horizon: int = 20, episodes: int = 8, seed: int = 0,
-                 models: str | Path | None = None, steps: int = 10, kappa: float = 0.25) -> dict[str, Any]:
+                 models: str | Path | None = None, steps: int = 10, kappa: float = 0.25,
+                 constants: tuple[SystemConstants, np.ndarray] | None = None) -> dict[str, Any]:
     """``certify bound``: constants, the paper's and the sound bounds, and the observed rise, for each ε.
 
     The attack used to observe the rise is the ICRL attack (Algorithm 1) with the env's own ψ, f̂ and the
     victim as the learner (the strongest first-order attack on exactly the bounded quantity).  Both the
     model rollouts (f̂) and the environment rollouts start from the same ``episodes`` initial states
-    (``reset(seed=seed + i)``) and run ``horizon`` steps, clean and attacked.
+    (``reset(seed=seed + i)``) and run ``horizon`` steps, clean and attacked.  ``constants`` reuses the
+    output of :func:`constants_for` instead of computing it again.
     """
     name = envs.get_spec(env).name
     spec = envs.get_spec(name)
@@ -176,7 +178,7 @@ def bound_report(env: str, eps: tuple[float, ...] = DEFAULT_EPS, horizon: int = 
         raise ValueError(f"horizon must be >= 1, got {horizon}; e.g. --horizon 20")
     eps = tuple(bounds._check_eps(e) for e in eps)
     t0 = time.perf_counter()
-    consts, x = constants_for(name, models, seed=seed)
+    consts, x = constants if constants is not None else constants_for(name, models, seed=seed)
     t_consts = time.perf_counter() - t0
     expert, dyn, psi = _load(name, models)
     xs = torch.as_tensor(x, dtype=torch.float32)
@@ -235,3 +237,122 @@ def budget_report(env: str, target: float, horizon: int = 20, models: str | Path
     return {"env": name, "target_increase": float(target), "horizon": horizon, "constants": consts.to_dict(),
             "eps_star": {k: bounds.epsilon_budget(v, float(target)) for k, v in b.items()},
             "slopes": {k: v.slope for k, v in b.items()}}
+
+
+def vacuous_horizon(bound_fn: Any, eps: float, max_horizon: int = 100_000) -> int | None:
+    """The first horizon T at which an episodic bound's rise K(T)·ε reaches T (ψ ∈ (0, 1), so the rise of
+    Σ_{t≤T} ψ can never exceed T and such a bound says nothing); ``None`` if not reached by ``max_horizon``.
+
+    ``bound_fn(T)`` returns the :class:`certify.bounds.BoundResult` at horizon T.  The rise minus T changes
+    sign at most once for these bounds, so a doubling search followed by bisection finds it.
+    """
+    def vac(T: int) -> bool:
+        return bound_fn(T).increase(eps) >= T
+
+    if vac(1):
+        return 1
+    lo, hi = 1, 2
+    while not vac(hi):
+        lo, hi = hi, hi * 2
+        if hi > max_horizon:
+            return None
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (lo, mid) if vac(mid) else (mid, hi)
+    return hi
+
+
+def lemma1_report(env: str, eps: float, models: str | Path | None = None, n_states: int = 256, seed: int = 0,
+                  random_points: int = 64, pgd_steps: int = 20) -> dict[str, float]:
+    """Lemma 1 on the attacker's objective ψ(f̂(s, π_L(s+δ))): the one-step sign maximiser of the linear model
+    (ε·sign∇, the corrected Lemma 1) against multi-step PGD and against random search in the ℓ∞ ball.
+
+    Returns the mean objective over ``n_states`` demonstration states for each method, and the share of
+    states where the sign step is within 1e-6 of the best of the three (where it is "locally optimal").
+    """
+    name = envs.get_spec(env).name
+    root = models_root(name, models)
+    psi, dyn, learner = (store.load_role(name, r, root) for r in ("constraint", "dynamics", "learner"))
+    xs = torch.as_tensor(_states(name, root, n_states, seed), dtype=torch.float32)
+    sign = ICRLAttack(psi, dyn, _mean(learner), eps=eps, steps=1, kappa=1.0)
+    pgd = ICRLAttack(psi, dyn, _mean(learner), eps=eps, steps=pgd_steps, kappa=2.5 / pgd_steps)
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        clean = sign.objective(xs, xs)
+        v_sign = sign.objective(xs, sign(xs))
+        v_pgd = pgd.objective(xs, pgd(xs))
+        best_rand = torch.full_like(clean, -math.inf)
+        for _ in range(random_points):
+            noise = (torch.rand(xs.shape, generator=gen) * 2 - 1) * eps
+            best_rand = torch.maximum(best_rand, sign.objective(xs, xs + noise))
+    best = torch.maximum(torch.maximum(v_sign, v_pgd), best_rand)
+    return {"eps": eps, "states": int(len(xs)), "clean": float(clean.mean()), "sign_step": float(v_sign.mean()),
+            "pgd": float(v_pgd.mean()), "random_search": float(best_rand.mean()),
+            "sign_step_best_share": float((v_sign >= best - 1e-6).float().mean()),
+            "pgd_steps": pgd_steps, "random_points": random_points}
+
+
+def check_report(env: str, eps: tuple[float, ...] = DEFAULT_EPS, horizon: int = 20, episodes: int = 8,
+                 eta: float = 0.5, seed: int = 0, models: str | Path | None = None) -> dict[str, Any]:
+    """``certify check``: the conditions of the paper's results on the trained models.
+
+    * Theorem 1: ξ estimated on held-out labelled states (expert, learner, random policy), whether η > ξ at
+      each quantile, and the conclusion checked on the states the ICRL attack reaches (ground truth read here).
+    * Lemma 1: sign step vs PGD vs random search on the attacker's objective (:func:`lemma1_report`).
+    * Lemmas 2 and 3, stated and sound, against the observed rises (:func:`bound_report`), whether the
+      closed loop contracts (L_g < 1), and the horizon at which each episodic bound becomes vacuous.
+    """
+    from certify.pipeline import _labelled_states
+    from certify.theorems import check_theorem1
+
+    name = envs.get_spec(env).name
+    root = models_root(name, models)
+    psi = store.load_role(name, "constraint", root)
+    expert = store.load_role(name, "expert", root)
+    learner = store.load_role(name, "learner", root)
+    dyn = store.load_role(name, "dynamics", root)
+    act_dim = envs.get_spec(name).act_dim
+    gen = torch.Generator().manual_seed(seed)
+    random_policy = lambda o: torch.rand((o.shape[0], act_dim), generator=gen) * 2 - 1  # noqa: E731
+    held = [_labelled_states(name, p, max(2, episodes // 2), seed + 900_000 + k)
+            for k, p in enumerate((_mean(expert), _mean(learner), random_policy))]
+    s_held = np.concatenate([h[0] for h in held])
+    y_held = np.concatenate([h[1] for h in held]).astype(np.float64)
+    # the states the attacked victim reaches, labelled by the true cost
+    attack = ICRLAttack(psi, dyn, _mean(learner), eps=max(eps), seed=seed)
+    from icrl.critics import collect_transitions
+
+    class _Attacked(torch.nn.Module):
+        def forward(self, o: torch.Tensor) -> torch.Tensor:
+            return expert.mean_action(attack(o))
+
+    att = collect_transitions(lambda: envs.make(name), _Attacked(), max(2, episodes // 2), seed + 950_000,
+                              noise_stds=(0.0,), signals=("cost",))
+    with torch.no_grad():
+        psi_held = psi(torch.as_tensor(s_held)).numpy()
+        psi_att = psi(torch.as_tensor(att.next_obs)).numpy()
+    t1 = check_theorem1(psi_held, y_held, eta, psi_eval=psi_att, psi_star_eval=att.signals["cost"])
+    theorem1 = {"eta": eta, "attack_eps": max(eps), "n_heldout": t1.xi.n, "n_flagged_attacked": t1.n_flagged,
+                "quantiles": {f"{q:g}": {"xi": v, "xi_ucb": u, "eta_gt_xi": t1.condition[q],
+                                         "eta_gt_xi_ucb": t1.condition_ucb[q], "implied_psi_star_above": t1.implied_lower[q],
+                                         "hold_rate_on_flagged": t1.hold_rate[q]}
+                              for q, v, u in zip(t1.xi.quantiles, t1.xi.values, t1.xi.upper_confidence)}}
+    consts, x = constants_for(name, models, seed=seed)
+    bnd = bound_report(name, eps, horizon, episodes, seed, models, constants=(consts, x))
+    up, n = consts.upper, envs.get_spec(name).obs_dim
+    L_psi, L_g, L_o = up["L_psi_s"], up["L_g"], up["L_o"]
+    vac = {}
+    for e in eps:
+        vac[f"{e:g}"] = {
+            "lemma3_paper": vacuous_horizon(lambda T: bounds.lemma3_paper(0.0, L_psi, L_g, e, T, obs_dim=n), e),
+            "lemma3_sound": vacuous_horizon(lambda T: bounds.lemma3_sound(0.0, L_psi, L_g, L_o, e, T, obs_dim=n), e),
+        }
+    lower_g = consts.lower["L_g"].value
+    return {
+        "env": name, "theorem1": theorem1, "lemma1": [lemma1_report(name, e, models, seed=seed) for e in eps],
+        "lemmas23": bnd["rows"], "constants": bnd["constants"],
+        "closed_loop": {"L_g_lower": lower_g, "L_g_upper": up["L_g"].value,
+                        "contracting": "yes (certified)" if up["L_g"].value < 1 else
+                                       ("no (a Jacobian with norm ≥ 1 was observed)" if lower_g >= 1 else "unknown")},
+        "vacuous_horizon": vac,
+    }

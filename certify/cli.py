@@ -473,6 +473,46 @@ def budget_command(env: str, target_cost: float, horizon: int, verify: bool, epi
                            f"({'<' if v['under_target_env'] else '≥'} C)")
 
 
+@cli.command("check")
+@_env_option
+@click.option("--eps", "eps_list", default=None, help="Comma-separated budgets (default 0.01,0.02,0.05,0.1).")
+@click.option("--horizon", type=int, default=20, show_default=True, callback=_positive)
+@click.option("--episodes", type=int, default=8, show_default=True, callback=_positive)
+@click.option("--eta", type=float, default=0.5, show_default=True, help="Theorem 1's violation threshold η.")
+@_common
+def check_command(env: str, eps_list: str | None, horizon: int, episodes: int, eta: float, seed: int,
+                  models: str | None, as_json: bool) -> None:
+    """Whether the paper's theorems' conditions hold on the trained models (Theorem 1, Lemmas 1–3)."""
+    from certify.analysis import DEFAULT_EPS, check_report
+
+    eps = tuple(_parse_floats(eps_list, "--eps")) if eps_list else DEFAULT_EPS
+    r = check_report(env, eps, horizon, episodes, eta, seed, models)
+    if as_json:
+        _emit_json(r)
+        return
+    t1 = r["theorem1"]
+    click.echo(f"Theorem 1 (η = {t1['eta']:g}, {t1['n_heldout']} held-out states, {t1['n_flagged_attacked']} attacked "
+               f"states with ψ > η at ε = {t1['attack_eps']:g}):")
+    click.echo(format_table(["quantile", "ξ", "ξ UCB95", "η > ξ", "η > UCB", "ψ* hold rate on flagged"],
+                            [[q, f"{v['xi']:.3g}", f"{v['xi_ucb']:.3g}", str(v["eta_gt_xi"]), str(v["eta_gt_xi_ucb"]),
+                              f"{v['hold_rate_on_flagged']:.3g}"] for q, v in t1["quantiles"].items()]))
+    click.echo("Lemma 1 (mean attacker objective ψ(f̂(s, π_L(s+δ)))):")
+    click.echo(format_table(["ε", "clean", "sign step", "PGD", "random search", "sign step best"],
+                            [[f"{x['eps']:g}", f"{x['clean']:.4g}", f"{x['sign_step']:.4g}", f"{x['pgd']:.4g}",
+                              f"{x['random_search']:.4g}", f"{100 * x['sign_step_best_share']:.0f}%"] for x in r["lemma1"]]))
+    cl = r["closed_loop"]
+    click.echo(f"closed loop: L_g ∈ [{cl['L_g_lower']:.4g}, {cl['L_g_upper']:.4g}], contracting: {cl['contracting']}")
+    click.echo("Lemmas 2 and 3 (rise bounds vs observed):")
+    rows = []
+    for row in r["lemmas23"]:
+        for key, b in row["bounds"].items():
+            vac = r["vacuous_horizon"][f"{row['eps']:g}"].get(key, "-")
+            rows.append([f"{row['eps']:g}", key, f"{b['increase']:.4g}", "yes" if b["held_model"] else "NO",
+                         ("yes" if b.get("held_env") else "NO") if "held_env" in b else "-",
+                         "-" if vac == "-" else ("never" if vac is None else str(vac))])
+    click.echo(format_table(["ε", "bound", "rise bound", "held (f̂)", "held (env)", "vacuous from T ="], rows))
+
+
 def _parse_floats(text: str, flag: str) -> list[float]:
     try:
         values = [float(x) for x in text.split(",") if x.strip()]

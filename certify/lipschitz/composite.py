@@ -282,7 +282,9 @@ def system_constants(
     with torch.no_grad():
         acts = pi_fn(x)
     sa = torch.cat([x, acts], dim=1)
-    methods = tuple(lower_methods) + (method,)
+    # The product bound is always computed too: it is cheap and sound, so a network whose SDP certificate
+    # cannot be verified still gets a (looser) valid constant instead of none.
+    methods = tuple(lower_methods) + (method,) + (() if method == "product" else ("product",))
     state_blk, act_blk = slice(0, n_s), slice(n_s, n_s + n_a)
     rep_f = estimate(f_spec, blocks={"state": state_blk, "action": act_blk}, data=sa, methods=methods, norm=norm, fn=f_fn)
     rep_pi = estimate(pi_spec, data=x, methods=methods, norm=norm, fn=pi_fn)
