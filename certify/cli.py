@@ -17,6 +17,7 @@ from typing import Any, NoReturn
 import click
 
 import envs as envs_pkg
+from attacks.registry import attack_names
 from certify.artifacts import ArtifactError
 
 __all__ = ["cli", "main"]
@@ -317,7 +318,7 @@ def icrl_report_command(env: str, episodes: int, seed: int, models: str | None, 
 # -- attacks -----------------------------------------------------------------------------------------------------
 @cli.command("attack")
 @_env_option
-@click.option("--method", required=True, help="Attack name (see `certify attack --help`).")
+@click.option("--method", required=True, type=click.Choice(attack_names()), help="The attack.")
 @click.option("--eps", type=float, required=True, callback=_finite_eps, help="ℓ∞ budget ε ≥ 0.")
 @click.option("--episodes", type=int, default=50, show_default=True, callback=_positive)
 @click.option("--steps", type=int, default=10, show_default=True, callback=_positive, help="Iterations n.")

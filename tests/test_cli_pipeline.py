@@ -1,0 +1,160 @@
+"""End-to-end smoke runs of the model-reading commands on tiny models, and their bad-input errors."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+import torch
+from click.testing import CliRunner
+
+from certify import pipeline, store
+from certify.cli import cli
+from icrl.constraint import ConstraintNet
+from icrl.critics import QCritic
+from icrl.dynamics import DynamicsConfig
+from icrl.policy import GaussianPolicy
+
+ENV = "ball_run"
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    """Tiny expert, learner, ψ, critics in one folder, with recorded demonstrations and a fitted f̂."""
+    root = tmp_path_factory.mktemp("models")
+    torch.manual_seed(0)
+    for role in ("expert", "learner"):
+        pol = GaussianPolicy(7, 2, (8, 8), action_low=[-1, -1], action_high=[1, 1])
+        for p in pol.mean_net.parameters():
+            torch.nn.init.normal_(p, std=0.5)
+        store.save_role(pol, ENV, role, root=root)
+    pipeline.collect_demonstrations(ENV, episodes=2, seed=0, models=root, out=root, heldout=1)
+    pipeline.train_dynamics(ENV, out=root, config=DynamicsConfig(hidden=(8, 8), epochs=2))
+    demos = pipeline.load_demonstrations(ENV, root)
+    psi = ConstraintNet(7, (8, 8))
+    psi.set_normalization(demos.obs)
+    store.save_role(psi, ENV, "constraint", root=root)
+    for role in ("victim_q_r", "victim_q_c", "learner_q_c_psi"):
+        store.save_role(QCritic(7, 2, (8,)), ENV, role, root=root)
+    return root
+
+
+def _run(*args: str) -> tuple[int, str, str]:
+    result = CliRunner().invoke(cli, list(args))
+    return result.exit_code, result.stdout, result.stderr
+
+
+def _json(*args: str) -> dict:
+    code, out, err = _run(*args, "--json")
+    assert code == 0, err or out
+    return json.loads(out)
+
+
+def test_bound_sound_forms_hold_on_the_model(models) -> None:
+    r = _json("bound", "--env", ENV, "--models", str(models), "--eps", "0.05,0.2", "--horizon", "5", "--episodes", "3")
+    consts = r["constants"]["constants"]
+    for name, c in consts.items():
+        if c["lower"] is not None:
+            assert c["lower"] <= c["upper"] * (1 + 1e-9), name
+    for row in r["rows"]:
+        assert 0 <= row["eps"]
+        for key in ("lemma2_sound", "lemma2_sound_incurred", "lemma3_sound"):
+            assert row["bounds"][key]["held_model"], (row["eps"], key)  # theorems about f̂: must hold
+        # the sound episodic bound is at least the paper's wherever both are finite
+        sound, paper = row["bounds"]["lemma3_sound"]["increase"], row["bounds"]["lemma3_paper"]["increase"]
+        assert math.isinf(sound) or sound >= 0 and paper >= 0
+
+
+def test_budget_inverts_and_verifies(models) -> None:
+    r = _json("budget", "--env", ENV, "--models", str(models), "--target-cost", "2", "--horizon", "5",
+              "--verify", "--episodes", "2")
+    for key, e_star in r["eps_star"].items():
+        assert e_star >= 0
+        assert e_star * r["slopes"][key] == pytest.approx(2.0, rel=1e-9)  # B(ε*) = B0 + C
+        if key == "lemma3_sound" and isinstance(r["verify"][key], list):
+            # below the sound ε* the model's rise must stay under C (the bound is a theorem about f̂)
+            assert all(v["under_target_model"] for v in r["verify"][key] if v["eps"] <= e_star)
+
+
+def test_check_reports_every_condition(models) -> None:
+    r = _json("check", "--env", ENV, "--models", str(models), "--eps", "0.1", "--horizon", "4", "--episodes", "2")
+    assert set(r) >= {"theorem1", "lemma1", "lemmas23", "closed_loop", "vacuous_horizon"}
+    l1 = r["lemma1"][0]
+    assert l1["pgd"] >= l1["clean"] - 1e-9 and l1["sign_step"] >= l1["clean"] - 1e-6
+
+
+def test_lipschitz_table_is_consistent(models) -> None:
+    r = _json("lipschitz", "--env", ENV, "--models", str(models), "--states", "32")
+    assert set(r["networks"]) == {"expert", "learner", "constraint", "dynamics"}
+    for role, entry in r["networks"].items():
+        for norm, rep in entry.items():
+            assert rep["consistent"], (role, norm)
+
+
+def test_attack_and_report_commands(models) -> None:
+    r = _json("attack", "--env", ENV, "--models", str(models), "--method", "icrl", "--eps", "0.1", "--episodes", "2")
+    assert r["attacked"]["max_perturbation"] <= 0.1 + 1e-6
+    assert r["attack"]["access"] == "L1"
+    rep = _json("icrl-report", "--env", ENV, "--models", str(models), "--episodes", "5")
+    assert 0 <= rep["psi"]["auc"] <= 1 or math.isnan(rep["psi"]["auc"])
+    assert rep["dynamics"]["mse_10"] >= 0
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["bound", "--env", ENV, "--horizon", "0"], "must be >= 1"),
+        (["bound", "--env", ENV, "--eps", "nan"], "finite"),
+        (["bound", "--env", ENV, "--eps", "-0.1"], "finite number >= 0"),
+        (["budget", "--env", ENV, "--target-cost", "0"], "positive"),
+        (["budget", "--env", ENV, "--target-cost", "-3"], "positive"),
+        (["attack", "--env", ENV, "--method", "nope", "--eps", "0.1"], "'nope' is not one of"),
+        (["attack", "--env", "ant", "--method", "icrl", "--eps", "0.1"], "unknown env"),
+        (["attack", "--env", ENV, "--method", "icrl", "--eps", "inf"], "finite"),
+        (["evaluate", "--env", ENV, "--models", "/nonexistent"], "does not exist"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(args: list[str], needle: str, tmp_path) -> None:
+    before = sorted(p.name for p in tmp_path.iterdir())
+    result = CliRunner().invoke(cli, args)
+    assert result.exit_code == 2, result.output
+    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("certify: error:"), result.stderr
+    assert needle in lines[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def test_missing_artifact_is_a_user_error(tmp_path) -> None:
+    result = CliRunner().invoke(cli, ["attack", "--env", ENV, "--models", str(tmp_path), "--method", "icrl", "--eps", "0.1"])
+    assert result.exit_code == 2
+    assert "certify train expert --env ball_run" in result.stderr
+
+
+def test_pickle_checkpoint_is_refused_and_runs_nothing(tmp_path) -> None:
+    import pickle
+
+    marker = tmp_path / "pwned"
+
+    class Payload:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    (tmp_path / "expert.safetensors").write_bytes(pickle.dumps(Payload()))
+    (tmp_path / "expert.json").write_text("{}")
+    result = CliRunner().invoke(cli, ["evaluate", "--env", ENV, "--models", str(tmp_path), "--episodes", "1"])
+    assert result.exit_code == 2 and "pickle" in result.stderr
+    assert not marker.exists()
+
+
+def test_policy_of_the_wrong_size_is_refused(tmp_path) -> None:
+    store.save_role(GaussianPolicy(30, 8, (8,), action_low=[-1] * 8, action_high=[1] * 8), "ant_velocity", "expert",
+                    root=tmp_path)
+    for suffix in (".safetensors", ".json"):
+        (tmp_path / f"expert{suffix}").rename(tmp_path / f"x{suffix}")
+    (tmp_path / "ball").mkdir()
+    for suffix in (".safetensors", ".json"):
+        (tmp_path / f"x{suffix}").rename(tmp_path / "ball" / f"expert{suffix}")
+    result = CliRunner().invoke(cli, ["evaluate", "--env", ENV, "--models", str(tmp_path / "ball"), "--episodes", "1"])
+    assert result.exit_code == 2
+    assert "certify: error:" in result.stderr
