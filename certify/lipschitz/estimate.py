@@ -84,10 +84,11 @@ class LipschitzReport:
 
     def table(self) -> str:
         """A plain-text table of all results."""
-        lines = [f"{'block':<10} {'kind':<6} {'method':<28} {'value':>14} {'status':<11} {'time[s]':>8}"]
+        w = max([6, *(len(r.method) for r in self.results)])
+        lines = [f"{'block':<10} {'kind':<6} {'method':<{w}} {'value':>14} {'status':<11} {'time[s]':>8}"]
         for r in self.results:
             lines.append(
-                f"{r.block:<10} {r.kind:<6} {r.method:<28} {r.value:>14.6g} {r.status:<11} {r.solve_time:>8.3f}"
+                f"{r.block:<10} {r.kind:<6} {r.method:<{w}} {r.value:>14.6g} {r.status:<11} {r.solve_time:>8.3f}"
             )
         return "\n".join(lines)
 
