@@ -100,10 +100,10 @@ _ANT_PPO = {"num_envs": 8, "rollout_steps": 512, "minibatch_size": 128, "update_
 
 #: Outer/inner epochs follow the paper ('ICRL Results'); step budgets are this project's.
 ICRL_PRESETS: dict[str, dict[str, Any]] = {
-    "ant_velocity": {"outer_epochs": 20, "inner_epochs": 10, "learner_steps": 40_960, "first_learner_steps": 81_920,
-                     "learner_episodes": 6, "ppo": _ANT_PPO},
-    "ant_position": {"outer_epochs": 20, "inner_epochs": 50, "learner_steps": 40_960, "first_learner_steps": 81_920,
-                     "learner_episodes": 6, "ppo": _ANT_PPO},
+    "ant_velocity": {"outer_epochs": 20, "inner_epochs": 10, "learner_steps": 20_480, "first_learner_steps": 40_960,
+                     "learner_episodes": 4, "ppo": _ANT_PPO},
+    "ant_position": {"outer_epochs": 20, "inner_epochs": 50, "learner_steps": 20_480, "first_learner_steps": 40_960,
+                     "learner_episodes": 4, "ppo": _ANT_PPO},
     "ball_run": {"outer_epochs": 50, "inner_epochs": 10, "learner_steps": 10_000, "first_learner_steps": 50_000,
                  "learner_episodes": 10, "ppo": _BALL_PPO},
     "ball_circle": {"outer_epochs": 50, "inner_epochs": 10, "learner_steps": 10_000, "first_learner_steps": 50_000,
