@@ -72,3 +72,14 @@ def test_config_saved_as_json(tmp_path) -> None:
     run_sweep(SweepConfig(**CONFIG), tmp_path, lambda _env: _models())
     saved = json.loads((tmp_path / "config.json").read_text())
     assert saved["env"] == "ant_velocity" and saved["eps"] == [0.05, 0.1]
+
+
+def test_same_sweep_same_seed_gives_byte_identical_results(tmp_path) -> None:
+    config = SweepConfig(**CONFIG)
+    run_sweep(config, tmp_path / "x", lambda _env: _models())
+    run_sweep(config, tmp_path / "y", lambda _env: _models())
+    for name in ("results.json", "results.csv", "table.md"):
+        assert (tmp_path / "x" / name).read_bytes() == (tmp_path / "y" / name).read_bytes(), name
+    other = SweepConfig(**{**CONFIG, "seed": 1})
+    run_sweep(other, tmp_path / "z", lambda _env: _models())
+    assert (tmp_path / "z" / "results.json").read_bytes() != (tmp_path / "x" / "results.json").read_bytes()
