@@ -19,6 +19,7 @@ fixed number of epochs, warm-started from the current ψ.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import numpy as np
@@ -91,7 +92,8 @@ class ConstraintUpdateConfig:
     """The inner loop of ICRL.
 
     Attributes:
-        epochs: Passes over the data per update (the paper's inner epochs: 10, or 50 on Ant-Position).
+        epochs: Passes over the newest learner's states per update (the paper's inner epochs: 10, or 50 on
+            Ant-Position).
         batch_size: States per minibatch from each side.
         lr: Adam learning rate.
         l2: λ of the L2 regulariser R(ψ) = λ ‖θ‖².
@@ -158,7 +160,10 @@ def update_constraint(
     opt = torch.optim.Adam(psi.net.parameters(), lr=config.lr)
     expert_t = torch.as_tensor(expert_states, dtype=torch.float32)
     learner_t = [torch.as_tensor(s) for s in learners]
-    steps = max(1, len(expert_states) // config.batch_size)
+    # An epoch is one pass over the newest learner's states (not over the expert's, which can be many times
+    # larger): with 100 demonstration episodes a pass over the expert data is ~2000 steps, enough for ψ to
+    # saturate into a 0/1 discriminator of "not exactly the expert" instead of learning the constraint.
+    steps = max(1, math.ceil(len(learners[-1]) / config.batch_size))
     psi.train()
     for _ in range(config.epochs):
         for _ in range(steps):
