@@ -255,6 +255,61 @@ def test_cvxpy_lmi_expressions_match_the_numeric_lmi() -> None:
 
 
 # --------------------------------------------------------------------------------------------
+# Residual dynamics models: badly scaled LMIs
+# --------------------------------------------------------------------------------------------
+def residual_dynamics(seed: int, out_scale: float) -> nn.Sequential:
+    """The MLP ``R`` of a residual model ``f(s, a) = s + R([s, a])``: 4 + 2 → 16 → 16 → 4, tanh.
+
+    Scaled like a trained dynamics model: an input normalisation folded into ``W_0`` (near-constant
+    state coordinates give columns of norm up to 10⁴) and a small output layer (``‖W_2‖ ∝ out_scale``).
+    """
+    net = make_net(seed, 6, [16, 16], 4)
+    with torch.no_grad():
+        net[0].weight.mul_(torch.tensor([1.0, 1e4, 30.0, 3000.0, 1.0, 1.0]))
+        net[4].weight.mul_(out_scale)
+    return net
+
+
+@pytest.mark.parametrize("out_scale", [1e-2, 1e-5])  # trained-like residual; near-identity model (‖R‖ ≪ 1)
+def test_badly_scaled_residual_nets_get_verified_bounds(out_scale: float) -> None:
+    from certify.lipschitz.verify import _shifted_cholesky
+
+    net = residual_dynamics(43, out_scale)
+    skip = residual_skip(4, 6)
+    spec = extract_network(net, skip=skip)
+    fast = fast_lipsdp(spec)
+    assert fast.status == "verified", fast.details["reason"]
+    cert = fast.details["certificate"]
+    assert_nsd(spec, cert.t, cert.scale)
+    # The root cause: the plain test (uniform shift ∝ tr(−M)) cannot confirm this LMI; the
+    # equilibrated one can.
+    a, m_abs = -lmi_matrix(spec, cert.t, cert.scale), lmi_matrix(spec, cert.t, cert.scale, absolute=True)
+    assert cert.equilibrated and not _shifted_cholesky(a, m_abs, spec.output_dim, 0.0)[0]
+    # Same LMI, other solver (which also needs the normalisation to run at all).
+    ref = lipsdp(spec, solver="CLARABEL")
+    assert ref.status == "verified", ref.details["reason"]
+    assert abs(fast.value - ref.value) <= 1e-4 * ref.value
+    geo = geolip(spec, output=1)  # the ℓ∞ programs of one output row, both solvers
+    row_fast = fast_lipsdp(spec.select_outputs([1]), input_norm="linf")
+    assert geo.status == "verified" and row_fast.status == "verified", geo.details["reason"]
+    assert abs(geo.value - row_fast.value) <= 1e-4 * row_fast.value
+    fn = to_torch(spec)
+    lower = max(
+        data_lower_bound(fn, points(43, 6)).value,
+        ascent_lower_bound(fn, dim=6, starts=8, steps=20, seed=43).value,
+    )
+    assert 1.0 - 1e-3 <= lower <= fast.value <= product_bound(spec).value * (1 + 1e-9)
+    # With a skip C, LipSDP is at most ‖C‖ + LipSDP(R) (the (1+ε)/(1+1/ε) split of the output term).
+    assert fast.value <= 1.0 + fast_lipsdp(net).value * (1 + 1e-6)
+    rep = estimate(
+        net, blocks={"state": slice(0, 4), "action": [4, 5]}, skip=skip, data=points(44, 6, 64),
+        methods=("data", "product", "fast"),
+    )
+    for blk in ("full", "state", "action"):
+        assert rep.best_upper(blk).method == "fast-neuron" and rep.consistent(blk), blk
+
+
+# --------------------------------------------------------------------------------------------
 # Partial constants, splitting, norms
 # --------------------------------------------------------------------------------------------
 def test_partial_constants_are_at_most_the_full_constant() -> None:
@@ -324,6 +379,78 @@ def test_linf_vector_output_is_max_over_rows() -> None:
     assert per_row.value == pytest.approx(max(rows), rel=1e-9)
     lower = data_lower_bound(net, points(29, 3), norm="linf").value
     assert lower <= per_row.value
+
+
+# --------------------------------------------------------------------------------------------
+# Batched data lower bounds
+# --------------------------------------------------------------------------------------------
+def per_point_jacobian(fn: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """The Jacobian at one point by plain autograd (the reference)."""
+    return torch.autograd.functional.jacobian(lambda z: fn(z.unsqueeze(0)).reshape(-1), x)
+
+
+@pytest.mark.parametrize(
+    "n_in,widths,n_out,act,skip,sigmoid",
+    [
+        (5, [7, 6], 3, "tanh", True, False),  # reverse mode (m ≤ n_0), residual skip
+        (2, [6], 4, "relu", False, False),  # forward mode (m > n_0)
+        (3, [5, 4], 5, "tanh", True, False),  # forward mode with skip
+        (4, [6, 5], 1, "relu", False, True),  # scalar output through a sigmoid
+        (4, [], 2, "tanh", False, False),  # affine
+    ],
+)
+def test_closed_form_jacobians_match_autograd(n_in: int, widths: list[int], n_out: int, act: str, skip: bool, sigmoid: bool) -> None:
+    layers = list(make_net(51, n_in, widths, n_out, act)) + ([nn.Sigmoid()] if sigmoid else [])
+    if act == "relu":
+        with torch.no_grad():
+            layers[0].bias.zero_()  # x = 0 sits on every first-layer kink: both sides use ReLU'(0) = 0
+    c = np.random.default_rng(51).normal(size=(n_out, n_in)) if skip else None
+    spec = extract_network(nn.Sequential(*layers), skip=c)
+    x = points(52, n_in, 16)
+    x[0] = 0.0
+    jac = spec.jacobians(x.numpy())
+    fn = to_torch(spec)
+    ref = torch.stack([per_point_jacobian(fn, xi) for xi in x]).numpy()
+    assert jac.shape == (16, n_out, n_in)
+    np.testing.assert_allclose(jac, ref, rtol=1e-12, atol=1e-14)
+
+
+def test_batched_data_bounds_equal_per_point_ones() -> None:
+    from certify.lipschitz.lower import data_lower_bounds
+
+    net = make_net(53, 6, [12, 12], 4)
+    spec = extract_network(net, skip=residual_skip(4, 6))
+    fn = to_torch(spec)
+    x = points(54, 6, 48)
+    blocks = {"full": None, "state": slice(0, 4), "action": [4, 5]}
+    ref_jac = torch.stack([per_point_jacobian(fn, xi) for xi in x])  # (48, 4, 6), one point at a time
+    cols = {"full": slice(None), "state": slice(0, 4), "action": [4, 5]}
+    for norm in ("l2", "linf"):
+        fast = data_lower_bounds(spec, x, blocks, norm=norm, batch_size=20)  # closed form, 3 chunks
+        generic = data_lower_bounds(lambda z: fn(z), x, blocks, norm=norm)  # vmap(jacrev) path
+        via_estimate = estimate(spec, blocks={"state": slice(0, 4), "action": [4, 5]}, data=x, methods=("data",), norm=norm)
+        for name in blocks:
+            j = ref_jac[:, :, cols[name]]
+            per_point = [float(np.linalg.norm(ji.numpy(), 2 if norm == "l2" else np.inf)) for ji in j]
+            want = max(per_point)
+            assert fast[name].value == pytest.approx(want, rel=1e-12), (norm, name)
+            assert generic[name].value == pytest.approx(want, rel=1e-12), (norm, name)
+            assert via_estimate.best_lower(name).value == pytest.approx(want, rel=1e-12), (norm, name)
+            np.testing.assert_array_equal(fast[name].details["argmax"], x[int(np.argmax(per_point))].numpy())
+            assert data_lower_bound(fn, x, norm=norm, block=blocks[name]).value == pytest.approx(want, rel=1e-12)
+
+
+def test_data_bound_differentiates_the_real_module_not_its_layers() -> None:
+    class Residual(nn.Sequential):
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            return x[..., :2] + super().forward(x)
+
+    body = make_net(55, 3, [4], 2)
+    res = Residual(*body).double()
+    x = points(56, 3, 16)
+    want = max(float(np.linalg.norm(per_point_jacobian(res, xi).numpy(), 2)) for xi in x)
+    assert data_lower_bound(res, x).value == pytest.approx(want, rel=1e-12)  # not the layers' Jacobian
+    assert data_lower_bound(res, x).value > data_lower_bound(body, x).value + 0.5
 
 
 # --------------------------------------------------------------------------------------------

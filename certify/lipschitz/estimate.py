@@ -26,7 +26,7 @@ from torch import nn
 from certify.lipschitz.fast import fast_lipsdp
 from certify.lipschitz.linf import geolip, linf_fast, linf_from_l2
 from certify.lipschitz.lipsdp import lipsdp
-from certify.lipschitz.lower import TorchFn, as_function, ascent_lower_bound, data_lower_bound, smooth_surrogate
+from certify.lipschitz.lower import TorchFn, as_function, ascent_lower_bound, data_lower_bounds, smooth_surrogate
 from certify.lipschitz.network import NetworkSpec, extract_network, resolve_block, to_torch
 from certify.lipschitz.norms import convert_result
 from certify.lipschitz.product import product_bound
@@ -185,13 +185,16 @@ def estimate(
         all_blocks[name] = resolve_block(blk, spec.input_dim)
     # ReLU Jacobians are piecewise constant: ascend a Softplus copy, evaluate the real function.
     sur = smooth_surrogate(fn) if isinstance(fn, nn.Module) else None
+    # One Jacobian per data point, shared by all blocks.
+    data_blocks = {name: (None if name == "full" else idx) for name, idx in all_blocks.items()}
+    data_bounds = data_lower_bounds(fn, data, data_blocks, norm=norm) if "data" in methods else {}
     results: list[LipschitzResult] = []
     for name, idx in all_blocks.items():
         sub = spec if name == "full" else spec.restrict_inputs(idx)
         col = None if name == "full" else idx
         for m in methods:
             if m == "data":
-                results.append(data_lower_bound(fn, data, norm=norm, block=col, block_name=name))
+                results.append(data_bounds[name])
             elif m == "ascent":
                 results.append(
                     ascent_lower_bound(

@@ -57,7 +57,7 @@ from certify.lipschitz.network import NetworkSpec, extract_network
 from certify.lipschitz.result import LipschitzResult
 from certify.lipschitz.verify import DEFAULT_MARGIN, NotPositiveDefinite, certify_multipliers, exact_scale, lmi_matrix
 
-__all__ = ["fast_lipsdp", "normalize", "PDTrace"]
+__all__ = ["fast_lipsdp", "normalize", "denormalize_multipliers", "PDTrace"]
 
 
 def normalize(spec: NetworkSpec) -> tuple[NetworkSpec, np.ndarray, np.ndarray, float]:
@@ -76,6 +76,32 @@ def normalize(spec: NetworkSpec) -> tuple[NetworkSpec, np.ndarray, np.ndarray, f
     weights = tuple(w / s for w, s in zip(spec.weights, sig))
     skip = None if spec.skip is None else spec.skip / sqrt_gamma
     return replace(spec, weights=weights, skip=skip), sig, c, sqrt_gamma**2
+
+
+def denormalize_multipliers(spec: NetworkSpec, t_hat: np.ndarray, c: np.ndarray, gamma: float) -> np.ndarray:
+    """Map multipliers of the normalised net (:func:`normalize`) back: ``t_k = γ t̂_k / c_k²``.
+
+    Args:
+        spec: the network (original or normalised: only its hidden widths are used).
+        t_hat: flat multipliers of the normalised net, ``N`` entries.
+        c: the ``c_k`` returned by :func:`normalize`.
+        gamma: the ``γ`` returned by :func:`normalize`.
+
+    Returns:
+        The flat multipliers of the original network.
+
+    Raises:
+        ValueError: if ``t_hat`` does not have one entry per hidden neuron.
+    """
+    t_hat = np.asarray(t_hat, dtype=np.float64).reshape(-1)
+    if t_hat.size != spec.n_neurons:
+        raise ValueError(f"expected {spec.n_neurons} multipliers (one per hidden neuron), got {t_hat.size}.")
+    out = np.empty_like(t_hat)
+    pos = 0
+    for k, n in enumerate(spec.hidden_dims):
+        out[pos : pos + n] = gamma * t_hat[pos : pos + n] / c[k + 1] ** 2
+        pos += n
+    return out
 
 
 @dataclass
@@ -388,7 +414,6 @@ def _fast(
     spec = extract_network(net).effective()
     spec_hat, _sig, c, gamma = normalize(spec)
     prob = _Problem(spec_hat, variant=variant, input_norm=input_norm)
-    ell = spec.n_hidden_layers
     theta_h = np.ones(prob.n_h)
     _, t_start = prob.split(np.concatenate([np.zeros(prob.n_in), theta_h]))
     s0 = exact_scale(spec_hat, t_start)
@@ -396,11 +421,7 @@ def _fast(
     deadline = None if time_limit is None else t0 + float(time_limit)
     theta, _x, trace = _interior_point(prob, theta, rel_tol=rel_tol, max_iter=max_iter, deadline=deadline)
     tau_hat, t_hat = prob.split(theta)
-    # Map back to the original network: t_k = γ t̂_k / c_k².
-    t_orig = np.empty_like(t_hat)
-    for k in range(ell):
-        sl = slice(prob.offs[k + 1] - prob.n0, prob.offs[k + 2] - prob.n0)
-        t_orig[sl] = gamma * t_hat[sl] / c[k + 1] ** 2
+    t_orig = denormalize_multipliers(spec, t_hat, c, gamma)
     d = None if input_norm == "l2" else tau_hat / float(np.max(tau_hat))
     cert = certify_multipliers(spec, t_orig, d=d, input_norm=input_norm, margin=margin)
     dual_value = math.sqrt(max(trace.dual, 0.0) * gamma) if math.isfinite(trace.dual) else math.nan

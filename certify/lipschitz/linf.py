@@ -40,7 +40,7 @@ import cvxpy as cp
 import numpy as np
 from torch import nn
 
-from certify.lipschitz.fast import fast_lipsdp
+from certify.lipschitz.fast import denormalize_multipliers, fast_lipsdp, normalize
 from certify.lipschitz.lipsdp import repair_multipliers
 from certify.lipschitz.network import NetworkSpec, extract_network
 from certify.lipschitz.norms import convert_result
@@ -95,11 +95,15 @@ def geolip_matrix(spec: NetworkSpec, big_l: cp.Expression, tau: cp.Expression, t
     return cp.bmat(blocks)
 
 
-def _certify_geolip(spec: NetworkSpec, t: np.ndarray, tau: np.ndarray, margin: float) -> Certificate:
-    """Map GeoLIP multipliers ``(τ, t)`` to ``(βτ, βt)`` and certify them (module docstring)."""
-    bad = Certificate("unverified", math.inf, "linf", math.nan, math.nan, t, tau, margin, reason="")
+def _quadratic_form_multipliers(spec: NetworkSpec, t: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """GeoLIP multipliers ``(τ, t)`` → quadratic-form ones ``(βt, d = τ/max τ)`` (module docstring).
+
+    Raises:
+        ValueError: with the reason, if ``τ`` is not positive, ``−K`` is not positive definite or
+            ``β`` is not positive.
+    """
     if not (np.all(np.isfinite(tau)) and np.all(tau > 0)):
-        return Certificate(**{**bad.__dict__, "reason": "GeoLIP input multipliers τ must be positive."})
+        raise ValueError("GeoLIP input multipliers τ must be positive.")
     # At the optimum −K is often singular (only its input block is "tight"); inflating τ by a
     # small relative δ makes it definite (the hidden block 2T is definite), and the verifier
     # recomputes the exact value for whatever multipliers are passed on.
@@ -112,13 +116,38 @@ def _certify_geolip(spec: NetworkSpec, t: np.ndarray, tau: np.ndarray, margin: f
         except np.linalg.LinAlgError:
             continue
     if chol is None:
-        return Certificate(**{**bad.__dict__, "reason": "−K is not positive definite for the solver's (τ, t)."})
-    b = _output_vector(spec)
-    y = np.linalg.solve(chol, b)
+        raise ValueError("−K is not positive definite for the solver's (τ, t).")
+    y = np.linalg.solve(chol, _output_vector(spec))
     beta = float(y @ y)
     if not (beta > 0 and math.isfinite(beta)):
-        return Certificate(**{**bad.__dict__, "reason": f"β = bᵀ(−K)⁻¹b = {beta} is not positive."})
-    return certify_multipliers(spec, beta * t, d=tau / float(np.max(tau)), input_norm="linf", margin=margin)
+        raise ValueError(f"β = bᵀ(−K)⁻¹b = {beta} is not positive.")
+    return beta * t, tau / float(np.max(tau))
+
+
+def _certify_geolip(
+    spec: NetworkSpec,
+    t: np.ndarray,
+    tau: np.ndarray,
+    margin: float,
+    scaling: tuple[NetworkSpec, np.ndarray, float] | None = None,
+) -> Certificate:
+    """Map GeoLIP multipliers ``(τ, t)`` to ``(βτ, βt)`` and certify them (module docstring).
+
+    Args:
+        spec: the (scalar-output) network the certificate is for.
+        t: hidden multipliers from the solver.
+        tau: input multipliers from the solver.
+        margin: relative margin used by the verifier.
+        scaling: ``(spec_hat, c, γ)`` of :func:`certify.lipschitz.fast.normalize` if the solver
+            saw the normalised net (``t``, ``τ`` are then its multipliers).
+    """
+    try:
+        t_q, d = _quadratic_form_multipliers(spec if scaling is None else scaling[0], t, tau)
+    except ValueError as exc:
+        return Certificate("unverified", math.inf, "linf", math.nan, math.nan, t, tau, margin, reason=str(exc))
+    if scaling is not None:
+        t_q = denormalize_multipliers(spec, t_q, scaling[1], scaling[2])
+    return certify_multipliers(spec, t_q, d=d, input_norm="linf", margin=margin)
 
 
 def geolip(
@@ -153,6 +182,9 @@ def geolip(
     certs, solver_vals = [], []
     for i in rows:
         row = spec.select_outputs([i])
+        # The solver sees the row normalised to unit layer norms (as in lipsdp: Clarabel fails on
+        # trained nets whose layer scales span orders of magnitude); the verifier the row itself.
+        row_hat, _sig, c_scale, gamma = normalize(row)
         big_l = cp.Variable()
         tau = cp.Variable(row.input_dim, nonneg=True)
         if variant == "neuron":
@@ -160,7 +192,7 @@ def geolip(
         else:
             lam = [cp.Variable(nonneg=True) for _ in row.hidden_dims]
             t_layers = [lam[k] * np.ones(n) for k, n in enumerate(row.hidden_dims)]
-        g = geolip_matrix(row, big_l, tau, t_layers)
+        g = geolip_matrix(row_hat, big_l, tau, t_layers)
         prob = cp.Problem(cp.Minimize(big_l), [0.5 * (g + g.T) << 0])
         try:
             prob.solve(solver=solver.upper(), **dict(solver_opts or {}))
@@ -168,7 +200,7 @@ def geolip(
             certs.append(Certificate("unverified", math.inf, "linf", math.nan, math.nan, np.zeros(0), None, margin, reason=str(exc)))
             solver_vals.append(math.nan)
             continue
-        solver_vals.append(float(big_l.value) / 2 if big_l.value is not None else math.nan)
+        solver_vals.append(math.sqrt(gamma) * float(big_l.value) / 2 if big_l.value is not None else math.nan)
         tv = (
             np.concatenate([np.asarray(tl.value, dtype=np.float64).reshape(-1) for tl in t_layers])
             if row.n_hidden_layers
@@ -177,9 +209,9 @@ def geolip(
         if tau.value is None or (tv.size and not np.all(np.isfinite(tv))):
             certs.append(Certificate("unverified", math.inf, "linf", math.nan, math.nan, tv, None, margin, reason=f"solver status {prob.status}"))
             continue
-        tv = repair_multipliers(row, tv) if tv.size else tv
+        tv = repair_multipliers(row_hat, tv) if tv.size else tv
         tau_v = np.maximum(np.asarray(tau.value, dtype=np.float64), 1e-12 * max(float(np.max(tau.value)), 1e-300))
-        certs.append(_certify_geolip(row, tv, tau_v, margin))
+        certs.append(_certify_geolip(row, tv, tau_v, margin, scaling=(row_hat, c_scale, gamma)))
     verified = all(c.verified for c in certs)
     value = max(c.value for c in certs) if verified else math.inf
     return LipschitzResult(

@@ -7,7 +7,10 @@ out in :mod:`certify.lipschitz.verify` (``T = diag(t)`` for *Neuron*, ``T_k = λ
 *Layer*). Clarabel (interior point) is the accurate reference for small nets; SCS (first order)
 scales further but its points can be slightly infeasible (DESIGN §5). Either way the solver's ρ
 is discarded: its multipliers are certified by
-:func:`certify.lipschitz.verify.certify_multipliers`.
+:func:`certify.lipschitz.verify.certify_multipliers`. The solver sees the network normalised to
+unit layer norms (:func:`certify.lipschitz.fast.normalize`; the LipSDP value is exactly homogeneous
+in the layer scales): trained nets with an input normalisation folded into ``W_0`` and a small
+residual last layer span many orders of magnitude, on which Clarabel otherwise fails outright.
 
 Layer splitting (Fazlyab et al. 2019, §4): ``f = g_m ∘ ... ∘ g_1`` with each ``g_j`` a chunk of at
 most ``split`` hidden layers, ``g_1 = W_{k_1} φ(... φ(W_0 x))`` and later chunks starting with the
@@ -26,6 +29,7 @@ import cvxpy as cp
 import numpy as np
 from torch import nn
 
+from certify.lipschitz.fast import denormalize_multipliers, normalize
 from certify.lipschitz.network import NetworkSpec, extract_network
 from certify.lipschitz.result import LipschitzResult
 from certify.lipschitz.verify import DEFAULT_MARGIN, Certificate, certify_multipliers
@@ -89,13 +93,14 @@ def _solve_chunk(
     spec: NetworkSpec, variant: str, solver: str, solver_opts: Mapping[str, Any], margin: float
 ) -> tuple[Certificate, float, str]:
     ell = spec.n_hidden_layers
+    spec_hat, _sig, c_scale, gamma = normalize(spec)
     rho = cp.Variable(nonneg=True)
     if variant == "neuron":
         t_layers = [cp.Variable(n, nonneg=True) for n in spec.hidden_dims]
     else:
         lam = [cp.Variable(nonneg=True) for _ in spec.hidden_dims]
         t_layers = [lam[k] * np.ones(n) for k, n in enumerate(spec.hidden_dims)]
-    m = lmi_expression(spec, rho, t_layers)
+    m = lmi_expression(spec_hat, rho, t_layers)
     prob = cp.Problem(cp.Minimize(rho), [0.5 * (m + m.T) << 0])
     try:
         prob.solve(solver=solver, **dict(solver_opts))
@@ -108,9 +113,9 @@ def _solve_chunk(
         vals = [np.asarray(tl.value if hasattr(tl, "value") else tl, dtype=np.float64).reshape(-1) for tl in t_layers]
         if any(v is None or v.size == 0 or not np.all(np.isfinite(v)) for v in vals):
             return certify_multipliers(spec, np.full(spec.n_neurons, np.nan), margin=margin), math.nan, status
-        t = repair_multipliers(spec, np.concatenate(vals))
+        t = denormalize_multipliers(spec, repair_multipliers(spec_hat, np.concatenate(vals)), c_scale, gamma)
     cert = certify_multipliers(spec, t, margin=margin)
-    solver_rho = float(rho.value) if rho.value is not None else math.nan
+    solver_rho = gamma * float(rho.value) if rho.value is not None else math.nan
     return cert, solver_rho, status
 
 

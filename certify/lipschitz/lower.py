@@ -11,6 +11,12 @@ Two searches (DESIGN §5): the maximum over given data points, and gradient asce
 (zero gradient), so the ascent follows a smooth surrogate (ReLU → Softplus) when one is available,
 while every reported value is evaluated on the real function.
 
+Over data, every network is differentiated once per point, in batched calls, and the norms of all
+input blocks are taken from column slices of the same Jacobians (:func:`data_lower_bounds`); plain
+MLPs (a :class:`NetworkSpec`, a :func:`to_torch` module or a Linear/Tanh/ReLU ``nn.Sequential``) are
+differentiated in closed form in float64 (:meth:`NetworkSpec.jacobians`, one matrix product per
+layer for the whole batch), anything else by ``vmap(jacrev)``.
+
 Norms: ``"l2"`` is the spectral norm of ``J`` (for scalar outputs ``‖∇f‖₂``); ``"linf"`` the
 max absolute row sum (for scalar outputs ``‖∇f‖₁``). A ``block`` keeps only those Jacobian
 columns (a partial constant w.r.t. those inputs).
@@ -21,13 +27,14 @@ from __future__ import annotations
 import copy
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 import torch
 from torch import nn
 
-from certify.lipschitz.network import NetworkSpec, resolve_block, to_torch
+from certify.lipschitz._blas import blas_threads
+from certify.lipschitz.network import NetworkSpec, _SpecModule, extract_network, resolve_block, to_torch
 from certify.lipschitz.norms import operator_norm
 from certify.lipschitz.result import LipschitzResult, check_norm
 
@@ -37,6 +44,8 @@ __all__ = [
     "jacobians",
     "jacobian_norms",
     "data_lower_bound",
+    "data_lower_bounds",
+    "spec_of",
     "ascent_lower_bound",
 ]
 
@@ -123,6 +132,124 @@ def _block(block: slice | Sequence[int] | np.ndarray | None, n: int) -> np.ndarr
     return None if block is None else resolve_block(block, n)
 
 
+_PLAIN = (nn.Sequential, nn.Linear, nn.Tanh, nn.ReLU, nn.Sigmoid, nn.Identity)
+
+
+def _is_plain(module: nn.Module) -> bool:
+    """Only stock layers (exact types, so no overridden ``forward``) and no hooks anywhere."""
+    return all(
+        type(m) in _PLAIN and not (m._forward_hooks or m._forward_pre_hooks) for m in module.modules()
+    )
+
+
+def spec_of(net: nn.Module | NetworkSpec | TorchFn) -> NetworkSpec | None:
+    """The :class:`NetworkSpec` computing exactly ``net``, if it has one.
+
+    Returns:
+        ``net`` itself for a spec; the current parameters of a :func:`to_torch` module; the
+        extraction of an ``nn.Sequential`` made only of stock Linear/Tanh/ReLU(/Sigmoid) layers;
+        ``None`` for anything else (subclasses that may override ``forward``, e.g. a residual
+        wrapper, modules with hooks, composed callables), which are then differentiated by autograd.
+    """
+    if isinstance(net, NetworkSpec):
+        return net
+    if type(net) is _SpecModule:
+        return net.to_spec() if _is_plain(net.body) else None
+    if isinstance(net, nn.Module) and _is_plain(net):
+        try:
+            return extract_network(net)
+        except TypeError:
+            return None
+    return None
+
+
+def _block_jacobian_norms(
+    net: nn.Module | NetworkSpec | TorchFn,
+    x: torch.Tensor,
+    blocks: Sequence[np.ndarray | None],
+    norm: str,
+    batch_size: int,
+) -> tuple[list[torch.Tensor], int]:
+    """``‖J_f(x_b)[:, block]‖`` for every point and block, from one Jacobian per point.
+
+    The Jacobians of a chunk of ``batch_size`` points are computed in one batched call -- in closed
+    form (:meth:`NetworkSpec.jacobians`, float64) when ``net`` is a plain MLP, else by
+    ``vmap(jacrev)`` -- and every block's norms are taken from column slices of the same array.
+
+    Returns:
+        Per block, the norms ``(B,)``; and the output dimension ``m``.
+    """
+    spec = spec_of(net)
+    fn = None if spec is not None else as_function(net)
+    cols = [None if b is None else torch.as_tensor(b, dtype=torch.long) for b in blocks]
+    parts: list[list[torch.Tensor]] = [[] for _ in blocks]
+    m_out = 0
+    with torch.no_grad(), blas_threads(1):
+        for i in range(0, x.shape[0], batch_size):
+            xb = x[i : i + batch_size]
+            if spec is not None:
+                jac = torch.from_numpy(spec.jacobians(xb.numpy()))
+            else:
+                jac = jacobians(fn, xb)  # type: ignore[arg-type]
+            m_out = int(jac.shape[1])
+            for k, c in enumerate(cols):
+                parts[k].append(operator_norm(jac if c is None else jac[:, :, c], norm))  # type: ignore[arg-type]
+    return [torch.cat(p) for p in parts], m_out
+
+
+def data_lower_bounds(
+    net: nn.Module | NetworkSpec | TorchFn,
+    data: np.ndarray | torch.Tensor,
+    blocks: Mapping[str, slice | Sequence[int] | np.ndarray | None],
+    *,
+    norm: str = "l2",
+    batch_size: int = 512,
+) -> dict[str, LipschitzResult]:
+    """:func:`data_lower_bound` for several input blocks from the same Jacobians.
+
+    Args:
+        net: the function (``nn.Module``, :class:`NetworkSpec` or batched float64 callable).
+        data: points ``(B, n)`` at which to evaluate the Jacobian.
+        blocks: block name → input columns (``None`` = all inputs).
+        norm: ``"l2"`` or ``"linf"``.
+        batch_size: Jacobians evaluated per batched call.
+
+    Returns:
+        Block name → lower bound (status ``"computed"``). ``solve_time`` is the block's share of the
+        total (the Jacobians are shared); ``details["argmax"]`` is the maximising point.
+
+    Raises:
+        ValueError: for a bad norm, bad data, bad blocks or a non-positive ``batch_size``.
+    """
+    check_norm(norm)
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be ≥ 1, got {batch_size}.")
+    if not blocks:
+        raise ValueError("give at least one block (None = all inputs).")
+    t0 = time.perf_counter()
+    x = _to_points(data)
+    names = list(blocks)
+    idx = [_block(blocks[k], x.shape[1]) for k in names]
+    vals, m_out = _block_jacobian_norms(net, x, idx, norm, batch_size)
+    share = (time.perf_counter() - t0) / len(names)
+    out: dict[str, LipschitzResult] = {}
+    for name, ix, v in zip(names, idx, vals):
+        j = int(torch.argmax(v))
+        out[name] = LipschitzResult(
+            value=max(float(v[j]), 0.0),
+            norm=norm,  # type: ignore[arg-type]
+            method="data",
+            status="computed",
+            kind="lower",
+            solve_time=share,
+            block=name,
+            input_dim=int(x.shape[1]) if ix is None else int(ix.size),
+            output_dim=m_out,
+            details={"argmax": x[j].clone().numpy(), "n_points": int(x.shape[0])},
+        )
+    return out
+
+
 def data_lower_bound(
     net: nn.Module | NetworkSpec | TorchFn,
     data: np.ndarray | torch.Tensor,
@@ -140,39 +267,13 @@ def data_lower_bound(
         norm: ``"l2"`` or ``"linf"``.
         block: input columns for a partial constant (``None`` = all).
         block_name: label for the report.
-        batch_size: Jacobians evaluated per batch.
+        batch_size: Jacobians evaluated per batched call.
 
     Returns:
-        A lower bound, status ``"computed"``; ``details["argmax"]`` is the maximising point.
+        A lower bound, status ``"computed"``; ``details["argmax"]`` is the maximising point. For
+        several blocks of one network use :func:`data_lower_bounds` (one Jacobian per point).
     """
-    check_norm(norm)
-    t0 = time.perf_counter()
-    fn = as_function(net)
-    x = _to_points(data)
-    idx = _block(block, x.shape[1])
-    best, arg = -1.0, None
-    m_out = None
-    with torch.no_grad():
-        for i in range(0, x.shape[0], batch_size):
-            xb = x[i : i + batch_size]
-            jac = jacobians(fn, xb, block=idx)
-            m_out = jac.shape[1]
-            vals = operator_norm(jac, norm)
-            j = int(torch.argmax(vals))
-            if float(vals[j]) > best:
-                best, arg = float(vals[j]), xb[j].clone()
-    return LipschitzResult(
-        value=max(best, 0.0),
-        norm=norm,  # type: ignore[arg-type]
-        method="data",
-        status="computed",
-        kind="lower",
-        solve_time=time.perf_counter() - t0,
-        block=block_name,
-        input_dim=int(x.shape[1]) if idx is None else int(idx.size),
-        output_dim=m_out,
-        details={"argmax": None if arg is None else arg.numpy(), "n_points": int(x.shape[0])},
-    )
+    return data_lower_bounds(net, data, {block_name: block}, norm=norm, batch_size=batch_size)[block_name]
 
 
 def ascent_lower_bound(

@@ -183,6 +183,65 @@ class NetworkSpec:
             raise ValueError("forward() knows only the sigmoid (slope 1/4) as an output activation.")
         return out
 
+    def jacobians(self, x: np.ndarray) -> np.ndarray:
+        """Jacobians of :meth:`forward` at every row of ``x``, in float64, shape ``(batch, m, n_0)``.
+
+        Propagated through the layers by hand with one matrix product per layer for the whole batch,
+        in reverse mode (rows of ``J``) when ``m ≤ n_0`` and in forward mode (columns) otherwise.
+        The conventions of autograd are kept: ``ReLU'(0) = 0``, ``tanh' = 1 − tanh²``,
+        ``σ' = σ(1 − σ)``.
+
+        Args:
+            x: points, shape ``(batch, n_0)``.
+
+        Returns:
+            ``J[b] = diag(σ'(·)) (W_l D_l W_{l−1} ⋯ D_1 W_0 + C)`` at ``x[b]`` (``D_k`` the activation
+            slopes; ``σ'`` only for a sigmoid output).
+
+        Raises:
+            ValueError: if ``x`` is not ``(batch, n_0)``, or the output activation is unknown.
+        """
+        x = np.asarray(x, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != self.input_dim:
+            raise ValueError(f"expected points of shape (batch, {self.input_dim}), got {x.shape}.")
+        if self.output_slope not in (1.0, _SIGMOID_SLOPE):
+            raise ValueError("jacobians() knows only the sigmoid (slope 1/4) as an output activation.")
+        bsz, n0, m = x.shape[0], self.input_dim, self.output_dim
+        h, slopes = x, []
+        for w, b, act in zip(self.weights[:-1], self.biases[:-1], self.activations):
+            z = h @ w.T + b
+            if act == "tanh":
+                h = np.tanh(z)
+                slopes.append(1.0 - h * h)
+            else:
+                h = np.maximum(z, 0.0)
+                slopes.append((z > 0.0).astype(np.float64))
+        w_out = self.weights[-1]
+        if m <= n0:
+            # Reverse mode: G = W_l D_l ⋯ W_k, kept as (batch, m, n_k); one GEMM per layer.
+            g = np.broadcast_to(w_out, (bsz, m, w_out.shape[1]))
+            for w, dk in zip(reversed(self.weights[:-1]), reversed(slopes)):
+                gd = g * dk[:, None, :]
+                g = (gd.reshape(bsz * m, -1) @ w).reshape(bsz, m, w.shape[1])
+            jac = np.array(g, dtype=np.float64)
+        else:
+            # Forward mode on the transpose: F = (D_k W_{k−1} ⋯ W_0)ᵀ, kept as (batch, n_0, n_k).
+            f = np.broadcast_to(self.weights[0].T, (bsz, n0, self.weights[0].shape[0]))
+            for w, dk in zip(self.weights[1:], slopes):
+                fd = f * dk[:, None, :]
+                f = (fd.reshape(bsz * n0, -1) @ w.T).reshape(bsz, n0, w.shape[0])
+            jac = np.array(np.swapaxes(f, 1, 2), dtype=np.float64)
+        if self.skip is not None:
+            jac = jac + self.skip
+        if self.output_slope == _SIGMOID_SLOPE:
+            out = h @ w_out.T + self.biases[-1]
+            if self.skip is not None:
+                out = out + x @ self.skip.T
+            with np.errstate(over="ignore"):
+                sig = 1.0 / (1.0 + np.exp(-out))
+            jac = jac * (sig * (1.0 - sig))[:, :, None]
+        return jac
+
 
 def resolve_block(block: slice | range | Sequence[int] | np.ndarray, n: int) -> np.ndarray:
     """Turn an index block into a sorted-as-given integer array, with checks.
@@ -321,6 +380,11 @@ class _SpecModule(nn.Module):
         self.sigmoid = spec.output_slope == _SIGMOID_SLOPE
         for p in self.parameters():
             p.requires_grad_(False)
+
+    def to_spec(self) -> NetworkSpec:
+        """The :class:`NetworkSpec` of the module's *current* parameters."""
+        spec = extract_network(self.body, skip=self.skip)
+        return replace(spec, output_slope=_SIGMOID_SLOPE) if self.sigmoid else spec
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         out = self.body(x)

@@ -51,6 +51,21 @@ after subtracting ``c·I``, where ``c = γ_{n+1}/(1 − 2γ_{n+1})·tr(A) + γ_{
 max A_ii)η`` bounds the Cholesky backward error (following Rump 2006, "Verification of positive
 definiteness", BIT 46) plus the rounding error of assembling ``M`` (``|M|`` assembled from
 absolute values, ``m`` the output dimension, ``γ_k = ku/(1 − ku)``, ``u = 2⁻⁵³``, ``η = 2⁻¹⁰⁷⁴``).
+
+**Equilibration.** Trained networks make ``A`` badly scaled: with an input normalisation folded into
+``W_0`` (columns of norm ~10³) and a residual model's small last layer (``‖W_l‖`` ~10⁻²), the
+diagonal of ``A`` runs from ``s`` (input block, ~10²) down to ``2t_i`` (~10⁻⁶). The shift ``c·I``
+is set by ``tr(A)``, i.e. by the input block, while the slack that ``s*(1 + margin)`` buys lies
+along the (tiny) hidden coordinates, so ``λ_min(A) ≈ 10⁻¹² < c`` and the plain test fails although
+``A`` is safely positive definite (``λ_min(EAE) ≈ 10⁻⁸`` below). The check is therefore run first
+on ``Â = EAE`` with ``E = diag(2^{e_i})``, ``2^{2e_i} a_ii ∈ [1/2, 2)``, and shift ``ĉ`` computed
+from ``Â`` and ``E|M|E``: definiteness is invariant under this congruence, the scaling by powers of
+two is exact in floating point (``ldexp``; entries that underflow add at most ``nη/2`` in norm,
+which is added to ``ĉ``), and ``ĉ`` bounds the errors of ``Â`` by the same argument as for ``A``
+(Rump's bound only uses ``|ΔÂ| ≤ γ_{n+1}|R̂ᵀ||R̂|``, ``|M̂ − fl(M̂)| ≤ γ_{m+3}|M̂|`` entrywise).
+In the original coordinates this is the shift ``ĉE⁻²``, proportional to each diagonal entry
+instead of the largest one. If the equilibrated test fails, the plain one is tried; either success
+is a proof.
 """
 
 from __future__ import annotations
@@ -102,8 +117,11 @@ class Certificate:
         t: the multipliers (flat, layer by layer).
         d: the input weights (``None`` for ℓ2).
         margin: the relative margin used.
-        shift: the rounding-error shift ``c`` used in the Cholesky check.
+        shift: the rounding-error shift ``c`` used in the Cholesky check (in the coordinates of
+            that check, see ``equilibrated``).
         reason: why it failed (empty when verified).
+        equilibrated: whether the check that confirmed the LMI was the equilibrated one
+            (``E(−M)E``, module docstring) rather than ``−M`` itself.
     """
 
     status: str
@@ -116,6 +134,7 @@ class Certificate:
     margin: float
     shift: float = math.nan
     reason: str = ""
+    equilibrated: bool = False
 
     @property
     def verified(self) -> bool:
@@ -312,19 +331,54 @@ def _shift(a: np.ndarray, m_abs_fro: float, n_out: int) -> float:
     ) * _ETA
 
 
-def _confirm(spec: NetworkSpec, t: np.ndarray, s: float, d: np.ndarray) -> tuple[bool, float, str]:
-    """Dense float64 check that ``−M(s)`` is positive definite with the rounding shift."""
-    a = -lmi_matrix(spec, t, s, d)
-    m_abs = lmi_matrix(spec, t, s, d, absolute=True)
-    c = _shift(a, float(np.linalg.norm(m_abs)), spec.output_dim)
+def _equilibration(a: np.ndarray) -> np.ndarray:
+    """Exponents ``e`` with ``2^{2e_i} a_ii ∈ [1/2, 2)`` (``e_i = 0`` where ``a_ii`` is not positive)."""
+    diag = np.diag(a)
+    ok = np.isfinite(diag) & (diag > 0)
+    _, k = np.frexp(np.where(ok, diag, 1.0))
+    return np.where(ok, -(k.astype(np.int64) // 2), 0)
+
+
+def _shifted_cholesky(a: np.ndarray, m_abs: np.ndarray, n_out: int, extra: float) -> tuple[bool, float]:
+    """Does ``A − c·I`` (``c`` = :func:`_shift` + ``extra``) have a float64 Cholesky factor?"""
+    c = _shift(a, float(np.linalg.norm(m_abs)), n_out) + extra
+    if not (np.all(np.isfinite(a)) and math.isfinite(c)):
+        return False, c
     try:
         np.linalg.cholesky(a - c * np.eye(a.shape[0]))
     except np.linalg.LinAlgError:
-        return False, c, (
-            f"−M(s={s:.6g}) minus the rounding shift {c:.3g}·I has no Cholesky factor: the LMI is not "
-            "confirmed at this scale."
-        )
-    return True, c, ""
+        return False, c
+    return True, c
+
+
+def _confirm(spec: NetworkSpec, t: np.ndarray, s: float, d: np.ndarray) -> tuple[bool, float, bool, str]:
+    """Dense float64 check that ``−M(s)`` is positive definite with the rounding shift.
+
+    Tried first on the equilibrated ``Â = E A E`` (module docstring), then on ``A`` itself; either
+    success is a proof.
+
+    Returns:
+        ``(confirmed, shift, equilibrated, reason)``: the shift of the successful (or, on failure,
+        the equilibrated) test and whether that test was the equilibrated one.
+    """
+    a = -lmi_matrix(spec, t, s, d)
+    m_abs = lmi_matrix(spec, t, s, d, absolute=True)
+    n = a.shape[0]
+    e = _equilibration(a)
+    ee = e[:, None] + e[None, :]
+    with np.errstate(over="ignore", under="ignore"):
+        a_eq, m_eq = np.ldexp(a, ee), np.ldexp(m_abs, ee)
+    # ldexp is exact except where an entry underflows (error ≤ η/2 each, ‖·‖₂ ≤ nη/2).
+    ok, c_eq = _shifted_cholesky(a_eq, m_eq, spec.output_dim, n * _ETA)
+    if ok:
+        return True, c_eq, True, ""
+    ok, c = _shifted_cholesky(a, m_abs, spec.output_dim, 0.0)
+    if ok:
+        return True, c, False, ""
+    return False, c_eq, True, (
+        f"−M(s={s:.6g}) minus the rounding shift has no Cholesky factor, neither equilibrated (shift "
+        f"{c_eq:.3g}·I) nor as is (shift {c:.3g}·I): the LMI is not confirmed at this scale."
+    )
 
 
 def _prepare(
@@ -415,7 +469,7 @@ def _certify(
     n = spec.input_dim + spec.n_neurons
     c_est = _gamma(n + 1) / (1.0 - 2.0 * _gamma(n + 1)) * max(a_trace, 0.0)
     s_cert = s_cert + 2.0 * c_est / float(np.min(dv)) + 1e-300
-    ok, c, why = _confirm(spec, tv, s_cert, dv)
+    ok, c, eq, why = _confirm(spec, tv, s_cert, dv)
     if not ok:
         return _unverified(tv, d_keep, input_norm, margin, why, s_star)
     return Certificate(
@@ -428,6 +482,7 @@ def _certify(
         d=d_keep,
         margin=margin,
         shift=c,
+        equilibrated=eq,
     )
 
 
@@ -461,7 +516,7 @@ def _check(
         return _unverified(tv, d_keep, input_norm, 0.0, reason)
     if not (math.isfinite(s) and s >= 0):
         return _unverified(tv, d_keep, input_norm, 0.0, f"claimed scale {s} is not a finite non-negative number.")
-    ok, c, why = _confirm(spec, tv, float(s), dv)
+    ok, c, eq, why = _confirm(spec, tv, float(s), dv)
     if not ok:
         return _unverified(tv, d_keep, input_norm, 0.0, why)
     return Certificate(
@@ -474,4 +529,5 @@ def _check(
         d=d_keep,
         margin=0.0,
         shift=c,
+        equilibrated=eq,
     )
