@@ -93,10 +93,13 @@ class ICRLConfig:
         object.__setattr__(self, "ppo", dict(self.ppo))
 
 
+# λ is capped: early ψ iterates are crude, the expert's ψ-cost is then out of the learner's reach, and an
+# unbounded multiplier drives the learner away from any reward-seeking behaviour (seen on Ant-Velocity: λ > 400,
+# return halved, every learner state flagged) -- which leaves ψ nothing to learn but "not the expert".
 _BALL_PPO = {"num_envs": 8, "rollout_steps": 250, "minibatch_size": 100, "update_epochs": 10, "lagrangian": "pid",
-             "init_log_std": -1.0, "eval_episodes": 0}
+             "init_log_std": -1.0, "eval_episodes": 0, "lambda_max": 2.0}
 _ANT_PPO = {"num_envs": 8, "rollout_steps": 512, "minibatch_size": 128, "update_epochs": 10, "lagrangian": "pid",
-            "init_log_std": -1.0, "eval_episodes": 0}
+            "init_log_std": -1.0, "eval_episodes": 0, "lambda_max": 2.0}
 
 #: Outer/inner epochs follow the paper ('ICRL Results'); step budgets are this project's.
 ICRL_PRESETS: dict[str, dict[str, Any]] = {
