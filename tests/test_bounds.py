@@ -74,9 +74,13 @@ def test_geometric_sums_do_not_overflow_for_long_horizons() -> None:
 @FEW
 @given(L=st.floats(0.0, 2.0), T=st.integers(1, 500))
 def test_geometric_sums_are_monotone(L: float, T: int) -> None:
-    assert geometric_sum(L, T + 1) >= geometric_sum(L, T)
-    assert cumulative_geometric_sum(L, T + 1) >= cumulative_geometric_sum(L, T)
-    assert cumulative_geometric_sum(min(L + 0.01, 2.5), T) >= cumulative_geometric_sum(L, T)
+    # Monotone up to rounding: the binary-splitting sums of T and T + 1 add their terms in different orders, so
+    # when the new term L^T is below half an ulp of the sum the two may differ in the last bit (hypothesis
+    # found L ≈ 0.0165, where G(L, T+1) came out 1 ulp below G(L, T)).
+    ulps = 4 * math.ulp(1.0)
+    assert geometric_sum(L, T + 1) >= geometric_sum(L, T) * (1 - ulps)
+    assert cumulative_geometric_sum(L, T + 1) >= cumulative_geometric_sum(L, T) * (1 - ulps)
+    assert cumulative_geometric_sum(min(L + 0.01, 2.5), T) >= cumulative_geometric_sum(L, T) * (1 - ulps)
 
 
 # --------------------------------------------------------------------------------------------
