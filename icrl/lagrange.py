@@ -32,7 +32,23 @@ def _check_finite(name: str, value: float, minimum: float | None = 0.0) -> float
     return value
 
 
-class Lagrange:
+class _Multiplier:
+    """What both controllers share: λ kept in [0, lambda_max]."""
+
+    lambda_max: float | None
+    _lambda: float
+
+    def _clip(self, lam: float) -> float:
+        lam = max(0.0, lam)
+        return lam if self.lambda_max is None else min(lam, self.lambda_max)
+
+    @property
+    def value(self) -> float:
+        """The current multiplier λ ≥ 0."""
+        return self._lambda
+
+
+class Lagrange(_Multiplier):
     """Projected gradient ascent on the Lagrange multiplier: λ ← clip(λ + lr·(J_c − d), 0, λ_max).
 
     ∂L/∂λ = −(J_c − d), so ascent on the dual raises λ while the episodic cost J_c exceeds the limit d and
@@ -53,15 +69,6 @@ class Lagrange:
         self.lambda_max = None if lambda_max is None else _check_finite("lambda_max", lambda_max)
         self._lambda = self._clip(_check_finite("initial lambda", init))
 
-    def _clip(self, lam: float) -> float:
-        lam = max(0.0, lam)
-        return lam if self.lambda_max is None else min(lam, self.lambda_max)
-
-    @property
-    def value(self) -> float:
-        """The current multiplier λ ≥ 0."""
-        return self._lambda
-
     def update(self, episode_cost: float) -> float:
         """One ascent step from the mean episodic cost J_c of the latest episodes; returns the new λ."""
         j_c = _check_finite("episode cost", episode_cost, minimum=None)
@@ -79,7 +86,7 @@ class Lagrange:
         self._lambda = float(state["lambda"])
 
 
-class PIDLagrange:
+class PIDLagrange(_Multiplier):
     """PID-controlled Lagrange multiplier (Stooke et al. 2020, Algorithm 2).
 
     Per update, with Δ = J_c − d::
@@ -136,15 +143,6 @@ class PIDLagrange:
         self._cost_ema: float | None = None
         self._history: deque[float] = deque(maxlen=self.d_delay)
         self._lambda = self._clip(self._integral)
-
-    def _clip(self, lam: float) -> float:
-        lam = max(0.0, lam)
-        return lam if self.lambda_max is None else min(lam, self.lambda_max)
-
-    @property
-    def value(self) -> float:
-        """The current multiplier λ ≥ 0."""
-        return self._lambda
 
     def update(self, episode_cost: float) -> float:
         """One PID step from the mean episodic cost J_c of the latest episodes; returns the new λ."""
