@@ -37,16 +37,13 @@ from certify import bounds, store
 from certify.lipschitz.composite import SystemConstants, system_constants
 from certify.lipschitz.estimate import estimate
 from certify.lipschitz.network import residual_skip
+from certify.pipeline import _mean_action as _mean
 from certify.pipeline import load_demonstrations, models_root
 
 __all__ = ["network_report", "constants_for", "bound_report", "budget_report", "DEFAULT_EPS"]
 
 #: Default budgets of `certify bound` (the paper's Ant grid).
 DEFAULT_EPS: tuple[float, ...] = (0.01, 0.02, 0.05, 0.1)
-
-
-def _mean(policy: torch.nn.Module) -> Any:
-    return lambda o: policy.mean_action(o)
 
 
 def _states(env: str, root: Path | None, n: int, seed: int) -> np.ndarray:
