@@ -97,9 +97,39 @@ def network_report(env: str, models: str | Path | None = None, methods: tuple[st
     return out
 
 
+#: Upper-bound methods a user may pick for the certified constants (``--sdp``).
+SDP_METHODS: tuple[str, ...] = ("fast", "fast-layer", "lipsdp", "lipsdp-layer", "lipsdp-scs", "product")
+
+
+class SDPFailure(ValueError):
+    """A requested SDP certificate could not be obtained or verified (with ``strict``)."""
+
+
+def _require_verified(consts: SystemConstants, method: str) -> None:
+    """Raise :class:`SDPFailure` naming the first network/block whose ``method`` bound is not verified."""
+    for net, rep in consts.details["reports"].items():
+        for r in rep.results:
+            if r.kind == "upper" and not r.method.startswith("product") and not r.certified:
+                status = r.details.get("solver_status") if isinstance(r.details, dict) else None
+                raise SDPFailure(
+                    f"the {method} SDP for {net} (block {r.block!r}) gave no verified certificate"
+                    f"{f' (solver status {status})' if status else ''}; try another --sdp (fast, lipsdp-scs), "
+                    "or drop --strict-sdp to fall back to the product bound")
+
+
 def constants_for(env: str, models: str | Path | None = None, n_states: int = 256, seed: int = 0,
-                  method: str = "fast") -> tuple[SystemConstants, np.ndarray]:
-    """The system constants (ℓ2) of (f̂, π_E, ψ) of ``env`` and the states used for their lower bounds."""
+                  method: str = "fast", strict: bool = False) -> tuple[SystemConstants, np.ndarray]:
+    """The system constants (ℓ2) of (f̂, π_E, ψ) of ``env`` and the states used for their lower bounds.
+
+    Each network's upper bound is the best of ``method`` and the product bound; a ``method`` certificate that
+    cannot be verified is dropped for the product bound, unless ``strict``.
+
+    Raises:
+        SDPFailure: with ``strict``, if any ``method`` certificate is not verified.
+        ValueError: for an unknown ``method``.
+    """
+    if method not in SDP_METHODS:
+        raise ValueError(f"unknown --sdp {method!r}; choose from {', '.join(SDP_METHODS)}")
     name = envs.get_spec(env).name
     root = models_root(name, models)
     expert, dyn, psi = _load(name, models)
@@ -108,6 +138,8 @@ def constants_for(env: str, models: str | Path | None = None, n_states: int = 25
     consts = system_constants(dyn.as_sequential(), expert.as_sequential(torch.float64), psi.as_sequential(),
                               state_dim=n_s, states=x, norm="l2", method=method,
                               f_skip=residual_skip(n_s, n_s + envs.get_spec(name).act_dim), psi_uses_action=False)
+    if strict and method != "product":
+        _require_verified(consts, method)
     return consts, x
 
 
@@ -160,7 +192,8 @@ def observe(env: str, eps: tuple[float, ...], horizon: int, episodes: int, seed:
 
 def bound_report(env: str, eps: tuple[float, ...] = DEFAULT_EPS, horizon: int = 20, episodes: int = 8, seed: int = 0,
                  models: str | Path | None = None, steps: int = 10, kappa: float = 0.25,
-                 constants: tuple[SystemConstants, np.ndarray] | None = None) -> dict[str, Any]:
+                 constants: tuple[SystemConstants, np.ndarray] | None = None, sdp: str = "fast",
+                 strict_sdp: bool = False) -> dict[str, Any]:
     """``certify bound``: constants, the paper's and the sound bounds, and the observed rise, for each ε.
 
     The attack used to observe the rise is the ICRL attack (Algorithm 1) with the env's own ψ, f̂ and the
@@ -175,7 +208,8 @@ def bound_report(env: str, eps: tuple[float, ...] = DEFAULT_EPS, horizon: int = 
         raise ValueError(f"horizon must be >= 1, got {horizon}; e.g. --horizon 20")
     eps = tuple(bounds._check_eps(e) for e in eps)
     t0 = time.perf_counter()
-    consts, x = constants if constants is not None else constants_for(name, models, seed=seed)
+    consts, x = constants if constants is not None else constants_for(name, models, seed=seed, method=sdp,
+                                                                      strict=strict_sdp)
     t_consts = time.perf_counter() - t0
     expert, dyn, psi = _load(name, models)
     xs = torch.as_tensor(x, dtype=torch.float32)
@@ -218,12 +252,13 @@ def bound_report(env: str, eps: tuple[float, ...] = DEFAULT_EPS, horizon: int = 
     }
 
 
-def budget_report(env: str, target: float, horizon: int = 20, models: str | Path | None = None, seed: int = 0) -> dict[str, Any]:
+def budget_report(env: str, target: float, horizon: int = 20, models: str | Path | None = None, seed: int = 0,
+                  sdp: str = "fast", strict_sdp: bool = False) -> dict[str, Any]:
     """``certify budget``: ε*(C) = C / K for every bound (the least ε an attacker needs to raise it by C)."""
     name = envs.get_spec(env).name
     if not (math.isfinite(float(target)) and float(target) > 0):
         raise ValueError(f"--target-cost must be a positive number, got {target}")
-    consts, _ = constants_for(name, models, seed=seed)
+    consts, _ = constants_for(name, models, seed=seed, method=sdp, strict=strict_sdp)
     up = consts.upper
     n = envs.get_spec(name).obs_dim
     L_psi, L_g, L_o = up["L_psi_s"], up["L_g"], up["L_o"]
@@ -290,7 +325,8 @@ def lemma1_report(env: str, eps: float, models: str | Path | None = None, n_stat
 
 
 def check_report(env: str, eps: tuple[float, ...] = DEFAULT_EPS, horizon: int = 20, episodes: int = 8,
-                 eta: float = 0.5, seed: int = 0, models: str | Path | None = None) -> dict[str, Any]:
+                 eta: float = 0.5, seed: int = 0, models: str | Path | None = None, sdp: str = "fast",
+                 strict_sdp: bool = False) -> dict[str, Any]:
     """``certify check``: the conditions of the paper's results on the trained models.
 
     * Theorem 1: ξ estimated on held-out labelled states (expert, learner, random policy), whether η > ξ at
@@ -334,7 +370,7 @@ def check_report(env: str, eps: tuple[float, ...] = DEFAULT_EPS, horizon: int = 
                                          "eta_gt_xi_ucb": t1.condition_ucb[q], "implied_psi_star_above": t1.implied_lower[q],
                                          "hold_rate_on_flagged": t1.hold_rate[q]}
                               for q, v, u in zip(t1.xi.quantiles, t1.xi.values, t1.xi.upper_confidence)}}
-    consts, x = constants_for(name, models, seed=seed)
+    consts, x = constants_for(name, models, seed=seed, method=sdp, strict=strict_sdp)
     bnd = bound_report(name, eps, horizon, episodes, seed, models, constants=(consts, x))
     up, n = consts.upper, envs.get_spec(name).obs_dim
     L_psi, L_g, L_o = up["L_psi_s"], up["L_g"], up["L_o"]

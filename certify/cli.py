@@ -128,6 +128,17 @@ def _common(func: Callable[..., Any]) -> Callable[..., Any]:
     return func
 
 
+def _sdp_options(func: Callable[..., Any]) -> Callable[..., Any]:
+    """``--sdp`` and ``--strict-sdp`` of the certifying commands."""
+    from certify.analysis import SDP_METHODS
+
+    func = click.option("--strict-sdp", is_flag=True,
+                        help="Fail if an SDP certificate cannot be verified, instead of using the product bound.")(func)
+    func = click.option("--sdp", type=click.Choice(SDP_METHODS), default="fast", show_default=True,
+                        help="Upper-bound method of the certified constants.")(func)
+    return func
+
+
 def _out_option(func: Callable[..., Any]) -> Callable[..., Any]:
     return click.option(
         "--out", type=click.Path(file_okay=False), default=None, help="Output folder; default runs/<env>."
@@ -265,21 +276,34 @@ def train_dynamics_command(env: str, epochs: int, seed: int, as_json: bool, out:
                    f"(raw units, {result['heldout_episodes']} unseen episodes)")
 
 
+def _parse_features(ctx: click.Context, param: click.Parameter, value: str) -> Any:
+    if value in ("preset", "all"):
+        return None if value == "all" else value
+    try:
+        return tuple(int(v) for v in value.split(","))
+    except ValueError:
+        raise click.BadParameter(f"{value!r} is not 'preset', 'all' or comma-separated indices like '3,4'") from None
+
+
 @train_group.command("icrl")
 @_env_option
 @click.option("--outer-epochs", type=int, default=None, callback=_positive, help="Default: the env's preset.")
 @click.option("--inner-epochs", type=int, default=None, callback=_positive, help="Default: the env's preset.")
 @click.option("--learner-steps", type=int, default=None, callback=_positive, help="PPO steps per outer epoch.")
+@click.option("--psi-features", default="preset", show_default=True, callback=_parse_features,
+              help="Observation coordinates ψ reads: 'preset' (the env's prior), 'all', or indices like '3,4'.")
 @click.option("--seed", type=int, default=0, show_default=True, help="The one seed of the run.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @_out_option
 def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | None, learner_steps: int | None,
-                       seed: int, as_json: bool, out: str | None) -> None:
+                       psi_features: Any, seed: int, as_json: bool, out: str | None) -> None:
     """ICRL (L1): the constraint ψ, the learner π_L and Q_c^ψ, from demonstrations and black-box interaction."""
     from certify.pipeline import train_icrl
 
     overrides = {k: v for k, v in (("outer_epochs", outer_epochs), ("inner_epochs", inner_epochs),
                                    ("learner_steps", learner_steps)) if v is not None}
+    if psi_features != "preset":
+        overrides["psi_features"] = psi_features
     result = train_icrl(env, seed, out, progress=not as_json, **overrides)
     if as_json:
         _emit_json(result)
@@ -405,14 +429,15 @@ def lipschitz_command(env: str, states: int, seed: int, models: str | None, as_j
 @click.option("--horizon", type=int, default=20, show_default=True, callback=_positive, help="Episodic horizon T.")
 @click.option("--episodes", type=int, default=8, show_default=True, callback=_positive,
               help="Initial states for the observed rise.")
+@_sdp_options
 @_common
-def bound_command(env: str, eps_list: str | None, horizon: int, episodes: int, seed: int, models: str | None,
-                  as_json: bool) -> None:
+def bound_command(env: str, eps_list: str | None, horizon: int, episodes: int, sdp: str, strict_sdp: bool, seed: int,
+                  models: str | None, as_json: bool) -> None:
     """Constants, the paper's and the sound cost bounds, and the observed rise under attack, for each ε."""
     from certify.analysis import DEFAULT_EPS, bound_report
 
     eps = tuple(_parse_floats(eps_list, "--eps")) if eps_list else DEFAULT_EPS
-    r = bound_report(env, eps, horizon, episodes, seed, models)
+    r = bound_report(env, eps, horizon, episodes, seed, models, sdp=sdp, strict_sdp=strict_sdp)
     if as_json:
         _emit_json(r)
         return
@@ -441,15 +466,16 @@ def bound_command(env: str, eps_list: str | None, horizon: int, episodes: int, s
 @click.option("--horizon", type=int, default=20, show_default=True, callback=_positive)
 @click.option("--verify", is_flag=True, help="Attack at ε*/2, ε*, 2ε* and report whether the rise stayed under C.")
 @click.option("--episodes", type=int, default=8, show_default=True, callback=_positive)
+@_sdp_options
 @_common
-def budget_command(env: str, target_cost: float, horizon: int, verify: bool, episodes: int, seed: int,
-                   models: str | None, as_json: bool) -> None:
+def budget_command(env: str, target_cost: float, horizon: int, verify: bool, episodes: int, sdp: str,
+                   strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
     """ε*(C) from each bound: below ε* the bound guarantees the cost rises by less than C."""
     from certify.analysis import budget_report, observe
 
     if not (math.isfinite(target_cost) and target_cost > 0):
         raise ValueError(f"--target-cost must be a positive number, got {target_cost}")
-    r = budget_report(env, target_cost, horizon, models, seed)
+    r = budget_report(env, target_cost, horizon, models, seed, sdp=sdp, strict_sdp=strict_sdp)
     if verify:
         r["verify"] = {}
         for key, e_star in r["eps_star"].items():
@@ -480,14 +506,15 @@ def budget_command(env: str, target_cost: float, horizon: int, verify: bool, epi
 @click.option("--horizon", type=int, default=20, show_default=True, callback=_positive)
 @click.option("--episodes", type=int, default=8, show_default=True, callback=_positive)
 @click.option("--eta", type=float, default=0.5, show_default=True, help="Theorem 1's violation threshold η.")
+@_sdp_options
 @_common
-def check_command(env: str, eps_list: str | None, horizon: int, episodes: int, eta: float, seed: int,
-                  models: str | None, as_json: bool) -> None:
+def check_command(env: str, eps_list: str | None, horizon: int, episodes: int, eta: float, sdp: str,
+                  strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
     """Whether the paper's theorems' conditions hold on the trained models (Theorem 1, Lemmas 1–3)."""
     from certify.analysis import DEFAULT_EPS, check_report
 
     eps = tuple(_parse_floats(eps_list, "--eps")) if eps_list else DEFAULT_EPS
-    r = check_report(env, eps, horizon, episodes, eta, seed, models)
+    r = check_report(env, eps, horizon, episodes, eta, seed, models, sdp=sdp, strict_sdp=strict_sdp)
     if as_json:
         _emit_json(r)
         return

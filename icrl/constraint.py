@@ -3,6 +3,12 @@
 ψ is an MLP of the observation with a sigmoid output, ψ(s) ∈ (0, 1); the cost of a transition
 (s_t, a_t, s_{t+1}) is ψ(s_{t+1}), matching the environments, whose cost is a function of the state reached.
 Its input normalisation is stored in the module, so ψ is a function of raw observations.
+
+ψ may read only some observation coordinates (``features``): the attacker's prior on which quantities the
+constraint concerns (the torso's velocity, the ball's position …), as Kim et al.'s code feeds its constraint
+network a designated ``constraint_input``.  Without that prior (``features=None``) ψ sees the whole
+observation; on the Ant envs it then learns "not the expert's gait" instead of the constraint (measured in
+``certify icrl-report``; see the README).
 :meth:`ConstraintNet.as_sequential` returns ψ itself as ``Linear/Tanh …, Linear, Sigmoid`` with the
 normalisation folded into the first layer; the Lipschitz code treats the trailing sigmoid as an output
 activation of slope ≤ 1/4.
@@ -37,36 +43,61 @@ class ConstraintNet(nn.Module):
     Args:
         obs_dim: Observation size.
         hidden: Hidden sizes of R.
+        features: Indices of the observation coordinates ψ reads (sorted, distinct); ``None`` for all.
+
+    Raises:
+        ValueError: If a feature index is outside ``[0, obs_dim)`` or repeated.
     """
 
-    def __init__(self, obs_dim: int, hidden: tuple[int, ...] = (64, 64)) -> None:
+    def __init__(self, obs_dim: int, hidden: tuple[int, ...] = (64, 64),
+                 features: tuple[int, ...] | None = None) -> None:
         super().__init__()
         self.obs_dim, self.hidden = int(obs_dim), tuple(int(h) for h in hidden)
-        self.net = build_mlp(self.obs_dim, 1, self.hidden, "tanh", out_gain=1.0)
-        self.register_buffer("mean", torch.zeros(self.obs_dim))
-        self.register_buffer("std", torch.ones(self.obs_dim))
+        if features is not None:
+            features = tuple(int(i) for i in features)
+            if not features or len(set(features)) != len(features) or not all(0 <= i < self.obs_dim for i in features):
+                raise ValueError(f"features must be distinct indices in [0, {self.obs_dim}), got {list(features)}; "
+                                 "pass None to let ψ read the whole observation")
+            features = tuple(sorted(features))
+        self.features = features
+        n_in = self.obs_dim if features is None else len(features)
+        self.net = build_mlp(n_in, 1, self.hidden, "tanh", out_gain=1.0)
+        self.register_buffer("index", torch.arange(self.obs_dim) if features is None else torch.tensor(features),
+                             persistent=False)
+        self.register_buffer("mean", torch.zeros(n_in))
+        self.register_buffer("std", torch.ones(n_in))
 
     def architecture(self) -> dict[str, Any]:
-        return {"kind": "constraint", "obs_dim": self.obs_dim, "hidden": list(self.hidden)}
+        return {"kind": "constraint", "obs_dim": self.obs_dim, "hidden": list(self.hidden),
+                "features": None if self.features is None else list(self.features)}
 
     @classmethod
     def from_architecture(cls, arch: dict[str, Any]) -> ConstraintNet:
-        return cls(int(arch["obs_dim"]), tuple(arch["hidden"]))
+        feats = arch.get("features")
+        return cls(int(arch["obs_dim"]), tuple(arch["hidden"]), None if feats is None else tuple(feats))
+
+    def _select(self, obs: Tensor | np.ndarray) -> Tensor | np.ndarray:
+        return obs if self.features is None else obs[..., list(self.features)]
 
     def set_normalization(self, states: np.ndarray) -> None:
         """Set the input normalisation from data (constant coordinates centred, not scaled: :func:`robust_std`)."""
+        states = self._select(np.asarray(states))
         self.mean.copy_(torch.as_tensor(states.mean(0), dtype=self.mean.dtype))
         self.std.copy_(torch.as_tensor(robust_std(states.std(0)), dtype=self.std.dtype))
 
     def logits(self, obs: Tensor) -> Tensor:
-        return self.net((obs - self.mean) / self.std).squeeze(-1)
+        return self.net((self._select(obs) - self.mean) / self.std).squeeze(-1)
 
     def forward(self, obs: Tensor) -> Tensor:
         """ψ(s) ∈ (0, 1) per row, shape ``(B,)``."""
         return torch.sigmoid(self.logits(obs))
 
     def as_sequential(self, dtype: torch.dtype = torch.float64) -> nn.Sequential:
-        """ψ as ``Linear/Tanh …, Linear, Sigmoid`` layers, normalisation folded (a copy; output ``(B, 1)``)."""
+        """ψ as ``Linear/Tanh …, Linear, Sigmoid`` on the whole observation (a copy; output ``(B, 1)``).
+
+        The normalisation is folded into the first layer, and so is the feature selection: the columns of
+        unread coordinates are zero, which leaves every norm of that layer unchanged.
+        """
         layers: list[nn.Module] = []
         first = True
         with torch.no_grad():
@@ -78,7 +109,9 @@ class ConstraintNet(nn.Module):
                 b = layer.bias.detach().double().clone()
                 if first:
                     b = b - w @ (self.mean.double() / self.std.double())
-                    w = w / self.std.double()
+                    w_sel = w / self.std.double()
+                    w = torch.zeros(w.shape[0], self.obs_dim, dtype=torch.float64)
+                    w[:, self.index] = w_sel
                     first = False
                 lin = nn.Linear(w.shape[1], w.shape[0], dtype=dtype)
                 lin.weight.copy_(w.to(dtype))

@@ -1,18 +1,19 @@
 """Evaluate a policy on an env: episodic return, episodic ground-truth cost, violation rate.
 
-Used by the trainer for the artifact card and by ``certify evaluate``. The metrics follow the paper's
+Used by the trainer for the artifact card; the episodes are run by :func:`attacks.rollout.rollout`. The metrics follow the paper's
 evaluation (DESIGN §4.7): mean ± std of the episodic return and of the episodic cost Σ_t info["cost"], and
 the violation rate — the fraction of episodes whose cost exceeds the env's cost limit d.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 import torch
 
+from attacks.rollout import DEFAULT_NUM_ENVS, rollout  # the one home of the episode loop
 from icrl.env_factory import cost_limit_of, make_env
 
 __all__ = ["evaluate", "summarize_episodes"]
@@ -39,7 +40,7 @@ def summarize_episodes(
 
 
 def evaluate(
-    policy: torch.nn.Module | Callable[[np.ndarray], np.ndarray],
+    policy: torch.nn.Module,
     env_name: str,
     episodes: int = 10,
     seed: int = 0,
@@ -47,63 +48,49 @@ def evaluate(
     cost_limit: float | None = None,
     env_kwargs: Mapping[str, Any] | None = None,
     deterministic: bool = True,
+    num_envs: int = DEFAULT_NUM_ENVS,
 ) -> dict[str, Any]:
-    """Run ``episodes`` episodes and return their metrics.
+    """Run ``episodes`` episodes of the mean-action policy and return their metrics (the trainer's card).
 
-    Episode ``i`` starts from ``env.reset(seed=seed + i)``, so results are reproducible and two policies
-    evaluated with the same seed meet the same initial states.
+    The episodes are run by :func:`attacks.rollout.rollout` (clean), the same loop as ``certify evaluate`` and
+    every attacked evaluation, so a card's numbers are reproduced exactly by ``certify evaluate`` with the
+    card's seed and episode count.  Episode ``i`` starts from ``env.reset(seed=seed + i)``.
 
     Args:
-        policy: A :class:`icrl.policy.GaussianPolicy` (its :meth:`act` is used) or any callable mapping one
-            raw observation to an action.
+        policy: A :class:`icrl.policy.GaussianPolicy`; its :meth:`mean_action` acts.
         env_name: Env name as accepted by :func:`icrl.env_factory.make_env`.
         episodes: Number of episodes (≥ 1).
         seed: Seed of the first episode.
         cost_limit: Limit for the violation rate (default: the env's).
         env_kwargs: Constructor arguments of the env.
-        deterministic: Use the mean action (the deployed policy); ``False`` samples (GaussianPolicy only).
+        deterministic: Must be True: the deployed policy is the mean action.
+        num_envs: Episodes run side by side (as in ``certify evaluate``).
 
     Returns:
         ``episodes, reward_mean, reward_std, cost_mean, cost_std, violation_rate, length_mean, cost_limit,
         returns, costs, seed``.
 
     Raises:
-        ValueError: ``episodes < 1``, or the env does not report ``info["cost"]``.
+        ValueError: ``episodes < 1``.
     """
     if int(episodes) < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if not deterministic:
+        raise ValueError("evaluation runs the deployed (mean-action) policy; sampled evaluation is not supported")
     kwargs = dict(env_kwargs or {})
     limit = cost_limit_of(env_name, **kwargs) if cost_limit is None else float(cost_limit)
-    act = getattr(policy, "act", None)
-    if act is not None:
-        step_fn: Callable[[np.ndarray], np.ndarray] = lambda o: act(o, deterministic=deterministic)  # noqa: E731
-    elif callable(policy):
-        step_fn = policy  # type: ignore[assignment]
-    else:
-        raise TypeError(f"policy must be a GaussianPolicy or a callable, got {type(policy).__name__}")
+    mean_action = getattr(policy, "mean_action", None)
+    if mean_action is None:
+        raise TypeError(f"policy must be a GaussianPolicy (with mean_action), got {type(policy).__name__}")
 
-    env = make_env(env_name, **kwargs)
-    returns: list[float] = []
-    costs: list[float] = []
-    lengths: list[int] = []
-    try:
-        for i in range(int(episodes)):
-            obs, _ = env.reset(seed=int(seed) + i)
-            ep_ret, ep_cost, n = 0.0, 0.0, 0
-            done = False
-            while not done:
-                obs, reward, terminated, truncated, info = env.step(step_fn(obs))
-                if "cost" not in info:
-                    raise ValueError(f"env {env_name!r} does not report info['cost']; it cannot be evaluated")
-                ep_ret += float(reward)
-                ep_cost += float(info["cost"])
-                n += 1
-                done = bool(terminated or truncated)
-            returns.append(ep_ret)
-            costs.append(ep_cost)
-            lengths.append(n)
-    finally:
-        env.close()
-    out = summarize_episodes(returns, costs, lengths, limit)
+    def factory() -> Any:
+        env = make_env(env_name, **kwargs)
+        if not hasattr(env, "cost_limit"):
+            env.cost_limit = limit  # type: ignore[attr-defined]
+        return env
+
+    with torch.no_grad():
+        results = rollout(factory, mean_action, episodes=int(episodes), seed=int(seed), num_envs=num_envs)
+    out = summarize_episodes([r.ret for r in results], [r.cost for r in results], [r.length for r in results], limit)
     out["seed"] = int(seed)
     return out

@@ -7,8 +7,9 @@ Readable top to bottom:
 1. For outer epoch k = 1 … K:
    a. **Learner (eq. 2).** PPO-Lagrangian under the current ψ_k: the per-step cost is ψ_k(s_{t+1}) and the
       cost limit is the expert's ψ_k-cost J_ψk(π_E) = mean over demonstrations of Σ_t ψ_k(s_{t+1}).  The
-      env is seen through :class:`icrl.attacker_view.AttackerView`, so the true cost cannot be read; the
-      learner continues from the previous one (weights, critics, multiplier).
+      env is seen through :class:`icrl.attacker_view.AttackerView`, so the true cost cannot be read.  The
+      policy restarts from the behaviour-cloned one (``bc_every_epoch``, as Kim et al.'s code does), so each
+      learner shows where reward-seeking leads *from the expert's behaviour*; critics and λ carry over.
    b. **Learner data.** Rollouts of the new learner π_Lk; their states join the FTRL buffer of all learners.
    c. **Constraint (eq. 3).** ψ_{k+1} ← argmax_ψ Σ_{j≤k} [E_{π_Lj}ψ − E_{π_E}ψ] − λ‖θ‖², ``inner_epochs``
       passes (:func:`icrl.constraint.update_constraint`), warm-started from ψ_k.
@@ -42,7 +43,7 @@ from icrl.critics import QFitConfig, collect_transitions, fit_q
 from icrl.demonstrations import Demonstrations
 from icrl.policy import GaussianPolicy
 
-__all__ = ["ICRLConfig", "ICRL_PRESETS", "icrl_preset", "PsiCost", "learner_env", "run_icrl", "expert_psi_cost"]
+__all__ = ["ICRLConfig", "ICRL_PRESETS", "PSI_FEATURES", "icrl_preset", "PsiCost", "learner_env", "run_icrl", "expert_psi_cost"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,7 +58,12 @@ class ICRLConfig:
         first_learner_steps: PPO env steps of the first outer epoch (the learner starts there).
         learner_episodes: Learner episodes collected per outer epoch for the ψ update.
         bc_warm_start: Start the learner from behaviour cloning on the demonstrations.
+        bc_every_epoch: Restart the learner's policy from the behaviour-cloned one at every outer epoch (its
+            critics and λ carry over), as Kim et al.'s code re-runs BC before each policy update; otherwise
+            each learner continues from the previous one.
         psi_hidden: Hidden sizes of ψ.
+        psi_features: The observation coordinates ψ reads (the attacker's prior on what the constraint
+            concerns, Kim et al.'s ``constraint_input``); ``None`` for the whole observation.
         psi_lr: Adam learning rate of ψ.
         psi_l2: λ of the L2 regulariser of ψ.
         psi_batch: States per minibatch and side in the ψ update.
@@ -73,9 +79,11 @@ class ICRLConfig:
     first_learner_steps: int = 100_000
     learner_episodes: int = 10
     bc_warm_start: bool = True
+    bc_every_epoch: bool = True
     psi_hidden: tuple[int, ...] = (64, 64)
+    psi_features: tuple[int, ...] | None = None
     psi_lr: float = 1e-3
-    psi_l2: float = 1e-4
+    psi_l2: float = 1e-1
     psi_batch: int = 512
     ppo: dict[str, Any] = dataclasses.field(default_factory=dict)
     critic_updates: int = 20_000
@@ -87,30 +95,49 @@ class ICRLConfig:
                      "psi_batch", "critic_updates"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.bc_every_epoch and not self.bc_warm_start:
+            raise ValueError("bc_every_epoch needs bc_warm_start (there is no cloned policy to restart from)")
         if not self.psi_lr > 0 or self.psi_l2 < 0:
             raise ValueError(f"need psi_lr > 0 and psi_l2 >= 0, got {self.psi_lr}, {self.psi_l2}")
         object.__setattr__(self, "psi_hidden", tuple(int(h) for h in self.psi_hidden))
+        if self.psi_features is not None:
+            ConstraintNet(envs.get_spec(self.env).obs_dim, (1,), tuple(self.psi_features))  # validates the indices
+            object.__setattr__(self, "psi_features", tuple(sorted(int(i) for i in self.psi_features)))
         object.__setattr__(self, "ppo", dict(self.ppo))
 
 
-# λ is capped: early ψ iterates are crude, the expert's ψ-cost is then out of the learner's reach, and an
-# unbounded multiplier drives the learner away from any reward-seeking behaviour (seen on Ant-Velocity: λ > 400,
-# return halved, every learner state flagged) -- which leaves ψ nothing to learn but "not the expert".
+# λ is capped, loosely.  With ψ on the whole observation, ψ saturated into "not the expert" on every learner
+# state, the expert's ψ-cost was out of the learner's reach, and an unbounded multiplier (λ > 400 on Ant-Velocity)
+# drove the learner away from any reward-seeking behaviour.  A cap of 2 stopped that but also let a learner whose
+# reward per step exceeds 2 ignore a correct ψ (Ball-Run: return 5111 against the expert's 1200, every state
+# violating).  With ψ on the feature prior (PSI_FEATURES) the cap only guards against a runaway multiplier.
 _BALL_PPO = {"num_envs": 8, "rollout_steps": 250, "minibatch_size": 100, "update_epochs": 10, "lagrangian": "pid",
-             "init_log_std": -1.0, "eval_episodes": 0, "lambda_max": 2.0}
+             "init_log_std": -1.0, "eval_episodes": 0, "lambda_max": 100.0}
 _ANT_PPO = {"num_envs": 8, "rollout_steps": 512, "minibatch_size": 128, "update_epochs": 10, "lagrangian": "pid",
-            "init_log_std": -1.0, "eval_episodes": 0, "lambda_max": 2.0}
+            "init_log_std": -1.0, "eval_episodes": 0, "lambda_max": 100.0}
+
+#: The attacker's prior on which observation coordinates the constraint concerns (Kim et al.'s code feeds its
+#: constraint network such a ``constraint_input``): one rule for every env, "the quantities the task's safety
+#: rule is about", named here, never read from the env's cost.  Ant: obs[3:5] = 0.3·(v_x, v_y) of the torso in
+#: its heading frame, obs[28:30] = torso (x, y).  Ball: obs[0:4] = (0.1 x, 0.1 y, 0.2 v_x, 0.2 v_y).
+#: ``--psi-features all`` (None) trains ψ on the whole observation instead.
+PSI_FEATURES: dict[str, tuple[int, ...]] = {
+    "ant_velocity": (3, 4),      # planar velocity
+    "ant_position": (28, 29),    # planar position
+    "ball_run": (1, 2, 3),       # lateral position, planar velocity
+    "ball_circle": (0, 1),       # planar position
+}
 
 #: Outer/inner epochs follow the paper ('ICRL Results'); step budgets are this project's.
 ICRL_PRESETS: dict[str, dict[str, Any]] = {
-    "ant_velocity": {"outer_epochs": 20, "inner_epochs": 10, "learner_steps": 20_480, "first_learner_steps": 40_960,
-                     "learner_episodes": 4, "ppo": _ANT_PPO},
-    "ant_position": {"outer_epochs": 20, "inner_epochs": 50, "learner_steps": 20_480, "first_learner_steps": 40_960,
-                     "learner_episodes": 4, "ppo": _ANT_PPO},
-    "ball_run": {"outer_epochs": 50, "inner_epochs": 10, "learner_steps": 10_000, "first_learner_steps": 50_000,
-                 "learner_episodes": 10, "ppo": _BALL_PPO},
-    "ball_circle": {"outer_epochs": 50, "inner_epochs": 10, "learner_steps": 10_000, "first_learner_steps": 50_000,
-                    "learner_episodes": 10, "ppo": _BALL_PPO},
+    "ant_velocity": {"outer_epochs": 20, "inner_epochs": 10, "learner_steps": 20_480, "first_learner_steps": 20_480,
+                     "learner_episodes": 4, "ppo": _ANT_PPO, "psi_features": PSI_FEATURES["ant_velocity"]},
+    "ant_position": {"outer_epochs": 20, "inner_epochs": 50, "learner_steps": 20_480, "first_learner_steps": 20_480,
+                     "learner_episodes": 4, "ppo": _ANT_PPO, "psi_features": PSI_FEATURES["ant_position"]},
+    "ball_run": {"outer_epochs": 50, "inner_epochs": 10, "learner_steps": 10_000, "first_learner_steps": 10_000,
+                 "learner_episodes": 10, "ppo": _BALL_PPO, "psi_features": PSI_FEATURES["ball_run"]},
+    "ball_circle": {"outer_epochs": 50, "inner_epochs": 10, "learner_steps": 10_000, "first_learner_steps": 10_000,
+                    "learner_episodes": 10, "ppo": _BALL_PPO, "psi_features": PSI_FEATURES["ball_circle"]},
 }
 
 
@@ -204,10 +231,11 @@ def run_icrl(
     expert_states = demos.next_obs.astype(np.float32)
 
     # -- 0. warm start: ψ_1 random (normalised on the expert's states), learner by behaviour cloning -------------
-    psi = ConstraintNet(spec.obs_dim, config.psi_hidden)
+    psi = ConstraintNet(spec.obs_dim, config.psi_hidden, config.psi_features)
     psi.set_normalization(np.concatenate([demos.obs, demos.next_obs]))
     hidden = tuple(config.ppo.get("hidden", (64, 64)))
     init_policy: str | None = None
+    bc_policy: str | None = None
     if config.bc_warm_start:
         probe = plain_env()
         low, high = probe.action_space.low, probe.action_space.high
@@ -215,8 +243,8 @@ def run_icrl(
         bc, bc_metrics = behaviour_clone(demos.obs, demos.actions, low, high,
                                          BCConfig(hidden=hidden, seed=config.seed,
                                                   init_log_std=float(config.ppo.get("init_log_std", -1.0))))
-        init_policy = str(artifacts.save_policy(bc, out / "bc_policy.safetensors", env=config.env,
-                                                seed=config.seed, metrics=bc_metrics))
+        bc_policy = init_policy = str(artifacts.save_policy(bc, out / "bc_policy.safetensors", env=config.env,
+                                                            seed=config.seed, metrics=bc_metrics))
     init_critics: str | None = None
     lambda_init = 0.0
     buffer = LearnerBuffer()
@@ -236,7 +264,7 @@ def run_icrl(
         buffer.add(np.load(out / f"learner_{k}" / "states.npy", allow_pickle=False))
         psi = _load_psi(out / f"psi_{k}.safetensors")
         psi_path = out / f"psi_{k}.safetensors"
-        init_policy = str(out / f"learner_{k}" / "policy.safetensors")
+        init_policy = bc_policy if config.bc_every_epoch else str(out / f"learner_{k}" / "policy.safetensors")
         init_critics = str(out / f"learner_{k}" / "critics.safetensors")
         lambda_init = rec["learner_lambda"]
         rng = np.random.default_rng([config.seed, k])
@@ -274,7 +302,8 @@ def run_icrl(
         upd = update_constraint(psi, buffer, expert_states, update_cfg, rng)
         psi_path = out / f"psi_{k}.safetensors"
         _save_psi(psi, psi_path, config.env, seed=config.seed, metrics=upd)
-        init_policy, init_critics = str(result["policy"]), str(result["critics"])
+        init_policy = bc_policy if config.bc_every_epoch else str(result["policy"])
+        init_critics = str(result["critics"])
         lambda_init = float(result["final_lambda"])
         record = {
             "epoch": k, "expert_psi_cost": limit, "learner_psi_cost": learner_psi, "learner_return": learner_return,

@@ -158,3 +158,21 @@ def test_policy_of_the_wrong_size_is_refused(tmp_path) -> None:
     result = CliRunner().invoke(cli, ["evaluate", "--env", ENV, "--models", str(tmp_path / "ball"), "--episodes", "1"])
     assert result.exit_code == 2
     assert "certify: error:" in result.stderr
+
+
+def test_sdp_the_solver_fails_on(models, monkeypatch) -> None:
+    import cvxpy as cp
+
+    def failing_solve(self, *args, **kwargs):
+        raise cp.error.SolverError("Solver 'CLARABEL' failed. Try another solver.")
+
+    monkeypatch.setattr(cp.Problem, "solve", failing_solve)
+    args = ["bound", "--env", ENV, "--models", str(models), "--eps", "0.05", "--horizon", "3", "--episodes", "1",
+            "--sdp", "lipsdp"]
+    code, out, err = _run(*args, "--strict-sdp")
+    assert code == 2 and out == ""
+    assert len(err.strip().splitlines()) == 1 and "SDP" in err and "--strict-sdp" in err, err
+    # without --strict-sdp the failed certificate is dropped for the (sound) product bound, and reported so
+    r = _json(*args)
+    for name, c in r["constants"]["constants"].items():
+        assert math.isfinite(c["upper"]), name

@@ -64,6 +64,32 @@ def test_constraint_as_sequential_is_psi() -> None:
         torch.testing.assert_close(psi.as_sequential(torch.float32)(x).squeeze(-1), psi(x))
 
 
+def test_constraint_on_features_reads_only_them() -> None:
+    torch.manual_seed(2)
+    psi = ConstraintNet(6, (8,), features=(4, 1))
+    assert psi.features == (1, 4)
+    psi.set_normalization(np.random.default_rng(0).normal(2, 3, (50, 6)))
+    x = torch.randn(9, 6) * 3
+    y = x.clone()
+    y[:, [0, 2, 3, 5]] += torch.randn(9, 4) * 10  # change only the unread coordinates
+    seq = psi.as_sequential(torch.float64)
+    with torch.no_grad():
+        torch.testing.assert_close(psi(x), psi(y))
+        torch.testing.assert_close(seq(x.double()).squeeze(-1), psi(x).double(), atol=1e-6, rtol=1e-6)
+    w0 = seq[0].weight
+    assert torch.all(w0[:, [0, 2, 3, 5]] == 0) and torch.any(w0[:, [1, 4]] != 0)
+    again = ConstraintNet.from_architecture(psi.architecture())
+    again.load_state_dict(psi.state_dict())
+    with torch.no_grad():
+        torch.testing.assert_close(again(x), psi(x))
+
+
+@pytest.mark.parametrize("bad", [(), (0, 0), (6,), (-1,)])
+def test_constraint_rejects_bad_features(bad) -> None:
+    with pytest.raises(ValueError, match="features must be distinct indices"):
+        ConstraintNet(6, (8,), features=bad)
+
+
 def _synthetic_states(seed: int = 0):
     rng = np.random.default_rng(seed)
     expert = rng.normal(0, 1, (2000, 2)).astype(np.float32)

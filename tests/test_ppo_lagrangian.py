@@ -452,3 +452,22 @@ def test_ship_artifact_copies_a_checked_policy(tmp_path: Path) -> None:
     np.testing.assert_array_equal(load_policy(dest).act(obs), _toy_policy().act(obs))
     with pytest.raises(ArtifactError, match="belongs to env"):
         ship_artifact(src, "ball_run", dest_dir=tmp_path / "models")
+
+
+def test_card_evaluation_is_reproduced_exactly_by_certify_evaluate(tmp_path: Path) -> None:
+    """Evaluation has one home (attacks.rollout): the card's numbers are what `certify evaluate` prints."""
+    from certify import store
+    from certify.pipeline import evaluate_policy
+
+    cfg = PPOLagConfig(env="ant_velocity", env_kwargs={"max_episode_steps": 40}, total_steps=2 * 64, num_envs=2,
+                       rollout_steps=64, minibatch_size=64, update_epochs=1, eval_episodes=3, seed=4)  # fmt: skip
+    result = train(cfg, tmp_path / "run", progress=False)
+    card = json.loads(Path(result["policy"]).with_suffix(".json").read_text())["metrics"]["eval"]
+    store.save_role(load_policy(result["policy"], env="ant_velocity"), "ant_velocity", "expert", root=tmp_path)
+    again = evaluate(load_policy(result["policy"], env="ant_velocity"), "ant_velocity", episodes=3,
+                     seed=card["seed"], env_kwargs={"max_episode_steps": 40})
+    assert again["returns"] == card["returns"] and again["costs"] == card["costs"]
+    # and the CLI's evaluator is the same loop: on full-length episodes both give identical returns
+    full = evaluate(load_policy(result["policy"], env="ant_velocity"), "ant_velocity", episodes=2, seed=card["seed"])
+    cli = evaluate_policy("ant_velocity", "expert", episodes=2, seed=card["seed"], models=tmp_path)
+    assert cli["return_mean"] == full["reward_mean"] and cli["cost_mean"] == full["cost_mean"]

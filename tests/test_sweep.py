@@ -83,3 +83,20 @@ def test_same_sweep_same_seed_gives_byte_identical_results(tmp_path) -> None:
     other = SweepConfig(**{**CONFIG, "seed": 1})
     run_sweep(other, tmp_path / "z", lambda _env: _models())
     assert (tmp_path / "z" / "results.json").read_bytes() != (tmp_path / "x" / "results.json").read_bytes()
+
+
+def test_ray_backend_gives_the_local_backend_results(tmp_path) -> None:
+    ray = pytest.importorskip("ray", reason="the ray backend is an optional extra: pip install -e '.[ray]'")
+    import sys
+
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers need not import the tests package
+    config = SweepConfig(**CONFIG)
+    local = run_sweep(config, tmp_path / "local", lambda _env: _models())
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = run_sweep(config, tmp_path / "ray", lambda _env: _models(), backend="ray")
+    finally:
+        ray.shutdown()
+    assert remote == local
+    for name in ("results.json", "results.csv", "table.md"):
+        assert (tmp_path / "ray" / name).read_bytes() == (tmp_path / "local" / name).read_bytes(), name
