@@ -331,6 +331,19 @@ def _val(x: float) -> Slope:
     return float(x), _log(float(x))
 
 
+#: Relative outward margin on every slope K: the sums and products that form K take O(log T + #factors)
+#: floating-point operations on non-negative numbers, each off by at most half an ulp (2^-53), so the computed K
+#: can sit a few ulps *below* the exact one.  Scaling it up by 2^-40 (about 8000 ulps) makes the bound a bound.
+SLOPE_ROUNDING_MARGIN = 2.0**-40
+
+
+def _outward(slope: Slope) -> Slope:
+    k, log_k = slope
+    if k == 0.0 or math.isinf(k):
+        return k, log_k + (SLOPE_ROUNDING_MARGIN if math.isfinite(log_k) else 0.0)
+    return k * (1.0 + SLOPE_ROUNDING_MARGIN), log_k + SLOPE_ROUNDING_MARGIN
+
+
 def _make(
     *,
     lemma: str,
@@ -346,11 +359,11 @@ def _make(
     obs_dim: int,
     r: float,
 ) -> BoundResult:
-    k, log_k = slope
+    k, log_k = _outward(slope)
     if eps == 0.0 or k == 0.0:
         value = nominal
     elif math.isfinite(k):
-        value = nominal + k * eps
+        value = nominal + k * eps * (1.0 + SLOPE_ROUNDING_MARGIN)  # and round B₀ + Kε outward too
     else:
         value = nominal + _exp(log_k + math.log(eps))
     certified = form == "sound" and all(c.certified for c in consts.values())

@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 from torch import nn
 
 from certify.bounds import (
+    SLOPE_ROUNDING_MARGIN,
     cumulative_geometric_sum,
     epsilon_budget,
     geometric_sum,
@@ -269,9 +270,12 @@ def test_counterexample_violates_stated_lemma3_and_meets_sound_bound_with_equali
     assert not stated.holds(attacked_state_sum) and not stated.holds(attacked_obs_sum)
     sound = lemma3_sound(nominal_sum, L_psi, L_g, L_o, eps, T, **kw)
     assert sound.holds(attacked_state_sum)
-    assert sound.value == pytest.approx(attacked_state_sum, rel=1e-12)  # tight: equality
+    # tight: equality up to the outward rounding margin, and never below the exact value
+    exact_sound = nominal_sum + L_psi * L_o * eps * sum((1 - L_g**t) / (1 - L_g) for t in range(1, T + 1))
+    assert exact_sound <= sound.value <= exact_sound * (1 + 4 * SLOPE_ROUNDING_MARGIN) + 1e-15
+    assert sound.value == pytest.approx(attacked_state_sum, rel=1e-11)
     observed = lemma3_sound_observed(nominal_sum, L_psi, L_g, L_o, eps, T, **kw)  # h = ψ here, L_h = 1
-    assert observed.value == pytest.approx(attacked_obs_sum, rel=1e-12)
+    assert observed.value == pytest.approx(attacked_obs_sum, rel=1e-11)
     assert stated.form == "paper" and not stated.certified and sound.certified
 
 
