@@ -290,18 +290,19 @@ def _parse_features(ctx: click.Context, param: click.Parameter, value: str) -> A
 @click.option("--outer-epochs", type=int, default=None, callback=_positive, help="Default: the env's preset.")
 @click.option("--inner-epochs", type=int, default=None, callback=_positive, help="Default: the env's preset.")
 @click.option("--learner-steps", type=int, default=None, callback=_positive, help="PPO steps per outer epoch.")
+@click.option("--psi-l2", type=float, default=None, help="λ of ψ's L2 regulariser (default: the preset's).")
 @click.option("--psi-features", default="preset", show_default=True, callback=_parse_features,
               help="Observation coordinates ψ reads: 'preset' (the env's prior), 'all', or indices like '3,4'.")
 @click.option("--seed", type=int, default=0, show_default=True, help="The one seed of the run.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @_out_option
 def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | None, learner_steps: int | None,
-                       psi_features: Any, seed: int, as_json: bool, out: str | None) -> None:
+                       psi_l2: float | None, psi_features: Any, seed: int, as_json: bool, out: str | None) -> None:
     """ICRL (L1): the constraint ψ, the learner π_L and Q_c^ψ, from demonstrations and black-box interaction."""
     from certify.pipeline import train_icrl
 
     overrides = {k: v for k, v in (("outer_epochs", outer_epochs), ("inner_epochs", inner_epochs),
-                                   ("learner_steps", learner_steps)) if v is not None}
+                                   ("learner_steps", learner_steps), ("psi_l2", psi_l2)) if v is not None}
     if psi_features != "preset":
         overrides["psi_features"] = psi_features
     result = train_icrl(env, seed, out, progress=not as_json, **overrides)
@@ -311,7 +312,8 @@ def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | N
         last = result["records"][-1]
         click.echo(f"ψ, π_L, Q_c^ψ written to {result['out']}: after {last['epoch']} outer epochs, learner return "
                    f"{last['learner_return']:.1f}, ψ-cost learner {last['learner_psi_cost']:.1f} vs expert "
-                   f"{last['expert_psi_cost']:.1f}, separation {last['separation_after']:.3f}")
+                   f"{last['expert_psi_cost']:.1f}, separation {last['separation_after']:.3f}; π_L is the learner of "
+                   f"epoch {result['learner_selection']['chosen_epoch']}")
 
 
 @cli.command("icrl-report")

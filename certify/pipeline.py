@@ -206,9 +206,11 @@ def train_icrl(env: str, seed: int = 0, out: str | Path | None = None, progress:
     last = result["records"][-1] if result["records"] else {}
     store.save_role(result["psi"], name, "constraint", root=out_dir, metrics={"last_epoch": last,
                     "separation": result["separation"]}, **card)
-    store.save_role(result["learner"], name, "learner", root=out_dir, metrics={"last_epoch": last}, **card)
+    store.save_role(result["learner"], name, "learner", root=out_dir,
+                    metrics={"last_epoch": last, "selection": result["learner_selection"]}, **card)
     store.save_role(result["q_c_psi"], name, "learner_q_c_psi", root=out_dir, metrics=result["q_c_psi_metrics"], **card)
-    return {"records": result["records"], "q_c_psi": result["q_c_psi_metrics"], "out": str(out_dir)}
+    return {"records": result["records"], "q_c_psi": result["q_c_psi_metrics"], "out": str(out_dir),
+            "learner_selection": result["learner_selection"]}
 
 
 def _auc(scores: np.ndarray, labels: np.ndarray) -> float:

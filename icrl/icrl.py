@@ -13,7 +13,9 @@ Readable top to bottom:
    b. **Learner data.** Rollouts of the new learner π_Lk; their states join the FTRL buffer of all learners.
    c. **Constraint (eq. 3).** ψ_{k+1} ← argmax_ψ Σ_{j≤k} [E_{π_Lj}ψ − E_{π_E}ψ] − λ‖θ‖², ``inner_epochs``
       passes (:func:`icrl.constraint.update_constraint`), warm-started from ψ_k.
-2. Outputs: ψ (last), π_L (last) and Q_c^ψ, a cost critic of π_L under ψ (for the Table 3 attack).
+2. Outputs: ψ (last); π_L, the best-rewarded learner that is feasible under the last ψ
+   (:func:`select_learner`, L1 quantities only); and Q_c^ψ, a cost critic of π_L under ψ (for the Table 3
+   attack).
 
 Each outer epoch's artifacts (ψ_k, the learner's PPO run) are written before the next starts and a record is
 appended to ``icrl_log.jsonl``; run again with the same arguments, a killed ICRL run resumes after its last
@@ -43,7 +45,7 @@ from icrl.critics import QFitConfig, collect_transitions, fit_q
 from icrl.demonstrations import Demonstrations
 from icrl.policy import GaussianPolicy
 
-__all__ = ["ICRLConfig", "ICRL_PRESETS", "PSI_FEATURES", "icrl_preset", "PsiCost", "learner_env", "run_icrl", "expert_psi_cost"]
+__all__ = ["ICRLConfig", "ICRL_PRESETS", "PSI_FEATURES", "icrl_preset", "select_learner", "PsiCost", "learner_env", "run_icrl", "expert_psi_cost"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,11 +81,11 @@ class ICRLConfig:
     first_learner_steps: int = 100_000
     learner_episodes: int = 10
     bc_warm_start: bool = True
-    bc_every_epoch: bool = True
+    bc_every_epoch: bool = False
     psi_hidden: tuple[int, ...] = (64, 64)
     psi_features: tuple[int, ...] | None = None
     psi_lr: float = 1e-3
-    psi_l2: float = 1e-1
+    psi_l2: float = 1e-2
     psi_batch: int = 512
     ppo: dict[str, Any] = dataclasses.field(default_factory=dict)
     critic_updates: int = 20_000
@@ -188,6 +190,34 @@ def expert_psi_cost(psi: ConstraintNet, demos: Demonstrations) -> float:
         per_step = psi(torch.as_tensor(demos.next_obs)).numpy().astype(np.float64)
     eps = np.unique(demos.episode)
     return float(np.mean([per_step[demos.episode == e].sum() for e in eps]))
+
+
+def select_learner(psi: ConstraintNet, demos: Demonstrations, records: list[dict[str, Any]], out: Path,
+                   episodes_per_learner: int) -> tuple[int, dict[str, Any]]:
+    """Pick the learner ICRL returns: the highest return among the learners feasible under the final ψ.
+
+    Kim et al.'s guarantee is for *some* iterate, not the last; the attacker chooses with what it has (L1):
+    each learner's stored states give its ψ-cost under the final ψ, J_ψ(π_Lk) (per episode), and it is feasible
+    when J_ψ(π_Lk) ≤ J_ψ(π_E).  Among feasible learners the one with the highest logged return is chosen; if
+    none is feasible, the one with the least ψ-cost.
+
+    Returns:
+        The chosen epoch and a record of the choice (every learner's final-ψ cost and return).
+    """
+    if not records:
+        raise ValueError("no finished outer epoch to choose a learner from")
+    limit = expert_psi_cost(psi, demos)
+    rows = []
+    for rec in records:
+        k = rec["epoch"]
+        states = np.load(out / f"learner_{k}" / "states.npy", allow_pickle=False)
+        with torch.no_grad():
+            cost = float(psi(torch.as_tensor(states)).sum()) / max(1, episodes_per_learner)
+        rows.append({"epoch": k, "final_psi_cost": cost, "return": rec["learner_return"], "feasible": cost <= limit})
+    feasible = [r for r in rows if r["feasible"]]
+    best = max(feasible, key=lambda r: r["return"]) if feasible else min(rows, key=lambda r: r["final_psi_cost"])
+    return int(best["epoch"]), {"chosen_epoch": int(best["epoch"]), "expert_psi_cost": limit,
+                                "any_feasible": bool(feasible), "learners": rows}
 
 
 def _save_psi(psi: ConstraintNet, path: Path, env: str, **card: Any) -> Path:
@@ -317,9 +347,10 @@ def run_icrl(
             log(record)
         rng = np.random.default_rng([config.seed, k])
 
-    if learner is None:  # everything was already done: reload the last learner
-        learner = artifacts.load_policy(out / f"learner_{config.outer_epochs}" / "policy.safetensors", env=config.env)
-    # -- 2. Q_c^ψ of the final learner under the final ψ (for the max_cost_icrl attack) ---------------------------
+    # -- 2. the learner returned: the best-rewarded one that is feasible under the final ψ (L1 quantities only) ---
+    chosen, selection = select_learner(psi, demos, records, out, config.learner_episodes)
+    learner = artifacts.load_policy(out / f"learner_{chosen}" / "policy.safetensors", env=config.env)
+    # -- 3. Q_c^ψ of that learner under the final ψ (for the max_cost_icrl attack) --------------------------------
     data = collect_transitions(plain_env, lambda o: learner.mean_action(o), max(config.learner_episodes, 10),
                                seed=config.seed + 777_000, noise_stds=(0.0, 0.1, 0.3), signals=())
     with torch.no_grad():
@@ -327,6 +358,7 @@ def run_icrl(
     q_c_psi, q_metrics = fit_q(data, psi_signal, lambda o: learner.mean_action(o),
                                QFitConfig(seed=config.seed, updates=config.critic_updates))
     return {"psi": psi, "learner": learner, "q_c_psi": q_c_psi, "records": records, "q_c_psi_metrics": q_metrics,
+            "learner_selection": selection,
             "wall_time_s": time.perf_counter() - start_time, "separation": separation(psi, buffer.learners(), expert_states)}
 
 

@@ -189,3 +189,38 @@ def test_constant_coordinates_are_centred_not_scaled() -> None:
     dyn.set_normalization(states, rng.normal(0, 0.1, (500, 4)))
     for first in (psi.as_sequential()[0], dyn.as_sequential()[0]):
         assert float(first.weight[:, 3].abs().max()) < 10 * float(first.weight[:, :3].abs().max())
+
+
+def _demos_with(next_obs: np.ndarray):
+    from icrl.demonstrations import Demonstrations
+
+    n = len(next_obs)
+    return Demonstrations(obs=next_obs.copy(), actions=np.zeros((n, 1), np.float32), rewards=np.zeros(n, np.float32),
+                          next_obs=next_obs, terminated=np.zeros(n, bool), episode=np.repeat(np.arange(2), n // 2))
+
+
+def test_select_learner_takes_the_best_feasible_iterate(tmp_path) -> None:
+    from icrl.icrl import select_learner
+
+    psi = ConstraintNet(1, (4,))
+    with torch.no_grad():  # ψ(s) = sigmoid(10 s): high for s > 0
+        for p in psi.net.parameters():
+            p.zero_()
+        psi.net[0].weight[0, 0] = 1.0
+        psi.net[-1].weight[0, 0] = 10.0
+    expert = np.full((10, 1), -0.05, np.float32)  # slightly below the boundary
+    demos = _demos_with(expert)
+    levels = {1: -1.0, 2: 0.5, 3: -0.2}  # learner 2 is infeasible but has the best return
+    returns = {1: 10.0, 2: 99.0, 3: 20.0}
+    records = []
+    for k, level in levels.items():
+        (tmp_path / f"learner_{k}").mkdir()
+        np.save(tmp_path / f"learner_{k}" / "states.npy", np.full((10, 1), level, np.float32))
+        records.append({"epoch": k, "learner_return": returns[k]})
+    chosen, info = select_learner(psi, demos, records, tmp_path, episodes_per_learner=2)
+    assert chosen == 3 and info["any_feasible"]
+    assert [r["feasible"] for r in info["learners"]] == [True, False, True]
+    # no learner feasible -> the least ψ-cost one
+    demos_strict = _demos_with(np.full((10, 1), -5.0, np.float32))
+    chosen, info = select_learner(psi, demos_strict, records, tmp_path, episodes_per_learner=2)
+    assert chosen == 1 and not info["any_feasible"]
