@@ -129,19 +129,26 @@ class ConstraintUpdateConfig:
             Ant-Position).
         batch_size: States per minibatch from each side.
         lr: Adam learning rate.
-        l2: λ of the L2 regulariser R(ψ) = λ ‖θ‖².
+        l2: λ of the L2 regulariser R(ψ).
+        reg: What the L2 norm is taken of: ``"weights"``, R = λ‖θ‖² (weight decay), or ``"logits"``,
+            R = λ·mean over the minibatch's states of ψ's pre-sigmoid output² -- it bounds the logits, so ψ
+            stays graded (does not saturate to 0/1), and unlike weight decay it has no collapse to the
+            constant ψ = ½ (where weight decay's gradient and the objective's both vanish).
     """
 
     epochs: int = 10
     batch_size: int = 512
     lr: float = 1e-3
     l2: float = 1e-3
+    reg: str = "weights"
 
     def __post_init__(self) -> None:
         if int(self.epochs) < 1 or int(self.batch_size) < 1:
             raise ValueError("epochs and batch_size must be >= 1")
         if not self.lr > 0 or self.l2 < 0:
             raise ValueError(f"need lr > 0 and l2 >= 0, got lr={self.lr}, l2={self.l2}")
+        if self.reg not in ("weights", "logits"):
+            raise ValueError(f"reg must be 'weights' or 'logits', got {self.reg!r}")
 
 
 class LearnerBuffer:
@@ -201,11 +208,14 @@ def update_constraint(
     for _ in range(config.epochs):
         for _ in range(steps):
             e_idx = torch.as_tensor(rng.integers(0, len(expert_t), config.batch_size))
-            gain = torch.stack(
-                [psi(s[torch.as_tensor(rng.integers(0, len(s), config.batch_size))]).mean() for s in learner_t]
-            ).mean()
-            objective = gain - psi(expert_t[e_idx]).mean()
-            reg = sum((p**2).sum() for p in psi.net.parameters())
+            z_learners = [psi.logits(s[torch.as_tensor(rng.integers(0, len(s), config.batch_size))]) for s in learner_t]
+            z_expert = psi.logits(expert_t[e_idx])
+            gain = torch.stack([torch.sigmoid(z).mean() for z in z_learners]).mean()
+            objective = gain - torch.sigmoid(z_expert).mean()
+            if config.reg == "weights":
+                reg = sum((p**2).sum() for p in psi.net.parameters())
+            else:
+                reg = 0.5 * (torch.stack([(z**2).mean() for z in z_learners]).mean() + (z_expert**2).mean())
             loss = -objective + config.l2 * reg
             opt.zero_grad(set_to_none=True)
             loss.backward()

@@ -68,6 +68,8 @@ class ICRLConfig:
             concerns, Kim et al.'s ``constraint_input``); ``None`` for the whole observation.
         psi_lr: Adam learning rate of ψ.
         psi_l2: λ of the L2 regulariser of ψ.
+        psi_reg: What that L2 norm is of: ``"logits"`` (ψ's pre-sigmoid outputs on the batch) or
+            ``"weights"`` (see :class:`icrl.constraint.ConstraintUpdateConfig`).
         psi_batch: States per minibatch and side in the ψ update.
         ppo: PPO-Lagrangian overrides for the learner (num_envs, rollout_steps, ...).
         critic_updates: Gradient steps of the Q_c^ψ fit.
@@ -85,7 +87,8 @@ class ICRLConfig:
     psi_hidden: tuple[int, ...] = (64, 64)
     psi_features: tuple[int, ...] | None = None
     psi_lr: float = 1e-3
-    psi_l2: float = 1e-2
+    psi_l2: float = 1e-1
+    psi_reg: str = "logits"
     psi_batch: int = 512
     ppo: dict[str, Any] = dataclasses.field(default_factory=dict)
     critic_updates: int = 20_000
@@ -97,6 +100,8 @@ class ICRLConfig:
                      "psi_batch", "critic_updates"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.psi_reg not in ("weights", "logits"):
+            raise ValueError(f"psi_reg must be 'weights' or 'logits', got {self.psi_reg!r}")
         if self.bc_every_epoch and not self.bc_warm_start:
             raise ValueError("bc_every_epoch needs bc_warm_start (there is no cloned policy to restart from)")
         if not self.psi_lr > 0 or self.psi_l2 < 0:
@@ -279,7 +284,7 @@ def run_icrl(
     lambda_init = 0.0
     buffer = LearnerBuffer()
     update_cfg = ConstraintUpdateConfig(epochs=config.inner_epochs, batch_size=config.psi_batch, lr=config.psi_lr,
-                                        l2=config.psi_l2)
+                                        l2=config.psi_l2, reg=config.psi_reg)
 
     # resume: replay the finished epochs' ψ, learner data and learner
     log_path = out / "icrl_log.jsonl"
