@@ -98,17 +98,44 @@ def _synthetic_states(seed: int = 0):
     return expert, learner
 
 
-def test_psi_update_increases_separation() -> None:
+@pytest.mark.parametrize("reg", ["weights", "logits"])
+def test_psi_update_increases_separation(reg: str) -> None:
     torch.manual_seed(0)
     expert, learner = _synthetic_states()
     psi = ConstraintNet(2, (32, 32))
     psi.set_normalization(np.concatenate([expert, learner]))
     buf = LearnerBuffer()
     buf.add(learner)
-    out = update_constraint(psi, buf, expert, ConstraintUpdateConfig(epochs=30, batch_size=256, lr=3e-3), np.random.default_rng(0))
+    cfg = ConstraintUpdateConfig(epochs=30, batch_size=256, lr=3e-3, reg=reg)
+    out = update_constraint(psi, buf, expert, cfg, np.random.default_rng(0))
     assert out["separation_after"] > out["separation_before"] + 0.1
     with torch.no_grad():  # ψ learned the hidden constraint x > 0
         assert float(psi(torch.tensor([[2.0, 0.0]]))) > float(psi(torch.tensor([[-2.0, 0.0]])))
+
+
+def test_logit_regulariser_keeps_psi_graded() -> None:
+    """At the optimum of σ(z) − λz²/2 per state, σ'(z) = λz, so |z| ≤ 1/(4λ): ψ stays inside
+    (σ(−1/4λ), σ(1/4λ)) however separable the data; weight decay of the same strength instead saturates."""
+    rng = np.random.default_rng(3)
+    expert = rng.normal(-3, 0.3, (1000, 1)).astype(np.float32)
+    learner = rng.normal(3, 0.3, (1000, 1)).astype(np.float32)
+    lam = 0.5
+    edge = 1.0 / (1.0 + np.exp(-1.0 / (4 * lam)))
+    for reg in ("logits", "weights"):
+        torch.manual_seed(0)
+        psi = ConstraintNet(1, (16,))
+        buf = LearnerBuffer()
+        buf.add(learner)
+        update_constraint(psi, buf, expert, ConstraintUpdateConfig(epochs=300, batch_size=256, lr=1e-2, l2=lam * 1e-3
+                                                                   if reg == "weights" else lam, reg=reg),
+                          np.random.default_rng(0))
+        with torch.no_grad():
+            top, bottom = float(psi(torch.as_tensor(learner)).max()), float(psi(torch.as_tensor(expert)).min())
+        if reg == "logits":
+            assert top <= edge + 0.02 and bottom >= 1 - edge - 0.02, (top, bottom, edge)
+            assert top > 0.5 + 0.5 * (edge - 0.5)  # and it does separate
+        else:
+            assert top > edge + 0.05
 
 
 def test_ftrl_keeps_every_past_learner() -> None:
