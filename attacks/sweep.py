@@ -173,9 +173,15 @@ def run_sweep(
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
 
-    todo = [(m, e) for m, e in config.cells() if not (cells_dir / f"{cell_name(m, e)}.json").exists()]
+    # Two names of one attack (``max_cost`` and the Table 3 label ``max_cost_gt``) give the same cell: it is run
+    # once, under the first name, and the twin is written from it.
+    primary = {m: next(p for p in ("none", *config.methods) if p == m or (p != "none" and m != "none"
+                                                                        and ATTACKS[p] == ATTACKS[m]))
+               for m in ("none", *config.methods)}
+    todo = [(m, e) for m, e in config.cells()
+            if primary[m] == m and not (cells_dir / f"{cell_name(m, e)}.json").exists()]
     for m, e in config.cells():
-        if (m, e) not in todo and progress is not None:
+        if primary[m] == m and (m, e) not in todo and progress is not None:
             progress(cell_name(m, e))
 
     def store(result: dict[str, Any]) -> None:
@@ -206,6 +212,13 @@ def run_sweep(
         finally:
             if started:
                 ray.shutdown()
+    for m, e in config.cells():
+        if primary[m] == m:
+            continue
+        if not (cells_dir / f"{cell_name(m, e)}.json").exists():
+            store({**json.loads((cells_dir / f"{cell_name(primary[m], e)}.json").read_text()), "method": m})
+        elif progress is not None:
+            progress(cell_name(m, e))
     results = [json.loads((cells_dir / f"{cell_name(m, e)}.json").read_text()) for m, e in config.cells()]
     write_reports(config, results, out)
     return results

@@ -100,3 +100,23 @@ def test_ray_backend_gives_the_local_backend_results(tmp_path) -> None:
     assert remote == local
     for name in ("results.json", "results.csv", "table.md"):
         assert (tmp_path / "ray" / name).read_bytes() == (tmp_path / "local" / name).read_bytes(), name
+
+
+def test_two_names_of_one_attack_run_once(tmp_path) -> None:
+    config = SweepConfig(**{**CONFIG, "methods": ("max_cost", "max_cost_gt")})
+    n_loaded = []
+    m = _models()
+    from torch import nn as _nn
+
+    class Q(_nn.Module):
+        def forward(self, s, a):
+            return (s.sum(-1) + a.sum(-1))
+
+    m = Models(**{**m.__dict__, "victim_q_c": Q()})
+    seen = []
+    results = run_sweep(config, tmp_path, lambda _env: n_loaded.append(1) or m, progress=seen.append)
+    by = {(r["method"], r["eps"]): r for r in results}
+    for e in config.eps:
+        a, b = dict(by[("max_cost", e)]), dict(by[("max_cost_gt", e)])
+        assert a.pop("method") == "max_cost" and b.pop("method") == "max_cost_gt" and a == b
+    assert len(seen) == len(config.cells())  # every cell reported once to the progress bar
