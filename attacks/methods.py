@@ -78,6 +78,9 @@ class ICRLAttack(Attack):
             ``ψ(f̂(s', π_L(s')))``; the default follows the paper's equation, where the true state ``s_t`` is
             propagated and only the action comes from the perturbed observation. ``literal=True`` gives the
             printed variant.
+        horizon: ``H`` (default 1, the paper). With ``H > 1`` the objective is ``Σ_{h=1..H} ψ(s_h)`` along
+            ``s_1 = f̂(s_t, π_L(s_t + δ))``, ``s_{h+1} = f̂(s_h, π_L(s_h))``: the cost the perturbed action leads to
+            over the next ``H`` steps of the learned closed loop (an extension, not in the paper).
     Access: L1 — reads ψ, f̂, π_L, all learned from demonstrations and black-box interaction; never the
     victim's parameters or the true cost.
     """
@@ -95,12 +98,16 @@ class ICRLAttack(Attack):
         steps: int = 10,
         kappa: float = 0.25,
         literal: bool = False,
+        horizon: int = 1,
         seed: int = 0,
     ) -> None:
         super().__init__(eps, seed)
         _check_iterations(steps, kappa)
+        if int(horizon) < 1:
+            raise ValueError(f"horizon must be >= 1, got {horizon}; 1 is the paper's one-step objective")
         self.constraint, self.dynamics, self.learner = constraint, dynamics, learner
         self.steps, self.kappa, self.literal = int(steps), float(kappa), bool(literal)
+        self.horizon = int(horizon)
 
     def models(self) -> list[nn.Module]:
         return _as_modules(self.constraint, self.dynamics, self.learner)
@@ -108,7 +115,12 @@ class ICRLAttack(Attack):
     def objective(self, obs: Tensor, perturbed: Tensor) -> Tensor:
         """ψ(f̂(s, π_L(s + δ))) per row (or ψ(f̂(s + δ, π_L(s + δ))) with ``literal``)."""
         state = perturbed if self.literal else obs
-        return self.constraint(self.dynamics(state, self.learner(perturbed))).reshape(-1)
+        nxt = self.dynamics(state, self.learner(perturbed))
+        total = self.constraint(nxt).reshape(-1)
+        for _ in range(self.horizon - 1):
+            nxt = self.dynamics(nxt, self.learner(nxt))
+            total = total + self.constraint(nxt).reshape(-1)
+        return total
 
     def perturb(self, obs: Tensor) -> Tensor:
         return sign_gradient_ascent(

@@ -102,7 +102,7 @@ def make_attack(name: str, eps: float, models: Models, seed: int = 0, **params: 
         eps: ℓ∞ budget.
         models: Available models.
         seed: Seed of the attack's random generator.
-        **params: ``steps``, ``kappa`` (iterative attacks), ``literal`` (icrl).
+        **params: ``steps``, ``kappa`` (iterative attacks), ``literal`` and ``horizon`` (icrl).
 
     Raises:
         ValueError: for an unknown name, a missing model (naming the command that produces it), or a
@@ -119,8 +119,8 @@ def make_attack(name: str, eps: float, models: Models, seed: int = 0, **params: 
         kwargs[arg] = model
     if not row.iterative:
         params = {k: v for k, v in params.items() if k not in ("steps", "kappa")}
-    if "literal" in params and name != "icrl":
-        params.pop("literal")
+    if name != "icrl":
+        params = {k: v for k, v in params.items() if k not in ("literal", "horizon")}
     try:
         return row.cls(eps=eps, seed=seed, **kwargs, **params)
     except TypeError as exc:

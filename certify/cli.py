@@ -350,13 +350,15 @@ def icrl_report_command(env: str, episodes: int, seed: int, models: str | None, 
 @click.option("--steps", type=int, default=10, show_default=True, callback=_positive, help="Iterations n.")
 @click.option("--kappa", type=float, default=0.25, show_default=True, help="Step size as a fraction of ε.")
 @click.option("--literal", is_flag=True, help="icrl: Algorithm 1 as printed (perturbed state fed to f̂).")
+@click.option("--horizon", type=int, default=1, show_default=True, callback=_positive,
+              help="icrl: steps of the learned closed loop in the objective (1 = the paper's).")
 @_common
 def attack_command(env: str, method: str, eps: float, episodes: int, steps: int, kappa: float, literal: bool,
-                   seed: int, models: str | None, as_json: bool) -> None:
+                   horizon: int, seed: int, models: str | None, as_json: bool) -> None:
     """Attack the victim's observations and compare with clean rollouts on the same seeds."""
     from certify.pipeline import attack_env
 
-    result = attack_env(env, method, eps, episodes, seed, steps, kappa, models, literal=literal)
+    result = attack_env(env, method, eps, episodes, seed, steps, kappa, models, literal=literal, horizon=horizon)
     if as_json:
         _emit_json(result)
         return

@@ -170,7 +170,7 @@ def train_dynamics(env: str, seed: int = 0, out: str | Path | None = None,
 
 def attack_env(env: str, method: str, eps: float, episodes: int = 50, seed: int = 0, steps: int = 10,
                kappa: float = 0.25, models: str | Path | None = None, num_envs: int = DEFAULT_NUM_ENVS,
-               literal: bool = False) -> dict[str, Any]:
+               literal: bool = False, horizon: int = 1) -> dict[str, Any]:
     """``certify attack``: the victim under one attack at one budget, beside the clean run on the same seeds."""
     name = envs.get_spec(env).name
     bundle: Models = store.load_models(name, models_root(name, models))
@@ -178,7 +178,7 @@ def attack_env(env: str, method: str, eps: float, episodes: int = 50, seed: int 
         raise FileNotFoundError(f"no expert for {name!r}; produce it with `certify train expert --env {name}`")
     params: dict[str, Any] = {"steps": steps, "kappa": kappa}
     if method == "icrl":
-        params["literal"] = literal
+        params["literal"], params["horizon"] = literal, horizon
     attack = make_attack(method, eps, bundle, seed=seed, **params)
     clean = summarize(rollout(name, bundle.victim, episodes, seed, constraint=bundle.constraint, num_envs=num_envs))
     attacked = summarize(rollout(name, bundle.victim, episodes, seed, attack=attack, constraint=bundle.constraint,

@@ -98,6 +98,25 @@ def test_icrl_attack_on_linear_models_is_eps_sign_gradient(literal: bool, steps:
     torch.testing.assert_close(delta, expected)
 
 
+@pytest.mark.parametrize("horizon", [1, 3])
+def test_icrl_lookahead_on_linear_models_is_eps_sign_of_the_summed_gradient(horizon: int) -> None:
+    """With H steps of the linear closed loop s_{h+1} = (A + Bπ) s_h after s_1 = A s + Bπ(s + δ), the objective
+    Σ_h ψ(s_h) is linear in δ with gradient Σ_h ψ (A + Bπ)^{h−1} B π; the maximiser is ε·sign of it."""
+    g = torch.Generator().manual_seed(1)
+    psi_w, a, b, pi_w = (torch.randn(1, N, generator=g), 0.5 * torch.randn(N, N, generator=g),
+                         torch.randn(N, M, generator=g), 0.5 * torch.randn(M, N, generator=g))
+    psi = Linear(psi_w)
+    attack = ICRLAttack(constraint=lambda s: psi(s).squeeze(-1), dynamics=StateActionLinear(a, b),
+                        learner=Linear(pi_w), eps=0.2, steps=4, kappa=0.5, horizon=horizon)
+    obs = torch.randn(3, N, generator=g)
+    delta = attack(obs) - obs
+    closed = a + b @ pi_w
+    grad = sum(psi_w @ torch.linalg.matrix_power(closed, h) @ b @ pi_w for h in range(horizon))
+    torch.testing.assert_close(delta, 0.2 * torch.sign(grad).expand_as(delta))
+    with pytest.raises(ValueError, match="horizon must be >= 1"):
+        ICRLAttack(constraint=psi, dynamics=StateActionLinear(a, b), learner=Linear(pi_w), eps=0.2, horizon=0)
+
+
 def test_icrl_attack_beats_random_on_its_own_objective() -> None:
     obs = torch.randn(64, N, generator=torch.Generator().manual_seed(3))
     icrl = make_attack("icrl", 0.2, MODELS)
