@@ -113,6 +113,9 @@ def test_attack_and_report_commands(models) -> None:
         (["attack", "--env", "ant", "--method", "icrl", "--eps", "0.1"], "unknown env"),
         (["attack", "--env", ENV, "--method", "icrl", "--eps", "inf"], "finite"),
         (["evaluate", "--env", ENV, "--models", "/nonexistent"], "does not exist"),
+        (["train", "icrl", "--env", ENV, "--psi-features", "x,y"], "comma-separated indices"),
+        (["attack", "--env", ENV, "--method", "icrl", "--eps", "0.1", "--horizon", "0"], "must be >= 1"),
+        (["bound", "--env", ENV, "--sdp", "magic"], "'magic' is not one of"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args: list[str], needle: str, tmp_path) -> None:
@@ -176,3 +179,14 @@ def test_sdp_the_solver_fails_on(models, monkeypatch) -> None:
     r = _json(*args)
     for name, c in r["constants"]["constants"].items():
         assert math.isfinite(c["upper"]), name
+
+
+def test_psi_features_out_of_range_is_refused_before_anything_is_written(models, tmp_path) -> None:
+    import shutil
+
+    for f in models.glob("demos*"):
+        shutil.copy(f, tmp_path)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    result = CliRunner().invoke(cli, ["train", "icrl", "--env", ENV, "--out", str(tmp_path), "--psi-features", "0,99"])
+    assert result.exit_code == 2 and "features must be distinct indices in [0, 7)" in result.stderr, result.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
