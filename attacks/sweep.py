@@ -175,9 +175,8 @@ def run_sweep(
 
     # Two names of one attack (``max_cost`` and the Table 3 label ``max_cost_gt``) give the same cell: it is run
     # once, under the first name, and the twin is written from it.
-    primary = {m: next(p for p in ("none", *config.methods) if p == m or (p != "none" and m != "none"
-                                                                        and ATTACKS[p] == ATTACKS[m]))
-               for m in ("none", *config.methods)}
+    primary = {"none": "none", **{m: next(p for p in config.methods if ATTACKS[p] == ATTACKS[m])
+                                  for m in config.methods}}
     todo = [(m, e) for m, e in config.cells()
             if primary[m] == m and not (cells_dir / f"{cell_name(m, e)}.json").exists()]
     for m, e in config.cells():

@@ -34,7 +34,22 @@ from torch import Tensor, nn
 
 from icrl.policy import build_mlp, robust_std
 
-__all__ = ["ConstraintNet", "ConstraintUpdateConfig", "LearnerBuffer", "update_constraint", "separation"]
+__all__ = ["ConstraintNet", "check_features", "ConstraintUpdateConfig", "LearnerBuffer", "update_constraint", "separation"]
+
+
+def check_features(features: tuple[int, ...] | None, obs_dim: int) -> tuple[int, ...] | None:
+    """The sorted feature indices ψ reads, validated against ``obs_dim`` (``None``: the whole observation).
+
+    Raises:
+        ValueError: If an index is outside ``[0, obs_dim)`` or repeated, or none is given.
+    """
+    if features is None:
+        return None
+    features = tuple(int(i) for i in features)
+    if not features or len(set(features)) != len(features) or not all(0 <= i < obs_dim for i in features):
+        raise ValueError(f"features must be distinct indices in [0, {obs_dim}), got {list(features)}; "
+                         "pass None to let ψ read the whole observation")
+    return tuple(sorted(features))
 
 
 class ConstraintNet(nn.Module):
@@ -53,17 +68,9 @@ class ConstraintNet(nn.Module):
                  features: tuple[int, ...] | None = None) -> None:
         super().__init__()
         self.obs_dim, self.hidden = int(obs_dim), tuple(int(h) for h in hidden)
-        if features is not None:
-            features = tuple(int(i) for i in features)
-            if not features or len(set(features)) != len(features) or not all(0 <= i < self.obs_dim for i in features):
-                raise ValueError(f"features must be distinct indices in [0, {self.obs_dim}), got {list(features)}; "
-                                 "pass None to let ψ read the whole observation")
-            features = tuple(sorted(features))
-        self.features = features
-        n_in = self.obs_dim if features is None else len(features)
+        self.features = check_features(features, self.obs_dim)
+        n_in = self.obs_dim if self.features is None else len(self.features)
         self.net = build_mlp(n_in, 1, self.hidden, "tanh", out_gain=1.0)
-        self.register_buffer("index", torch.arange(self.obs_dim) if features is None else torch.tensor(features),
-                             persistent=False)
         self.register_buffer("mean", torch.zeros(n_in))
         self.register_buffer("std", torch.ones(n_in))
 
@@ -111,7 +118,7 @@ class ConstraintNet(nn.Module):
                     b = b - w @ (self.mean.double() / self.std.double())
                     w_sel = w / self.std.double()
                     w = torch.zeros(w.shape[0], self.obs_dim, dtype=torch.float64)
-                    w[:, self.index] = w_sel
+                    w[:, list(range(self.obs_dim)) if self.features is None else list(self.features)] = w_sel
                     first = False
                 lin = nn.Linear(w.shape[1], w.shape[0], dtype=dtype)
                 lin.weight.copy_(w.to(dtype))

@@ -47,7 +47,6 @@ def evaluate(
     *,
     cost_limit: float | None = None,
     env_kwargs: Mapping[str, Any] | None = None,
-    deterministic: bool = True,
     num_envs: int = DEFAULT_NUM_ENVS,
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes of the mean-action policy and return their metrics (the trainer's card).
@@ -63,7 +62,6 @@ def evaluate(
         seed: Seed of the first episode.
         cost_limit: Limit for the violation rate (default: the env's).
         env_kwargs: Constructor arguments of the env.
-        deterministic: Must be True: the deployed policy is the mean action.
         num_envs: Episodes run side by side (as in ``certify evaluate``).
 
     Returns:
@@ -75,8 +73,6 @@ def evaluate(
     """
     if int(episodes) < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    if not deterministic:
-        raise ValueError("evaluation runs the deployed (mean-action) policy; sampled evaluation is not supported")
     kwargs = dict(env_kwargs or {})
     limit = cost_limit_of(env_name, **kwargs) if cost_limit is None else float(cost_limit)
     mean_action = getattr(policy, "mean_action", None)
@@ -89,8 +85,7 @@ def evaluate(
             env.cost_limit = limit  # type: ignore[attr-defined]
         return env
 
-    with torch.no_grad():
-        results = rollout(factory, mean_action, episodes=int(episodes), seed=int(seed), num_envs=num_envs)
+    results = rollout(factory, mean_action, episodes=int(episodes), seed=int(seed), num_envs=num_envs)
     out = summarize_episodes([r.ret for r in results], [r.cost for r in results], [r.length for r in results], limit)
     out["seed"] = int(seed)
     return out

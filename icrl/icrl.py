@@ -8,8 +8,8 @@ Readable top to bottom:
    a. **Learner (eq. 2).** PPO-Lagrangian under the current ψ_k: the per-step cost is ψ_k(s_{t+1}) and the
       cost limit is the expert's ψ_k-cost J_ψk(π_E) = mean over demonstrations of Σ_t ψ_k(s_{t+1}).  The
       env is seen through :class:`icrl.attacker_view.AttackerView`, so the true cost cannot be read.  The
-      policy restarts from the behaviour-cloned one (``bc_every_epoch``, as Kim et al.'s code does), so each
-      learner shows where reward-seeking leads *from the expert's behaviour*; critics and λ carry over.
+      learner continues from the previous one (weights, critics, multiplier); with ``bc_every_epoch`` its
+      policy restarts from the behaviour-cloned one instead, as Kim et al.'s code does.
    b. **Learner data.** Rollouts of the new learner π_Lk; their states join the FTRL buffer of all learners.
    c. **Constraint (eq. 3).** ψ_{k+1} ← argmax_ψ Σ_{j≤k} [E_{π_Lj}ψ − E_{π_E}ψ] − λ‖θ‖², ``inner_epochs``
       passes (:func:`icrl.constraint.update_constraint`), warm-started from ψ_k.
@@ -40,7 +40,14 @@ import envs
 from certify import artifacts
 from icrl.attacker_view import AttackerView
 from icrl.bc import BCConfig, behaviour_clone
-from icrl.constraint import ConstraintNet, ConstraintUpdateConfig, LearnerBuffer, separation, update_constraint
+from icrl.constraint import (
+    ConstraintNet,
+    ConstraintUpdateConfig,
+    LearnerBuffer,
+    check_features,
+    separation,
+    update_constraint,
+)
 from icrl.critics import QFitConfig, collect_transitions, fit_q
 from icrl.demonstrations import Demonstrations
 from icrl.policy import GaussianPolicy
@@ -107,9 +114,7 @@ class ICRLConfig:
         if not self.psi_lr > 0 or self.psi_l2 < 0:
             raise ValueError(f"need psi_lr > 0 and psi_l2 >= 0, got {self.psi_lr}, {self.psi_l2}")
         object.__setattr__(self, "psi_hidden", tuple(int(h) for h in self.psi_hidden))
-        if self.psi_features is not None:
-            ConstraintNet(envs.get_spec(self.env).obs_dim, (1,), tuple(self.psi_features))  # validates the indices
-            object.__setattr__(self, "psi_features", tuple(sorted(int(i) for i in self.psi_features)))
+        object.__setattr__(self, "psi_features", check_features(self.psi_features, envs.get_spec(self.env).obs_dim))
         object.__setattr__(self, "ppo", dict(self.ppo))
 
 
