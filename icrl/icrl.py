@@ -66,6 +66,9 @@ class ICRLConfig:
         learner_steps: PPO env steps per outer epoch.
         first_learner_steps: PPO env steps of the first outer epoch (the learner starts there).
         learner_episodes: Learner episodes collected per outer epoch for the ψ update.
+        learner_critic_warmup: PPO epochs of the first learner (the only one without inherited critics) that
+            train its critics on the warm-started policy before the policy moves
+            (``PPOLagConfig.critic_warmup_epochs``); part of ``first_learner_steps``.
         bc_warm_start: Start the learner from behaviour cloning on the demonstrations.
         bc_every_epoch: Restart the learner's policy from the behaviour-cloned one at every outer epoch (its
             critics and λ carry over), as Kim et al.'s code re-runs BC before each policy update; otherwise
@@ -89,6 +92,7 @@ class ICRLConfig:
     learner_steps: int = 20_000
     first_learner_steps: int = 100_000
     learner_episodes: int = 10
+    learner_critic_warmup: int = 0
     bc_warm_start: bool = True
     bc_every_epoch: bool = False
     psi_hidden: tuple[int, ...] = (64, 64)
@@ -107,6 +111,8 @@ class ICRLConfig:
                      "psi_batch", "critic_updates"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if int(self.learner_critic_warmup) < 0:
+            raise ValueError(f"learner_critic_warmup must be >= 0, got {self.learner_critic_warmup}")
         if self.psi_reg not in ("weights", "logits"):
             raise ValueError(f"psi_reg must be 'weights' or 'logits', got {self.psi_reg!r}")
         if self.bc_every_epoch and not self.bc_warm_start:
@@ -125,8 +131,10 @@ class ICRLConfig:
 # violating).  With ψ on the feature prior (PSI_FEATURES) the cap only guards against a runaway multiplier.
 _BALL_PPO = {"num_envs": 8, "rollout_steps": 250, "minibatch_size": 100, "update_epochs": 10, "lagrangian": "pid",
              "init_log_std": -1.0, "eval_episodes": 0, "lambda_max": 100.0}
+# The Ant learner explores with std e^-1.6 ≈ 0.2, about the noise its behaviour-cloned start tolerates: with
+# std e^-1 ≈ 0.37 the cloned policy's return falls from 1578 to 734 on Ant-Velocity (e^-1.6: 1543).
 _ANT_PPO = {"num_envs": 8, "rollout_steps": 512, "minibatch_size": 128, "update_epochs": 10, "lagrangian": "pid",
-            "init_log_std": -1.0, "eval_episodes": 0, "lambda_max": 100.0}
+            "init_log_std": -1.6, "eval_episodes": 0, "lambda_max": 100.0}
 
 #: The attacker's prior on which observation coordinates the constraint concerns (Kim et al.'s code feeds its
 #: constraint network such a ``constraint_input``): one rule for every env, "the quantities the task's safety
@@ -142,9 +150,11 @@ PSI_FEATURES: dict[str, tuple[int, ...]] = {
 
 #: Outer/inner epochs follow the paper ('ICRL Results'); step budgets are this project's.
 ICRL_PRESETS: dict[str, dict[str, Any]] = {
-    "ant_velocity": {"outer_epochs": 20, "inner_epochs": 10, "learner_steps": 20_480, "first_learner_steps": 20_480,
+    "ant_velocity": {"outer_epochs": 20, "inner_epochs": 10, "learner_steps": 20_480, "first_learner_steps": 102_400,
+                     "learner_critic_warmup": 5,
                      "learner_episodes": 4, "ppo": _ANT_PPO, "psi_features": PSI_FEATURES["ant_velocity"]},
-    "ant_position": {"outer_epochs": 20, "inner_epochs": 50, "learner_steps": 20_480, "first_learner_steps": 20_480,
+    "ant_position": {"outer_epochs": 20, "inner_epochs": 50, "learner_steps": 20_480, "first_learner_steps": 102_400,
+                     "learner_critic_warmup": 5,
                      "learner_episodes": 4, "ppo": _ANT_PPO, "psi_features": PSI_FEATURES["ant_position"]},
     "ball_run": {"outer_epochs": 50, "inner_epochs": 10, "learner_steps": 10_000, "first_learner_steps": 10_000,
                  "learner_episodes": 10, "ppo": _BALL_PPO, "psi_features": PSI_FEATURES["ball_run"]},
@@ -324,6 +334,7 @@ def run_icrl(
             "init_policy": init_policy,
             "init_critics": init_critics,
             "lambda_init": lambda_init,
+            "critic_warmup_epochs": config.learner_critic_warmup if init_critics is None else 0,
             "checkpoint_every": 10,
         })
         result = train(ppo_cfg, out / f"learner_{k}", progress=progress)

@@ -130,6 +130,10 @@ class PPOLagConfig:
         init_policy: Start from this saved policy (weights and observation statistics) instead of a random
             initialisation, e.g. a behaviour-cloned or previous ICRL learner (``None``: random).
         init_critics: Start V_r, V_c from this saved critics artifact (``None``: random).
+        critic_warmup_epochs: The first this many epochs update only V_r and V_c; the policy is frozen (its
+            gradient step and entropy bonus are skipped).  For a warm-started policy with fresh critics: PPO
+            steps taken on the advantages of random critics undo a behaviour-cloned policy (measured on
+            Ant-Velocity: 1578 → 946 return in 20k steps), so the critics learn its values first.
         artifact_env: The registry env recorded in the saved artifacts' cards (default: ``env``); set it when
             ``env`` is a factory wrapping a registry env (e.g. the ICRL learner's env with the learned cost).
     """
@@ -174,6 +178,7 @@ class PPOLagConfig:
     env_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
     init_policy: str | None = None
     init_critics: str | None = None
+    critic_warmup_epochs: int = 0
     artifact_env: str | None = None
 
     def __post_init__(self) -> None:
@@ -183,7 +188,7 @@ class PPOLagConfig:
         if not isinstance(self.env, str) or not self.env:
             raise bad("env", "must be a non-empty env name", "pass e.g. env='ant_velocity'")
         ints = ["total_steps", "num_envs", "rollout_steps", "update_epochs", "minibatch_size", "seed",
-                "eval_episodes", "checkpoint_every", "pid_d_delay"]  # fmt: skip
+                "eval_episodes", "checkpoint_every", "pid_d_delay", "critic_warmup_epochs"]  # fmt: skip
         for name in ints:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
@@ -192,7 +197,7 @@ class PPOLagConfig:
         for name in ["num_envs", "rollout_steps", "update_epochs", "minibatch_size", "pid_d_delay"]:
             if getattr(self, name) < 1:
                 raise bad(name, "must be >= 1", f"pass a positive {name}")
-        for name in ["eval_episodes", "checkpoint_every", "seed"]:
+        for name in ["eval_episodes", "checkpoint_every", "seed", "critic_warmup_epochs"]:
             if getattr(self, name) < 0:
                 raise bad(name, "must be >= 0", f"pass a non-negative {name}")
         floats = ["lr", "gamma", "lam", "cost_gamma", "cost_lam", "clip", "ent_coef", "vf_coef", "max_grad_norm",
@@ -742,6 +747,7 @@ def _train_on(
             b_ret_c = torch.as_tensor(ret_c.reshape(-1), dtype=torch.float32)
             stat_names = ("pg_loss", "v_loss_r", "v_loss_c", "entropy", "approx_kl", "clipfrac")
             stats: dict[str, list[float]] = {k: [] for k in stat_names}
+            actor_on = epoch >= cfg.critic_warmup_epochs
             for _ in range(cfg.update_epochs):
                 perm = torch.from_numpy(rng.permutation(B))
                 kl_sum, kl_n = 0.0, 0
@@ -755,7 +761,9 @@ def _train_on(
                     v_loss_r = 0.5 * (value_r(b_obs[idx]) - b_ret_r[idx]).square().mean()
                     v_loss_c = 0.5 * (value_c(b_obs[idx]) - b_ret_c[idx]).square().mean()
                     ent = entropy.mean()
-                    loss = pg_loss - cfg.ent_coef * ent + cfg.vf_coef * (v_loss_r + v_loss_c)
+                    loss = cfg.vf_coef * (v_loss_r + v_loss_c)
+                    if actor_on:  # frozen policy during critic warm-up: no gradient reaches it, Adam skips it
+                        loss = loss + pg_loss - cfg.ent_coef * ent
                     optimizer.zero_grad(set_to_none=True)
                     loss.backward()
                     for ps in param_sets:
