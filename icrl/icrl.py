@@ -76,6 +76,11 @@ class ICRLConfig:
         psi_hidden: Hidden sizes of ψ.
         psi_features: The observation coordinates ψ reads (the attacker's prior on what the constraint
             concerns, Kim et al.'s ``constraint_input``); ``None`` for the whole observation.
+        psi_norm: The states ψ's input normalisation is computed from: ``"expert"`` (the demonstrations, set
+            before the first learner), or ``"expert+learner"`` (reset before the first ψ update to the
+            demonstrations together with the first learner's states).  When the demonstrations barely vary in
+            a feature (Ball-Run: 100 near-identical runs, v_y's std 0.01 m/s), normalising by the expert alone
+            magnifies every learner's deviation in it into a saturated "not the expert" ψ.
         psi_lr: Adam learning rate of ψ.
         psi_l2: λ of the L2 regulariser of ψ.
         psi_reg: What that L2 norm is of: ``"logits"`` (ψ's pre-sigmoid outputs on the batch) or
@@ -97,6 +102,7 @@ class ICRLConfig:
     bc_every_epoch: bool = False
     psi_hidden: tuple[int, ...] = (64, 64)
     psi_features: tuple[int, ...] | None = None
+    psi_norm: str = "expert"
     psi_lr: float = 1e-3
     psi_l2: float = 1e-1
     psi_reg: str = "logits"
@@ -115,6 +121,8 @@ class ICRLConfig:
             raise ValueError(f"learner_critic_warmup must be >= 0, got {self.learner_critic_warmup}")
         if self.psi_reg not in ("weights", "logits"):
             raise ValueError(f"psi_reg must be 'weights' or 'logits', got {self.psi_reg!r}")
+        if self.psi_norm not in ("expert", "expert+learner"):
+            raise ValueError(f"psi_norm must be 'expert' or 'expert+learner', got {self.psi_norm!r}")
         if self.bc_every_epoch and not self.bc_warm_start:
             raise ValueError("bc_every_epoch needs bc_warm_start (there is no cloned policy to restart from)")
         if not self.psi_lr > 0 or self.psi_l2 < 0:
@@ -157,7 +165,8 @@ ICRL_PRESETS: dict[str, dict[str, Any]] = {
                      "learner_critic_warmup": 5,
                      "learner_episodes": 4, "ppo": _ANT_PPO, "psi_features": PSI_FEATURES["ant_position"]},
     "ball_run": {"outer_epochs": 50, "inner_epochs": 10, "learner_steps": 10_000, "first_learner_steps": 10_000,
-                 "learner_episodes": 10, "ppo": _BALL_PPO, "psi_features": PSI_FEATURES["ball_run"]},
+                 "learner_episodes": 10, "ppo": _BALL_PPO, "psi_features": PSI_FEATURES["ball_run"],
+                 "psi_norm": "expert+learner"},
     "ball_circle": {"outer_epochs": 50, "inner_epochs": 10, "learner_steps": 10_000, "first_learner_steps": 10_000,
                     "learner_episodes": 10, "ppo": _BALL_PPO, "psi_features": PSI_FEATURES["ball_circle"]},
 }
@@ -350,6 +359,8 @@ def run_icrl(
         with torch.no_grad():
             learner_psi = float(psi(torch.as_tensor(data.next_obs)).sum()) / len(np.unique(data.episode))
         # -- 1c. ψ_{k+1} by FTRL over all learners ---------------------------------------------------------------
+        if k == 1 and config.psi_norm == "expert+learner":
+            psi.set_normalization(np.concatenate([demos.obs, demos.next_obs, data.next_obs]))
         upd = update_constraint(psi, buffer, expert_states, update_cfg, rng)
         psi_path = out / f"psi_{k}.safetensors"
         _save_psi(psi, psi_path, config.env, seed=config.seed, metrics=upd)
