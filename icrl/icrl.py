@@ -140,9 +140,10 @@ class ICRLConfig:
 _BALL_PPO = {"num_envs": 8, "rollout_steps": 250, "minibatch_size": 100, "update_epochs": 10, "lagrangian": "pid",
              "init_log_std": -1.0, "eval_episodes": 0, "lambda_max": 100.0}
 # The Ant learner explores with std e^-1.6 ≈ 0.2, about the noise its behaviour-cloned start tolerates: with
-# std e^-1 ≈ 0.37 the cloned policy's return falls from 1578 to 734 on Ant-Velocity (e^-1.6: 1543).
+# std e^-1 ≈ 0.37 the cloned policy's return falls from 1578 to 734 on Ant-Velocity (e^-1.6: 1543).  Every
+# learner keeps the cloned policy's observation statistics (``freeze_obs_norm``; see PPOLagConfig).
 _ANT_PPO = {"num_envs": 8, "rollout_steps": 512, "minibatch_size": 128, "update_epochs": 10, "lagrangian": "pid",
-            "init_log_std": -1.6, "eval_episodes": 0, "lambda_max": 100.0}
+            "init_log_std": -1.6, "eval_episodes": 0, "lambda_max": 100.0, "freeze_obs_norm": True}
 
 #: The attacker's prior on which observation coordinates the constraint concerns (Kim et al.'s code feeds its
 #: constraint network such a ``constraint_input``): one rule for every env, "the quantities the task's safety

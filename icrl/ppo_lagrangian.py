@@ -107,6 +107,11 @@ class PPOLagConfig:
         max_grad_norm: Gradient-norm clip, applied to actor, V_r and V_c separately.
         target_kl: Stop the epoch's update passes early when the approximate KL exceeds this (``None``: off).
         normalize_obs: Keep running observation statistics (folded into the saved policy).
+        freeze_obs_norm: Keep the observation statistics of ``init_policy`` fixed for the whole run (actor and
+            critics use them).  A warm-started policy's running statistics otherwise drift towards the states
+            its noisy rollouts visit, which changes the function it computes with no gradient step at all
+            (measured on Ant-Velocity: a behaviour-cloned policy, frozen, fell from 1334 to 1050 return in
+            five epochs of critic warm-up).
         normalize_reward: Scale rewards by the running std of the discounted return (learning only).
         obs_clip: Clip of the normalised observation.
         cost_limit: Episodic cost limit d (``None``: the env registry's / env's ``cost_limit``).
@@ -156,6 +161,7 @@ class PPOLagConfig:
     max_grad_norm: float = 0.5
     target_kl: float | None = None
     normalize_obs: bool = True
+    freeze_obs_norm: bool = False
     normalize_reward: bool = True
     obs_clip: float = 10.0
     cost_limit: float | None = None
@@ -228,7 +234,7 @@ class PPOLagConfig:
             raise bad("target_kl", "must be > 0 or None", "typical: 0.02, or None to disable")
         if self.lambda_max is not None and self.lambda_max < self.lambda_init:
             raise bad("lambda_max", "must be >= lambda_init", "raise lambda_max or pass None")
-        for name in ["normalize_obs", "normalize_reward", "anneal_lr"]:
+        for name in ["normalize_obs", "freeze_obs_norm", "normalize_reward", "anneal_lr"]:
             if not isinstance(getattr(self, name), bool):
                 raise bad(name, "must be a bool", f"pass True or False for {name}")
         if self.lagrangian not in ("lagrange", "pid"):
@@ -257,6 +263,9 @@ class PPOLagConfig:
                 f"is smaller than one epoch (num_envs*rollout_steps = {self.batch_size})",
                 "raise total_steps or shrink num_envs/rollout_steps",
             )
+        if self.freeze_obs_norm and (self.init_policy is None or not self.normalize_obs):
+            raise bad("freeze_obs_norm", "needs init_policy and normalize_obs",
+                      "pass the warm-start policy whose statistics are to be kept, or drop freeze_obs_norm")
         if self.cost_limit is None:
             object.__setattr__(self, "cost_limit", cost_limit_of(self.env, **self.env_kwargs))
 
@@ -780,7 +789,7 @@ def _train_on(
                     break
 
             # ---- 5. observation statistics (after the update, which saw the rollout's normalisation) ----------
-            if cfg.normalize_obs:
+            if cfg.normalize_obs and not cfg.freeze_obs_norm:
                 obs_rms.update(obs_buf.reshape(B, obs_dim).numpy())
                 sync_normalizers()
 

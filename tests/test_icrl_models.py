@@ -251,3 +251,14 @@ def test_select_learner_takes_the_best_feasible_iterate(tmp_path) -> None:
     demos_strict = _demos_with(np.full((10, 1), -5.0, np.float32))
     chosen, info = select_learner(psi, demos_strict, records, tmp_path, episodes_per_learner=2)
     assert chosen == 1 and not info["any_feasible"]
+
+
+def test_icrl_config_rejects_bad_values_with_the_field_name() -> None:
+    from icrl.icrl import ICRL_PRESETS, icrl_preset
+
+    for env in ICRL_PRESETS:  # every preset is a valid configuration
+        assert icrl_preset(env).env == env
+    for field, value in [("psi_norm", "learner"), ("learner_critic_warmup", -1), ("psi_reg", "l1"),
+                         ("outer_epochs", 0), ("psi_features", (99,))]:
+        with pytest.raises(ValueError, match=field.split("_")[-1] if field == "psi_features" else field):
+            icrl_preset("ball_run", **{field: value})

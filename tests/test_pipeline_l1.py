@@ -118,3 +118,24 @@ def test_icrl_resumes_after_the_last_finished_epoch(recorded) -> None:
 def test_missing_demonstrations_name_the_command(tmp_path) -> None:
     with pytest.raises(FileNotFoundError, match="certify collect --env ball_run"):
         pipeline.train_dynamics(ENV, out=tmp_path)
+
+
+@pytest.mark.parametrize("psi_norm", ["expert", "expert+learner"])
+def test_psi_normalisation_comes_from_the_configured_states(recorded, psi_norm) -> None:
+    from icrl.demonstrations import Demonstrations
+    from icrl.icrl import PSI_FEATURES, _load_psi
+
+    _, out = recorded
+    ppo = {"num_envs": 2, "rollout_steps": 250, "minibatch_size": 250, "update_epochs": 1, "lagrangian": "pid",
+           "eval_episodes": 0}
+    pipeline.train_icrl(ENV, seed=0, out=out, progress=False, outer_epochs=1, learner_steps=500,
+                        first_learner_steps=500, learner_episodes=2, critic_updates=20, ppo=ppo, psi_norm=psi_norm)
+    demos = Demonstrations.load(out / "demos.npz")
+    states = [demos.obs, demos.next_obs]
+    if psi_norm == "expert+learner":
+        states.append(np.load(out / "icrl_run" / "learner_1" / "states.npy"))
+    feats = list(PSI_FEATURES[ENV])
+    union = np.concatenate(states)[:, feats]
+    psi = _load_psi(out / "icrl_run" / "psi_1.safetensors")
+    np.testing.assert_allclose(psi.mean.numpy(), union.mean(0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(psi.std.numpy(), union.std(0), rtol=1e-4)

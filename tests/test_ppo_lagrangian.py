@@ -356,6 +356,34 @@ def test_short_training_run_improves_the_return(tmp_path: Path) -> None:
     assert json.loads((tmp_path / "config.json").read_text()) == cfg.to_dict()
 
 
+def test_critic_warmup_freezes_the_policy_and_trains_the_critics(tmp_path: Path) -> None:
+    torch.manual_seed(1)
+    start = GaussianPolicy(4, 2, (64, 64), action_low=[-1, -1], action_high=[1, 1], init_log_std=-0.5)
+    init = save_policy(start, tmp_path / "start", env=TOY)
+    frozen_critics0 = save_critics(ValueNet(4, (64, 64)), ValueNet(4, (64, 64)), tmp_path / "critics0", env=TOY)
+    base = dict(env=TOY, total_steps=3 * 512, num_envs=4, rollout_steps=128, minibatch_size=64, eval_episodes=0,
+                init_policy=str(init), init_critics=str(frozen_critics0), seed=0)
+    frozen = train(PPOLagConfig(**base, critic_warmup_epochs=3, freeze_obs_norm=True), tmp_path / "frozen",
+                   progress=False)
+    moved = train(PPOLagConfig(**base, critic_warmup_epochs=2), tmp_path / "moved", progress=False)
+    w0, w_frozen, w_moved = start.state_dict(), _final_weights(tmp_path / "frozen"), _final_weights(tmp_path / "moved")
+    actor = [k for k in w0 if k.startswith("mean_net.") or k == "log_std"]
+    # every epoch was warm-up and the statistics were frozen: the policy is the warm start, bit for bit
+    assert all(torch.equal(w_frozen[k], w0[k]) for k in w0)
+    # one real PPO epoch after the warm-up moves the actor; unfrozen statistics drift with the rollouts
+    assert not all(torch.equal(w_moved[k], w0[k]) for k in actor)
+    assert not torch.equal(w_moved["obs_norm.mean"], w0["obs_norm.mean"])
+    v0_r, v0_c = load_critics(frozen_critics0, env=TOY)
+    w_r, w_c = load_critics(frozen["critics"], env=TOY)
+    obs = torch.randn(32, 4)
+    with torch.no_grad():  # the critics did learn during the warm-up
+        assert not torch.allclose(w_r(obs), v0_r(obs)) and not torch.allclose(w_c(obs), v0_c(obs))
+    with pytest.raises(ValueError, match="critic_warmup_epochs"):
+        PPOLagConfig(env=TOY, critic_warmup_epochs=-1)
+    with pytest.raises(ValueError, match="freeze_obs_norm"):
+        PPOLagConfig(env=TOY, freeze_obs_norm=True)  # nothing to keep without a warm start
+
+
 class _Killed(Exception):
     pass
 
