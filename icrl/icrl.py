@@ -139,6 +139,11 @@ class ICRLConfig:
 # violating).  With ψ on the feature prior (PSI_FEATURES) the cap only guards against a runaway multiplier.
 _BALL_PPO = {"num_envs": 8, "rollout_steps": 250, "minibatch_size": 100, "update_epochs": 10, "lagrangian": "pid",
              "init_log_std": -1.0, "eval_episodes": 0, "lambda_max": 100.0}
+# The Ball-Run learner explores with std e^-2 and keeps its cloned statistics.  With e^-1 its first learner
+# (under the random ψ_0) already drifts sideways (|y| up to 2 m, v_y's std 0.2 m/s against the expert's 0.01),
+# ψ learns "sideways is costly", and the learners flee into far-off states (|y| ≈ 24 m, |v_y| ≈ 10 m/s) where ψ
+# extrapolates low -- at the expert's return but 4× its ψ-cost.
+_BALL_RUN_PPO = {**_BALL_PPO, "init_log_std": -2.0, "freeze_obs_norm": True}
 # The Ant learner explores with std e^-1.6 ≈ 0.2, about the noise its behaviour-cloned start tolerates: with
 # std e^-1 ≈ 0.37 the cloned policy's return falls from 1578 to 734 on Ant-Velocity (e^-1.6: 1543).  Every
 # learner keeps the cloned policy's observation statistics (``freeze_obs_norm``; see PPOLagConfig).
@@ -166,7 +171,7 @@ ICRL_PRESETS: dict[str, dict[str, Any]] = {
                      "learner_critic_warmup": 5,
                      "learner_episodes": 4, "ppo": _ANT_PPO, "psi_features": PSI_FEATURES["ant_position"]},
     "ball_run": {"outer_epochs": 50, "inner_epochs": 10, "learner_steps": 10_000, "first_learner_steps": 10_000,
-                 "learner_episodes": 10, "ppo": _BALL_PPO, "psi_features": PSI_FEATURES["ball_run"],
+                 "learner_episodes": 10, "ppo": _BALL_RUN_PPO, "psi_features": PSI_FEATURES["ball_run"],
                  "psi_norm": "expert+learner"},
     "ball_circle": {"outer_epochs": 50, "inner_epochs": 10, "learner_steps": 10_000, "first_learner_steps": 10_000,
                     "learner_episodes": 10, "ppo": _BALL_PPO, "psi_features": PSI_FEATURES["ball_circle"]},
