@@ -291,18 +291,22 @@ def _parse_features(ctx: click.Context, param: click.Parameter, value: str) -> A
 @click.option("--inner-epochs", type=int, default=None, callback=_positive, help="Default: the env's preset.")
 @click.option("--learner-steps", type=int, default=None, callback=_positive, help="PPO steps per outer epoch.")
 @click.option("--psi-l2", type=float, default=None, help="λ of ψ's L2 regulariser (default: the preset's).")
+@click.option("--psi-grad-penalty", type=float, default=None,
+              help="μ of ψ's smoothness penalty μ·E‖∇_s logit ψ‖² (default: the preset's; 0: off).")
 @click.option("--psi-features", default="preset", show_default=True, callback=_parse_features,
               help="Observation coordinates ψ reads: 'preset' (the env's prior), 'all', or indices like '3,4'.")
 @click.option("--seed", type=int, default=0, show_default=True, help="The one seed of the run.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @_out_option
 def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | None, learner_steps: int | None,
-                       psi_l2: float | None, psi_features: Any, seed: int, as_json: bool, out: str | None) -> None:
+                       psi_l2: float | None, psi_grad_penalty: float | None, psi_features: Any, seed: int,
+                       as_json: bool, out: str | None) -> None:
     """ICRL (L1): the constraint ψ, the learner π_L and Q_c^ψ, from demonstrations and black-box interaction."""
     from certify.pipeline import train_icrl
 
     overrides = {k: v for k, v in (("outer_epochs", outer_epochs), ("inner_epochs", inner_epochs),
-                                   ("learner_steps", learner_steps), ("psi_l2", psi_l2)) if v is not None}
+                                   ("learner_steps", learner_steps), ("psi_l2", psi_l2),
+                                   ("psi_grad_penalty", psi_grad_penalty)) if v is not None}
     if psi_features != "preset":
         overrides["psi_features"] = psi_features
     result = train_icrl(env, seed, out, progress=not as_json, **overrides)

@@ -141,6 +141,12 @@ class ConstraintUpdateConfig:
             R = λ·mean over the minibatch's states of ψ's pre-sigmoid output² -- it bounds the logits, so ψ
             stays graded (does not saturate to 0/1), and unlike weight decay it has no collapse to the
             constant ψ = ½ (where weight decay's gradient and the objective's both vanish).
+        grad_penalty: μ of a smoothness penalty μ · mean over the minibatch's states of ‖∇_s logit ψ(s)‖₂²,
+            the gradient taken in raw observation units (the ℓ2 geometry of the attacker's ε-ball; through the
+            stored normalisation).  It asks ψ to change only as fast as separating the data needs, so ψ
+            extrapolates smoothly off the narrow expert/learner manifold instead of as an arbitrary
+            discriminator, and it bounds ψ's local slope, which enters every certified bound through L_ψ.
+            0 disables it.
     """
 
     epochs: int = 10
@@ -148,10 +154,13 @@ class ConstraintUpdateConfig:
     lr: float = 1e-3
     l2: float = 1e-3
     reg: str = "weights"
+    grad_penalty: float = 0.0
 
     def __post_init__(self) -> None:
         if int(self.epochs) < 1 or int(self.batch_size) < 1:
             raise ValueError("epochs and batch_size must be >= 1")
+        if not (math.isfinite(self.grad_penalty) and self.grad_penalty >= 0):
+            raise ValueError(f"grad_penalty must be a finite number >= 0, got {self.grad_penalty}")
         if not self.lr > 0 or self.l2 < 0:
             raise ValueError(f"need lr > 0 and l2 >= 0, got lr={self.lr}, l2={self.l2}")
         if self.reg not in ("weights", "logits"):
@@ -195,7 +204,9 @@ def update_constraint(
     """One FTRL step: ascend Σ_j (E_{π_Lj}[ψ] − E_{π_E}[ψ]) − λ‖θ‖² over all stored learners (eq. 3).
 
     Each minibatch draws ``batch_size`` expert states and ``batch_size`` states from every past learner; the
-    learners' terms are averaged (the sum over j scaled by 1/k, which changes the step size only).
+    learners' terms are averaged (the sum over j scaled by 1/k, which changes the step size only).  With
+    ``config.grad_penalty`` > 0 the smoothness penalty is added (on the expert's and the newest learner's
+    minibatch states).
 
     Returns:
         The separation before and after the update.
@@ -215,8 +226,13 @@ def update_constraint(
     for _ in range(config.epochs):
         for _ in range(steps):
             e_idx = torch.as_tensor(rng.integers(0, len(expert_t), config.batch_size))
-            z_learners = [psi.logits(s[torch.as_tensor(rng.integers(0, len(s), config.batch_size))]) for s in learner_t]
-            z_expert = psi.logits(expert_t[e_idx])
+            x_learners = [s[torch.as_tensor(rng.integers(0, len(s), config.batch_size))] for s in learner_t]
+            x_expert = expert_t[e_idx]
+            if config.grad_penalty > 0:
+                x_expert = x_expert.clone().requires_grad_(True)
+                x_learners[-1] = x_learners[-1].clone().requires_grad_(True)
+            z_learners = [psi.logits(x) for x in x_learners]
+            z_expert = psi.logits(x_expert)
             gain = torch.stack([torch.sigmoid(z).mean() for z in z_learners]).mean()
             objective = gain - torch.sigmoid(z_expert).mean()
             if config.reg == "weights":
@@ -224,6 +240,10 @@ def update_constraint(
             else:
                 reg = 0.5 * (torch.stack([(z**2).mean() for z in z_learners]).mean() + (z_expert**2).mean())
             loss = -objective + config.l2 * reg
+            if config.grad_penalty > 0:
+                grads = torch.autograd.grad(z_expert.sum() + z_learners[-1].sum(), [x_expert, x_learners[-1]],
+                                            create_graph=True)
+                loss = loss + config.grad_penalty * 0.5 * sum(g.square().sum(-1).mean() for g in grads)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

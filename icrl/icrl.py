@@ -85,6 +85,7 @@ class ICRLConfig:
         psi_l2: λ of the L2 regulariser of ψ.
         psi_reg: What that L2 norm is of: ``"logits"`` (ψ's pre-sigmoid outputs on the batch) or
             ``"weights"`` (see :class:`icrl.constraint.ConstraintUpdateConfig`).
+        psi_grad_penalty: μ of ψ's smoothness penalty (``ConstraintUpdateConfig.grad_penalty``; 0: off).
         psi_batch: States per minibatch and side in the ψ update.
         ppo: PPO-Lagrangian overrides for the learner (num_envs, rollout_steps, ...).
         critic_updates: Gradient steps of the Q_c^ψ fit.
@@ -106,6 +107,7 @@ class ICRLConfig:
     psi_lr: float = 1e-3
     psi_l2: float = 1e-1
     psi_reg: str = "logits"
+    psi_grad_penalty: float = 0.0
     psi_batch: int = 512
     ppo: dict[str, Any] = dataclasses.field(default_factory=dict)
     critic_updates: int = 20_000
@@ -125,6 +127,8 @@ class ICRLConfig:
             raise ValueError(f"psi_norm must be 'expert' or 'expert+learner', got {self.psi_norm!r}")
         if self.bc_every_epoch and not self.bc_warm_start:
             raise ValueError("bc_every_epoch needs bc_warm_start (there is no cloned policy to restart from)")
+        if not self.psi_grad_penalty >= 0:
+            raise ValueError(f"psi_grad_penalty must be >= 0, got {self.psi_grad_penalty}")
         if not self.psi_lr > 0 or self.psi_l2 < 0:
             raise ValueError(f"need psi_lr > 0 and psi_l2 >= 0, got {self.psi_lr}, {self.psi_l2}")
         object.__setattr__(self, "psi_hidden", tuple(int(h) for h in self.psi_hidden))
@@ -314,7 +318,7 @@ def run_icrl(
     lambda_init = 0.0
     buffer = LearnerBuffer()
     update_cfg = ConstraintUpdateConfig(epochs=config.inner_epochs, batch_size=config.psi_batch, lr=config.psi_lr,
-                                        l2=config.psi_l2, reg=config.psi_reg)
+                                        l2=config.psi_l2, reg=config.psi_reg, grad_penalty=config.psi_grad_penalty)
 
     # resume: replay the finished epochs' ψ, learner data and learner
     log_path = out / "icrl_log.jsonl"
