@@ -262,3 +262,33 @@ def test_icrl_config_rejects_bad_values_with_the_field_name() -> None:
                          ("outer_epochs", 0), ("psi_features", (99,))]:
         with pytest.raises(ValueError, match=field.split("_")[-1] if field == "psi_features" else field):
             icrl_preset("ball_run", **{field: value})
+
+
+def _logit_slope(psi: ConstraintNet, states: np.ndarray) -> float:
+    x = torch.as_tensor(states).requires_grad_(True)
+    (g,) = torch.autograd.grad(psi.logits(x).sum(), x)
+    return float(g.norm(dim=-1).max())
+
+
+def test_grad_penalty_bounds_psi_slope_in_raw_units_and_still_separates() -> None:
+    """Expert and learner 0.1 apart in x (raw units, std 0.02 each): unpenalised, ψ's logit becomes a steep step
+    between them; with μ > 0 its slope on the data shrinks severalfold and ψ still ranks learner above expert.
+    The normalisation (std ≈ 0.06) would hide a slope taken in normalised units by that factor."""
+    rng = np.random.default_rng(5)
+    expert = np.stack([rng.normal(-3.0, 0.02, 2000), rng.normal(0, 1, 2000)], 1).astype(np.float32)
+    learner = np.stack([rng.normal(-2.9, 0.02, 2000), rng.normal(0, 1, 2000)], 1).astype(np.float32)
+    slopes, gaps = {}, {}
+    for mu in (0.0, 1e-2):
+        torch.manual_seed(0)
+        psi = ConstraintNet(2, (32, 32))
+        psi.set_normalization(np.concatenate([expert, learner]))
+        buf = LearnerBuffer()
+        buf.add(learner)
+        cfg = ConstraintUpdateConfig(epochs=40, batch_size=256, lr=3e-3, l2=0.01, reg="logits", grad_penalty=mu)
+        update_constraint(psi, buf, expert, cfg, np.random.default_rng(0))
+        slopes[mu] = _logit_slope(psi, np.concatenate([expert, learner]))
+        gaps[mu] = separation(psi, [learner], expert)
+    assert slopes[1e-2] < slopes[0.0] / 3, slopes
+    assert gaps[1e-2] > 0.05, gaps
+    with pytest.raises(ValueError, match="grad_penalty"):
+        ConstraintUpdateConfig(grad_penalty=-1.0)
