@@ -245,7 +245,8 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
 
     * the learner's return and true cost over ``episodes`` episodes (the paper's Table 2), beside the expert's;
     * ψ against the true constraint ψ* on held-out states from expert, learner and random-policy rollouts:
-      ROC-AUC, and quantiles of |ψ − ψ*| (Theorem 1's ξ, estimated, not a uniform bound);
+      ROC-AUC (on all three, on the expert's and learner's states alone, and per source), and quantiles of
+      |ψ − ψ*| (Theorem 1's ξ, estimated, not a uniform bound);
     * f̂'s held-out one-step and 10-step errors on unseen expert episodes.
     """
     from certify.theorems import estimate_xi
@@ -279,8 +280,13 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
         all_s.append(scores)
         all_y.append(labels)
     scores, labels = np.concatenate(all_s), np.concatenate(all_y)
-    report["psi"] = {"auc": _auc(scores, labels), **_xi(estimate_xi(scores, labels.astype(np.float64))),
-                     "by_source": per_source}
+    # The states ICRL learns from are the expert's and the learners'; a random policy's lie off every learner's
+    # support, where ψ is an extrapolation that no FTRL data constrains (and where the ICRL attack, which
+    # perturbs the victim along its own trajectory, does not look).  Both AUCs are reported.
+    on_policy = np.concatenate([np.full(len(all_s[0]), True), np.full(len(all_s[1]), True),
+                                np.full(len(all_s[2]), False)])
+    report["psi"] = {"auc": _auc(scores, labels), "auc_expert_learner": _auc(scores[on_policy], labels[on_policy]),
+                     **_xi(estimate_xi(scores, labels.astype(np.float64))), "by_source": per_source}
     if store.role_path(name, "dynamics", root).exists():
         dyn = store.load_role(name, "dynamics", root)
         held = collect(lambda: envs.make(name), _mean_action(expert), max(5, episodes // 5), held_seed + 4)

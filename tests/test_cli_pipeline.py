@@ -97,7 +97,8 @@ def test_attack_and_report_commands(models) -> None:
     assert r["attacked"]["max_perturbation"] <= 0.1 + 1e-6
     assert r["attack"]["access"] == "L1"
     rep = _json("icrl-report", "--env", ENV, "--models", str(models), "--episodes", "5")
-    assert 0 <= rep["psi"]["auc"] <= 1 or math.isnan(rep["psi"]["auc"])
+    for key in ("auc", "auc_expert_learner"):
+        assert 0 <= rep["psi"][key] <= 1 or math.isnan(rep["psi"][key])
     assert rep["dynamics"]["mse_10"] >= 0
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from icrl.attacker_view import AttackerView, ThreatModelError
 from icrl.constraint import ConstraintNet, ConstraintUpdateConfig, LearnerBuffer, separation, update_constraint
@@ -292,3 +294,19 @@ def test_grad_penalty_bounds_psi_slope_in_raw_units_and_still_separates() -> Non
     assert gaps[1e-2] > 0.05, gaps
     with pytest.raises(ValueError, match="grad_penalty"):
         ConstraintUpdateConfig(grad_penalty=-1.0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 4), st.booleans()), min_size=2, max_size=40))
+def test_auc_rank_statistic_matches_the_pairwise_definition(rows) -> None:
+    """Differential: the rank-statistic AUC against P(score_pos > score_neg) + ½ P(tie), counted pair by pair."""
+    from certify.pipeline import _auc
+
+    scores = np.array([float(s) for s, _ in rows])
+    labels = np.array([y for _, y in rows])
+    pos, neg = scores[labels], scores[~labels]
+    if len(pos) == 0 or len(neg) == 0:
+        assert np.isnan(_auc(scores, labels))
+        return
+    pairs = [(1.0 if p > n else 0.5 if p == n else 0.0) for p in pos for n in neg]
+    assert _auc(scores, labels) == pytest.approx(np.mean(pairs), abs=1e-12)
