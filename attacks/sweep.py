@@ -148,6 +148,7 @@ def run_sweep(
     backend: str = "local",
     address: str | None = None,
     progress: Callable[[str], None] | None = None,
+    models_fingerprint: dict[str, str] | None = None,
 ) -> list[dict[str, Any]]:
     """Run (or resume) a sweep and write its reports.
 
@@ -158,9 +159,12 @@ def run_sweep(
         backend: ``"local"`` or ``"ray"``.
         address: Ray cluster address (``None``: a local ``ray.init()``).
         progress: Called with each cell's name when it is done (or found done).
+        models_fingerprint: What identifies the models (:func:`certify.store.fingerprint`), kept in
+            ``models.json``; finished cells are reused only if they were computed with the same models.
 
     Raises:
-        ValueError: if ``out_dir`` holds a sweep with a different config, or an unknown backend.
+        ValueError: if ``out_dir`` holds a sweep with a different config or with cells of other (or unrecorded)
+            models, or an unknown backend.
     """
     out = Path(out_dir)
     cells_dir = out / "cells"
@@ -169,6 +173,14 @@ def run_sweep(
     config_json = json.dumps(dataclasses.asdict(config), indent=2)
     if config_path.exists() and config_path.read_text() != config_json:
         raise ValueError(f"{out} holds a sweep with a different configuration; choose another --out or delete it")
+    if models_fingerprint is not None:
+        models_path = out / "models.json"
+        models_json = json.dumps(models_fingerprint, indent=2, sort_keys=True)
+        have_cells = any(cells_dir.glob("*.json"))
+        if have_cells and (not models_path.exists() or models_path.read_text() != models_json):
+            raise ValueError(f"{out} holds cells computed with other (or unrecorded) models than "
+                             f"{sorted(models_fingerprint)}; delete {cells_dir} to recompute them, or choose another --out")
+        _atomic_write(models_path, models_json)
     _atomic_write(config_path, config_json)
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")

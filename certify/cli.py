@@ -393,7 +393,7 @@ def sweep_command(env: str, methods: str | None, eps_list: str | None, episodes:
 
     from attacks.sweep import SweepConfig, run_sweep
     from certify.pipeline import default_out, models_root
-    from certify.store import load_models
+    from certify.store import fingerprint, load_models
 
     eps = tuple(_parse_floats(eps_list, "--eps")) if eps_list else ()
     kwargs: dict[str, Any] = {"methods": tuple(m.strip() for m in methods.split(","))} if methods else {}
@@ -404,7 +404,7 @@ def sweep_command(env: str, methods: str | None, eps_list: str | None, episodes:
 
     with tqdm(total=len(config.cells()), unit="cell") as bar:
         run_sweep(config, out_dir, partial(load_models, root=root), backend=backend, address=address,
-                  progress=lambda _name: bar.update(1))
+                  progress=lambda _name: bar.update(1), models_fingerprint=fingerprint(env, root))
     click.echo(f"wrote {out_dir}/table.md, results.csv, figure.png" + (", table3.md" if (out_dir / "table3.md").exists() else ""))
 
 

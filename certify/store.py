@@ -17,6 +17,7 @@ dynamics           f̂, :class:`DynamicsModel`            ``certify train dynami
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 from typing import Any
@@ -25,9 +26,10 @@ import torch
 from torch import nn
 
 from attacks.registry import Models
+from certify import artifacts
 from certify.artifacts import ArtifactError, _check_env, _check_layout, load_artifact, load_policy, models_dir, save_artifact, save_policy
 
-__all__ = ["ROLES", "role_path", "save_role", "load_role", "load_models", "available_roles", "L1_ROLES"]
+__all__ = ["ROLES", "role_path", "save_role", "load_role", "load_models", "available_roles", "fingerprint", "L1_ROLES"]
 
 #: role -> (module class name, artifact kind, producing command)
 ROLES: dict[str, tuple[str, str, str]] = {
@@ -105,6 +107,12 @@ def load_role(env: str, role: str, root: str | os.PathLike[str] | None = None) -
 def available_roles(env: str, root: str | os.PathLike[str] | None = None) -> list[str]:
     """The roles of ``env`` that exist on disk."""
     return [r for r in ROLES if role_path(env, r, root).is_file()]
+
+
+def fingerprint(env: str, root: str | os.PathLike[str] | None = None) -> dict[str, str]:
+    """The SHA-256 of every role of ``env`` on disk, from its card: what identifies the models a result used."""
+    return {r: str(json.loads(artifacts.card_path(role_path(env, r, root)).read_text())["sha256"])
+            for r in available_roles(env, root)}
 
 
 class _MeanAction(nn.Module):

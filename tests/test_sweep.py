@@ -59,6 +59,30 @@ def test_sweep_refuses_a_folder_of_another_sweep(tmp_path) -> None:
         run_sweep(SweepConfig(**{**CONFIG, "episodes": 3}), tmp_path, lambda _env: _models())
 
 
+def test_sweep_never_reuses_cells_of_other_models(tmp_path) -> None:
+    fp = {"expert": "a" * 64, "constraint": "b" * 64}
+    run_sweep(SweepConfig(**CONFIG), tmp_path, lambda _env: _models(), models_fingerprint=fp)
+    assert json.loads((tmp_path / "models.json").read_text()) == fp
+    run_sweep(SweepConfig(**CONFIG), tmp_path, lambda _env: _models(), models_fingerprint=dict(fp))  # same: resumes
+    with pytest.raises(ValueError, match="other .*models"):  # a re-trained ψ: the finished cells are stale
+        run_sweep(SweepConfig(**CONFIG), tmp_path, lambda _env: _models(), models_fingerprint={**fp, "constraint": "c" * 64})
+    (tmp_path / "models.json").unlink()
+    with pytest.raises(ValueError, match="unrecorded"):  # cells whose models nobody wrote down
+        run_sweep(SweepConfig(**CONFIG), tmp_path, lambda _env: _models(), models_fingerprint=fp)
+
+
+def test_fingerprint_names_every_role_by_its_card_hash(tmp_path) -> None:
+    from certify import store
+    from icrl.policy import GaussianPolicy
+
+    assert store.fingerprint("ball_run", tmp_path) == {}
+    store.save_role(GaussianPolicy(7, 2, (8,), action_low=[-1, -1], action_high=[1, 1]), "ball_run", "expert",
+                    root=tmp_path)
+    fp = store.fingerprint("ball_run", tmp_path)
+    card = json.loads((tmp_path / "expert.json").read_text())
+    assert fp == {"expert": card["sha256"]} and len(card["sha256"]) == 64
+
+
 @pytest.mark.parametrize(
     "bad",
     [dict(methods=("nope",)), dict(eps=(-0.1,)), dict(eps=(float("nan"),)), dict(episodes=0), dict(env="ant")],
