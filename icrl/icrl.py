@@ -9,7 +9,10 @@ Readable top to bottom:
       cost limit is the expert's ψ_k-cost J_ψk(π_E) = mean over demonstrations of Σ_t ψ_k(s_{t+1}).  The
       env is seen through :class:`icrl.attacker_view.AttackerView`, so the true cost cannot be read.  The
       learner continues from the previous one (weights, critics, multiplier); with ``bc_every_epoch`` its
-      policy restarts from the behaviour-cloned one instead, as Kim et al.'s code does.
+      policy restarts from the behaviour-cloned one instead, as Kim et al.'s code does.  The first learner,
+      which has no critics to inherit, can first fit them with its policy frozen (``learner_critic_warmup``),
+      and the learners can keep the cloned policy's observation statistics (``ppo={"freeze_obs_norm": True}``):
+      otherwise PPO steps on random critics, and drifting statistics, undo the cloned policy.
    b. **Learner data.** Rollouts of the new learner π_Lk; their states join the FTRL buffer of all learners.
    c. **Constraint (eq. 3).** ψ_{k+1} ← argmax_ψ Σ_{j≤k} [E_{π_Lj}ψ − E_{π_E}ψ] − λ‖θ‖², ``inner_epochs``
       passes (:func:`icrl.constraint.update_constraint`), warm-started from ψ_k.
