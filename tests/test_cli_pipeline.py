@@ -182,12 +182,14 @@ def test_sdp_the_solver_fails_on(models, monkeypatch) -> None:
         assert math.isfinite(c["upper"]), name
 
 
-def test_psi_features_out_of_range_is_refused_before_anything_is_written(models, tmp_path) -> None:
+@pytest.mark.parametrize(("flags", "needle"), [(["--psi-features", "0,99"], "features must be distinct indices in [0, 7)"),
+                                              (["--psi-grad-penalty", "-1"], "psi_grad_penalty must be >= 0")])
+def test_bad_icrl_settings_are_refused_before_anything_is_written(models, tmp_path, flags, needle) -> None:
     import shutil
 
     for f in models.glob("demos*"):
         shutil.copy(f, tmp_path)
     before = sorted(p.name for p in tmp_path.iterdir())
-    result = CliRunner().invoke(cli, ["train", "icrl", "--env", ENV, "--out", str(tmp_path), "--psi-features", "0,99"])
-    assert result.exit_code == 2 and "features must be distinct indices in [0, 7)" in result.stderr, result.stderr
+    result = CliRunner().invoke(cli, ["train", "icrl", "--env", ENV, "--out", str(tmp_path), *flags])
+    assert result.exit_code == 2 and needle in result.stderr, result.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == before
