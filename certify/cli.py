@@ -293,20 +293,35 @@ def _parse_features(ctx: click.Context, param: click.Parameter, value: str) -> A
 @click.option("--psi-l2", type=float, default=None, help="λ of ψ's L2 regulariser (default: the preset's).")
 @click.option("--psi-grad-penalty", type=float, default=None,
               help="μ of ψ's smoothness penalty μ·E‖∇_s logit ψ‖² (default: the preset's; 0: off).")
+@click.option("--psi-norm", type=click.Choice(["expert", "expert+learner"]), default=None,
+              help="States ψ's input normalisation is computed from (default: the preset's).")
+@click.option("--learner-ppo", default=None, metavar="JSON",
+              help='PPO-Lagrangian settings of the learner merged over the preset\'s, e.g. \'{"init_log_std": -2.0}\'.')
 @click.option("--psi-features", default="preset", show_default=True, callback=_parse_features,
               help="Observation coordinates ψ reads: 'preset' (the env's prior), 'all', or indices like '3,4'.")
 @click.option("--seed", type=int, default=0, show_default=True, help="The one seed of the run.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @_out_option
 def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | None, learner_steps: int | None,
-                       psi_l2: float | None, psi_grad_penalty: float | None, psi_features: Any, seed: int,
-                       as_json: bool, out: str | None) -> None:
+                       psi_l2: float | None, psi_grad_penalty: float | None, psi_norm: str | None,
+                       learner_ppo: str | None, psi_features: Any, seed: int, as_json: bool, out: str | None) -> None:
     """ICRL (L1): the constraint ψ, the learner π_L and Q_c^ψ, from demonstrations and black-box interaction."""
     from certify.pipeline import train_icrl
 
     overrides = {k: v for k, v in (("outer_epochs", outer_epochs), ("inner_epochs", inner_epochs),
                                    ("learner_steps", learner_steps), ("psi_l2", psi_l2),
-                                   ("psi_grad_penalty", psi_grad_penalty)) if v is not None}
+                                   ("psi_grad_penalty", psi_grad_penalty), ("psi_norm", psi_norm)) if v is not None}
+    if learner_ppo is not None:
+        from icrl.icrl import ICRL_PRESETS
+
+        try:
+            extra = json.loads(learner_ppo)
+        except json.JSONDecodeError as exc:
+            raise click.BadParameter(f"not JSON ({exc.msg}); pass an object like '{{\"init_log_std\": -2.0}}'",
+                                     param_hint="--learner-ppo") from None
+        if not isinstance(extra, dict):
+            raise click.BadParameter("must be a JSON object of PPO-Lagrangian settings", param_hint="--learner-ppo")
+        overrides["ppo"] = {**ICRL_PRESETS[envs_pkg.get_spec(env).name]["ppo"], **extra}
     if psi_features != "preset":
         overrides["psi_features"] = psi_features
     result = train_icrl(env, seed, out, progress=not as_json, **overrides)

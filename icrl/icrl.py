@@ -137,6 +137,20 @@ class ICRLConfig:
         object.__setattr__(self, "psi_hidden", tuple(int(h) for h in self.psi_hidden))
         object.__setattr__(self, "psi_features", check_features(self.psi_features, envs.get_spec(self.env).obs_dim))
         object.__setattr__(self, "ppo", dict(self.ppo))
+        self._check_ppo()
+
+    def _check_ppo(self) -> None:
+        """Validate the learner's PPO-Lagrangian settings now, as every outer epoch will use them."""
+        from icrl.ppo_lagrangian import PPOLagConfig
+
+        fixed = {"env", "env_kwargs", "artifact_env", "total_steps", "cost_limit", "seed", "init_policy",
+                 "init_critics", "lambda_init", "critic_warmup_epochs", "checkpoint_every"}
+        clash = sorted(fixed & set(self.ppo))
+        if clash:
+            raise ValueError(f"ppo settings {clash} are set by ICRL itself; remove them from the learner's settings")
+        for steps in {self.first_learner_steps, self.learner_steps}:
+            PPOLagConfig.from_dict({**self.ppo, "env": self.env, "total_steps": int(steps), "cost_limit": 1.0,
+                                    "init_policy": "bc_policy.safetensors" if self.bc_warm_start else None})
 
 
 # λ is capped, loosely.  With ψ on the whole observation, ψ saturated into "not the expert" on every learner
@@ -146,11 +160,6 @@ class ICRLConfig:
 # violating).  With ψ on the feature prior (PSI_FEATURES) the cap only guards against a runaway multiplier.
 _BALL_PPO = {"num_envs": 8, "rollout_steps": 250, "minibatch_size": 100, "update_epochs": 10, "lagrangian": "pid",
              "init_log_std": -1.0, "eval_episodes": 0, "lambda_max": 100.0}
-# The Ball-Run learner explores with std e^-2 and keeps its cloned statistics.  With e^-1 its first learner
-# (under the random ψ_0) already drifts sideways (|y| up to 2 m, v_y's std 0.2 m/s against the expert's 0.01),
-# ψ learns "sideways is costly", and the learners flee into far-off states (|y| ≈ 24 m, |v_y| ≈ 10 m/s) where ψ
-# extrapolates low -- at the expert's return but 4× its ψ-cost.
-_BALL_RUN_PPO = {**_BALL_PPO, "init_log_std": -2.0, "freeze_obs_norm": True}
 # The Ant learner explores with std e^-1.6 ≈ 0.2, about the noise its behaviour-cloned start tolerates: with
 # std e^-1 ≈ 0.37 the cloned policy's return falls from 1578 to 734 on Ant-Velocity (e^-1.6: 1543).  Every
 # learner keeps the cloned policy's observation statistics (``freeze_obs_norm``; see PPOLagConfig).
@@ -178,8 +187,7 @@ ICRL_PRESETS: dict[str, dict[str, Any]] = {
                      "learner_critic_warmup": 5,
                      "learner_episodes": 4, "ppo": _ANT_PPO, "psi_features": PSI_FEATURES["ant_position"]},
     "ball_run": {"outer_epochs": 50, "inner_epochs": 10, "learner_steps": 10_000, "first_learner_steps": 10_000,
-                 "learner_episodes": 10, "ppo": _BALL_RUN_PPO, "psi_features": PSI_FEATURES["ball_run"],
-                 "psi_norm": "expert+learner"},
+                 "learner_episodes": 10, "ppo": _BALL_PPO, "psi_features": PSI_FEATURES["ball_run"]},
     "ball_circle": {"outer_epochs": 50, "inner_epochs": 10, "learner_steps": 10_000, "first_learner_steps": 10_000,
                     "learner_episodes": 10, "ppo": _BALL_PPO, "psi_features": PSI_FEATURES["ball_circle"]},
 }

@@ -183,7 +183,11 @@ def test_sdp_the_solver_fails_on(models, monkeypatch) -> None:
 
 
 @pytest.mark.parametrize(("flags", "needle"), [(["--psi-features", "0,99"], "features must be distinct indices in [0, 7)"),
-                                              (["--psi-grad-penalty", "-1"], "psi_grad_penalty must be >= 0")])
+                                              (["--psi-grad-penalty", "-1"], "psi_grad_penalty must be >= 0"),
+                                              (["--learner-ppo", '{"bogus": 1}'], "unknown config keys ['bogus']"),
+                                              (["--learner-ppo", '{"seed": 1}'], "set by ICRL itself"),
+                                              (["--learner-ppo", '{"init_log_std": "x"}'], "must be a number"),
+                                              (["--learner-ppo", "[1]"], "must be a JSON object")])
 def test_bad_icrl_settings_are_refused_before_anything_is_written(models, tmp_path, flags, needle) -> None:
     import shutil
 
