@@ -352,7 +352,8 @@ def icrl_report_command(env: str, episodes: int, seed: int, models: str | None, 
     click.echo(format_table(["policy", "return", "true cost", "violation"], rows))
     click.echo(f"learner/expert return: {r['learner_reward_ratio']:.2f}")
     p = r["psi"]
-    click.echo(f"ψ vs ψ*: AUC {p['auc']:.3f} (expert+learner states {p['auc_expert_learner']:.3f}); |ψ−ψ*| quantiles 50% {p['xi_q50']:.3f}, 90% {p['xi_q90']:.3f}, "
+    click.echo(f"ψ vs ψ*: AUC {p['auc']:.3f} (expert+learner states {p['auc_expert_learner']:.3f}); "
+               f"|ψ−ψ*| quantiles 50% {p['xi_q50']:.3f}, 90% {p['xi_q90']:.3f}, "
                f"99% {p['xi_q99']:.3f}, max {p['xi_max']:.3f}")
     for src, v in p["by_source"].items():
         click.echo(f"  {src:<8} states {v['states']:>6}  violating {100 * v['violating_share']:5.1f}%  AUC {v['auc']:.3f}")

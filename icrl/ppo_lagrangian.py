@@ -137,8 +137,9 @@ class PPOLagConfig:
         init_critics: Start V_r, V_c from this saved critics artifact (``None``: random).
         critic_warmup_epochs: The first this many epochs update only V_r and V_c; the policy is frozen (its
             gradient step and entropy bonus are skipped).  For a warm-started policy with fresh critics: PPO
-            steps taken on the advantages of random critics undo a behaviour-cloned policy (measured on
-            Ant-Velocity: 1578 → 946 return in 20k steps), so the critics learn its values first.
+            steps taken on the advantages of random critics are one of the three things that undid a
+            behaviour-cloned Ant-Velocity policy (1578 → 946 return in its first 20k steps, together with
+            too much exploration noise and drifting statistics), so the critics learn its values first.
         artifact_env: The registry env recorded in the saved artifacts' cards (default: ``env``); set it when
             ``env`` is a factory wrapping a registry env (e.g. the ICRL learner's env with the learned cost).
     """
