@@ -217,7 +217,8 @@ def test_constant_coordinates_are_centred_not_scaled() -> None:
     dyn = DynamicsModel(4, 1, (8,))
     dyn.set_normalization(states, rng.normal(0, 0.1, (500, 4)))
     for first in (psi.as_sequential()[0], dyn.as_sequential()[0]):
-        assert float(first.weight[:, 3].abs().max()) < 10 * float(first.weight[:, :3].abs().max())
+        w = first.weight.detach()
+        assert float(w[:, 3].abs().max()) < 10 * float(w[:, :3].abs().max())
 
 
 def _demos_with(next_obs: np.ndarray):
