@@ -271,21 +271,19 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
         "random": _labelled_states(name, random_policy, n_states, held_seed + 3),
     }
     per_source: dict[str, Any] = {}
-    all_s, all_y = [], []
+    scored: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for src, (states, labels) in sources.items():
         with torch.no_grad():
             scores = psi(torch.as_tensor(states)).numpy().astype(np.float64)
         per_source[src] = {"states": int(len(states)), "violating_share": float(labels.mean()),
                            "auc": _auc(scores, labels), **_xi(estimate_xi(scores, labels.astype(np.float64)))}
-        all_s.append(scores)
-        all_y.append(labels)
-    scores, labels = np.concatenate(all_s), np.concatenate(all_y)
+        scored[src] = (scores, labels)
+    scores, labels = (np.concatenate(x) for x in zip(*scored.values()))
     # The states ICRL learns from are the expert's and the learners'; a random policy's lie off every learner's
     # support, where ψ is an extrapolation that no FTRL data constrains (and where the ICRL attack, which
     # perturbs the victim along its own trajectory, does not look).  Both AUCs are reported.
-    on_policy = np.concatenate([np.full(len(all_s[0]), True), np.full(len(all_s[1]), True),
-                                np.full(len(all_s[2]), False)])
-    report["psi"] = {"auc": _auc(scores, labels), "auc_expert_learner": _auc(scores[on_policy], labels[on_policy]),
+    on_scores, on_labels = (np.concatenate(x) for x in zip(scored["expert"], scored["learner"]))
+    report["psi"] = {"auc": _auc(scores, labels), "auc_expert_learner": _auc(on_scores, on_labels),
                      **_xi(estimate_xi(scores, labels.astype(np.float64))), "by_source": per_source}
     if store.role_path(name, "dynamics", root).exists():
         dyn = store.load_role(name, "dynamics", root)

@@ -26,8 +26,8 @@ import torch
 from torch import nn
 
 from attacks.registry import Models
-from certify import artifacts
-from certify.artifacts import ArtifactError, _check_env, _check_layout, load_artifact, load_policy, models_dir, save_artifact, save_policy
+from certify.artifacts import (ArtifactError, _check_env, _check_layout, card_path, load_artifact, load_policy,
+                               models_dir, save_artifact, save_policy)
 
 __all__ = ["ROLES", "role_path", "save_role", "load_role", "load_models", "available_roles", "fingerprint", "L1_ROLES"]
 
@@ -111,7 +111,7 @@ def available_roles(env: str, root: str | os.PathLike[str] | None = None) -> lis
 
 def fingerprint(env: str, root: str | os.PathLike[str] | None = None) -> dict[str, str]:
     """The SHA-256 of every role of ``env`` on disk, from its card: what identifies the models a result used."""
-    return {r: str(json.loads(artifacts.card_path(role_path(env, r, root)).read_text())["sha256"])
+    return {r: str(json.loads(card_path(role_path(env, r, root)).read_text())["sha256"])
             for r in available_roles(env, root)}
 
 

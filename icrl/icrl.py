@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import time
 from collections.abc import Callable
@@ -130,14 +131,20 @@ class ICRLConfig:
             raise ValueError(f"psi_norm must be 'expert' or 'expert+learner', got {self.psi_norm!r}")
         if self.bc_every_epoch and not self.bc_warm_start:
             raise ValueError("bc_every_epoch needs bc_warm_start (there is no cloned policy to restart from)")
-        if not self.psi_grad_penalty >= 0:
-            raise ValueError(f"psi_grad_penalty must be >= 0, got {self.psi_grad_penalty}")
+        if not (math.isfinite(self.psi_grad_penalty) and self.psi_grad_penalty >= 0):
+            raise ValueError(f"psi_grad_penalty must be >= 0 and finite, got {self.psi_grad_penalty}")
         if not self.psi_lr > 0 or self.psi_l2 < 0:
             raise ValueError(f"need psi_lr > 0 and psi_l2 >= 0, got {self.psi_lr}, {self.psi_l2}")
         object.__setattr__(self, "psi_hidden", tuple(int(h) for h in self.psi_hidden))
         object.__setattr__(self, "psi_features", check_features(self.psi_features, envs.get_spec(self.env).obs_dim))
         object.__setattr__(self, "ppo", dict(self.ppo))
+        self.constraint_update()
         self._check_ppo()
+
+    def constraint_update(self) -> ConstraintUpdateConfig:
+        """The inner loop's settings (eq. 3's ψ update), validated by construction."""
+        return ConstraintUpdateConfig(epochs=self.inner_epochs, batch_size=self.psi_batch, lr=self.psi_lr,
+                                      l2=self.psi_l2, reg=self.psi_reg, grad_penalty=self.psi_grad_penalty)
 
     def _check_ppo(self) -> None:
         """Validate the learner's PPO-Lagrangian settings now, as every outer epoch will use them."""
@@ -328,8 +335,7 @@ def run_icrl(
     init_critics: str | None = None
     lambda_init = 0.0
     buffer = LearnerBuffer()
-    update_cfg = ConstraintUpdateConfig(epochs=config.inner_epochs, batch_size=config.psi_batch, lr=config.psi_lr,
-                                        l2=config.psi_l2, reg=config.psi_reg, grad_penalty=config.psi_grad_penalty)
+    update_cfg = config.constraint_update()
 
     # resume: replay the finished epochs' ψ, learner data and learner
     log_path = out / "icrl_log.jsonl"
