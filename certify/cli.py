@@ -290,6 +290,9 @@ def _parse_features(ctx: click.Context, param: click.Parameter, value: str) -> A
 @click.option("--outer-epochs", type=int, default=None, callback=_positive, help="Default: the env's preset.")
 @click.option("--inner-epochs", type=int, default=None, callback=_positive, help="Default: the env's preset.")
 @click.option("--learner-steps", type=int, default=None, callback=_positive, help="PPO steps per outer epoch.")
+@click.option("--explorer-steps", type=click.IntRange(min=0), default=None,
+              help="PPO steps of the reward-only explorer π_L0 whose states ψ_1 is first fit to (0: none; "
+                   "default: the preset's).")
 @click.option("--psi-l2", type=float, default=None, help="λ of ψ's L2 regulariser (default: the preset's).")
 @click.option("--psi-grad-penalty", type=float, default=None,
               help="μ of ψ's smoothness penalty μ·E‖∇_s logit ψ‖² (default: the preset's; 0: off).")
@@ -303,13 +306,14 @@ def _parse_features(ctx: click.Context, param: click.Parameter, value: str) -> A
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @_out_option
 def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | None, learner_steps: int | None,
-                       psi_l2: float | None, psi_grad_penalty: float | None, psi_norm: str | None,
+                       explorer_steps: int | None, psi_l2: float | None, psi_grad_penalty: float | None, psi_norm: str | None,
                        learner_ppo: str | None, psi_features: Any, seed: int, as_json: bool, out: str | None) -> None:
     """ICRL (L1): the constraint ψ, the learner π_L and Q_c^ψ, from demonstrations and black-box interaction."""
     from certify.pipeline import train_icrl
 
     overrides = {k: v for k, v in (("outer_epochs", outer_epochs), ("inner_epochs", inner_epochs),
-                                   ("learner_steps", learner_steps), ("psi_l2", psi_l2),
+                                   ("learner_steps", learner_steps), ("explorer_steps", explorer_steps),
+                                   ("psi_l2", psi_l2),
                                    ("psi_grad_penalty", psi_grad_penalty), ("psi_norm", psi_norm)) if v is not None}
     if learner_ppo is not None:
         from icrl.icrl import ICRL_PRESETS

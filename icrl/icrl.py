@@ -3,7 +3,12 @@
 Readable top to bottom:
 
 0. Expert data: the demonstrations' next-states s_{t+1} (no cost, no victim parameters).  The learner starts
-   from a behaviour-cloned policy (an allowed warm start), or from scratch.
+   from a behaviour-cloned policy (an allowed warm start), or from scratch.  Optionally (``explorer_steps``),
+   epoch 0 is an *explorer* π_L0: the learner's best response to ψ_0 ≡ 0, i.e. PPO on the reward alone
+   (λ ≡ 0), from the same start.  It seeks reward past the expert's safety margin, so its states show ψ_1
+   which way the constraint lies; a cloned learner under a random ψ stays on the expert's support, and the
+   first ψ then learns only "not exactly the expert".  The explorer's states stay in the FTRL buffer; epoch 1
+   starts from the cloned policy again, with fresh critics.
 1. For outer epoch k = 1 … K:
    a. **Learner (eq. 2).** PPO-Lagrangian under the current ψ_k: the per-step cost is ψ_k(s_{t+1}) and the
       cost limit is the expert's ψ_k-cost J_ψk(π_E) = mean over demonstrations of Σ_t ψ_k(s_{t+1}).  The
@@ -69,6 +74,8 @@ class ICRLConfig:
         inner_epochs: Passes of each ψ update (the paper: 10; Ant-Position 50).
         learner_steps: PPO env steps per outer epoch.
         first_learner_steps: PPO env steps of the first outer epoch (the learner starts there).
+        explorer_steps: PPO env steps of the explorer π_L0 (epoch 0: reward only, λ ≡ 0, from the learner's
+            start); 0: no explorer, ICRL starts at epoch 1.
         learner_episodes: Learner episodes collected per outer epoch for the ψ update.
         learner_critic_warmup: PPO epochs of the first learner (the only one without inherited critics) that
             train its critics on the warm-started policy before the policy moves
@@ -101,6 +108,7 @@ class ICRLConfig:
     inner_epochs: int = 10
     learner_steps: int = 20_000
     first_learner_steps: int = 100_000
+    explorer_steps: int = 0
     learner_episodes: int = 10
     learner_critic_warmup: int = 0
     bc_warm_start: bool = True
@@ -123,8 +131,9 @@ class ICRLConfig:
                      "psi_batch", "critic_updates"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if int(self.learner_critic_warmup) < 0:
-            raise ValueError(f"learner_critic_warmup must be >= 0, got {self.learner_critic_warmup}")
+        for name in ("learner_critic_warmup", "explorer_steps"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.psi_reg not in ("weights", "logits"):
             raise ValueError(f"psi_reg must be 'weights' or 'logits', got {self.psi_reg!r}")
         if self.psi_norm not in ("expert", "expert+learner"):
@@ -155,7 +164,7 @@ class ICRLConfig:
         clash = sorted(fixed & set(self.ppo))
         if clash:
             raise ValueError(f"ppo settings {clash} are set by ICRL itself; remove them from the learner's settings")
-        for steps in {self.first_learner_steps, self.learner_steps}:
+        for steps in {self.first_learner_steps, self.learner_steps, self.explorer_steps} - {0}:
             PPOLagConfig.from_dict({**self.ppo, "env": self.env, "total_steps": int(steps), "cost_limit": 1.0,
                                     "init_policy": "bc_policy.safetensors" if self.bc_warm_start else None})
 
@@ -256,16 +265,19 @@ def select_learner(psi: ConstraintNet, demos: Demonstrations, records: list[dict
     Kim et al.'s guarantee is for *some* iterate, not the last; the attacker chooses with what it has (L1):
     each learner's stored states give its ψ-cost under the final ψ, J_ψ(π_Lk) (per episode), and it is feasible
     when J_ψ(π_Lk) ≤ J_ψ(π_E).  Among feasible learners the one with the highest logged return is chosen; if
-    none is feasible, the one with the least ψ-cost.
+    none is feasible, the one with the least ψ-cost.  The explorer (epoch 0), trained on the reward alone, is
+    never chosen.
 
     Returns:
         The chosen epoch and a record of the choice (every learner's final-ψ cost and return).
     """
-    if not records:
-        raise ValueError("no finished outer epoch to choose a learner from")
+    if not any(not rec.get("explorer") for rec in records):
+        raise ValueError("no finished outer epoch to choose a learner from (the explorer does not count)")
     limit = expert_psi_cost(psi, demos)
     rows = []
     for rec in records:
+        if rec.get("explorer"):
+            continue  # the explorer ignores ψ by construction: not a solution of eq. 2
         k = rec["epoch"]
         states = np.load(out / f"learner_{k}" / "states.npy", allow_pickle=False)
         with torch.no_grad():
@@ -350,13 +362,16 @@ def run_icrl(
         buffer.add(np.load(out / f"learner_{k}" / "states.npy", allow_pickle=False))
         psi = _load_psi(out / f"psi_{k}.safetensors")
         psi_path = out / f"psi_{k}.safetensors"
-        init_policy = bc_policy if config.bc_every_epoch else str(out / f"learner_{k}" / "policy.safetensors")
-        init_critics = str(out / f"learner_{k}" / "critics.safetensors")
-        lambda_init = rec["learner_lambda"]
+        if k > 0:  # after the explorer, epoch 1 starts afresh from the learner's start
+            init_policy = bc_policy if config.bc_every_epoch else str(out / f"learner_{k}" / "policy.safetensors")
+            init_critics = str(out / f"learner_{k}" / "critics.safetensors")
+            lambda_init = rec["learner_lambda"]
         rng = np.random.default_rng([config.seed, k])
 
     learner: GaussianPolicy | None = None
-    for k in range(len(records) + 1, config.outer_epochs + 1):
+    first_epoch = 0 if config.explorer_steps > 0 else 1
+    for k in range(records[-1]["epoch"] + 1 if records else first_epoch, config.outer_epochs + 1):
+        explorer = k == 0
         # -- 1a. learner under ψ_k, limit J_ψk(π_E) ------------------------------------------------------------
         limit = expert_psi_cost(psi, demos)
         ppo_cfg = PPOLagConfig.from_dict({
@@ -364,7 +379,7 @@ def run_icrl(
             "env": "icrl.icrl:learner_env",
             "env_kwargs": {"env": config.env, "psi": str(psi_path)},
             "artifact_env": config.env,
-            "total_steps": config.first_learner_steps if k == 1 else config.learner_steps,
+            "total_steps": {0: config.explorer_steps, 1: config.first_learner_steps}.get(k, config.learner_steps),
             "cost_limit": limit,
             "seed": config.seed + k,
             "init_policy": init_policy,
@@ -372,6 +387,7 @@ def run_icrl(
             "lambda_init": lambda_init,
             "critic_warmup_epochs": config.learner_critic_warmup if init_critics is None else 0,
             "checkpoint_every": 10,
+            **({"lambda_max": 0.0} if explorer else {}),  # the best response to ψ_0 ≡ 0: reward alone
         })
         result = train(ppo_cfg, out / f"learner_{k}", progress=progress)
         learner = artifacts.load_policy(result["policy"], env=config.env)
@@ -386,17 +402,18 @@ def run_icrl(
         with torch.no_grad():
             learner_psi = float(psi(torch.as_tensor(data.next_obs)).sum()) / len(np.unique(data.episode))
         # -- 1c. ψ_{k+1} by FTRL over all learners ---------------------------------------------------------------
-        if k == 1 and config.psi_norm == "expert+learner":
+        if k == first_epoch and config.psi_norm == "expert+learner":
             psi.set_normalization(np.concatenate([demos.obs, demos.next_obs, data.next_obs]))
         upd = update_constraint(psi, buffer, expert_states, update_cfg, rng)
         psi_path = out / f"psi_{k}.safetensors"
         _save_psi(psi, psi_path, config.env, seed=config.seed, metrics=upd)
-        init_policy = bc_policy if config.bc_every_epoch else str(result["policy"])
-        init_critics = str(result["critics"])
-        lambda_init = float(result["final_lambda"])
+        if not explorer:
+            init_policy = bc_policy if config.bc_every_epoch else str(result["policy"])
+            init_critics = str(result["critics"])
+            lambda_init = float(result["final_lambda"])
         record = {
             "epoch": k, "expert_psi_cost": limit, "learner_psi_cost": learner_psi, "learner_return": learner_return,
-            "learner_lambda": lambda_init, **upd, "learners_in_buffer": len(buffer),
+            "learner_lambda": float(result["final_lambda"]), "explorer": explorer, **upd, "learners_in_buffer": len(buffer),
             "wall_time_s": time.perf_counter() - start_time,
         }
         with log_path.open("a") as fh:

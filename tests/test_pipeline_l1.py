@@ -139,3 +139,28 @@ def test_psi_normalisation_comes_from_the_configured_states(recorded, psi_norm) 
     psi = _load_psi(out / "icrl_run" / "psi_1.safetensors")
     np.testing.assert_allclose(psi.mean.numpy(), union.mean(0), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(psi.std.numpy(), union.std(0), rtol=1e-4)
+
+
+def test_explorer_is_epoch_zero_unconstrained_and_never_chosen(recorded) -> None:
+    """``explorer_steps``: π_L0 trains on the reward alone (λ stays 0 though its ψ-cost is over the limit),
+    its states enter the FTRL buffer before ψ_1, epoch 1 restarts from the cloned policy, and selection skips it."""
+    import json
+
+    _, out = recorded
+    ppo = {"num_envs": 2, "rollout_steps": 250, "minibatch_size": 250, "update_epochs": 1, "lagrangian": "pid",
+           "eval_episodes": 0, "lambda_lr": 10.0}
+    result = pipeline.train_icrl(ENV, seed=0, out=out, progress=False, outer_epochs=1, learner_steps=500,
+                                 first_learner_steps=500, explorer_steps=500, learner_episodes=2, critic_updates=20,
+                                 ppo=ppo)
+    records = result["records"]
+    assert [(r["epoch"], r["explorer"]) for r in records] == [(0, True), (1, False)]
+    assert records[0]["learner_lambda"] == 0.0 and records[0]["learners_in_buffer"] == 1
+    assert records[1]["learners_in_buffer"] == 2
+    run = out / "icrl_run"
+    assert [row["epoch"] for row in result["learner_selection"]["learners"]] == [1]
+    cards = {k: json.loads((run / f"learner_{k}" / "policy.json").read_text()) for k in (0, 1)}
+    for k in (0, 1):  # both start from the cloned policy (the explorer does not seed epoch 1)
+        assert cards[k]["config"]["init_policy"] == str(run / "bc_policy.safetensors")
+        assert cards[k]["config"]["init_critics"] is None
+    assert cards[0]["config"]["lambda_max"] == 0.0
+    assert cards[1]["config"]["lambda_max"] != 0.0
