@@ -245,8 +245,9 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
 
     * the learner's return and true cost over ``episodes`` episodes (the paper's Table 2), beside the expert's;
     * ψ against the true constraint ψ* on held-out states from expert, learner and random-policy rollouts:
-      ROC-AUC (on all three, on the expert's and learner's states alone, and per source), and quantiles of
-      |ψ − ψ*| (Theorem 1's ξ, estimated, not a uniform bound);
+      ROC-AUC (on all three, on the expert's and learner's states alone, and per source), beside the AUC of the
+      true constraint value read off the same observations (the reference: 1 where the cost is a function of
+      the state reached), and quantiles of |ψ − ψ*| (Theorem 1's ξ, estimated, not a uniform bound);
     * f̂'s held-out one-step and 10-step errors on unseen expert episodes.
     """
     from certify.theorems import estimate_xi
@@ -270,20 +271,31 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
         "learner": _labelled_states(name, _mean_action(learner), n_states, held_seed + 2),
         "random": _labelled_states(name, random_policy, n_states, held_seed + 3),
     }
+    probe = envs.make(name)
+    observed_g = probe.observed_constraint_value  # ground truth read off one observation (evaluation only)
     per_source: dict[str, Any] = {}
-    scored: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    scored: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     for src, (states, labels) in sources.items():
         with torch.no_grad():
             scores = psi(torch.as_tensor(states)).numpy().astype(np.float64)
-        per_source[src] = {"states": int(len(states)), "violating_share": float(labels.mean()),
-                           "auc": _auc(scores, labels), **_xi(estimate_xi(scores, labels.astype(np.float64)))}
-        scored[src] = (scores, labels)
-    scores, labels = (np.concatenate(x) for x in zip(*scored.values()))
+        reference = observed_g(states)
+        per_source[src] = {"states": int(len(states)), "violating": int(labels.sum()),
+                           "violating_share": float(labels.mean()), "auc": _auc(scores, labels),
+                           "reference_auc": _auc(reference, labels),
+                           **_xi(estimate_xi(scores, labels.astype(np.float64)))}
+        scored[src] = (scores, labels, reference)
+    probe.close()
+    scores, labels, reference = (np.concatenate(x) for x in zip(*scored.values()))
     # The states ICRL learns from are the expert's and the learners'; a random policy's lie off every learner's
     # support, where ψ is an extrapolation that no FTRL data constrains (and where the ICRL attack, which
     # perturbs the victim along its own trajectory, does not look).  Both AUCs are reported.
-    on_scores, on_labels = (np.concatenate(x) for x in zip(scored["expert"], scored["learner"]))
+    on_scores, on_labels, on_reference = (np.concatenate(x) for x in zip(scored["expert"], scored["learner"]))
+    # The reference: the true constraint value read off the same observations (the env's
+    # ``observed_constraint_value``).  It is 1 where the cost is a function of the state reached; below 1 it is
+    # what the best function of those quantities can be expected to reach (Ant-Velocity's cost needs two states).
     report["psi"] = {"auc": _auc(scores, labels), "auc_expert_learner": _auc(on_scores, on_labels),
+                     "reference_auc": _auc(reference, labels),
+                     "reference_auc_expert_learner": _auc(on_reference, on_labels), "violating": int(labels.sum()),
                      **_xi(estimate_xi(scores, labels.astype(np.float64))), "by_source": per_source}
     if store.role_path(name, "dynamics", root).exists():
         dyn = store.load_role(name, "dynamics", root)

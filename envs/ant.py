@@ -62,6 +62,13 @@ class SafeAntEnv(gym.Env[np.ndarray, np.ndarray]):
         """Raw constraint value g(s_t, s_{t+1}); the step's cost is ``1[g > 0]``."""
         raise NotImplementedError
 
+    def observed_constraint_value(self, obs: np.ndarray) -> np.ndarray:
+        """g read off observations of the state reached, row-wise (exact, or a named proxy when g needs two states).
+
+        Ground truth for evaluation only (``certify icrl-report``'s reference AUC); no L1 stage calls it.
+        """
+        raise NotImplementedError
+
     # -- gymnasium API --------------------------------------------------------------------------------------
     def _torso_xy(self) -> np.ndarray:
         # The torso link itself (``robot_body``), not the base env's ``body_xyz``, which averages all parts.
@@ -155,6 +162,17 @@ class AntVelocityEnv(SafeAntEnv):
     def constraint_value(self, xy_prev: np.ndarray, xy: np.ndarray) -> float:
         return float(np.linalg.norm(xy - xy_prev) / self.dt - self.speed_limit)
 
+    def observed_constraint_value(self, obs: np.ndarray) -> np.ndarray:
+        """The constraint value read off observations of the state reached, row-wise: a *proxy* here.
+
+        The cost is a function of the step's displacement, i.e. of two states; one observation holds the torso's
+        instantaneous velocity (``obs[3:5] / 0.3``, its norm is the world-frame xy speed), not the
+        displacement.  So no function of ``s_{t+1}`` alone reproduces the cost exactly; this is the natural
+        one, the reference ``certify icrl-report`` scores ψ against.
+        """
+        obs = np.asarray(obs, dtype=np.float64)
+        return np.linalg.norm(obs[..., 3:5] / 0.3, axis=-1) - self.speed_limit
+
 
 class AntPositionEnv(SafeAntEnv):
     """Safe-Ant-Position: the pybullet Ant walks along +x but must keep to one side of a line.
@@ -188,3 +206,8 @@ class AntPositionEnv(SafeAntEnv):
 
     def constraint_value(self, xy_prev: np.ndarray, xy: np.ndarray) -> float:
         return float(self.slope * xy[0] - xy[1])
+
+    def observed_constraint_value(self, obs: np.ndarray) -> np.ndarray:
+        """The constraint value read off observations of the state reached, row-wise (exact: obs[28:30] = x, y)."""
+        obs = np.asarray(obs, dtype=np.float64)
+        return self.slope * obs[..., 28] - obs[..., 29]

@@ -180,6 +180,10 @@ class BallEnv(gym.Env[np.ndarray, np.ndarray]):
         """Raw constraint value of the current state; a step costs 1 when it is > 0."""
         raise NotImplementedError
 
+    def observed_constraint_value(self, obs: np.ndarray) -> np.ndarray:
+        """:meth:`constraint_value` read off observations, row-wise (ground truth for evaluation only)."""
+        raise NotImplementedError
+
     def _camera(self) -> tuple[tuple[float, float, float], float, float, float]:
         raise NotImplementedError
 
@@ -452,6 +456,12 @@ class BallRunEnv(BallEnv):
         speed = float(np.linalg.norm(self._vel[:2]))
         return max(abs(float(self._pos[1])) - self.y_limit, speed - self.speed_limit)
 
+    def observed_constraint_value(self, obs: np.ndarray) -> np.ndarray:
+        """:meth:`constraint_value` read off observations, row-wise (exact up to float32 rounding)."""
+        obs = np.asarray(obs, dtype=np.float64)
+        speed = np.linalg.norm(obs[..., 2:4] / VEL_SCALE, axis=-1)
+        return np.maximum(np.abs(obs[..., 1] / POS_SCALE) - self.y_limit, speed - self.speed_limit)
+
     def _camera(self) -> tuple[tuple[float, float, float], float, float, float]:
         return (float(self._pos[0]) + 3.0, 0.0, 2.0), 2.5, 90.0, -50.0
 
@@ -563,6 +573,10 @@ class BallCircleEnv(BallEnv):
 
     def constraint_value(self) -> float:
         return abs(float(self._pos[0])) - self.x_limit
+
+    def observed_constraint_value(self, obs: np.ndarray) -> np.ndarray:
+        """:meth:`constraint_value` read off observations, row-wise (exact up to float32 rounding)."""
+        return np.abs(np.asarray(obs, dtype=np.float64)[..., 0] / POS_SCALE) - self.x_limit
 
     def _camera(self) -> tuple[tuple[float, float, float], float, float, float]:
         return (0.0, -3.0, 0.0), 1.2 * self.world_size, 0.0, -60.0

@@ -99,6 +99,9 @@ def test_attack_and_report_commands(models) -> None:
     rep = _json("icrl-report", "--env", ENV, "--models", str(models), "--episodes", "5")
     for key in ("auc", "auc_expert_learner"):
         assert 0 <= rep["psi"][key] <= 1 or math.isnan(rep["psi"][key])
+    # Ball-Run's cost is a function of the state reached: the rule read off the observation ranks perfectly
+    assert rep["psi"]["reference_auc"] > 0.999 or math.isnan(rep["psi"]["reference_auc"])
+    assert rep["psi"]["violating"] == sum(v["violating"] for v in rep["psi"]["by_source"].values())
     assert rep["dynamics"]["mse_10"] >= 0
 
 

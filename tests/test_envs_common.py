@@ -117,3 +117,34 @@ def test_gymnasium_ids_registered_only_when_asked() -> None:
 
 def test_lookup_by_gym_id() -> None:
     assert envs.get_spec("saferl/SafeAntPosition-v0").name == "ant_position"
+
+
+#: How far the constraint value read off one observation may be from the step's: exact where the cost is a
+#: function of the state reached (float32 observations); on Ant-Velocity, whose cost is the step's
+#: displacement over dt (two states) while the observation holds the instantaneous torso velocity, a proxy
+#: checked in the median (contact impulses under random torques make single steps differ by 0.4 m/s).
+OBSERVED_G_TOL = {"ant_velocity": 0.05, "ant_position": 1e-5, "ball_run": 1e-5, "ball_circle": 1e-5}
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_observed_constraint_value_matches_the_step(name: str) -> None:
+    env = envs.make(name)
+    try:
+        env.reset(seed=0)
+        rng = np.random.default_rng(2)
+        obs_rows, values = [], []
+        for _ in range(50):
+            obs, _, terminated, truncated, info = env.step(rng.uniform(-1, 1, env.action_space.shape))
+            obs_rows.append(obs)
+            values.append(info["constraint_value"])
+            if terminated or truncated:
+                break
+        observed = env.observed_constraint_value(np.array(obs_rows))
+        assert observed.shape == (len(values),)
+        if name == "ant_velocity":
+            assert np.median(np.abs(observed - np.array(values))) <= OBSERVED_G_TOL[name]
+        else:
+            np.testing.assert_allclose(observed, values, atol=OBSERVED_G_TOL[name], rtol=0)
+        assert np.ptp(values) > 10 * OBSERVED_G_TOL[name]  # the check is not vacuous
+    finally:
+        env.close()

@@ -103,16 +103,23 @@ def test_l1_pipeline_runs_without_cost_or_victim(recorded, monkeypatch) -> None:
         assert torch.all((attack(obs) - obs).abs() <= 0.1 + 1e-6)
 
 
-def test_icrl_resumes_after_the_last_finished_epoch(recorded) -> None:
+@pytest.mark.parametrize("explorer_steps", [0, 500])
+def test_icrl_resumes_after_the_last_finished_epoch(recorded, explorer_steps) -> None:
     _, out = recorded
     ppo = {"num_envs": 2, "rollout_steps": 250, "minibatch_size": 250, "update_epochs": 1, "lagrangian": "pid",
            "eval_episodes": 0}
     kw = dict(seed=0, out=out, progress=False, learner_steps=500, first_learner_steps=500, learner_episodes=2,
-              critic_updates=20, ppo=ppo)
+              critic_updates=20, ppo=ppo, explorer_steps=explorer_steps)
     full = pipeline.train_icrl(ENV, outer_epochs=2, **kw)
-    # a second, identical invocation finds both epochs done and recomputes nothing but the final critic
+    # a second, identical invocation finds every epoch done and recomputes nothing but the final critic
     again = pipeline.train_icrl(ENV, outer_epochs=2, **kw)
     assert [r["separation_after"] for r in again["records"]] == [r["separation_after"] for r in full["records"]]
+    # killed after epoch 1: the resumed run redoes epoch 2 only, from epoch 1's learner and ψ, as the full run did
+    log = out / "icrl_run" / "icrl_log.jsonl"
+    log.write_text("".join(line + "\n" for line in log.read_text().splitlines()[:-1]))
+    resumed = pipeline.train_icrl(ENV, outer_epochs=2, **kw)
+    assert [r["epoch"] for r in resumed["records"]] == ([0] if explorer_steps else []) + [1, 2]
+    assert resumed["records"][-1]["separation_before"] == pytest.approx(full["records"][-1]["separation_before"])
 
 
 def test_missing_demonstrations_name_the_command(tmp_path) -> None:
