@@ -89,9 +89,10 @@ class ICRLConfig:
             concerns, Kim et al.'s ``constraint_input``); ``None`` for the whole observation.
         psi_norm: The states ψ's input normalisation is computed from: ``"expert"`` (the demonstrations, set
             before the first learner), or ``"expert+learner"`` (reset before the first ψ update to the
-            demonstrations together with the first learner's states).  When the demonstrations barely vary in
-            a feature (Ball-Run: 100 near-identical runs, v_y's std 0.01 m/s), normalising by the expert alone
-            magnifies every learner's deviation in it into a saturated "not the expert" ψ.
+            demonstrations together with the first learner's states: the explorer's, if there is one).  When
+            the demonstrations barely vary in a feature (Ball-Run: 100 near-identical runs, v_y's std
+            0.01 m/s), normalising by the expert alone magnifies every learner's deviation in it into a
+            saturated "not the expert" ψ.
         psi_lr: Adam learning rate of ψ.
         psi_l2: λ of the L2 regulariser of ψ.
         psi_reg: What that L2 norm is of: ``"logits"`` (ψ's pre-sigmoid outputs on the batch) or
