@@ -191,7 +191,8 @@ def test_sdp_the_solver_fails_on(models, monkeypatch) -> None:
                                               (["--learner-ppo", '{"bogus": 1}'], "unknown config keys ['bogus']"),
                                               (["--learner-ppo", '{"seed": 1}'], "set by ICRL itself"),
                                               (["--learner-ppo", '{"init_log_std": "x"}'], "must be a number"),
-                                              (["--learner-ppo", "[1]"], "must be a JSON object")])
+                                              (["--learner-ppo", "[1]"], "must be a JSON object"),
+                                              (["--explorer-steps", "-5"], "not in the range x>=0")])
 def test_bad_icrl_settings_are_refused_before_anything_is_written(models, tmp_path, flags, needle) -> None:
     import shutil
 

@@ -262,7 +262,7 @@ def test_icrl_config_rejects_bad_values_with_the_field_name() -> None:
     for env in ICRL_PRESETS:  # every preset is a valid configuration
         assert icrl_preset(env).env == env
     for field, value in [("psi_norm", "learner"), ("learner_critic_warmup", -1), ("psi_reg", "l1"),
-                         ("outer_epochs", 0), ("psi_features", (99,))]:
+                         ("outer_epochs", 0), ("psi_features", (99,)), ("explorer_steps", -1)]:
         with pytest.raises(ValueError, match=field.split("_")[-1] if field == "psi_features" else field):
             icrl_preset("ball_run", **{field: value})
 
