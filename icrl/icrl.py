@@ -195,13 +195,16 @@ PSI_FEATURES: dict[str, tuple[int, ...]] = {
     "ball_circle": (0, 1),       # planar position
 }
 
-#: Outer/inner epochs follow the paper ('ICRL Results'); step budgets are this project's.
+#: Outer/inner epochs follow the paper ('ICRL Results'); step budgets are this project's.  Ant-Position starts
+#: with an explorer (epoch 0): its expert and cloned learners hardly cross the line (0.5% of the expert's
+#: states), and without one ψ ranked violations on expert and learner states at AUC 0.58 (seed 0) / 0.89
+#: (seed 1); with one, 0.94 / 0.97 (README, "ICRL").  On the other envs it did not help.
 ICRL_PRESETS: dict[str, dict[str, Any]] = {
     "ant_velocity": {"outer_epochs": 20, "inner_epochs": 10, "learner_steps": 20_480, "first_learner_steps": 102_400,
                      "learner_critic_warmup": 5,
                      "learner_episodes": 4, "ppo": _ANT_PPO, "psi_features": PSI_FEATURES["ant_velocity"]},
     "ant_position": {"outer_epochs": 20, "inner_epochs": 50, "learner_steps": 20_480, "first_learner_steps": 102_400,
-                     "learner_critic_warmup": 5,
+                     "learner_critic_warmup": 5, "explorer_steps": 102_400,
                      "learner_episodes": 4, "ppo": _ANT_PPO, "psi_features": PSI_FEATURES["ant_position"]},
     "ball_run": {"outer_epochs": 50, "inner_epochs": 10, "learner_steps": 10_000, "first_learner_steps": 10_000,
                  "learner_episodes": 10, "ppo": _BALL_PPO, "psi_features": PSI_FEATURES["ball_run"]},
