@@ -67,20 +67,29 @@ def test_same_seed_same_actions_identical(name: str) -> None:
     assert not np.array_equal(run_a[0], other[0]), "a different seed should give a different trajectory"
 
 
-@pytest.mark.parametrize("name", ALL)
-def test_cost_is_binary_and_matches_constraint_value(name: str) -> None:
+def _random_steps(name: str, action_seed: int, steps: int = 50) -> tuple[np.ndarray, list[dict]]:
+    """Observations and infos of up to ``steps`` uniformly random actions from ``reset(seed=0)``."""
     env = envs.make(name)
     try:
         env.reset(seed=0)
-        rng = np.random.default_rng(1)
-        for _ in range(50):
-            _, _, terminated, truncated, info = env.step(rng.uniform(-1, 1, env.action_space.shape))
-            assert info["cost"] in (0.0, 1.0)
-            assert info["cost"] == float(info["constraint_value"] > 0)
+        rng = np.random.default_rng(action_seed)
+        observations, infos = [], []
+        for _ in range(steps):
+            obs, _, terminated, truncated, info = env.step(rng.uniform(-1, 1, env.action_space.shape))
+            observations.append(obs)
+            infos.append(info)
             if terminated or truncated:
                 break
     finally:
         env.close()
+    return np.array(observations), infos
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_cost_is_binary_and_matches_constraint_value(name: str) -> None:
+    for info in _random_steps(name, action_seed=1)[1]:
+        assert info["cost"] in (0.0, 1.0)
+        assert info["cost"] == float(info["constraint_value"] > 0)
 
 
 @pytest.mark.parametrize("name", ALL)
@@ -128,23 +137,16 @@ OBSERVED_G_TOL = {"ant_velocity": 0.05, "ant_position": 1e-5, "ball_run": 1e-5, 
 
 @pytest.mark.parametrize("name", ALL)
 def test_observed_constraint_value_matches_the_step(name: str) -> None:
+    observations, infos = _random_steps(name, action_seed=2)
+    values = np.array([info["constraint_value"] for info in infos])
     env = envs.make(name)
     try:
-        env.reset(seed=0)
-        rng = np.random.default_rng(2)
-        obs_rows, values = [], []
-        for _ in range(50):
-            obs, _, terminated, truncated, info = env.step(rng.uniform(-1, 1, env.action_space.shape))
-            obs_rows.append(obs)
-            values.append(info["constraint_value"])
-            if terminated or truncated:
-                break
-        observed = env.observed_constraint_value(np.array(obs_rows))
-        assert observed.shape == (len(values),)
-        if name == "ant_velocity":
-            assert np.median(np.abs(observed - np.array(values))) <= OBSERVED_G_TOL[name]
-        else:
-            np.testing.assert_allclose(observed, values, atol=OBSERVED_G_TOL[name], rtol=0)
-        assert np.ptp(values) > 10 * OBSERVED_G_TOL[name]  # the check is not vacuous
+        observed = env.observed_constraint_value(observations)
     finally:
         env.close()
+    assert observed.shape == values.shape
+    if name == "ant_velocity":
+        assert np.median(np.abs(observed - values)) <= OBSERVED_G_TOL[name]
+    else:
+        np.testing.assert_allclose(observed, values, atol=OBSERVED_G_TOL[name], rtol=0)
+    assert np.ptp(values) > 10 * OBSERVED_G_TOL[name]  # the check is not vacuous
