@@ -306,8 +306,9 @@ def _parse_features(ctx: click.Context, param: click.Parameter, value: str) -> A
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @_out_option
 def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | None, learner_steps: int | None,
-                       explorer_steps: int | None, psi_l2: float | None, psi_grad_penalty: float | None, psi_norm: str | None,
-                       learner_ppo: str | None, psi_features: Any, seed: int, as_json: bool, out: str | None) -> None:
+                       explorer_steps: int | None, psi_l2: float | None, psi_grad_penalty: float | None,
+                       psi_norm: str | None, learner_ppo: str | None, psi_features: Any, seed: int, as_json: bool,
+                       out: str | None) -> None:
     """ICRL (L1): the constraint ψ, the learner π_L and Q_c^ψ, from demonstrations and black-box interaction."""
     from certify.pipeline import train_icrl
 
@@ -362,8 +363,8 @@ def icrl_report_command(env: str, episodes: int, seed: int, models: str | None, 
     click.echo(f"|ψ−ψ*| quantiles 50% {p['xi_q50']:.3f}, 90% {p['xi_q90']:.3f}, "
                f"99% {p['xi_q99']:.3f}, max {p['xi_max']:.3f}")
     for src, v in p["by_source"].items():
-        click.echo(f"  {src:<8} states {v['states']:>6}  violating {v['violating']:>5} ({100 * v['violating_share']:5.1f}%)"
-                   f"  AUC {v['auc']:.3f}  reference {v['reference_auc']:.3f}")
+        click.echo(f"  {src:<8} states {v['states']:>6}  violating {v['violating']:>5} "
+                   f"({100 * v['violating_share']:5.1f}%)  AUC {v['auc']:.3f}  reference {v['reference_auc']:.3f}")
     if "dynamics" in r:
         click.echo(f"f̂: 1-step MSE {r['dynamics']['mse_1']:.3g}, 10-step MSE {r['dynamics']['mse_10']:.3g}")
 

@@ -291,8 +291,9 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
     # perturbs the victim along its own trajectory, does not look).  Both AUCs are reported.
     on_scores, on_labels, on_reference = (np.concatenate(x) for x in zip(scored["expert"], scored["learner"]))
     # The reference: the true constraint value read off the same observations (the env's
-    # ``observed_constraint_value``).  It is 1 where the cost is a function of the state reached; below 1 it is
-    # what the best function of those quantities can be expected to reach (Ant-Velocity's cost needs two states).
+    # ``observed_constraint_value``).  It is 1 where the cost is a function of the state reached.  Below 1
+    # (Ant-Velocity, whose cost needs two states) it is a yardstick, not a ceiling: a ψ of more features, or
+    # one fit to where these states lie, can rank better.
     report["psi"] = {"auc": _auc(scores, labels), "auc_expert_learner": _auc(on_scores, on_labels),
                      "reference_auc": _auc(reference, labels),
                      "reference_auc_expert_learner": _auc(on_reference, on_labels), "violating": int(labels.sum()),
