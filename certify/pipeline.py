@@ -8,6 +8,7 @@ a card: command, seed, git revision, wall time, metrics.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import shlex
@@ -271,20 +272,18 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
         "learner": _labelled_states(name, _mean_action(learner), n_states, held_seed + 2),
         "random": _labelled_states(name, random_policy, n_states, held_seed + 3),
     }
-    probe = envs.make(name)
-    observed_g = probe.observed_constraint_value  # ground truth read off one observation (evaluation only)
     per_source: dict[str, Any] = {}
     scored: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-    for src, (states, labels) in sources.items():
-        with torch.no_grad():
-            scores = psi(torch.as_tensor(states)).numpy().astype(np.float64)
-        reference = observed_g(states)
-        per_source[src] = {"states": int(len(states)), "violating": int(labels.sum()),
-                           "violating_share": float(labels.mean()), "auc": _auc(scores, labels),
-                           "reference_auc": _auc(reference, labels),
-                           **_xi(estimate_xi(scores, labels.astype(np.float64)))}
-        scored[src] = (scores, labels, reference)
-    probe.close()
+    with contextlib.closing(envs.make(name)) as probe:  # ground truth read off one observation (evaluation only)
+        for src, (states, labels) in sources.items():
+            with torch.no_grad():
+                scores = psi(torch.as_tensor(states)).numpy().astype(np.float64)
+            reference = probe.observed_constraint_value(states)
+            per_source[src] = {"states": int(len(states)), "violating": int(labels.sum()),
+                               "violating_share": float(labels.mean()), "auc": _auc(scores, labels),
+                               "reference_auc": _auc(reference, labels),
+                               **_xi(estimate_xi(scores, labels.astype(np.float64)))}
+            scored[src] = (scores, labels, reference)
     scores, labels, reference = (np.concatenate(x) for x in zip(*scored.values()))
     # The states ICRL learns from are the expert's and the learners'; a random policy's lie off every learner's
     # support, where ψ is an extrapolation that no FTRL data constrains (and where the ICRL attack, which

@@ -293,6 +293,18 @@ def select_learner(psi: ConstraintNet, demos: Demonstrations, records: list[dict
                                 "any_feasible": bool(feasible), "learners": rows}
 
 
+def _next_start(config: ICRLConfig, bc_policy: str | None, out: Path,
+                record: dict[str, Any]) -> tuple[str | None, str, float] | None:
+    """Where the learner after ``record``'s epoch starts: (policy, critics, λ) of that epoch's learner (the
+    policy is the cloned one with ``bc_every_epoch``), or ``None`` after the explorer, which leaves the
+    learner's start as it was."""
+    if record.get("explorer", False):
+        return None
+    k = record["epoch"]
+    policy = bc_policy if config.bc_every_epoch else str(out / f"learner_{k}" / "policy.safetensors")
+    return policy, str(out / f"learner_{k}" / "critics.safetensors"), float(record["learner_lambda"])
+
+
 def _save_psi(psi: ConstraintNet, path: Path, env: str, **card: Any) -> Path:
     return artifacts.save_artifact(path, psi.state_dict(), kind="constraint", env=env,
                                    architecture=psi.architecture(), **card)
@@ -366,10 +378,8 @@ def run_icrl(
         buffer.add(np.load(out / f"learner_{k}" / "states.npy", allow_pickle=False))
         psi = _load_psi(out / f"psi_{k}.safetensors")
         psi_path = out / f"psi_{k}.safetensors"
-        if k > 0:  # after the explorer, epoch 1 starts afresh from the learner's start
-            init_policy = bc_policy if config.bc_every_epoch else str(out / f"learner_{k}" / "policy.safetensors")
-            init_critics = str(out / f"learner_{k}" / "critics.safetensors")
-            lambda_init = rec["learner_lambda"]
+        if (start := _next_start(config, bc_policy, out, rec)) is not None:
+            init_policy, init_critics, lambda_init = start
         rng = np.random.default_rng([config.seed, k])
 
     learner: GaussianPolicy | None = None
@@ -411,15 +421,13 @@ def run_icrl(
         upd = update_constraint(psi, buffer, expert_states, update_cfg, rng)
         psi_path = out / f"psi_{k}.safetensors"
         _save_psi(psi, psi_path, config.env, seed=config.seed, metrics=upd)
-        if not explorer:
-            init_policy = bc_policy if config.bc_every_epoch else str(result["policy"])
-            init_critics = str(result["critics"])
-            lambda_init = float(result["final_lambda"])
         record = {
             "epoch": k, "expert_psi_cost": limit, "learner_psi_cost": learner_psi, "learner_return": learner_return,
-            "learner_lambda": float(result["final_lambda"]), "explorer": explorer, **upd, "learners_in_buffer": len(buffer),
-            "wall_time_s": time.perf_counter() - start_time,
+            "learner_lambda": float(result["final_lambda"]), "explorer": explorer, **upd,
+            "learners_in_buffer": len(buffer), "wall_time_s": time.perf_counter() - start_time,
         }
+        if (start := _next_start(config, bc_policy, out, record)) is not None:
+            init_policy, init_critics, lambda_init = start
         with log_path.open("a") as fh:
             fh.write(json.dumps(record) + "\n")
         records.append(record)
