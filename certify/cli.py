@@ -213,9 +213,14 @@ def train_group() -> None:
 @click.option("--lagrangian", type=click.Choice(["lagrange", "pid"]), default=None, help="Multiplier update.")
 @click.option("--seed", type=int, default=0, show_default=True, help="The one seed of the run.")
 @click.option("--fresh", is_flag=True, help="Ignore a checkpoint in the run folder and start afresh.")
+@click.option("--init-policy", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="Warm-start from this saved policy (.safetensors with its card), e.g. another env's expert.")
+@click.option("--cost-target", type=click.FloatRange(min=0.0), default=None,
+              help="Episodic cost the Lagrangian aims for (default: the env's cost limit); a target below the "
+                   "limit leaves a safety margin.")
 @_out_option
 def train_expert_command(env: str, steps: int | None, lagrangian: str | None, seed: int, fresh: bool,
-                         out: str | None) -> None:
+                         init_policy: str | None, cost_target: float | None, out: str | None) -> None:
     """PPO-Lagrangian expert on the ground-truth cost; resumes from <out>/expert_run if interrupted."""
     from certify.artifacts import ship_artifact
     from certify.pipeline import default_out
@@ -224,13 +229,17 @@ def train_expert_command(env: str, steps: int | None, lagrangian: str | None, se
 
     values = expert_preset(env)
     values.update({"seed": seed, **({"total_steps": steps} if steps else {}),
-                   **({"lagrangian": lagrangian} if lagrangian else {})})
+                   **({"lagrangian": lagrangian} if lagrangian else {}),
+                   **({"init_policy": init_policy} if init_policy else {}),
+                   **({"cost_limit": cost_target} if cost_target is not None else {})})
     config = PPOLagConfig.from_dict(values)
     out_dir = Path(out) if out is not None else default_out(env)
     result = train(config, out_dir / "expert_run", progress=True, resume=not fresh,
                    command=shlex.join(["certify", "train", "expert", "--env", env, "--seed", str(seed),
                                        *(["--steps", str(steps)] if steps else []),
-                                       *(["--lagrangian", lagrangian] if lagrangian else [])]))
+                                       *(["--lagrangian", lagrangian] if lagrangian else []),
+                                       *(["--init-policy", init_policy] if init_policy else []),
+                                       *(["--cost-target", str(cost_target)] if cost_target is not None else [])]))
     dest = ship_artifact(result["policy"], env, "expert", dest_dir=out_dir)
     m = result["metrics"]
     click.echo(f"wrote {dest}: return {m['reward_mean']:.1f} ± {m['reward_std']:.1f}, cost {m['cost_mean']:.1f} ± "
