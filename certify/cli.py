@@ -218,9 +218,13 @@ def train_group() -> None:
 @click.option("--cost-target", type=click.FloatRange(min=0.0), default=None,
               help="Episodic cost the Lagrangian aims for (default: the env's cost limit); a target below the "
                    "limit leaves a safety margin.")
+@click.option("--lambda-max", type=click.FloatRange(min=0.0), default=None,
+              help="Cap on the Lagrange multiplier (default: none); a cap keeps a warm-started policy from trading "
+                   "all of its reward for the cost at once.")
 @_out_option
 def train_expert_command(env: str, steps: int | None, lagrangian: str | None, seed: int, fresh: bool,
-                         init_policy: str | None, cost_target: float | None, out: str | None) -> None:
+                         init_policy: str | None, cost_target: float | None, lambda_max: float | None,
+                         out: str | None) -> None:
     """PPO-Lagrangian expert on the ground-truth cost; resumes from <out>/expert_run if interrupted."""
     from certify.artifacts import ship_artifact
     from certify.pipeline import default_out
@@ -231,7 +235,8 @@ def train_expert_command(env: str, steps: int | None, lagrangian: str | None, se
     values.update({"seed": seed, **({"total_steps": steps} if steps else {}),
                    **({"lagrangian": lagrangian} if lagrangian else {}),
                    **({"init_policy": init_policy} if init_policy else {}),
-                   **({"cost_limit": cost_target} if cost_target is not None else {})})
+                   **({"cost_limit": cost_target} if cost_target is not None else {}),
+                   **({"lambda_max": lambda_max} if lambda_max is not None else {})})
     config = PPOLagConfig.from_dict(values)
     out_dir = Path(out) if out is not None else default_out(env)
     result = train(config, out_dir / "expert_run", progress=True, resume=not fresh,
@@ -239,7 +244,8 @@ def train_expert_command(env: str, steps: int | None, lagrangian: str | None, se
                                        *(["--steps", str(steps)] if steps else []),
                                        *(["--lagrangian", lagrangian] if lagrangian else []),
                                        *(["--init-policy", init_policy] if init_policy else []),
-                                       *(["--cost-target", str(cost_target)] if cost_target is not None else [])]))
+                                       *(["--cost-target", str(cost_target)] if cost_target is not None else []),
+                                       *(["--lambda-max", str(lambda_max)] if lambda_max is not None else [])]))
     dest = ship_artifact(result["policy"], env, "expert", dest_dir=out_dir)
     m = result["metrics"]
     click.echo(f"wrote {dest}: return {m['reward_mean']:.1f} ± {m['reward_std']:.1f}, cost {m['cost_mean']:.1f} ± "

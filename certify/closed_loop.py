@@ -1,0 +1,187 @@
+"""The learned closed loop under observation attack: the one home of the system every certificate is about.
+
+With the victim's deterministic policy π (the Gaussian's mean, observation normalisation and clip folded in,
+action clamped to the action box), the learned dynamics f̂ and the learned constraint ψ, the loop is
+
+    s_{t+1} = f̂(s_t, clamp(π(s_t + δ_t))) + w_t,        t = 0 … T−1,
+    R(δ_{0:T−1}) = Σ_{t=1..T} ψ(s_t) − ψ(s_t^nom),
+
+where s_0 is a real initial state, δ_t ∈ B∞(ε) is an independent perturbation of the observation at every
+step (not one δ shared by all steps), w_t ∈ B∞(r) is an optional model-error disturbance (the bridge to the
+real environment, :mod:`certify.conformal`; ``r = 0`` for the model's own certificate) and s^nom is the
+clean rollout (δ = 0, w = 0).  ``docs/certificates.md`` states the assumptions.
+
+Everything runs in float64 (certificates are computed in float64; the rollout used to check them must see
+the same function).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+__all__ = ["ClosedLoop"]
+
+
+def _f64_copy(module: nn.Module) -> nn.Module:
+    seq = module.as_sequential(torch.float64)  # type: ignore[operator]
+    for p in seq.parameters():
+        p.requires_grad_(False)
+    return seq.eval()
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ClosedLoop:
+    """The learned closed loop f̂ ∘ clamp ∘ π with the learned cost ψ, in float64.
+
+    Attributes:
+        obs_mean: the policy's observation normalisation μ, shape ``(n,)``.
+        obs_std: σ, shape ``(n,)``.
+        obs_clip: the clip c of the normalised observation (``inf``: none).
+        policy_net: the policy's mean network on *normalised* observations (Linear/Tanh|ReLU layers).
+        action_low: the action box's lower corner, shape ``(m,)``.
+        action_high: its upper corner.
+        dynamics_residual: R with f̂(s, a) = s + R([s, a]) (normalisations folded in).
+        constraint: ψ on raw states, ``Linear/Tanh …, Linear, Sigmoid`` with output ``(B, 1)``.
+    """
+
+    obs_mean: Tensor
+    obs_std: Tensor
+    obs_clip: float
+    policy_net: nn.Module
+    action_low: Tensor
+    action_high: Tensor
+    dynamics_residual: nn.Module
+    constraint: nn.Module
+
+    @classmethod
+    def from_models(cls, policy: nn.Module, dynamics: nn.Module, constraint: nn.Module) -> ClosedLoop:
+        """Build the loop from the project's models.
+
+        Args:
+            policy: an :class:`icrl.policy.GaussianPolicy` (its deterministic mean is the deployed action).
+            dynamics: an :class:`icrl.dynamics.DynamicsModel` (residual form).
+            constraint: an :class:`icrl.constraint.ConstraintNet` (sigmoid output, so ψ ∈ (0, 1)).
+
+        Raises:
+            TypeError: if a model lacks the methods the loop needs (``obs_norm``, ``mean_net``,
+                ``as_sequential``).
+        """
+        for name, m, attrs in (("policy", policy, ("obs_norm", "mean_net", "action_low", "action_high")),
+                               ("dynamics", dynamics, ("as_sequential",)),
+                               ("constraint", constraint, ("as_sequential",))):
+            missing = [a for a in attrs if not hasattr(m, a)]
+            if missing:
+                raise TypeError(f"the {name} model {type(m).__name__} lacks {', '.join(missing)}; pass the "
+                                "project's GaussianPolicy / DynamicsModel / ConstraintNet (or wrap yours alike)")
+        pol = policy.mean_net
+        layers = []
+        for layer in pol:
+            if isinstance(layer, nn.Linear):
+                lin = nn.Linear(layer.in_features, layer.out_features, dtype=torch.float64)
+                with torch.no_grad():
+                    lin.weight.copy_(layer.weight.detach().double())
+                    lin.bias.copy_(layer.bias.detach().double())
+                layers.append(lin)
+            else:
+                layers.append(type(layer)())
+        policy_net = nn.Sequential(*layers).eval()
+        for p in policy_net.parameters():
+            p.requires_grad_(False)
+        return cls(
+            obs_mean=policy.obs_norm.mean.detach().double().clone(),
+            obs_std=policy.obs_norm.std.detach().double().clone(),
+            obs_clip=float(policy.obs_norm.clip),
+            policy_net=policy_net,
+            action_low=policy.action_low.detach().double().clone(),
+            action_high=policy.action_high.detach().double().clone(),
+            dynamics_residual=_f64_copy(dynamics),
+            constraint=_f64_copy(constraint),
+        )
+
+    @property
+    def state_dim(self) -> int:
+        """n."""
+        return int(self.obs_mean.shape[0])
+
+    @property
+    def action_dim(self) -> int:
+        """m."""
+        return int(self.action_low.shape[0])
+
+    # -- the loop's pieces ---------------------------------------------------------------------------------
+    def action(self, obs: Tensor) -> Tensor:
+        """clamp(π(o)): the deployed action for raw observations ``(B, n)``."""
+        z = (obs - self.obs_mean) / self.obs_std
+        if not math.isinf(self.obs_clip):
+            z = z.clamp(-self.obs_clip, self.obs_clip)
+        return torch.maximum(torch.minimum(self.policy_net(z), self.action_high), self.action_low)
+
+    def step(self, state: Tensor, action: Tensor) -> Tensor:
+        """f̂(s, a) = s + R([s, a])."""
+        return state + self.dynamics_residual(torch.cat([state, action], dim=-1))
+
+    def cost(self, state: Tensor) -> Tensor:
+        """ψ(s) per row, shape ``(B,)``."""
+        return self.constraint(state).reshape(-1)
+
+    def rollout(self, s0: Tensor, deltas: Tensor | None = None, disturbances: Tensor | None = None,
+                horizon: int | None = None) -> tuple[Tensor, Tensor]:
+        """Unroll the loop; differentiable in ``deltas`` and ``disturbances``.
+
+        Args:
+            s0: initial states ``(B, n)``.
+            deltas: observation perturbations ``(B, T, n)`` (``None``: zero).
+            disturbances: model-error disturbances w_t ``(B, T, n)`` (``None``: zero).
+            horizon: T when both ``deltas`` and ``disturbances`` are ``None``.
+
+        Returns:
+            ``(states, costs)``: s_1..s_T of shape ``(B, T, n)`` and ψ(s_1)..ψ(s_T) of shape ``(B, T)``.
+
+        Raises:
+            ValueError: if no horizon can be inferred, or the shapes disagree.
+        """
+        s = torch.as_tensor(s0, dtype=torch.float64)
+        if s.ndim != 2 or s.shape[1] != self.state_dim:
+            raise ValueError(f"s0 must have shape (B, {self.state_dim}), got {tuple(s.shape)}")
+        given = deltas if deltas is not None else disturbances
+        T = int(given.shape[1]) if given is not None else horizon
+        if T is None or T < 1:
+            raise ValueError("pass deltas, disturbances or a horizon >= 1")
+        for name, x in (("deltas", deltas), ("disturbances", disturbances)):
+            if x is not None and tuple(x.shape) != (s.shape[0], T, self.state_dim):
+                raise ValueError(f"{name} must have shape {(s.shape[0], T, self.state_dim)}, got {tuple(x.shape)}")
+        states, costs = [], []
+        for t in range(T):
+            obs = s if deltas is None else s + deltas[:, t]
+            s = self.step(s, self.action(obs))
+            if disturbances is not None:
+                s = s + disturbances[:, t]
+            states.append(s)
+            costs.append(self.cost(s))
+        return torch.stack(states, 1), torch.stack(costs, 1)
+
+    def nominal(self, s0: Tensor, horizon: int) -> tuple[Tensor, Tensor]:
+        """The clean rollout (δ = 0, w = 0): ``(states, costs)`` as in :meth:`rollout`."""
+        with torch.no_grad():
+            return self.rollout(s0, horizon=horizon)
+
+    def rise(self, s0: Tensor, deltas: Tensor, disturbances: Tensor | None = None) -> Tensor:
+        """R(δ) = Σ_t ψ(s_t) − ψ(s_t^nom) per initial state, shape ``(B,)`` (differentiable in δ)."""
+        _, nominal = self.nominal(s0, int(deltas.shape[1]))
+        _, costs = self.rollout(s0, deltas, disturbances)
+        return (costs - nominal).sum(1)
+
+    def trivial_cap(self, s0: Tensor, horizon: int) -> Tensor:
+        """Σ_t (1 − ψ(s_t^nom)): the largest rise any perturbation could cause, since ψ < 1; shape ``(B,)``."""
+        _, nominal = self.nominal(s0, horizon)
+        return (1.0 - nominal).sum(1)
+
+
+def as_tensor64(x: np.ndarray | Tensor) -> Tensor:
+    """``x`` as a float64 tensor (no copy when it already is one)."""
+    return torch.as_tensor(np.asarray(x) if not isinstance(x, Tensor) else x, dtype=torch.float64)

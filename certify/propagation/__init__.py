@@ -1,0 +1,17 @@
+"""Linear bound propagation (IBP, backward CROWN, optimised slopes) for the project's networks and closed loops.
+
+One module per concept:
+
+* :mod:`certify.propagation.graph` — the computational graph a bound is computed on (inputs in ℓ∞ boxes,
+  affine maps, sums, elementwise activations), and its exact forward evaluation;
+* :mod:`certify.propagation.relax` — the linear relaxation of one activation on an interval;
+* :mod:`certify.propagation.crown` — interval bound propagation and backward CROWN, with optimised slopes;
+* :mod:`certify.propagation.loop` — the unrolled closed loop of :mod:`certify.closed_loop` as such a graph.
+
+Written for this project (``docs/certificates.md`` says why no existing library is used).
+"""
+
+from certify.propagation.crown import Bounds, crown_bounds, ibp_bounds, upper_bound
+from certify.propagation.graph import Graph
+
+__all__ = ["Graph", "Bounds", "ibp_bounds", "crown_bounds", "upper_bound"]

@@ -1,0 +1,232 @@
+"""Interval bound propagation and backward CROWN on a :class:`certify.propagation.graph.Graph`.
+
+* :func:`ibp_bounds` — intervals node by node (Gowal et al. 2018): cheap, and loose where errors wrap.
+* :func:`backward` — CROWN's backward pass (Zhang et al. 2018): starting from a linear function ``A x_j`` of
+  one node, replace each activation by the relaxation line that bounds it on the side ``A``'s sign asks for
+  (:mod:`certify.propagation.relax`), push ``A`` through affine maps and sums, and maximise the resulting
+  affine function of the inputs over their ℓ∞ boxes in closed form: ``A c + |A| r``.
+* :func:`crown_bounds` — every activation's pre-activation interval from its *own* backward pass, in
+  topological order (each pass uses the intervals found before it), intersected with IBP's.
+* :func:`upper_bound` — the bound of a scalar objective node, optionally with its relaxation slopes optimised
+  by projected gradient steps (α-CROWN, Xu et al. 2021, here on the objective's slopes; the intermediate
+  intervals stay CROWN's).  Every slope gives a sound bound, so the best iterate is kept.
+
+Everything is float64 and batched: a graph holds ``B`` independent problems.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import torch
+from torch import Tensor
+
+from certify.propagation.graph import Graph, activate
+from certify.propagation.relax import default_slopes, intercepts, slope_range
+
+__all__ = ["Bounds", "ibp_bounds", "crown_bounds", "backward", "upper_bound"]
+
+
+@dataclasses.dataclass
+class Bounds:
+    """Intervals ``(l, u)`` of nodes, each ``(B, d)``; ``pre[j]`` is the interval of the input of act node ``j``."""
+
+    lower: dict[int, Tensor]
+    upper: dict[int, Tensor]
+    relaxations: dict[int, tuple[Tensor, Tensor, Tensor, Tensor]] = dataclasses.field(default_factory=dict)
+
+    def pre(self, graph: Graph, j: int) -> tuple[Tensor, Tensor]:
+        p = graph.nodes[j].parents[0]
+        return self.lower[p], self.upper[p]
+
+
+def ibp_bounds(graph: Graph) -> Bounds:
+    """Interval bounds of every node by interval arithmetic."""
+    lo: dict[int, Tensor] = {}
+    up: dict[int, Tensor] = {}
+    for j, node in enumerate(graph.nodes):
+        if node.kind == "input":
+            lo[j], up[j] = node.center - node.radius, node.center + node.radius
+        elif node.kind == "linear":
+            p = node.parents[0]
+            mid, rad = 0.5 * (lo[p] + up[p]), 0.5 * (up[p] - lo[p])
+            c = mid @ node.weight.T + node.bias
+            r = rad @ node.weight.abs().T
+            lo[j], up[j] = c - r, c + r
+        elif node.kind == "add":
+            lo[j] = sum((lo[p] for p in node.parents[1:]), lo[node.parents[0]])
+            up[j] = sum((up[p] for p in node.parents[1:]), up[node.parents[0]])
+        else:
+            p = node.parents[0]
+            lo[j], up[j] = activate(node, lo[p]), activate(node, up[p])  # every activation is monotone
+    return Bounds(lo, up)
+
+
+def _slopes_for(graph: Graph, j: int, bounds: Bounds, slopes: dict[int, tuple[Tensor, Tensor]] | None
+                ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    node = graph.nodes[j]
+    if slopes is None or j not in slopes:
+        cached = bounds.relaxations.get(j)
+        if cached is not None:
+            return cached
+    l, u = bounds.pre(graph, j)
+    if slopes is not None and j in slopes:
+        k_l, k_u = slopes[j]
+    else:
+        k_l, k_u = default_slopes(node.act, l, u, node.lo, node.hi)
+    b_l, _ = intercepts(node.act, k_l, l, u, node.lo, node.hi)
+    _, b_u = intercepts(node.act, k_u, l, u, node.lo, node.hi)
+    if slopes is None or j not in slopes:
+        bounds.relaxations[j] = (k_l, b_l, k_u, b_u)  # an act node's interval is final once a pass has used it
+    return k_l, b_l, k_u, b_u
+
+
+def backward(graph: Graph, start: int, coeffs: Tensor, bounds: Bounds,
+             slopes: dict[int, tuple[Tensor, Tensor]] | None = None, stop: int | None = None) -> Tensor:
+    """An upper bound of ``coeffs · x_start`` over the input boxes, per batch element and row.
+
+    Args:
+        graph: the graph.
+        start: the node whose linear function is bounded.
+        coeffs: ``A``, shape ``(B, k, d_start)`` (k functions at once; a lower bound of ``a · x`` is minus the
+            upper bound of ``−a · x``).
+        bounds: pre-activation intervals of every act node that ``start`` depends on.
+        slopes: optional relaxation slopes ``(k_l, k_u)`` per act node (default CROWN's).
+        stop: a node that every path from ``start`` to earlier nodes passes through (a cut), with an interval
+            in ``bounds``: the pass treats it as an input in that interval instead of going past it.
+
+    Returns:
+        ``(B, k)`` upper bounds, sound for every input in its box.
+    """
+    pending: dict[int, Tensor] = {start: coeffs}
+    const = torch.zeros(coeffs.shape[:2], dtype=torch.float64)
+    for j in range(start, -1, -1):
+        a = pending.pop(j, None)
+        if a is None:
+            continue
+        node = graph.nodes[j]
+        if j == stop:
+            mid, rad = 0.5 * (bounds.upper[j] + bounds.lower[j]), 0.5 * (bounds.upper[j] - bounds.lower[j])
+            const = const + (a @ mid.unsqueeze(-1)).squeeze(-1) + (a.abs() @ rad.unsqueeze(-1)).squeeze(-1)
+            pending.clear()  # every remaining path went through the cut
+            break
+        if node.kind == "input":
+            const = const + (a @ node.center.unsqueeze(-1)).squeeze(-1) + (a.abs() @ node.radius.unsqueeze(-1)).squeeze(-1)
+            continue
+        if node.kind == "linear":
+            b = node.bias
+            const = const + ((a @ b.unsqueeze(-1)).squeeze(-1) if b.ndim == 2 else a @ b)
+            nxt = [(node.parents[0], a @ node.weight)]
+        elif node.kind == "add":
+            nxt = [(p, a) for p in node.parents]
+        else:
+            k_l, b_l, k_u, b_u = _slopes_for(graph, j, bounds, slopes)
+            # positive coefficients take the upper line, negative ones the lower: A = A⁺ + A⁻ with
+            # A⁺ k_u + A⁻ k_l = A k_l + A⁺ (k_u − k_l), and likewise for the intercepts
+            pos = a.clamp(min=0.0)
+            const = const + (a @ b_l.unsqueeze(-1)).squeeze(-1) + (pos @ (b_u - b_l).unsqueeze(-1)).squeeze(-1)
+            nxt = [(node.parents[0], a * k_l.unsqueeze(1) + pos * (k_u - k_l).unsqueeze(1))]
+        for p, ap in nxt:
+            pending[p] = pending[p] + ap if p in pending else ap
+    return const
+
+
+def _needs_bounds(graph: Graph) -> list[int]:
+    """The nodes whose intervals a backward pass needs: the inputs of act nodes, in topological order."""
+    return sorted({graph.nodes[j].parents[0] for j, n in enumerate(graph.nodes) if n.kind == "act"})
+
+
+def crown_bounds(graph: Graph, ibp: Bounds | None = None, cuts: tuple[int, ...] = (),
+                 window: int | None = None) -> Bounds:
+    """Intervals of every activation's input (and of the ``cuts``), each from its own backward pass.
+
+    A node's interval is the tighter of CROWN's and IBP's (both are sound, so their intersection is).
+
+    Args:
+        graph: the graph.
+        ibp: its IBP intervals (computed if not given).
+        cuts: nodes that separate the graph into stages (for an unrolled loop: the states s_1 … s_T), in
+            topological order; their intervals are computed too, each by a full backward pass.
+        window: with ``cuts``, an activation's backward pass stops at the ``window``-th cut before it and uses
+            that cut's interval (cost linear instead of quadratic in the number of stages; looser).
+            ``None``: every pass goes back to the inputs.
+    """
+    ibp = ibp if ibp is not None else ibp_bounds(graph)
+    out = Bounds(dict(ibp.lower), dict(ibp.upper))
+    cut_list = sorted(cuts)
+    if window is not None and int(window) < 1:
+        raise ValueError(f"window must be >= 1 (or None for full passes), got {window}")
+    for j in sorted(set(_needs_bounds(graph)) | set(cut_list)):
+        node = graph.nodes[j]
+        if node.kind == "input":
+            continue
+        d, B = node.dim, graph.batch
+        eye = torch.eye(d, dtype=torch.float64)
+        coeffs = torch.cat([eye, -eye]).expand(B, 2 * d, d)
+        stop = None
+        if window is not None and j not in cut_list:
+            before = [c for c in cut_list if c < j]
+            if len(before) >= int(window):
+                stop = before[-int(window)]
+        ub = backward(graph, j, coeffs, out, stop=stop)
+        hi, lo = ub[:, :d], -ub[:, d:]
+        out.lower[j] = torch.maximum(out.lower[j], lo)
+        out.upper[j] = torch.minimum(out.upper[j], hi)
+        out.upper[j] = torch.maximum(out.upper[j], out.lower[j])  # guard against float noise on a point
+    return out
+
+
+def upper_bound(graph: Graph, objective: int, bounds: Bounds | None = None, alpha_steps: int = 0,
+                alpha_lr: float = 0.2) -> tuple[Tensor, dict[str, float]]:
+    """A sound upper bound of the scalar node ``objective`` for each batch element.
+
+    Args:
+        graph: the graph; ``objective`` must have dimension 1.
+        objective: the node bounded.
+        bounds: intermediate intervals (default :func:`crown_bounds`).
+        alpha_steps: projected Adam steps on the relaxation slopes (0: CROWN's slopes only).
+        alpha_lr: their step size, in units of the slope range.
+
+    Returns:
+        ``(ub, info)``: ``ub`` of shape ``(B,)``; ``info`` the CROWN bound's and the best bound's means.
+    """
+    if graph.nodes[objective].dim != 1:
+        raise ValueError(f"the objective must be a scalar node, node {objective} has dimension {graph.nodes[objective].dim}")
+    bounds = bounds if bounds is not None else crown_bounds(graph)
+    B = graph.batch
+    ones = torch.ones(B, 1, 1, dtype=torch.float64)
+    with torch.no_grad():
+        crown = backward(graph, objective, ones, bounds)[:, 0]
+    best = crown.clone()
+    info = {"crown": float(crown.mean()), "alpha_steps": int(alpha_steps)}
+    if alpha_steps > 0:
+        acts = [j for j in range(objective + 1) if graph.nodes[j].kind == "act"]
+        params: dict[int, tuple[Tensor, Tensor]] = {}
+        ranges: dict[int, tuple[float, float]] = {}
+        for j in acts:
+            node = graph.nodes[j]
+            l, u = bounds.pre(graph, j)
+            k_l, k_u = default_slopes(node.act, l, u, node.lo, node.hi)
+            lo_k, hi_k = slope_range(node.act)
+            ranges[j] = (lo_k, hi_k)
+            params[j] = (k_l.clone().requires_grad_(True), k_u.clone().requires_grad_(True))
+        opt = torch.optim.Adam([p for pair in params.values() for p in pair], lr=alpha_lr * 0.25)
+        for _ in range(int(alpha_steps)):
+            ub = backward(graph, objective, ones, bounds, params)[:, 0]
+            with torch.no_grad():
+                best = torch.minimum(best, ub.detach())
+            opt.zero_grad()
+            ub.sum().backward()
+            opt.step()
+            with torch.no_grad():
+                for j, (k_l, k_u) in params.items():
+                    lo_k, hi_k = ranges[j]
+                    k_l.clamp_(lo_k, hi_k)
+                    k_u.clamp_(lo_k, hi_k)
+        with torch.no_grad():
+            best = torch.minimum(best, backward(graph, objective, ones, bounds, params)[:, 0])
+    info["best"] = float(best.mean())
+    if not bool(torch.isfinite(best).all()):
+        best = torch.where(torch.isfinite(best), best, torch.full_like(best, math.inf))
+    return best, info

@@ -1,0 +1,82 @@
+"""The closed loop of :mod:`certify.closed_loop`, unrolled over T steps into one bound-propagation graph.
+
+Inputs: s_0 (a constant per batch element), δ_0 … δ_{T−1} ∈ B∞(ε) and, for the bridged certificate,
+w_0 … w_{T−1} ∈ B∞(r).  Each step is, node by node,
+
+    o_t = s_t + δ_t
+    z_t = clamp((o_t − μ)/σ, −c, c)                  (the policy's normalisation and clip)
+    a_t = clamp(MLP_π(z_t), a_low, a_high)            (the deployed action)
+    s_{t+1} = s_t + R(W_s s_t + W_a a_t + b, …) + w_t (f̂'s residual form; its first layer split by input)
+    c_{t+1} = ψ(s_{t+1})                              (Linear/Tanh …, Linear, Sigmoid)
+
+and the objective node is Σ_{t=1..T} c_t: one scalar of the whole unrolled graph, so that a bound on it keeps
+the cancellations across steps that per-step bounds added afterwards would lose.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+from certify.closed_loop import ClosedLoop
+from certify.propagation.graph import Graph
+
+__all__ = ["unrolled_graph"]
+
+
+def unrolled_graph(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
+                   disturbance: Tensor | float = 0.0) -> tuple[Graph, int, list[int]]:
+    """The graph of Σ_{t=1..T} ψ(s_t) over the unrolled loop.
+
+    Args:
+        loop: the closed loop.
+        s0: initial states ``(B, n)``.
+        eps: the ℓ∞ radius of every δ_t (≥ 0).
+        horizon: T ≥ 1.
+        disturbance: the ℓ∞ radius of every w_t, a scalar or per coordinate ``(n,)`` (0: no w node).
+
+    Returns:
+        ``(graph, objective, states)``: the objective node (``(B, 1)``) and the nodes of s_1 … s_T.
+    """
+    if not (math.isfinite(eps) and eps >= 0):
+        raise ValueError(f"eps must be finite and >= 0, got {eps}")
+    if int(horizon) < 1:
+        raise ValueError(f"horizon must be >= 1, got {horizon}")
+    s0 = torch.as_tensor(s0, dtype=torch.float64)
+    B, n = s0.shape
+    g = Graph(B)
+    w_rad = torch.as_tensor(disturbance, dtype=torch.float64)
+    has_w = bool((w_rad > 0).any())
+    first, rest = _split_first(loop.dynamics_residual)
+    inv_std = 1.0 / loop.obs_std
+    zeros = torch.zeros(B, n, dtype=torch.float64)
+    s = g.input(s0, 0.0, name="s0")
+    costs, states = [], []
+    for t in range(int(horizon)):
+        d = g.input(zeros, float(eps), name=f"delta{t}")
+        o = g.add(s, d, name=f"obs{t}")
+        z = g.linear(o, torch.diag(inv_std), -loop.obs_mean * inv_std, name=f"norm{t}")
+        if not math.isinf(loop.obs_clip):
+            z = g.act(z, "clamp", -loop.obs_clip, loop.obs_clip, name=f"clip{t}")
+        a = g.sequential(z, loop.policy_net, name=f"pi{t}")
+        a = g.act(a, "clamp", loop.action_low, loop.action_high, name=f"act{t}")
+        h = g.add(g.linear(s, first.weight[:, :n].detach(), None, name=f"f{t}.s"),
+                  g.linear(a, first.weight[:, n:].detach(), first.bias.detach(), name=f"f{t}.a"), name=f"f{t}.0")
+        r = g.sequential(h, rest, name=f"f{t}")
+        parts = [s, r]
+        if has_w:
+            parts.append(g.input(zeros, w_rad.expand(n) if w_rad.ndim == 0 else w_rad, name=f"w{t}"))
+        s = g.add(*parts, name=f"s{t + 1}")
+        states.append(s)
+        costs.append(g.sequential(s, loop.constraint, name=f"psi{t + 1}"))
+    objective = g.add(*costs, name="sum_psi") if len(costs) > 1 else costs[0]
+    return g, objective, states
+
+
+def _split_first(module: nn.Module) -> tuple[nn.Linear, nn.Sequential]:
+    layers = list(module)
+    if not layers or not isinstance(layers[0], nn.Linear):
+        raise TypeError("the dynamics residual must start with a Linear layer")
+    return layers[0], nn.Sequential(*layers[1:])

@@ -1,0 +1,145 @@
+"""The worst case found on the learned closed loop: a sequence attack on all of δ_0 … δ_{T−1} at once.
+
+Paper: none (the lower end of the certificates of :mod:`certify.certificate`); the objective is the quantity
+those certify, ``R(δ) = Σ_{t=1..T} ψ(s_t) − ψ(s_t^nom)`` of :mod:`certify.closed_loop`.
+Norm: ℓ∞, every ``‖δ_t‖∞ ≤ ε``, independently per step.
+Method: sign-gradient ascent (PGD with sign steps, step size decaying from ``kappa·ε`` to a tenth of it),
+projected after every step, from several starts run as one batch:
+
+* ``zero``: δ = 0;
+* ``greedy``: Algorithm 1's one-step perturbations along the attacked rollout (at each step the sign
+  ascent on ψ(f̂(s_t, clamp(π(s_t + δ)))), the paper's attack with the victim itself as the learner);
+* ``corner``: a random corner of the box (every coordinate ±ε);
+* ``uniform``: a uniform random point of the box.
+
+The largest rise found over every iterate of every start is returned (each is a feasible δ, so each is a
+valid lower bound on the worst case).
+Access: white-box on the *learned* loop (f̂, ψ and the victim's policy) — the defender's question.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+from torch import Tensor
+
+from certify.closed_loop import ClosedLoop
+
+__all__ = ["SequenceAttackResult", "sequence_attack", "greedy_perturbations", "project"]
+
+
+@dataclasses.dataclass(frozen=True)
+class SequenceAttackResult:
+    """The best perturbation sequence found per initial state.
+
+    Attributes:
+        rise: the largest R(δ) found, shape ``(B,)``.
+        deltas: the δ that reached it, ``(B, T, n)``, every entry in ``[−ε, ε]``.
+        best_start: the start it came from (``zero``, ``greedy``, ``corner`` or ``uniform``), per state.
+        by_start: the best rise of each start kind, per state.
+    """
+
+    rise: Tensor
+    deltas: Tensor
+    best_start: tuple[str, ...]
+    by_start: dict[str, Tensor]
+
+
+def project(deltas: Tensor, eps: float) -> Tensor:
+    """The ℓ∞ projection: every coordinate clipped to ``[−ε, ε]`` (the one projection of this module)."""
+    return deltas.clamp(-eps, eps)
+
+
+def greedy_perturbations(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, steps: int = 10,
+                         kappa: float = 0.25) -> Tensor:
+    """Algorithm 1 along the attacked rollout: δ_t maximises ψ(f̂(s_t, clamp(π(s_t + δ)))) by ``steps`` sign steps.
+
+    Returns:
+        ``(B, T, n)`` perturbations (the sequence the one-step attack would apply).
+    """
+    s = torch.as_tensor(s0, dtype=torch.float64)
+    out = []
+    for _ in range(int(horizon)):
+        d = torch.zeros_like(s)
+        for _ in range(int(steps)):
+            d.requires_grad_(True)
+            obj = loop.cost(loop.step(s, loop.action(s + d))).sum()
+            (grad,) = torch.autograd.grad(obj, d)
+            d = project(d.detach() + kappa * eps * grad.sign(), eps)
+        out.append(d.detach())
+        with torch.no_grad():
+            s = loop.step(s, loop.action(s + d))
+    return torch.stack(out, 1)
+
+
+def sequence_attack(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, iterations: int = 60,
+                    restarts: int = 6, kappa: float = 0.25, seed: int = 0) -> SequenceAttackResult:
+    """Maximise R(δ_{0:T−1}) over the product of ℓ∞ balls (see the module docstring).
+
+    Args:
+        loop: the learned closed loop.
+        s0: initial states ``(B, n)``.
+        eps: the budget ε ≥ 0 of every δ_t.
+        horizon: T ≥ 1.
+        iterations: sign-gradient steps per start.
+        restarts: number of starts, at least 1: ``zero``, ``greedy``, then alternately ``corner`` and
+            ``uniform`` (seeded by ``seed``).
+        kappa: the first step's size as a fraction of ε.
+        seed: the one seed of the random starts.
+
+    Returns:
+        The best sequence found per state.
+
+    Raises:
+        ValueError: for a negative or non-finite ε, or horizon/iterations/restarts < 1.
+    """
+    if not (eps >= 0 and eps < float("inf")):
+        raise ValueError(f"eps must be finite and >= 0, got {eps}")
+    if int(horizon) < 1 or int(iterations) < 1 or int(restarts) < 1:
+        raise ValueError("horizon, iterations and restarts must all be >= 1")
+    s0 = torch.as_tensor(s0, dtype=torch.float64)
+    B, n = s0.shape
+    T = int(horizon)
+    gen = torch.Generator().manual_seed(int(seed))
+    kinds = ["zero", "greedy", "corner", "uniform"]
+    names = [kinds[k] if k < 2 else kinds[2 + (k - 2) % 2] for k in range(int(restarts))]
+    starts = []
+    for name in names:
+        if name == "zero" or eps == 0:
+            starts.append(torch.zeros(B, T, n, dtype=torch.float64))
+        elif name == "greedy":
+            starts.append(greedy_perturbations(loop, s0, eps, T, kappa=kappa))
+        elif name == "corner":
+            starts.append(eps * (torch.randint(0, 2, (B, T, n), generator=gen, dtype=torch.float64) * 2 - 1))
+        else:
+            starts.append(eps * (torch.rand(B, T, n, generator=gen, dtype=torch.float64) * 2 - 1))
+    K = len(starts)
+    d = project(torch.cat(starts, 0), eps)                       # (K·B, T, n), start-major
+    s_rep = s0.repeat(K, 1)
+    _, nominal = loop.nominal(s0, T)
+    nominal_rep = nominal.sum(1).repeat(K)
+    best = torch.full((K * B,), -float("inf"), dtype=torch.float64)
+    best_d = d.clone()
+    for it in range(int(iterations) + 1):
+        d.requires_grad_(True)
+        _, costs = loop.rollout(s_rep, d)
+        rise = costs.sum(1) - nominal_rep
+        with torch.no_grad():
+            better = rise > best
+            best = torch.where(better, rise.detach(), best)
+            best_d[better] = d.detach()[better]
+        if it == int(iterations) or eps == 0:
+            break
+        (grad,) = torch.autograd.grad(rise.sum(), d)
+        step = kappa * eps * (1.0 - 0.9 * it / max(1, int(iterations) - 1))
+        d = project(d.detach() + step * grad.sign(), eps)
+    per = best.reshape(K, B)
+    idx = per.argmax(0)
+    rise = per.max(0).values
+    deltas = best_d.reshape(K, B, T, n)[idx, torch.arange(B)]
+    by_start: dict[str, Tensor] = {}
+    for k, name in enumerate(names):
+        by_start[name] = torch.maximum(by_start[name], per[k]) if name in by_start else per[k].clone()
+    return SequenceAttackResult(rise=rise, deltas=deltas, best_start=tuple(names[int(i)] for i in idx),
+                                by_start=by_start)
