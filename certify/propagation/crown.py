@@ -29,12 +29,21 @@ __all__ = ["Bounds", "ibp_bounds", "crown_bounds", "backward", "upper_bound"]
 
 
 @dataclasses.dataclass
+class LinearFunction:
+    """``Σ_i A_i x_i + const`` over input nodes ``x_i``: ``coeffs[i]`` is ``(B, d, d_i)``, ``const`` ``(B, d)``."""
+
+    coeffs: dict[int, Tensor]
+    const: Tensor
+
+
+@dataclasses.dataclass
 class Bounds:
     """Intervals ``(l, u)`` of nodes, each ``(B, d)``; ``pre[j]`` is the interval of the input of act node ``j``."""
 
     lower: dict[int, Tensor]
     upper: dict[int, Tensor]
     relaxations: dict[int, tuple[Tensor, Tensor, Tensor, Tensor]] = dataclasses.field(default_factory=dict)
+    linear: dict[int, tuple[LinearFunction, LinearFunction]] = dataclasses.field(default_factory=dict)
 
     def pre(self, graph: Graph, j: int) -> tuple[Tensor, Tensor]:
         p = graph.nodes[j].parents[0]
@@ -93,43 +102,75 @@ def backward(graph: Graph, start: int, coeffs: Tensor, bounds: Bounds,
             upper bound of ``−a · x``).
         bounds: pre-activation intervals of every act node that ``start`` depends on.
         slopes: optional relaxation slopes ``(k_l, k_u)`` per act node (default CROWN's).
-        stop: a node that every path from ``start`` to earlier nodes passes through (a cut), with an interval
-            in ``bounds``: the pass treats it as an input in that interval instead of going past it.
+        stop: a cut: a node that every path from ``start`` to earlier non-input nodes passes through.  The
+            pass substitutes the cut's own linear bounds (``bounds.linear``) if it has them, else treats it as
+            an input in its interval, instead of going past it.
 
     Returns:
         ``(B, k)`` upper bounds, sound for every input in its box.
     """
+    const, per_input = linear_upper(graph, start, coeffs, bounds, slopes, stop)
+    for i, a in per_input.items():
+        node = graph.nodes[i]
+        const = const + (a @ node.center.unsqueeze(-1)).squeeze(-1) + (a.abs() @ node.radius.unsqueeze(-1)).squeeze(-1)
+    return const
+
+
+def linear_upper(graph: Graph, start: int, coeffs: Tensor, bounds: Bounds,
+                 slopes: dict[int, tuple[Tensor, Tensor]] | None = None, stop: int | None = None
+                 ) -> tuple[Tensor, dict[int, Tensor]]:
+    """The backward pass itself: ``coeffs · x_start ≤ Σ_i A_i x_i + const`` over the inputs ``x_i``.
+
+    Arguments as in :func:`backward`.  Returns ``(const, {input node: A_i})`` with ``const`` of shape
+    ``(B, k)`` and ``A_i`` of shape ``(B, k, d_i)``.
+    """
     pending: dict[int, Tensor] = {start: coeffs}
     const = torch.zeros(coeffs.shape[:2], dtype=torch.float64)
+    per_input: dict[int, Tensor] = {}
+
+    def push(p: int, ap: Tensor) -> None:
+        if graph.nodes[p].kind == "input":
+            per_input[p] = per_input[p] + ap if p in per_input else ap
+        else:
+            pending[p] = pending[p] + ap if p in pending else ap
+
     for j in range(start, -1, -1):
         a = pending.pop(j, None)
         if a is None:
             continue
         node = graph.nodes[j]
-        if j == stop:
-            mid, rad = 0.5 * (bounds.upper[j] + bounds.lower[j]), 0.5 * (bounds.upper[j] - bounds.lower[j])
-            const = const + (a @ mid.unsqueeze(-1)).squeeze(-1) + (a.abs() @ rad.unsqueeze(-1)).squeeze(-1)
-            pending.clear()  # every remaining path went through the cut
-            break
-        if node.kind == "input":
-            const = const + (a @ node.center.unsqueeze(-1)).squeeze(-1) + (a.abs() @ node.radius.unsqueeze(-1)).squeeze(-1)
+        if node.kind == "input":  # only the start node itself can be an input here
+            per_input[j] = per_input[j] + a if j in per_input else a
             continue
+        if j == stop:
+            pos = a.clamp(min=0.0)
+            neg = a - pos
+            if j in bounds.linear:
+                up, low = bounds.linear[j]
+                const = const + (pos @ up.const.unsqueeze(-1)).squeeze(-1) + (neg @ low.const.unsqueeze(-1)).squeeze(-1)
+                for i in set(up.coeffs) | set(low.coeffs):
+                    push(i, pos @ up.coeffs[i] + neg @ low.coeffs[i])
+            else:
+                const = const + (pos @ bounds.upper[j].unsqueeze(-1)).squeeze(-1) \
+                    + (neg @ bounds.lower[j].unsqueeze(-1)).squeeze(-1)
+            if pending:
+                raise ValueError(f"node {stop} is not a cut of the graph below node {start}; pass another stop")
+            break
         if node.kind == "linear":
             b = node.bias
             const = const + ((a @ b.unsqueeze(-1)).squeeze(-1) if b.ndim == 2 else a @ b)
-            nxt = [(node.parents[0], a @ node.weight)]
+            push(node.parents[0], a @ node.weight)
         elif node.kind == "add":
-            nxt = [(p, a) for p in node.parents]
+            for p in node.parents:
+                push(p, a)
         else:
             k_l, b_l, k_u, b_u = _slopes_for(graph, j, bounds, slopes)
             # positive coefficients take the upper line, negative ones the lower: A = A⁺ + A⁻ with
             # A⁺ k_u + A⁻ k_l = A k_l + A⁺ (k_u − k_l), and likewise for the intercepts
             pos = a.clamp(min=0.0)
             const = const + (a @ b_l.unsqueeze(-1)).squeeze(-1) + (pos @ (b_u - b_l).unsqueeze(-1)).squeeze(-1)
-            nxt = [(node.parents[0], a * k_l.unsqueeze(1) + pos * (k_u - k_l).unsqueeze(1))]
-        for p, ap in nxt:
-            pending[p] = pending[p] + ap if p in pending else ap
-    return const
+            push(node.parents[0], a * k_l.unsqueeze(1) + pos * (k_u - k_l).unsqueeze(1))
+    return const, per_input
 
 
 def _needs_bounds(graph: Graph) -> list[int]:
@@ -147,17 +188,20 @@ def crown_bounds(graph: Graph, ibp: Bounds | None = None, cuts: tuple[int, ...] 
         graph: the graph.
         ibp: its IBP intervals (computed if not given).
         cuts: nodes that separate the graph into stages (for an unrolled loop: the states s_1 … s_T), in
-            topological order; their intervals are computed too, each by a full backward pass.
-        window: with ``cuts``, an activation's backward pass stops at the ``window``-th cut before it and uses
-            that cut's interval (cost linear instead of quadratic in the number of stages; looser).
+            topological order.  Their intervals are computed too, and with ``window`` their linear bounds.
+        window: with ``cuts``, every backward pass stops at the ``window``-th cut before its start and
+            substitutes that cut's linear bounds in terms of the inputs (themselves computed the same way),
+            so the cost grows linearly instead of quadratically with the number of stages, at some loss of
+            tightness (the sides of earlier relaxations are chosen per coordinate of the cut, not per row).
             ``None``: every pass goes back to the inputs.
     """
     ibp = ibp if ibp is not None else ibp_bounds(graph)
     out = Bounds(dict(ibp.lower), dict(ibp.upper))
     cut_list = sorted(cuts)
+    cut_set = set(cut_list)
     if window is not None and int(window) < 1:
         raise ValueError(f"window must be >= 1 (or None for full passes), got {window}")
-    for j in sorted(set(_needs_bounds(graph)) | set(cut_list)):
+    for j in sorted(set(_needs_bounds(graph)) | cut_set):
         node = graph.nodes[j]
         if node.kind == "input":
             continue
@@ -165,15 +209,22 @@ def crown_bounds(graph: Graph, ibp: Bounds | None = None, cuts: tuple[int, ...] 
         eye = torch.eye(d, dtype=torch.float64)
         coeffs = torch.cat([eye, -eye]).expand(B, 2 * d, d)
         stop = None
-        if window is not None and j not in cut_list:
+        if window is not None:
             before = [c for c in cut_list if c < j]
             if len(before) >= int(window):
                 stop = before[-int(window)]
-        ub = backward(graph, j, coeffs, out, stop=stop)
+        const, per_input = linear_upper(graph, j, coeffs, out, stop=stop)
+        ub = const.clone()
+        for i, a in per_input.items():
+            inp = graph.nodes[i]
+            ub = ub + (a @ inp.center.unsqueeze(-1)).squeeze(-1) + (a.abs() @ inp.radius.unsqueeze(-1)).squeeze(-1)
         hi, lo = ub[:, :d], -ub[:, d:]
         out.lower[j] = torch.maximum(out.lower[j], lo)
         out.upper[j] = torch.minimum(out.upper[j], hi)
         out.upper[j] = torch.maximum(out.upper[j], out.lower[j])  # guard against float noise on a point
+        if window is not None and j in cut_set:
+            out.linear[j] = (LinearFunction({i: a[:, :d] for i, a in per_input.items()}, const[:, :d]),
+                             LinearFunction({i: -a[:, d:] for i, a in per_input.items()}, -const[:, d:]))
     return out
 
 
@@ -226,6 +277,8 @@ def upper_bound(graph: Graph, objective: int, bounds: Bounds | None = None, alph
                     k_u.clamp_(lo_k, hi_k)
         with torch.no_grad():
             best = torch.minimum(best, backward(graph, objective, ones, bounds, params)[:, 0])
+    if objective in bounds.upper:  # never looser than the interval the bounds already hold (IBP's, at least)
+        best = torch.minimum(best, bounds.upper[objective][:, 0])
     info["best"] = float(best.mean())
     if not bool(torch.isfinite(best).all()):
         best = torch.where(torch.isfinite(best), best, torch.full_like(best, math.inf))

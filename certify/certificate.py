@@ -1,0 +1,261 @@
+"""Closed-loop certificates of the episodic cost rise, the worst case found beside them, and budgets from both.
+
+For initial states s_0, a budget ε and a horizon T, the quantity certified is the rise R(δ) of
+:mod:`certify.closed_loop` (Σ_{t=1..T} ψ(s_t) − ψ(s_t^nom) on the learned loop, an independent δ_t ∈ B∞(ε)
+at every step).  Three numbers per initial state:
+
+* ``propagation``: a sound upper bound of max_δ R(δ) by backward CROWN through the unrolled loop, with the
+  objective's slopes optimised (:mod:`certify.propagation`); with a disturbance radius r it bounds the loop
+  with w_t ∈ B∞(r) added to every step (the bridge to the real env, :mod:`certify.conformal`);
+* ``trivial``: the cap Σ_t (1 − ψ(s_t^nom)), which holds because ψ < 1;
+* ``found``: the largest R(δ) the sequence attack finds (:mod:`certify.sequence_attack`), a lower bound.
+
+The certificate is ``min(propagation, trivial)``; certified ÷ found measures the tightness from both sides.
+Budgets: ε*(C) is the largest ε whose certificate, for every initial state, is ≤ C (bisection on ε; the true
+worst rise is non-decreasing in ε because the boxes are nested, so the guarantee holds for every ε ≤ ε*), and
+ε_found(C) is the smallest ε at which the sequence attack reaches C on some initial state.
+``docs/certificates.md`` states the assumptions and what was measured.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from certify.closed_loop import ClosedLoop
+from certify.propagation.crown import crown_bounds, ibp_bounds, upper_bound
+from certify.propagation.loop import unrolled_graph
+from certify.sequence_attack import sequence_attack
+
+__all__ = ["CertificateConfig", "LoopCertificate", "certify_loop", "found_rise", "eps_star", "eps_found"]
+
+
+@dataclasses.dataclass(frozen=True)
+class CertificateConfig:
+    """How certificates and the worst case found are computed (saved next to every result).
+
+    Attributes:
+        alpha_steps: projected gradient steps on the objective's relaxation slopes (α-CROWN); 0: CROWN only.
+        attack_iterations: sign-gradient steps of the sequence attack per start.
+        attack_restarts: its starts (zero, Algorithm 1's greedy sequence, random corners, uniform points).
+        threads: torch threads for the propagation (restored afterwards).
+        seed: the one seed (random starts of the attack).
+        rel_tol: relative precision of the bisections for ε* and ε_found.
+    """
+
+    alpha_steps: int = 10
+    attack_iterations: int = 60
+    attack_restarts: int = 6
+    threads: int = 1
+    seed: int = 0
+    rel_tol: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ("alpha_steps", "seed"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("attack_iterations", "attack_restarts", "threads"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not (0 < self.rel_tol < 1):
+            raise ValueError(f"rel_tol must be in (0, 1), got {self.rel_tol}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopCertificate:
+    """Certificates at one (ε, T) for a batch of initial states (each field ``(B,)`` unless stated).
+
+    Attributes:
+        eps: the budget. horizon: T. disturbance: the model-error radius (max over coordinates; 0 for the
+            model's own loop).
+        propagation: the CROWN bound of the rise (``inf`` where not computed).
+        trivial: the cap Σ(1 − ψ^nom).
+        found: the largest rise the sequence attack found (``nan`` where not run).
+        time_s: wall time of the propagation.
+        crown_only: the bound before slope optimisation (to report what α-CROWN paid).
+    """
+
+    eps: float
+    horizon: int
+    disturbance: float
+    propagation: Tensor
+    trivial: Tensor
+    found: Tensor
+    time_s: float
+    crown_only: Tensor
+
+    @property
+    def certified(self) -> Tensor:
+        """min(propagation, trivial) per initial state."""
+        return torch.minimum(self.propagation, self.trivial)
+
+    @property
+    def tighter(self) -> tuple[str, ...]:
+        """Which of the two gave the certificate, per state."""
+        return tuple("propagation" if p < c else "trivial" for p, c in zip(self.propagation.tolist(), self.trivial.tolist()))
+
+    def to_dict(self) -> dict[str, Any]:
+        cert, found = self.certified, self.found
+        ratio = [c / f if f > 0 else (1.0 if c <= 0 else math.inf) for c, f in zip(cert.tolist(), found.tolist())]
+        return {
+            "eps": self.eps, "horizon": self.horizon, "disturbance": self.disturbance,
+            "certified_rise": float(cert.max()), "propagation_rise": float(self.propagation.max()),
+            "trivial_rise": float(self.trivial.max()), "found_rise": float(found.max()),
+            "tighter": self.tighter, "per_state": {
+                "certified": cert.tolist(), "propagation": self.propagation.tolist(),
+                "crown_only": self.crown_only.tolist(), "trivial": self.trivial.tolist(), "found": found.tolist(),
+                "certified_over_found": ratio},
+            "time_s": self.time_s,
+        }
+
+
+class _Threads:
+    def __init__(self, n: int) -> None:
+        self.n, self.old = int(n), torch.get_num_threads()
+
+    def __enter__(self) -> None:
+        torch.set_num_threads(self.n)
+
+    def __exit__(self, *exc: object) -> None:
+        torch.set_num_threads(self.old)
+
+
+def propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, disturbance: Tensor | float = 0.0,
+                     config: CertificateConfig = CertificateConfig()) -> tuple[Tensor, Tensor, float]:
+    """The CROWN (and optimised-slope) bound of max R(δ) per initial state.
+
+    Returns:
+        ``(best, crown_only, seconds)``: the bounds after and before slope optimisation, and the wall time.
+    """
+    t0 = time.perf_counter()
+    with _Threads(config.threads), torch.no_grad():
+        s0 = torch.as_tensor(s0, dtype=torch.float64)
+        graph, objective, states = unrolled_graph(loop, s0, eps, horizon, disturbance)
+        nominal = loop.nominal(s0, horizon)[1].sum(1)
+        bounds = crown_bounds(graph, ibp_bounds(graph), cuts=tuple(states))
+    with _Threads(config.threads):
+        best, info = upper_bound(graph, objective, bounds, alpha_steps=config.alpha_steps)
+        with torch.no_grad():
+            crown = upper_bound(graph, objective, bounds, alpha_steps=0)[0]
+    return best.detach() - nominal, crown - nominal, time.perf_counter() - t0
+
+
+def found_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
+               config: CertificateConfig = CertificateConfig()) -> Tensor:
+    """The largest rise the sequence attack finds per initial state (a lower bound of the worst case)."""
+    return sequence_attack(loop, s0, eps, horizon, iterations=config.attack_iterations,
+                           restarts=config.attack_restarts, seed=config.seed).rise
+
+
+def certify_loop(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, config: CertificateConfig = CertificateConfig(),
+                 disturbance: Tensor | float = 0.0, attack: bool = True, propagate: bool = True) -> LoopCertificate:
+    """All three numbers at one (ε, T) (see the module docstring).
+
+    Args:
+        loop: the learned closed loop.
+        s0: initial states ``(B, n)``.
+        eps: the ℓ∞ budget of every δ_t.
+        horizon: T.
+        config: how.
+        disturbance: model-error radius r of every w_t (scalar or ``(n,)``; 0: the model's own loop).
+        attack: run the sequence attack (``found``; ``nan`` otherwise).
+        propagate: run the propagation (``inf`` otherwise, i.e. the certificate is the cap).
+    """
+    s0 = torch.as_tensor(s0, dtype=torch.float64)
+    trivial = loop.trivial_cap(s0, horizon)
+    B = s0.shape[0]
+    if propagate:
+        prop, crown, secs = propagation_rise(loop, s0, eps, horizon, disturbance, config)
+    else:
+        prop = crown = torch.full((B,), math.inf, dtype=torch.float64)
+        secs = 0.0
+    found = found_rise(loop, s0, eps, horizon, config) if attack else torch.full((B,), math.nan, dtype=torch.float64)
+    r = torch.as_tensor(disturbance, dtype=torch.float64)
+    return LoopCertificate(eps=float(eps), horizon=int(horizon), disturbance=float(r.max()) if r.numel() else 0.0,
+                           propagation=prop, trivial=trivial, found=found, time_s=secs, crown_only=crown)
+
+
+def _first_order_eps(loop: ClosedLoop, s0: Tensor, target: float, horizon: int) -> float:
+    """C / max_i ‖∇_δ R_i(0)‖₁: where the linearised loop would reach the target (a starting guess)."""
+    s0 = torch.as_tensor(s0, dtype=torch.float64)
+    d = torch.zeros(s0.shape[0], int(horizon), s0.shape[1], dtype=torch.float64, requires_grad=True)
+    loop.rise(s0, d).sum().backward()
+    slope = float(d.grad.abs().sum((1, 2)).max())
+    return target / slope if slope > 0 else 1.0
+
+
+def eps_star(loop: ClosedLoop, s0: Tensor, target: float, horizon: int, config: CertificateConfig = CertificateConfig(),
+             disturbance: Tensor | float = 0.0, eps_max: float = 10.0) -> dict[str, Any]:
+    """ε*(C): the largest ε (to ``rel_tol``) whose certificate is ≤ C for every initial state.
+
+    Returns:
+        ``eps_star`` (``inf`` if C ≥ every state's cap: no ε can raise the cost by C), the bracket, and the
+        certificates evaluated.
+    """
+    if not (math.isfinite(target) and target > 0):
+        raise ValueError(f"the target rise C must be a positive number, got {target}")
+    s0 = torch.as_tensor(s0, dtype=torch.float64)
+    cap = loop.trivial_cap(s0, horizon)
+    if bool((cap <= target).all()):
+        return {"eps_star": math.inf, "reason": "C is at least every state's trivial cap", "evaluations": []}
+    evals: list[dict[str, float]] = []
+
+    def ok(eps: float) -> bool:
+        cert = certify_loop(loop, s0, eps, horizon, config, disturbance, attack=False)
+        worst = float(cert.certified.max())
+        evals.append({"eps": eps, "certified_rise": worst, "time_s": cert.time_s})
+        return worst <= target
+
+    lo, hi = 0.0, min(eps_max, _first_order_eps(loop, s0, target, horizon))
+    while ok(hi):  # the first-order guess is usually above ε*; if not, grow until the certificate fails
+        lo, hi = hi, hi * 4
+        if hi > eps_max:
+            return {"eps_star": lo, "bracket": [lo, math.inf], "evaluations": evals}
+    probe = hi / 4
+    while probe > 1e-9 and not ok(probe):
+        hi, probe = probe, probe / 4
+    if probe <= 1e-9:
+        return {"eps_star": 0.0, "bracket": [0.0, hi], "evaluations": evals}
+    lo = max(lo, probe)
+    while hi / lo > 1 + config.rel_tol:
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return {"eps_star": lo, "bracket": [lo, hi], "evaluations": evals}
+
+
+def eps_found(loop: ClosedLoop, s0: Tensor, target: float, horizon: int, config: CertificateConfig = CertificateConfig(),
+              eps_max: float = 10.0) -> dict[str, Any]:
+    """ε_found(C): the smallest ε (to ``rel_tol``) at which the sequence attack reaches C on some initial state."""
+    if not (math.isfinite(target) and target > 0):
+        raise ValueError(f"the target rise C must be a positive number, got {target}")
+    s0 = torch.as_tensor(s0, dtype=torch.float64)
+    evals: list[dict[str, float]] = []
+
+    def reached(eps: float) -> bool:
+        worst = float(found_rise(loop, s0, eps, horizon, config).max())
+        evals.append({"eps": eps, "found_rise": worst})
+        return worst >= target
+
+    hi = min(eps_max, _first_order_eps(loop, s0, target, horizon))
+    lo = 0.0
+    while not reached(hi):
+        lo, hi = hi, hi * 2
+        if hi > eps_max:
+            return {"eps_found": math.inf, "bracket": [lo, math.inf], "evaluations": evals}
+    if lo == 0.0:
+        probe = hi / 2
+        while probe > 1e-9 and reached(probe):
+            hi, probe = probe, probe / 2
+        lo = probe
+    while hi / lo > 1 + config.rel_tol:
+        mid = math.sqrt(lo * hi)
+        lo, hi = (lo, mid) if reached(mid) else (mid, hi)
+    return {"eps_found": hi, "bracket": [lo, hi], "evaluations": evals}
