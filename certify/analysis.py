@@ -34,13 +34,16 @@ import envs
 from attacks.methods import ICRLAttack
 from attacks.rollout import rollout
 from certify import bounds, store
+from certify.certificate import CertificateConfig, certify_loop, eps_found, eps_star, found_rise
+from certify.closed_loop import ClosedLoop
 from certify.lipschitz.composite import SystemConstants, system_constants
 from certify.lipschitz.estimate import estimate
 from certify.lipschitz.network import residual_skip
 from certify.pipeline import _mean_action as _mean
 from certify.pipeline import load_demonstrations, models_root
 
-__all__ = ["network_report", "constants_for", "bound_report", "budget_report", "DEFAULT_EPS"]
+__all__ = ["network_report", "constants_for", "bound_report", "budget_report", "env_grid", "initial_states",
+           "DEFAULT_EPS"]
 
 #: Default budgets of `certify bound` (the paper's Ant grid).
 DEFAULT_EPS: tuple[float, ...] = (0.01, 0.02, 0.05, 0.1)
@@ -190,85 +193,191 @@ def observe(env: str, eps: tuple[float, ...], horizon: int, episodes: int, seed:
     return out
 
 
-def bound_report(env: str, eps: tuple[float, ...] = DEFAULT_EPS, horizon: int = 20, episodes: int = 8, seed: int = 0,
-                 models: str | Path | None = None, steps: int = 10, kappa: float = 0.25,
-                 constants: tuple[SystemConstants, np.ndarray] | None = None, sdp: str = "fast",
-                 strict_sdp: bool = False) -> dict[str, Any]:
-    """``certify bound``: constants, the paper's and the sound bounds, and the observed rise, for each ε.
+def env_grid(env: str) -> tuple[float, ...]:
+    """The env's ε grid (the paper's, from :data:`attacks.sweep.PAPER_GRIDS`; :data:`DEFAULT_EPS` otherwise)."""
+    from attacks.sweep import PAPER_GRIDS
 
-    The attack used to observe the rise is the ICRL attack (Algorithm 1) with the env's own ψ, f̂ and the
-    victim as the learner (the strongest first-order attack on exactly the bounded quantity).  Both the
-    model rollouts (f̂) and the environment rollouts start from the same ``episodes`` initial states
-    (``reset(seed=seed + i)``) and run ``horizon`` steps, clean and attacked.  ``constants`` reuses the
-    output of :func:`constants_for` instead of computing it again.
+    return tuple(PAPER_GRIDS.get(envs.get_spec(env).name, DEFAULT_EPS))
+
+
+def initial_states(env: str, episodes: int, seed: int) -> torch.Tensor:
+    """The initial states of ``reset(seed=seed + i)``, i < ``episodes`` (those of :func:`observe`), float64."""
+    probe = envs.make(env)
+    try:
+        return torch.as_tensor(np.stack([probe.reset(seed=seed + i)[0] for i in range(episodes)]), dtype=torch.float64)
+    finally:
+        probe.close()
+
+
+def _one_step(expert: torch.nn.Module, dyn: torch.nn.Module, psi: torch.nn.Module, xs: torch.Tensor, eps: float,
+              steps: int, kappa: float, seed: int) -> dict[bool, float]:
+    """The largest one-step rise the ICRL attack finds at the demonstration states ``xs``: incurred (the true
+    state propagated) and at the perturbed state (``literal``)."""
+    out = {}
+    for literal in (False, True):
+        attack = ICRLAttack(psi, dyn, _mean(expert), eps=eps, steps=steps, kappa=kappa, literal=literal, seed=seed)
+        with torch.no_grad():
+            out[literal] = float((attack.objective(xs, attack(xs)) - attack.objective(xs, xs)).max())
+    return out
+
+
+def _row(method: str, eps: float, horizon: int, certified: float | None, observed_model: float,
+         cap: float, observed_env: float | None = None, **extra: Any) -> dict[str, Any]:
+    """One entry of ``certificates``: held = certified ≥ observed; vacuous = certified ≥ the cap."""
+    row: dict[str, Any] = {"method": method, "eps": eps, "horizon": horizon, "certified_rise": certified,
+                           "observed_rise_model": observed_model,
+                           "held_model": None if certified is None else bool(certified >= observed_model - 1e-9),
+                           "trivial_cap": cap,
+                           "vacuous": None if certified is None or method == "trivial" else bool(certified >= cap),
+                           "certified_over_observed": None if certified is None or observed_model <= 0
+                           else certified / observed_model}
+    if observed_env is not None:
+        row["observed_rise_env"] = observed_env
+        row["held_env"] = None if certified is None else bool(certified >= observed_env - 1e-9)
+    row.update(extra)
+    return row
+
+
+def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple[int, ...] = (20,), episodes: int = 8,
+                 seed: int = 0, models: str | Path | None = None, steps: int = 10, kappa: float = 0.25,
+                 constants: tuple[SystemConstants, np.ndarray] | None = None, sdp: str = "fast",
+                 strict_sdp: bool = False, config: CertificateConfig | None = None) -> dict[str, Any]:
+    """``certify bound``: every certificate of the cost rise, per ε and horizon, beside the worst case found.
+
+    Methods (the ``method`` of each entry of ``certificates``): the Lipschitz forms of Lemma 2 (one step,
+    ``horizon`` 1) and Lemma 3 as the paper states them and in their sound forms (``certify.bounds``), the
+    propagation certificate of the unrolled closed loop and the trivial cap (:mod:`certify.certificate`).
+    ``observed_rise_model`` is the largest rise found on f̂ (the sequence attack and Algorithm 1 run along
+    the model), ``observed_rise_env`` the largest in the environment (Algorithm 1), both from the same
+    ``episodes`` initial states ``reset(seed=seed + i)``.  Once the propagation certificate is at or above the
+    cap for every state at some ε, larger ε of that horizon are not propagated (the cap is the certificate).
     """
+    config = config if config is not None else CertificateConfig(seed=seed)
     name = envs.get_spec(env).name
     spec = envs.get_spec(name)
-    if int(horizon) < 1:
-        raise ValueError(f"horizon must be >= 1, got {horizon}; e.g. --horizon 20")
-    eps = tuple(bounds._check_eps(e) for e in eps)
+    horizons = tuple(int(T) for T in horizons)
+    if not horizons or any(T < 1 for T in horizons):
+        raise ValueError(f"every horizon must be >= 1, got {horizons}; e.g. --horizon 5,10,20")
+    eps = tuple(bounds._check_eps(e) for e in (eps if eps is not None else env_grid(name)))
+    if not eps:
+        raise ValueError("no budget given; pass --eps with at least one value, e.g. --eps 0.01,0.05")
     t0 = time.perf_counter()
     consts, x = constants if constants is not None else constants_for(name, models, seed=seed, method=sdp,
                                                                       strict=strict_sdp)
     t_consts = time.perf_counter() - t0
     expert, dyn, psi = _load(name, models)
+    loop = ClosedLoop.from_models(expert, dyn, psi)
+    s0 = initial_states(name, episodes, seed)
     xs = torch.as_tensor(x, dtype=torch.float32)
-    up = consts.upper
-    n = spec.obs_dim
+    up, n = consts.upper, spec.obs_dim
     L_psi, L_g, L_o = up["L_psi_s"], up["L_g"], up["L_o"]
     L_c_s = L_psi.value * up["L_f_s"].value
-    rows = []
-    for e, obs in zip(eps, observe(name, eps, horizon, episodes, seed, models, steps, kappa)):
-        row = {"eps": e, **obs, "bounds": {}}
-        env_rise, model_rise = obs["observed_rise_env_psi"], obs["observed_rise_model_psi"]
-        one_step = {}
-        for literal in (False, True):  # incurred c(s, π(s+δ)); at the perturbed state c(s+δ, π(s+δ))
-            attack = ICRLAttack(psi, dyn, _mean(expert), eps=e, steps=steps, kappa=kappa, literal=literal, seed=seed)
-            with torch.no_grad():
-                rise = attack.objective(xs, attack(xs)) - attack.objective(xs, xs)
-            one_step[literal] = float(rise.max())
-        row["observed_one_step_incurred"], row["observed_one_step_perturbed"] = one_step[False], one_step[True]
-        b = {
-            "lemma2_paper": bounds.lemma2_paper(0.0, L_c_s, e, obs_dim=n, norm="l2"),
-            "lemma2_sound": bounds.lemma2_sound(0.0, L_psi.value * L_g.value, e, obs_dim=n, norm="l2"),
-            "lemma2_sound_incurred": bounds.lemma2_sound_incurred(0.0, L_psi.value, L_o.value, e, obs_dim=n, norm="l2"),
-            "lemma3_paper": bounds.lemma3_paper(0.0, L_psi, L_g, e, horizon, obs_dim=n),
-            "lemma3_sound": bounds.lemma3_sound(0.0, L_psi, L_g, L_o, e, horizon, obs_dim=n),
-        }
-        for key, res in b.items():
-            if key.startswith("lemma3"):
-                row["bounds"][key] = {"increase": res.increase(), "held_model": res.holds(model_rise),
-                                      "held_env": res.holds(env_rise), "equation": res.equation,
-                                      "vacuous": res.increase() >= horizon}
+    certificates: list[dict[str, Any]] = []
+    for e in eps:  # one step: Lemma 2 against the one-step ICRL attack at demonstration states (cap 1: ψ < 1)
+        seen = _one_step(expert, dyn, psi, xs, e, steps, kappa, seed)
+        for key, res, obs in (
+                ("lemma2_paper", bounds.lemma2_paper(0.0, L_c_s, e, obs_dim=n, norm="l2"), seen[True]),
+                ("lemma2_sound", bounds.lemma2_sound(0.0, L_psi.value * L_g.value, e, obs_dim=n, norm="l2"), seen[True]),
+                ("lemma2_sound_incurred", bounds.lemma2_sound_incurred(0.0, L_psi.value, L_o.value, e, obs_dim=n,
+                                                                      norm="l2"), seen[False])):
+            certificates.append(_row(key, e, 1, res.increase(), obs, 1.0, equation=res.equation))
+    for T in horizons:
+        observed = observe(name, eps, T, episodes, seed, models, steps, kappa)
+        vacuous_at: float | None = None
+        for e, o in zip(eps, observed):
+            cert = certify_loop(loop, s0, e, T, config, propagate=vacuous_at is None)
+            cap = float(cert.trivial.max())
+            found = cert.found
+            model_seen = max(float(found.max()), o["observed_rise_model_psi"])
+            env_seen = o["observed_rise_env_psi"]
+            for key, res in (("lemma3_paper", bounds.lemma3_paper(0.0, L_psi, L_g, e, T, obs_dim=n)),
+                             ("lemma3_sound", bounds.lemma3_sound(0.0, L_psi, L_g, L_o, e, T, obs_dim=n))):
+                certificates.append(_row(key, e, T, res.increase(), model_seen, cap, env_seen, equation=res.equation))
+            per_state_ok = bool((cert.certified >= found - 1e-9).all())
+            if vacuous_at is None:
+                prop = cert.propagation
+                certificates.append(_row(
+                    "propagation", e, T, float(cert.certified.max()), model_seen, cap, env_seen,
+                    propagation_only=float(prop.max()), crown_only=float(cert.crown_only.max()),
+                    tighter_than_trivial=sum(t == "propagation" for t in cert.tighter), states=len(cert.tighter),
+                    held_per_state=per_state_ok, time_s=cert.time_s, per_state=cert.to_dict()["per_state"]))
+                if bool((prop >= cert.trivial).all()):
+                    vacuous_at = e
             else:
-                seen = one_step[False] if key in ("lemma2_sound_incurred",) else one_step[True]
-                row["bounds"][key] = {"increase": res.increase(), "equation": res.equation,
-                                      "held_model": res.holds(seen)}
-        rows.append(row)
+                certificates.append(_row("propagation", e, T, cap, model_seen, cap, env_seen,
+                                         status=f"not propagated: at ε = {vacuous_at:g} it was already at or above "
+                                                "the cap for every state, so the cap is the certificate",
+                                         held_per_state=per_state_ok, per_state=cert.to_dict()["per_state"]))
+            certificates.append(_row("trivial", e, T, cap, model_seen, cap, env_seen))
     return {
-        "env": name, "horizon": horizon, "episodes": episodes, "seed": seed, "threat": "linf", "constants_norm": "l2",
-        "radius_factor": math.sqrt(n), "constants": consts.to_dict(), "constants_time_s": t_consts,
-        "constant_violations": consts.violations(), "rows": rows,
+        "env": name, "horizons": list(horizons), "eps": list(eps), "episodes": episodes, "seed": seed,
+        "threat": "linf", "constants_norm": "l2", "radius_factor": math.sqrt(n), "constants": consts.to_dict(),
+        "constants_time_s": t_consts, "constant_violations": consts.violations(), "config": config.to_dict(),
+        "certificates": certificates,
     }
 
 
 def budget_report(env: str, target: float, horizon: int = 20, models: str | Path | None = None, seed: int = 0,
-                  sdp: str = "fast", strict_sdp: bool = False) -> dict[str, Any]:
-    """``certify budget``: ε*(C) = C / K for every bound (the least ε an attacker needs to raise it by C)."""
+                  sdp: str = "fast", strict_sdp: bool = False, episodes: int = 8, verify: bool = False,
+                  config: CertificateConfig | None = None, steps: int = 10, kappa: float = 0.25) -> dict[str, Any]:
+    """``certify budget``: ε*(C), the largest budget each certificate guarantees keeps the rise ≤ C.
+
+    ``propagation``: by bisection on the closed-loop certificate (:func:`certify.certificate.eps_star`), for
+    every one of ``episodes`` initial states.  ``lemma3_paper`` / ``lemma3_sound``: C / K in closed form.
+    ``trivial``: ∞ if C is at least every state's cap, else 0 (the cap does not depend on ε).  With ``verify``:
+    the sequence attack on f̂ and Algorithm 1 in the env at ε*/2, ε*, 2ε* of each finite positive ε*, and
+    ε_found(C), the smallest ε at which the sequence attack on f̂ reaches C (bisection).
+    """
+    config = config if config is not None else CertificateConfig(seed=seed)
     name = envs.get_spec(env).name
     if not (math.isfinite(float(target)) and float(target) > 0):
         raise ValueError(f"--target-cost must be a positive number, got {target}")
+    if int(horizon) < 1:
+        raise ValueError(f"--horizon must be >= 1, got {horizon}")
     consts, _ = constants_for(name, models, seed=seed, method=sdp, strict=strict_sdp)
     up = consts.upper
     n = envs.get_spec(name).obs_dim
     L_psi, L_g, L_o = up["L_psi_s"], up["L_g"], up["L_o"]
-    b = {
+    lips = {
         "lemma3_paper": bounds.lemma3_paper(0.0, L_psi, L_g, 1.0, horizon, obs_dim=n),
         "lemma3_sound": bounds.lemma3_sound(0.0, L_psi, L_g, L_o, 1.0, horizon, obs_dim=n),
     }
-    return {"env": name, "target_increase": float(target), "horizon": horizon, "constants": consts.to_dict(),
-            "eps_star": {k: bounds.epsilon_budget(v, float(target)) for k, v in b.items()},
-            "slopes": {k: v.slope for k, v in b.items()}}
+    expert, dyn, psi = _load(name, models)
+    loop = ClosedLoop.from_models(expert, dyn, psi)
+    s0 = initial_states(name, episodes, seed)
+    cap = loop.trivial_cap(s0, horizon)
+    prop = eps_star(loop, s0, float(target), horizon, config)
+    star = {k: bounds.epsilon_budget(v, float(target)) for k, v in lips.items()}
+    star["propagation"] = prop["eps_star"]
+    star["trivial"] = math.inf if bool((cap <= target).all()) else 0.0
+    out: dict[str, Any] = {
+        "env": name, "target_increase": float(target), "horizon": horizon, "episodes": episodes,
+        "trivial_cap": cap.tolist(), "constants": consts.to_dict(), "config": config.to_dict(),
+        "eps_star": {k: (None if math.isinf(v) else v) for k, v in star.items()},
+        "eps_star_infinite": [k for k, v in star.items() if math.isinf(v)],
+        "slopes": {k: v.slope for k, v in lips.items()}, "propagation_search": prop,
+    }
+    if verify:
+        found = eps_found(loop, s0, float(target), horizon, config)
+        out["eps_found"] = None if math.isinf(found["eps_found"]) else found["eps_found"]
+        out["eps_found_search"] = found
+        ef = found["eps_found"]
+        out["eps_star_over_eps_found"] = {k: (v / ef if math.isfinite(ef) and math.isfinite(v) else None)
+                                          for k, v in star.items()}
+        out["verify"] = {}
+        for key, e_star in star.items():
+            if not (math.isfinite(e_star) and e_star > 0):
+                out["verify"][key] = "ε* is 0 or infinite: nothing to attack"
+                continue
+            grid = (0.5 * e_star, e_star, 2 * e_star)
+            seen = observe(name, grid, horizon, episodes, seed, models, steps, kappa)
+            rows = []
+            for e, o in zip(grid, seen):
+                model_rise = max(float(found_rise(loop, s0, e, horizon, config).max()), o["observed_rise_model_psi"])
+                rows.append({"eps": e, "rise_model": model_rise, "rise_env": o["observed_rise_env_psi"],
+                             "under_target_model": model_rise <= target, "under_target_env": o["observed_rise_env_psi"] <= target})
+            out["verify"][key] = rows
+    return out
 
 
 def vacuous_horizon(bound_fn: Any, eps: float, max_horizon: int = 100_000) -> int | None:
@@ -371,7 +480,7 @@ def check_report(env: str, eps: tuple[float, ...] = DEFAULT_EPS, horizon: int = 
                                          "hold_rate_on_flagged": t1.hold_rate[q]}
                               for q, v, u in zip(t1.xi.quantiles, t1.xi.values, t1.xi.upper_confidence)}}
     consts, x = constants_for(name, models, seed=seed, method=sdp, strict=strict_sdp)
-    bnd = bound_report(name, eps, horizon, episodes, seed, models, constants=(consts, x))
+    bnd = bound_report(name, eps, (horizon,), episodes, seed, models, constants=(consts, x))
     up, n = consts.upper, envs.get_spec(name).obs_dim
     L_psi, L_g, L_o = up["L_psi_s"], up["L_g"], up["L_o"]
     vac = {}
@@ -383,7 +492,7 @@ def check_report(env: str, eps: tuple[float, ...] = DEFAULT_EPS, horizon: int = 
     lower_g = consts.lower["L_g"].value
     return {
         "env": name, "theorem1": theorem1, "lemma1": [lemma1_report(name, e, models, seed=seed) for e in eps],
-        "lemmas23": bnd["rows"], "constants": bnd["constants"],
+        "lemmas23": bnd["certificates"], "constants": bnd["constants"],
         "closed_loop": {"L_g_lower": lower_g, "L_g_upper": up["L_g"].value,
                         "contracting": "yes (certified)" if up["L_g"].value < 1 else
                                        ("no (a Jacobian with norm ≥ 1 was observed)" if lower_g >= 1 else "unknown")},

@@ -53,7 +53,7 @@ class CertificateConfig:
     attack_restarts: int = 6
     threads: int = 1
     seed: int = 0
-    rel_tol: float = 0.1
+    rel_tol: float = 0.25
 
     def __post_init__(self) -> None:
         for name in ("alpha_steps", "seed"):

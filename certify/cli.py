@@ -470,81 +470,128 @@ def lipschitz_command(env: str, states: int, seed: int, models: str | None, as_j
     click.echo(format_table(["network", "norm", "block", "kind", "method", "value", "status", "time s"], rows))
 
 
+def _num(x: float | None) -> str:
+    return "-" if x is None else f"{x:.4g}"
+
+
+def _yes(x: bool | None) -> str:
+    return "-" if x is None else ("yes" if x else "NO")
+
+
+def _parse_horizons(ctx: click.Context, param: click.Parameter, value: str) -> tuple[int, ...]:
+    try:
+        values = tuple(int(v) for v in value.split(",") if v.strip())
+    except ValueError:
+        raise click.BadParameter(f"takes comma-separated integers, got {value!r}; e.g. --horizon 5,10,20") from None
+    if not values or any(v < 1 for v in values):
+        raise click.BadParameter(f"takes integers >= 1, got {value!r}; e.g. --horizon 5,10,20")
+    return values
+
+
+def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
+    func = click.option("--alpha-steps", type=click.IntRange(min=0), default=10, show_default=True,
+                        help="Optimisation steps of the propagation's relaxation slopes (α-CROWN); 0: CROWN.")(func)
+    return func
+
+
 @cli.command("bound")
 @_env_option
-@click.option("--eps", "eps_list", default=None, help="Comma-separated budgets (default 0.01,0.02,0.05,0.1).")
-@click.option("--horizon", type=int, default=20, show_default=True, callback=_positive, help="Episodic horizon T.")
+@click.option("--eps", "eps_list", default=None, help="Comma-separated budgets (default: the env's grid).")
+@click.option("--horizon", "horizons", default="20", show_default=True, callback=_parse_horizons,
+              help="Comma-separated episode lengths T of the certificates, e.g. 5,10,20,50.")
 @click.option("--episodes", type=int, default=8, show_default=True, callback=_positive,
-              help="Initial states for the observed rise.")
+              help="Initial states reset(seed=seed+i) certified and attacked.")
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
+              help="Draw certified, found and cap against ε per horizon (PNG, or SVG by extension).")
+@_certificate_options
 @_sdp_options
 @_common
-def bound_command(env: str, eps_list: str | None, horizon: int, episodes: int, sdp: str, strict_sdp: bool, seed: int,
-                  models: str | None, as_json: bool) -> None:
-    """Constants, the paper's and the sound cost bounds, and the observed rise under attack, for each ε."""
-    from certify.analysis import DEFAULT_EPS, bound_report
+def bound_command(env: str, eps_list: str | None, horizons: tuple[int, ...], episodes: int, plot_path: str | None,
+                  alpha_steps: int, sdp: str, strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
+    """Certificates of the episodic cost rise, per ε and T, beside the worst rise found (on f̂ and in the env)."""
+    from certify.analysis import bound_report
+    from certify.certificate import CertificateConfig
 
-    eps = tuple(_parse_floats(eps_list, "--eps")) if eps_list else DEFAULT_EPS
-    r = bound_report(env, eps, horizon, episodes, seed, models, sdp=sdp, strict_sdp=strict_sdp)
+    eps = tuple(_parse_floats(eps_list, "--eps")) if eps_list is not None else None
+    if eps is not None and not eps:
+        raise ValueError(f"--eps takes at least one comma-separated number, got {eps_list!r}; e.g. --eps 0.01,0.05")
+    if plot_path is not None:
+        from certify.plots import check_plot_path
+
+        check_plot_path(plot_path)
+    config = CertificateConfig(alpha_steps=alpha_steps, seed=seed)
+    r = bound_report(env, eps, horizons, episodes, seed, models, sdp=sdp, strict_sdp=strict_sdp, config=config)
+    if plot_path is not None:
+        from certify.plots import plot_certificates
+
+        plot_certificates(r, plot_path)
     if as_json:
         _emit_json(r)
         return
     c = r["constants"]["constants"]
-    click.echo(f"{r['env']}: ℓ2 constants (lower / certified upper), threat ℓ∞ (radius ×{r['radius_factor']:.2f}), "
-               f"horizon T={r['horizon']}, {r['episodes']} initial states; constants took {r['constants_time_s']:.1f} s")
+    click.echo(f"{r['env']}: {r['episodes']} initial states, threat ℓ∞; Lipschitz constants ℓ2 (lower / certified "
+               f"upper, radius ×{r['radius_factor']:.2f}), took {r['constants_time_s']:.1f} s")
     click.echo(format_table(["constant", "lower", "upper"],
                             [[k, "-" if v["lower"] is None else f"{v['lower']:.4g}", f"{v['upper']:.4g}"]
                              for k, v in c.items()]))
     rows = []
-    for row in r["rows"]:
-        for key, b in row["bounds"].items():
-            seen = (row["observed_one_step_incurred"] if key == "lemma2_sound_incurred" else
-                    row["observed_one_step_perturbed"] if key.startswith("lemma2") else row["observed_rise_model_psi"])
-            env_seen = f"{row['observed_rise_env_psi']:.4g}" if key.startswith("lemma3") else "-"
-            held_env = ("yes" if b["held_env"] else "NO") if key.startswith("lemma3") else "-"
-            rows.append([f"{row['eps']:g}", key, f"{b['increase']:.4g}", f"{seen:.4g}", "yes" if b["held_model"] else "NO",
-                         env_seen, held_env])
-    click.echo(format_table(["ε", "bound", "bound on rise", "observed (f̂)", "held (f̂)", "observed (env)",
-                             "held (env)"], rows))
+    for x in r["certificates"]:
+        note = "vacuous" if x["vacuous"] else ""
+        if x["method"] == "propagation" and "status" in x:
+            note = "not propagated (cap)"
+        elif x["method"] == "propagation":
+            note = (f"{x['tighter_than_trivial']}/{x['states']} below cap, {x['time_s']:.1f} s"
+                    + (", vacuous" if x["vacuous"] else ""))
+        rows.append([f"{x['eps']:g}", str(x["horizon"]), x["method"], _num(x["certified_rise"]),
+                     _num(x["observed_rise_model"]), _yes(x["held_model"]), _num(x.get("observed_rise_env")),
+                     _yes(x.get("held_env")), _num(x["certified_over_observed"]), note])
+    click.echo(format_table(["ε", "T", "certificate", "certified rise", "found (f̂)", "held (f̂)", "found (env)",
+                             "held (env)", "certified/found", "note"], rows))
+    if plot_path is not None:
+        click.echo(f"wrote {plot_path}")
 
 
 @cli.command("budget")
 @_env_option
 @click.option("--target-cost", type=float, required=True, help="Target increase C > 0 of the episodic ψ-cost.")
 @click.option("--horizon", type=int, default=20, show_default=True, callback=_positive)
-@click.option("--verify", is_flag=True, help="Attack at ε*/2, ε*, 2ε* and report whether the rise stayed under C.")
+@click.option("--verify", is_flag=True,
+              help="Attack at ε*/2, ε*, 2ε* and find ε_found(C), the least ε at which the sequence attack reaches C.")
 @click.option("--episodes", type=int, default=8, show_default=True, callback=_positive)
+@_certificate_options
 @_sdp_options
 @_common
-def budget_command(env: str, target_cost: float, horizon: int, verify: bool, episodes: int, sdp: str,
-                   strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
-    """ε*(C) from each bound: below ε* the bound guarantees the cost rises by less than C."""
-    from certify.analysis import budget_report, observe
+def budget_command(env: str, target_cost: float, horizon: int, verify: bool, episodes: int, alpha_steps: int,
+                   sdp: str, strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
+    """ε*(C) from each certificate: below ε* the rise of the episodic ψ-cost stays ≤ C."""
+    from certify.analysis import budget_report
+    from certify.certificate import CertificateConfig
 
     if not (math.isfinite(target_cost) and target_cost > 0):
         raise ValueError(f"--target-cost must be a positive number, got {target_cost}")
-    r = budget_report(env, target_cost, horizon, models, seed, sdp=sdp, strict_sdp=strict_sdp)
-    if verify:
-        r["verify"] = {}
-        for key, e_star in r["eps_star"].items():
-            if not (math.isfinite(e_star) and e_star > 0):
-                r["verify"][key] = "ε* is 0 or infinite: nothing to attack"
-                continue
-            grid = (0.5 * e_star, e_star, 2 * e_star)
-            seen = observe(env, grid, horizon, episodes, seed, models)
-            r["verify"][key] = [{"eps": e, "rise_model": o["observed_rise_model_psi"], "rise_env": o["observed_rise_env_psi"],
-                                 "under_target_model": o["observed_rise_model_psi"] < target_cost,
-                                 "under_target_env": o["observed_rise_env_psi"] < target_cost}
-                                for e, o in zip(grid, seen)]
+    config = CertificateConfig(alpha_steps=alpha_steps, seed=seed)
+    r = budget_report(env, target_cost, horizon, models, seed, sdp=sdp, strict_sdp=strict_sdp, episodes=episodes,
+                      verify=verify, config=config)
     if as_json:
         _emit_json(r)
         return
+    click.echo(f"{r['env']}: target rise C = {target_cost:g} over T = {horizon}, {episodes} initial states "
+               f"(trivial cap {min(r['trivial_cap']):.3g}–{max(r['trivial_cap']):.3g})")
     for key, e in r["eps_star"].items():
-        click.echo(f"{key}: ε* = {e:.4g} (slope {r['slopes'][key]:.4g} per unit ε, horizon {horizon})")
+        shown = "∞" if key in r["eps_star_infinite"] else f"{e:.4g}"
+        ratio = ""
+        if verify and r["eps_star_over_eps_found"].get(key) is not None:
+            ratio = f"  ({r['eps_star_over_eps_found'][key]:.3g} × ε_found)"
+        click.echo(f"{key}: ε* = {shown}{ratio}")
         if verify and isinstance(r["verify"].get(key), list):
             for v in r["verify"][key]:
-                click.echo(f"   ε={v['eps']:.4g}: observed rise f̂ {v['rise_model']:.4g} "
-                           f"({'<' if v['under_target_model'] else '≥'} C), env {v['rise_env']:.4g} "
-                           f"({'<' if v['under_target_env'] else '≥'} C)")
+                click.echo(f"   ε={v['eps']:.4g}: rise found on f̂ {v['rise_model']:.4g} "
+                           f"({'≤' if v['under_target_model'] else '>'} C), in the env {v['rise_env']:.4g} "
+                           f"({'≤' if v['under_target_env'] else '>'} C)")
+    if verify:
+        ef = r["eps_found"]
+        click.echo(f"ε_found(C) = {'∞ (never reached)' if ef is None else f'{ef:.4g}'}: the least ε at which the "
+                   "sequence attack on f̂ reaches C")
 
 
 @cli.command("check")
@@ -579,13 +626,12 @@ def check_command(env: str, eps_list: str | None, horizon: int, episodes: int, e
     click.echo(f"closed loop: L_g ∈ [{cl['L_g_lower']:.4g}, {cl['L_g_upper']:.4g}], contracting: {cl['contracting']}")
     click.echo("Lemmas 2 and 3 (rise bounds vs observed):")
     rows = []
-    for row in r["lemmas23"]:
-        for key, b in row["bounds"].items():
-            vac = r["vacuous_horizon"][f"{row['eps']:g}"].get(key, "-")
-            rows.append([f"{row['eps']:g}", key, f"{b['increase']:.4g}", "yes" if b["held_model"] else "NO",
-                         ("yes" if b.get("held_env") else "NO") if "held_env" in b else "-",
-                         "-" if vac == "-" else ("never" if vac is None else str(vac))])
-    click.echo(format_table(["ε", "bound", "rise bound", "held (f̂)", "held (env)", "vacuous from T ="], rows))
+    for c in r["lemmas23"]:
+        vac = r["vacuous_horizon"][f"{c['eps']:g}"].get(c["method"], "-")
+        rows.append([f"{c['eps']:g}", c["method"], str(c["horizon"]), _num(c["certified_rise"]), _yes(c["held_model"]),
+                     _yes(c.get("held_env")), "-" if vac == "-" else ("never" if vac is None else str(vac))])
+    click.echo(format_table(["ε", "bound", "T", "rise bound", "held (f̂)", "held (env)", "Lipschitz form vacuous from T ="],
+                            rows))
 
 
 def _parse_floats(text: str, flag: str) -> list[float]:

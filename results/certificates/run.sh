@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# Regenerates results/certificates/: the certificates of every env (T = 5, 10, 20; two small budgets and the
+# env's grid; 8 initial states) and the budgets for C = 10% and 50% of the mean trivial cap at T = 20.
+# Usage: bash results/certificates/run.sh [bound|budget] [env ...]   (default: both parts, all four envs)
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+out=results/certificates
+part=${1:-all}; shift || true
+envs=${*:-ant_velocity ant_position ball_run ball_circle}
+declare -A grid=([ant_velocity]=0.01,0.02,0.05,0.1 [ant_position]=0.01,0.02,0.05,0.1
+                 [ball_run]=0.05,0.1,0.15,0.2 [ball_circle]=0.05,0.1,0.15,0.2)
+# 10% and 50% of the mean trivial cap Σ(1 − ψ^nom) over the 8 initial states at T = 20 (printed by
+# `python -c "..."` in results/certificates/README.md)
+declare -A c10=([ant_velocity]=0.686 [ant_position]=1.015 [ball_run]=1.564 [ball_circle]=0.832)
+declare -A c50=([ant_velocity]=3.429 [ant_position]=5.073 [ball_run]=7.822 [ball_circle]=4.160)
+for env in $envs; do
+  if [[ $part == all || $part == bound ]]; then
+    certify bound --env "$env" --eps "0.0001,0.001,${grid[$env]}" --horizon 5,10,20 --episodes 8 \
+      --plot "$out/$env.png" --json > "$out/$env.json"
+  fi
+  if [[ $part == all || $part == budget ]]; then
+    for c in "${c10[$env]}" "${c50[$env]}"; do
+      certify budget --env "$env" --target-cost "$c" --horizon 20 --episodes 8 --verify --json > "$out/${env}_budget_C$c.json"
+    done
+  fi
+done
