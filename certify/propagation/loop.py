@@ -27,7 +27,8 @@ __all__ = ["unrolled_graph"]
 
 
 def unrolled_graph(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
-                   disturbance: Tensor | float = 0.0) -> tuple[Graph, int, list[int]]:
+                   disturbance: Tensor | float = 0.0, delta_boxes: tuple[Tensor, Tensor] | None = None
+                   ) -> tuple[Graph, int, list[int]]:
     """The graph of Σ_{t=1..T} ψ(s_t) over the unrolled loop.
 
     Args:
@@ -36,6 +37,8 @@ def unrolled_graph(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
         eps: the ℓ∞ radius of every δ_t (≥ 0).
         horizon: T ≥ 1.
         disturbance: the ℓ∞ radius of every w_t, a scalar or per coordinate ``(n,)`` (0: no w node).
+        delta_boxes: optional ``(centers, radii)`` of shape ``(B, T, n)`` replacing the boxes ``0 ± ε`` of the
+            δ_t (sub-boxes of them, for input splitting); ``eps`` is then only checked.
 
     Returns:
         ``(graph, objective, states)``: the objective node (``(B, 1)``) and the nodes of s_1 … s_T.
@@ -55,7 +58,10 @@ def unrolled_graph(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
     s = g.input(s0, 0.0, name="s0")
     costs, states = [], []
     for t in range(int(horizon)):
-        d = g.input(zeros, float(eps), name=f"delta{t}")
+        if delta_boxes is None:
+            d = g.input(zeros, float(eps), name=f"delta{t}")
+        else:
+            d = g.input(delta_boxes[0][:, t], delta_boxes[1][:, t], name=f"delta{t}")
         o = g.add(s, d, name=f"obs{t}")
         z = g.linear(o, torch.diag(inv_std), -loop.obs_mean * inv_std, name=f"norm{t}")
         if not math.isinf(loop.obs_clip):
