@@ -7,7 +7,7 @@ at every step).  Three numbers per initial state:
 * ``propagation``: a sound upper bound of max_δ R(δ) by backward CROWN through the unrolled loop, with the
   objective's slopes optimised (:mod:`certify.propagation`); with a disturbance radius r it bounds the loop
   with w_t ∈ B∞(r) added to every step (the bridge to the real env, :mod:`certify.conformal`);
-* ``trivial``: the cap Σ_t (1 − ψ(s_t^nom)), which holds because ψ < 1;
+* ``trivial``: the cap Σ_t (sup ψ − ψ(s_t^nom)) (:meth:`ClosedLoop.cost_sup`; sup ψ ≤ 1);
 * ``found``: the largest R(δ) the sequence attack finds (:mod:`certify.sequence_attack`), a lower bound.
 
 The certificate is ``min(propagation, trivial)``; certified ÷ found measures the tightness from both sides.

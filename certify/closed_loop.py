@@ -176,10 +176,20 @@ class ClosedLoop:
         _, costs = self.rollout(s0, deltas, disturbances)
         return (costs - nominal).sum(1)
 
+    def cost_sup(self) -> float:
+        """sup_s ψ(s) ≤ 1: σ(Σ_j |w_j| + b) of ψ's output layer when the layer before it is bounded in [−1, 1]
+        (tanh), since σ is increasing; 1 otherwise (e.g. after a ReLU)."""
+        layers = list(self.constraint)
+        if len(layers) >= 3 and isinstance(layers[-1], nn.Sigmoid) and isinstance(layers[-2], nn.Linear) \
+                and isinstance(layers[-3], nn.Tanh):
+            w, b = layers[-2].weight.detach(), layers[-2].bias.detach()
+            return float(torch.sigmoid((w.abs().sum(1) + b).max()))
+        return 1.0
+
     def trivial_cap(self, s0: Tensor, horizon: int) -> Tensor:
-        """Σ_t (1 − ψ(s_t^nom)): the largest rise any perturbation could cause, since ψ < 1; shape ``(B,)``."""
+        """Σ_t (sup ψ − ψ(s_t^nom)): the largest rise any perturbation could cause; shape ``(B,)``."""
         _, nominal = self.nominal(s0, horizon)
-        return (1.0 - nominal).sum(1)
+        return (self.cost_sup() - nominal).sum(1)
 
 
 def as_tensor64(x: np.ndarray | Tensor) -> Tensor:
