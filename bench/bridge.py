@@ -35,7 +35,7 @@ def _floats(text: str) -> list[float]:
 
 def _summ(x: torch.Tensor) -> dict[str, float]:
     x = x.double()
-    return {"min": float(x.min()), "median": float(x.median()), "max": float(x.max()), "mean": float(x.mean())}
+    return {"min": float(x.min()), "median": float(x.quantile(0.5)), "max": float(x.max()), "mean": float(x.mean())}
 
 
 def main() -> None:
@@ -99,11 +99,11 @@ def main() -> None:
                 row["attacks"][name] = {**m.to_dict(), "within_trivial_cap_model": within_cap}
                 print(f"[{args.env}] eps={eps:g} T={T} {name}: 1-step coverage attacked {m.one_step_coverage:.3f} "
                       f"(clean {m.clean_one_step_coverage:.3f}), episodes all-covered {m.episodes_all_covered:.3f}, "
-                      f"real rise max {float(m.real_rise.max()):.3f} median {float(m.real_rise.median()):.3f}, "
+                      f"real rise max {float(m.real_rise.max()):.3f} median {float(m.real_rise.quantile(0.5)):.3f}, "
                       f"within bridged cert {m.within_certificate:.3f} (cert median "
-                      f"{float(cert.certified_rise.median()):.3f}, model cert median "
-                      f"{float(cert.model_certificate.median()):.3f}, cap median "
-                      f"{float(cert.trivial_cap.median()):.3f}; within cap {within_cap:.3f})", flush=True)
+                      f"{float(cert.certified_rise.quantile(0.5)):.3f}, model cert median "
+                      f"{float(cert.model_certificate.quantile(0.5)):.3f}, cap median "
+                      f"{float(cert.trivial_cap.quantile(0.5)):.3f}; within cap {within_cap:.3f})", flush=True)
             print(f"[{args.env}] eps={eps:g} T={T}: certificate {t_cert:.1f}s, attacks {t_att:.1f}s", flush=True)
             report["rows"].append(row)
     report["wall_time_s"] = time.perf_counter() - t0
