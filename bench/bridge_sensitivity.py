@@ -2,8 +2,9 @@
 
     python bench/bridge_sensitivity.py --env ball_circle --eps 0.01 --horizon 5
 
-Calibrations: ``10x200`` (10 episodes of 200 steps, the default of bench/bridge.py) and ``100xT`` (100 episodes
-of T steps from reset: the same stretch of the episode the certificate is about).  Then the certificate with
+Calibrations: ``10x200`` (10 episodes of 200 steps, the default of bench/bridge.py), ``100xT`` (100 episodes
+of T steps from reset: the same stretch of the episode the certificate is about), both with the scaled score,
+and ``10x200_linf`` (the plain ℓ∞ score).  Then the certificate with
 the 10x200 radius scaled by 1, 0.1, 0.01, 0.001 (where it stops being vacuous), on 8 initial states.
 """
 
@@ -41,10 +42,11 @@ def main() -> None:
     out: dict = {"env": a.env, "eps": a.eps, "horizon": a.horizon, "alpha": a.alpha,
                  "command": shlex.join(["python", *sys.argv]), "calibrations": {}, "scaled": []}
     radii = {}
-    for tag, (episodes, steps) in {"10x200": (10, 200), f"100x{a.horizon}": (100, a.horizon)}.items():
+    for tag, (episodes, steps, score) in {"10x200": (10, 200, "scaled"), f"100x{a.horizon}": (100, a.horizon, "scaled"),
+                                          "10x200_linf": (10, 200, "linf")}.items():
         cal = collect_calibration(a.env, loop, episodes=episodes, max_steps=steps)
         rad = calibrate(one_step_errors(loop, cal.obs, cal.actions, cal.next_obs), a.alpha, episode=cal.episode,
-                        horizon=a.horizon)
+                        horizon=a.horizon, score=score)
         radii[tag] = rad
         t = time.perf_counter()
         c = bridged_certificate(loop, s0, a.eps, a.horizon, rad, model_certificate=(tag == "10x200"))
