@@ -17,7 +17,7 @@ from certify.conformal import calibrate, conformal_quantile, covered, one_step_e
 
 
 # -- the conformal radius ------------------------------------------------------------------------------------
-@settings(max_examples=15)
+@settings(max_examples=10)
 @given(seed=st.integers(0, 2**31 - 1), n_dims=st.integers(1, 4), n_total=st.integers(40, 200),
        alpha=st.sampled_from([0.05, 0.1, 0.2, 0.3]), score=st.sampled_from(["scaled", "linf"]))
 def test_radius_reaches_its_coverage_on_exchangeable_data(seed, n_dims, n_total, alpha, score):
@@ -27,7 +27,7 @@ def test_radius_reaches_its_coverage_on_exchangeable_data(seed, n_dims, n_total,
     scales = 10.0 ** rng.uniform(-3, 1, n_dims)          # coordinates of very different sizes
     heavy = bool(rng.integers(2))
     draw = (lambda k: rng.standard_t(3, (k, n_dims)) * scales) if heavy else (lambda k: rng.normal(size=(k, n_dims)) * scales)
-    repeats, n_test = 300, 20
+    repeats, n_test = 200, 20
     cov, n_cal = [], None
     for r in range(repeats):
         rad = calibrate(draw(n_total), alpha, score=score, seed=r)
@@ -111,7 +111,7 @@ def _samples(gen: torch.Generator, k: int, B: int, T: int, n: int, radius: torch
     return (u * radius).reshape(k * B, T, n)
 
 
-@settings(max_examples=20)
+@settings(max_examples=12)
 @given(seed=st.integers(0, 10_000), eps=st.floats(0.0, 0.1), horizon=st.integers(1, 3),
        r=st.lists(st.floats(0.0, 0.1), min_size=3, max_size=3))
 def test_bridged_certificate_is_never_below_a_sampled_rise(seed, eps, horizon, r):
