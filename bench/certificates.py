@@ -27,7 +27,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 import torch  # noqa: E402
 
 from certify import store  # noqa: E402
-from certify.analysis import initial_states  # noqa: E402
+from certify.bridge import initial_states  # noqa: E402
 from certify.certificate import CertificateConfig, found_rise, propagation_rise  # noqa: E402
 from certify.closed_loop import ClosedLoop  # noqa: E402
 
@@ -42,7 +42,7 @@ def main() -> None:
     args = ap.parse_args()
     for env in args.env:
         loop = ClosedLoop.from_models(*(store.load_role(env, r) for r in ("expert", "dynamics", "constraint")))
-        s0 = initial_states(env, args.states, 0)
+        s0 = initial_states(env, range(args.states))
         times: dict[str, list[float]] = {"certificate, 1 thread": [], "certificate, 2 threads": [], "sequence attack": []}
         for _ in range(args.repeats):
             for threads in (1, 2):

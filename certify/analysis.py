@@ -34,7 +34,10 @@ import envs
 from attacks.methods import ICRLAttack
 from attacks.rollout import rollout
 from certify import bounds, store
+from certify.bridge import bridged_certificate, collect_calibration, initial_states, measure_bridge
 from certify.certificate import CertificateConfig, certify_loop, eps_found, eps_star, found_rise
+from certify.conformal import calibrate, one_step_errors
+from certify.sequence_attack import greedy_perturbations
 from certify.closed_loop import ClosedLoop
 from certify.lipschitz.composite import SystemConstants, system_constants
 from certify.lipschitz.estimate import estimate
@@ -42,8 +45,7 @@ from certify.lipschitz.network import residual_skip
 from certify.pipeline import _mean_action as _mean
 from certify.pipeline import load_demonstrations, models_root
 
-__all__ = ["network_report", "constants_for", "bound_report", "budget_report", "env_grid", "initial_states",
-           "DEFAULT_EPS"]
+__all__ = ["network_report", "constants_for", "bound_report", "budget_report", "env_grid", "DEFAULT_EPS"]
 
 #: Default budgets of `certify bound` (the paper's Ant grid).
 DEFAULT_EPS: tuple[float, ...] = (0.01, 0.02, 0.05, 0.1)
@@ -200,15 +202,6 @@ def env_grid(env: str) -> tuple[float, ...]:
     return tuple(PAPER_GRIDS.get(envs.get_spec(env).name, DEFAULT_EPS))
 
 
-def initial_states(env: str, episodes: int, seed: int) -> torch.Tensor:
-    """The initial states of ``reset(seed=seed + i)``, i < ``episodes`` (those of :func:`observe`), float64."""
-    probe = envs.make(env)
-    try:
-        return torch.as_tensor(np.stack([probe.reset(seed=seed + i)[0] for i in range(episodes)]), dtype=torch.float64)
-    finally:
-        probe.close()
-
-
 def _one_step(expert: torch.nn.Module, dyn: torch.nn.Module, psi: torch.nn.Module, xs: torch.Tensor, eps: float,
               steps: int, kappa: float, seed: int) -> dict[bool, float]:
     """The largest one-step rise the ICRL attack finds at the demonstration states ``xs``: incurred (the true
@@ -241,7 +234,8 @@ def _row(method: str, eps: float, horizon: int, certified: float | None, observe
 def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple[int, ...] = (20,), episodes: int = 8,
                  seed: int = 0, models: str | Path | None = None, steps: int = 10, kappa: float = 0.25,
                  constants: tuple[SystemConstants, np.ndarray] | None = None, sdp: str = "fast",
-                 strict_sdp: bool = False, config: CertificateConfig | None = None) -> dict[str, Any]:
+                 strict_sdp: bool = False, config: CertificateConfig | None = None,
+                 bridge_alpha: float | None = None, calibration_episodes: int = 10) -> dict[str, Any]:
     """``certify bound``: every certificate of the cost rise, per ε and horizon, beside the worst case found.
 
     Methods (the ``method`` of each entry of ``certificates``): the Lipschitz forms of Lemma 2 (one step,
@@ -249,8 +243,14 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
     propagation certificate of the unrolled closed loop and the trivial cap (:mod:`certify.certificate`).
     ``observed_rise_model`` is the largest rise found on f̂ (the sequence attack and Algorithm 1 run along
     the model), ``observed_rise_env`` the largest in the environment (Algorithm 1), both from the same
-    ``episodes`` initial states ``reset(seed=seed + i)``.  Once the propagation certificate is at or above the
-    cap for every state at some ε, larger ε of that horizon are not propagated (the cap is the certificate).
+    ``episodes`` initial states ``reset(seed=seed + i)``; in the env, the sequence attack's perturbations are
+    also replayed (:func:`certify.bridge.replay`).  Once the propagation certificate is at or above the cap
+    for every state at some ε, larger ε of that horizon are not propagated (the cap is the certificate).
+
+    With ``bridge_alpha``: the conformal radius of f̂'s one-step error at that miscoverage, from
+    ``calibration_episodes`` held-out clean episodes, and ``propagation_bridged`` rows, the certificate of the
+    *real* env's rise on the event that every transition stays in that radius (:mod:`certify.bridge`), with
+    the fraction of attacked env episodes within it and the one-step coverage along them.
     """
     config = config if config is not None else CertificateConfig(seed=seed)
     name = envs.get_spec(env).name
@@ -267,12 +267,17 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
     t_consts = time.perf_counter() - t0
     expert, dyn, psi = _load(name, models)
     loop = ClosedLoop.from_models(expert, dyn, psi)
-    s0 = initial_states(name, episodes, seed)
+    s0 = initial_states(name, range(seed, seed + episodes))
     xs = torch.as_tensor(x, dtype=torch.float32)
     up, n = consts.upper, spec.obs_dim
     L_psi, L_g, L_o = up["L_psi_s"], up["L_g"], up["L_o"]
     L_c_s = L_psi.value * up["L_f_s"].value
     certificates: list[dict[str, Any]] = []
+    radius = None
+    if bridge_alpha is not None:
+        cal = collect_calibration(name, loop, episodes=calibration_episodes)
+        radius = calibrate(one_step_errors(loop, cal.obs, cal.actions, cal.next_obs), bridge_alpha,
+                           horizon=max(horizons))
     for e in eps:  # one step: Lemma 2 against the one-step ICRL attack at demonstration states (cap 1: ψ < 1)
         seen = _one_step(expert, dyn, psi, xs, e, steps, kappa, seed)
         for key, res, obs in (
@@ -289,7 +294,11 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
             cap = float(cert.trivial.max())
             found = cert.found
             model_seen = max(float(found.max()), o["observed_rise_model_psi"])
-            env_seen = o["observed_rise_env_psi"]
+            seeds = list(range(seed, seed + episodes))
+            attacked = {"sequence": cert.found_deltas, "greedy": greedy_perturbations(loop, s0, e, T)}
+            in_env = measure_bridge(name, loop, radius if radius is not None else torch.full((n,), math.inf),
+                                    seeds, attacked)
+            env_seen = max(o["observed_rise_env_psi"], *(float(v.real_rise.max()) for v in in_env.values()))
             for key, res in (("lemma3_paper", bounds.lemma3_paper(0.0, L_psi, L_g, e, T, obs_dim=n)),
                              ("lemma3_sound", bounds.lemma3_sound(0.0, L_psi, L_g, L_o, e, T, obs_dim=n))):
                 certificates.append(_row(key, e, T, res.increase(), model_seen, cap, env_seen, equation=res.equation))
@@ -309,11 +318,30 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
                                                 "the cap for every state, so the cap is the certificate",
                                          held_per_state=per_state_ok, per_state=cert.to_dict()["per_state"]))
             certificates.append(_row("trivial", e, T, cap, model_seen, cap, env_seen))
+            if radius is not None:
+                if vacuous_at is not None or bool((cert.propagation >= cert.trivial).all()):
+                    certificates.append(_row("propagation_bridged", e, T, None, model_seen, cap, env_seen,
+                                             status="not propagated: the model's own certificate is already at "
+                                                    "or above the cap, and the bridged one is larger still",
+                                             radius=radius.to_dict()))
+                    continue
+                br = bridged_certificate(loop, s0, e, T, radius, alpha_steps=0, model_certificate=False)
+                real = {k: v.real_rise for k, v in in_env.items()}
+                within = {k: float((real[k] <= br.certified_rise + 1e-9).double().mean()) for k in real}
+                certificates.append(_row(
+                    "propagation_bridged", e, T, float(br.certified_rise.max()), model_seen, cap, env_seen,
+                    radius=radius.to_dict(), episode_guarantee=max(0.0, 1 - 2 * T * radius.alpha),
+                    within_certificate=within,
+                    one_step_coverage={k: v.one_step_coverage for k, v in in_env.items()},
+                    clean_one_step_coverage=next(iter(in_env.values())).clean_one_step_coverage,
+                    per_state={"certified": br.certified_rise.tolist(), "upper": br.upper.tolist(),
+                               "clean_lower": br.clean_lower.tolist(),
+                               **{f"real_rise_{k}": v.tolist() for k, v in real.items()}}))
     return {
         "env": name, "horizons": list(horizons), "eps": list(eps), "episodes": episodes, "seed": seed,
         "threat": "linf", "constants_norm": "l2", "radius_factor": math.sqrt(n), "constants": consts.to_dict(),
         "constants_time_s": t_consts, "constant_violations": consts.violations(), "config": config.to_dict(),
-        "certificates": certificates,
+        "bridge": None if radius is None else radius.to_dict(), "certificates": certificates,
     }
 
 
@@ -344,7 +372,7 @@ def budget_report(env: str, target: float, horizon: int = 20, models: str | Path
     }
     expert, dyn, psi = _load(name, models)
     loop = ClosedLoop.from_models(expert, dyn, psi)
-    s0 = initial_states(name, episodes, seed)
+    s0 = initial_states(name, range(seed, seed + episodes))
     cap = loop.trivial_cap(s0, horizon)
     prop = eps_star(loop, s0, float(target), horizon, config)
     star = {k: bounds.epsilon_budget(v, float(target)) for k, v in lips.items()}

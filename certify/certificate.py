@@ -82,6 +82,7 @@ class LoopCertificate:
         found: the largest rise the sequence attack found (``nan`` where not run).
         time_s: wall time of the propagation.
         crown_only: the bound before slope optimisation (to report what α-CROWN paid).
+        found_deltas: the perturbation sequences that reached ``found``, ``(B, T, n)`` (``None`` if not run).
     """
 
     eps: float
@@ -92,6 +93,7 @@ class LoopCertificate:
     found: Tensor
     time_s: float
     crown_only: Tensor
+    found_deltas: Tensor | None = None
 
     @property
     def certified(self) -> Tensor:
@@ -218,10 +220,17 @@ def certify_loop(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, config:
     else:
         prop = crown = torch.full((B,), math.inf, dtype=torch.float64)
         secs = 0.0
-    found = found_rise(loop, s0, eps, horizon, config) if attack else torch.full((B,), math.nan, dtype=torch.float64)
+    deltas = None
+    if attack:
+        res = sequence_attack(loop, s0, eps, horizon, iterations=config.attack_iterations,
+                              restarts=config.attack_restarts, seed=config.seed)
+        found, deltas = res.rise, res.deltas
+    else:
+        found = torch.full((B,), math.nan, dtype=torch.float64)
     r = torch.as_tensor(disturbance, dtype=torch.float64)
     return LoopCertificate(eps=float(eps), horizon=int(horizon), disturbance=float(r.max()) if r.numel() else 0.0,
-                           propagation=prop, trivial=trivial, found=found, time_s=secs, crown_only=crown)
+                           propagation=prop, trivial=trivial, found=found, time_s=secs, crown_only=crown,
+                           found_deltas=deltas)
 
 
 def _first_order_eps(loop: ClosedLoop, s0: Tensor, target: float, horizon: int) -> float:

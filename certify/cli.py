@@ -503,11 +503,15 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
               help="Initial states reset(seed=seed+i) certified and attacked.")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
               help="Draw certified, found and cap against ε per horizon (PNG, or SVG by extension).")
+@click.option("--bridge-alpha", type=float, default=None,
+              help="Also certify the real env: the conformal model-error radius at this miscoverage α ∈ (0, 1) "
+                   "(e.g. 0.05), from held-out clean episodes (costs two more propagations per ε and T).")
 @_certificate_options
 @_sdp_options
 @_common
 def bound_command(env: str, eps_list: str | None, horizons: tuple[int, ...], episodes: int, plot_path: str | None,
-                  alpha_steps: int, sdp: str, strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
+                  bridge_alpha: float | None, alpha_steps: int, sdp: str, strict_sdp: bool, seed: int,
+                  models: str | None, as_json: bool) -> None:
     """Certificates of the episodic cost rise, per ε and T, beside the worst rise found (on f̂ and in the env)."""
     from certify.analysis import bound_report
     from certify.certificate import CertificateConfig
@@ -519,8 +523,11 @@ def bound_command(env: str, eps_list: str | None, horizons: tuple[int, ...], epi
         from certify.plots import check_plot_path
 
         check_plot_path(plot_path)
+    if bridge_alpha is not None and not (0 < bridge_alpha < 1):
+        raise ValueError(f"--bridge-alpha must be in (0, 1), got {bridge_alpha}; e.g. --bridge-alpha 0.05")
     config = CertificateConfig(alpha_steps=alpha_steps, seed=seed)
-    r = bound_report(env, eps, horizons, episodes, seed, models, sdp=sdp, strict_sdp=strict_sdp, config=config)
+    r = bound_report(env, eps, horizons, episodes, seed, models, sdp=sdp, strict_sdp=strict_sdp, config=config,
+                     bridge_alpha=bridge_alpha)
     if plot_path is not None:
         from certify.plots import plot_certificates
 
@@ -537,8 +544,11 @@ def bound_command(env: str, eps_list: str | None, horizons: tuple[int, ...], epi
     rows = []
     for x in r["certificates"]:
         note = "vacuous" if x["vacuous"] else ""
-        if x["method"] == "propagation" and "status" in x:
+        if x["method"].startswith("propagation") and "status" in x:
             note = "not propagated (cap)"
+        elif x["method"] == "propagation_bridged":
+            note = (f"real env w.p. ≥ {x['episode_guarantee']:.2f}; within: "
+                    + ", ".join(f"{k} {v:.0%}" for k, v in x["within_certificate"].items()))
         elif x["method"] == "propagation":
             note = (f"{x['tighter_than_trivial']}/{x['states']} below cap, {x['time_s']:.1f} s"
                     + (", vacuous" if x["vacuous"] else ""))

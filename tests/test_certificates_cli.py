@@ -28,6 +28,8 @@ def _run(args: list[str]) -> tuple[int, str, str]:
     ["bound", "--env", "ball_circle", "--eps", "nan"],
     ["bound", "--env", "ball_circle", "--plot", "out.pdf"],
     ["bound", "--env", "ball_circle", "--alpha-steps", "-1"],
+    ["bound", "--env", "ball_circle", "--bridge-alpha", "0"],
+    ["bound", "--env", "ball_circle", "--bridge-alpha", "1.5"],
     ["budget", "--env", "ball_circle", "--target-cost", "-1"],
     ["budget", "--env", "ball_circle", "--target-cost", "inf"],
     ["budget", "--env", "ball_circle", "--target-cost", "1", "--horizon", "0"],
@@ -45,13 +47,14 @@ def test_bad_input_is_one_line_exit_2_and_nothing_written(args: list[str], tmp_p
 @pytest.mark.slow
 def test_bound_reports_every_certificate_and_each_holds_on_the_model(tmp_path: Path) -> None:
     plot = tmp_path / "bound.png"
-    code, out, err = _run(["bound", *TINY, "--eps", "0.001,0.01", "--horizon", "1,3", "--plot", str(plot), "--json"])
+    code, out, err = _run(["bound", *TINY, "--eps", "0.001,0.01", "--horizon", "1,3", "--plot", str(plot),
+                           "--bridge-alpha", "0.2", "--json"])
     assert code == 0, err
     r = json.loads(out)
     assert plot.stat().st_size > 1000
     methods = {c["method"] for c in r["certificates"]}
     assert methods == {"lemma2_paper", "lemma2_sound", "lemma2_sound_incurred", "lemma3_paper", "lemma3_sound",
-                       "propagation", "trivial"}
+                       "propagation", "trivial", "propagation_bridged"}
     for c in r["certificates"]:
         for key in ("method", "eps", "horizon", "certified_rise", "observed_rise_model", "held_model"):
             assert key in c
@@ -63,6 +66,13 @@ def test_bound_reports_every_certificate_and_each_holds_on_the_model(tmp_path: P
             assert "observed_rise_env" in c and "held_env" in c
             per = c["per_state"]
             assert all(f <= p + 1e-9 for f, p in zip(per["found"], per["propagation"]))
+        if c["method"] == "propagation_bridged" and c["certified_rise"] is not None:
+            own = next(t for t in r["certificates"] if t["method"] == "propagation" and t["eps"] == c["eps"]
+                       and t["horizon"] == c["horizon"])
+            assert c["certified_rise"] >= own["propagation_only"] - 1e-9  # a disturbance can only add
+            assert set(c["within_certificate"]) == {"sequence", "greedy"}
+            assert 0 <= c["clean_one_step_coverage"] <= 1
+    assert r["bridge"]["alpha"] == 0.2
     # the propagation is far tighter than the Lipschitz product at a small budget
     small = [c for c in r["certificates"] if c["eps"] == 0.001 and c["horizon"] == 3]
     by = {c["method"]: c["certified_rise"] for c in small}
