@@ -293,13 +293,22 @@ def ascent_lower_bound(
     seed: int = 0,
     time_limit: float | None = None,
 ) -> LipschitzResult:
-    """Gradient ascent on ``‖J_f(x)‖`` from many random starts (batched Adam steps).
+    """Gradient ascent on ``‖J_f(x)‖`` from the best data points and random restarts (batched Adam).
 
-    Starts are data points plus noise if ``data`` is given, else ``N(0, scale²)``. The search is
-    unconstrained (the Lipschitz constant is a supremum over all inputs) unless ``box = (lo, hi)``
-    is given, in which case iterates are clipped to it. Every iterate's Jacobian norm is evaluated
-    on the real function and the maximum is returned, so the value is a true lower bound however
-    the search behaves.
+    With ``data``, the Jacobian norm is first evaluated at every data point exactly as
+    :func:`data_lower_bound` does, so the result is never below the data bound; half of the starts
+    (rounded up) are the best data points themselves, the others random restarts (random data points
+    plus noise of 0.1 of each coordinate's spread, and draws from the data's per-coordinate
+    Gaussian). Without ``data`` the starts are ``N(0, scale²)``. Steps are taken in coordinates
+    normalised by each input's spread, so inputs on very different scales move alike. For the ℓ∞
+    norm of a vector output each start ascends one row's ``‖∇f_i‖₁`` (the row largest at its start,
+    or rows in turn for random starts), since the ℓ∞ constant is the largest row constant.
+
+    The search is unconstrained (the Lipschitz constant is a supremum over all inputs) unless
+    ``box = (lo, hi)`` is given, in which case iterates are clipped to it. Every iterate's Jacobian
+    norm is evaluated on the real function and the maximum is returned, so the value is a true lower
+    bound however the search behaves. A function whose Jacobian does not depend on the input (an
+    affine map) is evaluated once: there is nothing to ascend.
 
     Args:
         net: the function (``nn.Module``, :class:`NetworkSpec` or batched float64 callable).
@@ -310,8 +319,8 @@ def ascent_lower_bound(
         block_name: label for the report.
         starts: number of parallel starts.
         steps: ascent steps per start.
-        lr: Adam step size relative to ``scale``.
-        scale: input scale (default: data std, or 1).
+        lr: Adam step size relative to each input's scale.
+        scale: input scale (default: each coordinate's data spread, or 1).
         box: optional ``(lo, hi)`` bounds for the search.
         surrogate: smooth stand-in whose Jacobian norm is ascended (default: Softplus copy for ReLU
             modules, else the function itself).
@@ -320,10 +329,14 @@ def ascent_lower_bound(
 
     Returns:
         A lower bound, status ``"computed"``; ``details["argmax"]`` is the best point.
+
+    Raises:
+        ValueError: for a bad norm, ``starts < 1``, ``steps < 0``, bad data, or neither ``dim`` nor
+            ``data`` when the input dimension cannot be read off ``net``.
     """
     check_norm(norm)
     if starts < 1 or steps < 0:
-        raise ValueError("need starts ≥ 1 and steps ≥ 0.")
+        raise ValueError(f"need starts >= 1 and steps >= 0, got starts={starts}, steps={steps}.")
     t0 = time.perf_counter()
     fn = as_function(net)
     if surrogate is None and isinstance(net, nn.Module):
@@ -332,13 +345,28 @@ def ascent_lower_bound(
     elif isinstance(surrogate, nn.Module):
         surrogate = as_function(surrogate)
     gen = torch.Generator().manual_seed(seed)
+    best, arg = -1.0, None
     if data is not None:
         pts = _to_points(data)
         n = pts.shape[1]
-        sc = float(pts.std()) if scale is None else float(scale)
-        sc = sc if sc > 0 and math.isfinite(sc) else 1.0
-        pick = torch.randint(0, pts.shape[0], (starts,), generator=gen)
-        x0 = pts[pick] + 0.1 * sc * torch.randn(starts, n, generator=gen, dtype=torch.float64)
+        idx = _block(block, n)
+        # the data bound itself (same code path, so the ascent can never end below it)
+        (data_norms,), _ = _block_jacobian_norms(net, pts, [idx], norm, 512)
+        order = torch.argsort(data_norms, descending=True)
+        best, arg = float(data_norms[order[0]]), pts[order[0]].clone()
+        center = pts.mean(0)
+        spread = pts.std(0) if pts.shape[0] > 1 else torch.zeros(n, dtype=torch.float64)
+        fallback = float(spread.max()) if float(spread.max()) > 0 else 1.0
+        sc = torch.where(spread > 0, spread, torch.full_like(spread, fallback)) if scale is None else torch.full((n,), float(scale), dtype=torch.float64)
+        n_top = min((starts + 1) // 2, pts.shape[0])
+        n_near = (starts - n_top + 1) // 2
+        n_far = starts - n_top - n_near
+        pick = torch.randint(0, pts.shape[0], (n_near,), generator=gen)
+        x0 = torch.cat([
+            pts[order[:n_top]],
+            pts[pick] + 0.1 * sc * torch.randn(n_near, n, generator=gen, dtype=torch.float64),
+            center + sc * torch.randn(n_far, n, generator=gen, dtype=torch.float64),
+        ])
     else:
         if dim is None:
             if isinstance(net, NetworkSpec):
@@ -348,17 +376,20 @@ def ascent_lower_bound(
             else:
                 raise ValueError("pass `dim` (the input dimension) or `data` for the ascent starts.")
         n = int(dim)
-        sc = 1.0 if scale is None else float(scale)
-        x0 = sc * torch.randn(starts, n, generator=gen, dtype=torch.float64)
-    idx = _block(block, n)
+        idx = _block(block, n)
+        sc = torch.full((n,), 1.0 if scale is None else float(scale), dtype=torch.float64)
+        center = torch.zeros(n, dtype=torch.float64)
+        x0 = center + sc * torch.randn(starts, n, generator=gen, dtype=torch.float64)
     lo = hi = None
     if box is not None:
         lo = torch.as_tensor(np.broadcast_to(np.asarray(box[0], dtype=np.float64), (n,)).copy())
         hi = torch.as_tensor(np.broadcast_to(np.asarray(box[1], dtype=np.float64), (n,)).copy())
         x0 = torch.clamp(x0, lo, hi)
-    x = x0.clone().requires_grad_(True)
-    opt = torch.optim.Adam([x], lr=lr * sc)
-    best, arg, m_out, done = -1.0, None, None, 0
+    # optimise z with x = center + sc ⊙ z: one step size for inputs of any scale
+    z = ((x0 - center) / sc).clone().requires_grad_(True)
+    opt = torch.optim.Adam([z], lr=lr)
+    rows: torch.Tensor | None = None
+    m_out, done = None, 0
 
     def _record(vals: torch.Tensor, pts_: torch.Tensor) -> None:
         nonlocal best, arg
@@ -366,26 +397,32 @@ def ascent_lower_bound(
         if float(vals[j]) > best:
             best, arg = float(vals[j]), pts_[j].detach().clone()
 
-    for _ in range(steps + 1):
-        if surrogate is None:
-            vals = operator_norm(jacobians(fn, x, block=idx), norm)
-            _record(vals.detach(), x)
-            objective = vals
-        else:
-            with torch.no_grad():
-                real = jacobians(fn, x.detach(), block=idx)
-            _record(operator_norm(real, norm), x)
-            objective = operator_norm(jacobians(surrogate, x, block=idx), norm)
-        m_out = m_out or (jacobians(fn, x.detach()[:1], block=idx).shape[1])
-        if done == steps or (time_limit is not None and time.perf_counter() - t0 > time_limit):
-            break
-        opt.zero_grad(set_to_none=True)
-        (-objective.sum()).backward()
-        opt.step()
-        if lo is not None:
-            with torch.no_grad():
-                x.copy_(torch.clamp(x, lo, hi))
-        done += 1
+    with blas_threads(1):
+        for _ in range(steps + 1):
+            x = center + sc * z
+            real = jacobians(fn, x if surrogate is None else x.detach(), block=idx)
+            m_out = int(real.shape[1])
+            _record(operator_norm(real.detach(), norm), x)  # type: ignore[arg-type]
+            if done == steps or (time_limit is not None and time.perf_counter() - t0 > time_limit):
+                break
+            jac = real if surrogate is None else jacobians(surrogate, x, block=idx)
+            if not jac.requires_grad:  # the Jacobian is constant (an affine map): nothing to ascend
+                break
+            if norm == "linf" and m_out > 1:
+                if rows is None:  # each start ascends one row: the largest at its start, else rows in turn
+                    rows = jac.detach().abs().sum(-1).argmax(-1)
+                    n_top_rows = n_top if data is not None else 0
+                    rows[n_top_rows:] = torch.arange(len(rows) - n_top_rows) % m_out
+                objective = jac.abs().sum(-1).gather(1, rows[:, None]).squeeze(1)
+            else:
+                objective = operator_norm(jac, norm)
+            opt.zero_grad(set_to_none=True)
+            (-objective.sum()).backward()  # type: ignore[union-attr]
+            opt.step()
+            if lo is not None:
+                with torch.no_grad():
+                    z.copy_((torch.clamp(center + sc * z, lo, hi) - center) / sc)
+            done += 1
     return LipschitzResult(
         value=max(best, 0.0),
         norm=norm,  # type: ignore[arg-type]

@@ -1,0 +1,116 @@
+"""Every method of :func:`certify.lipschitz.estimate` on every network shape the API accepts.
+
+Affine maps (no hidden layer), one-hidden-layer nets and deeper nets, tanh and ReLU, with and without a
+sigmoid output, are drawn at random; each method in :data:`METHODS` that is defined for a norm is run,
+and every lower bound must be at most every certified upper bound.  For an affine map ``x ↦ Wx + b``
+the Jacobian is ``W`` everywhere, so the ℓ2 constant is exactly ``‖W‖₂`` and the ℓ∞ one exactly
+``max_i ‖W_i‖₁``: lower and certified upper bounds must both equal it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from torch import nn
+
+from certify.lipschitz import ascent_lower_bound, data_lower_bound, estimate
+from certify.lipschitz.estimate import METHODS
+
+#: methods that only exist for one norm (estimate raises ValueError for the other)
+_LINF_ONLY = {"geolip", "convert"}
+
+
+def _methods(norm: str) -> tuple[str, ...]:
+    return tuple(m for m in METHODS if norm == "linf" or m not in _LINF_ONLY)
+
+
+def _net(seed: int, n_in: int, widths: list[int], n_out: int, act: str, sigmoid: bool) -> nn.Sequential:
+    torch.manual_seed(seed)
+    layers: list[nn.Module] = []
+    prev = n_in
+    for w in widths:
+        layers += [nn.Linear(prev, w), nn.Tanh() if act == "tanh" else nn.ReLU()]
+        prev = w
+    layers.append(nn.Linear(prev, n_out))
+    if sigmoid and n_out == 1:
+        layers.append(nn.Sigmoid())
+    return nn.Sequential(*layers).double()
+
+
+@settings(max_examples=12, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 10_000),
+    n_in=st.integers(1, 4),
+    widths=st.sampled_from([[], [], [3], [5], [4, 3], [3, 3, 2]]),
+    n_out=st.integers(1, 3),
+    act=st.sampled_from(["tanh", "relu"]),
+    sigmoid=st.booleans(),
+    norm=st.sampled_from(["l2", "linf"]),
+)
+def test_every_method_runs_and_lower_le_upper(seed: int, n_in: int, widths: list[int], n_out: int, act: str,
+                                              sigmoid: bool, norm: str) -> None:
+    net = _net(seed, n_in, widths, n_out, act, sigmoid)
+    data = np.random.default_rng(seed).normal(size=(16, n_in))
+    rep = estimate(net, data=data, methods=_methods(norm), norm=norm, ascent_starts=6, ascent_steps=8, seed=seed)
+    by_method = {r.method.split("-")[0]: r for r in rep.results}
+    assert {"data", "ascent", "product"} <= set(by_method)
+    lowers = [r.value for r in rep.results if r.kind == "lower"]
+    uppers = [r.value for r in rep.results if r.kind == "upper" and r.certified]
+    assert len(lowers) == 2 and uppers, rep.table()
+    assert min(uppers) > 0 or max(lowers) == 0
+    for lo in lowers:
+        for up in uppers:
+            assert lo <= up * (1 + 1e-7) + 1e-12, rep.table()
+    assert rep.consistent()
+    # the ascent starts from the best data point, so it is never below the data bound
+    data_r = next(r for r in rep.results if r.method == "data")
+    ascent_r = next(r for r in rep.results if r.method == "ascent")
+    assert ascent_r.value >= data_r.value
+
+
+@settings(max_examples=10, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), n_in=st.integers(1, 5), n_out=st.integers(1, 4))
+def test_affine_net_every_method_gives_the_exact_constant(seed: int, n_in: int, n_out: int) -> None:
+    net = _net(seed, n_in, [], n_out, "tanh", False)
+    w = net[0].weight.detach().numpy()
+    exact = {"l2": float(np.linalg.norm(w, 2)), "linf": float(np.abs(w).sum(1).max())}
+    data = np.random.default_rng(seed).normal(size=(8, n_in))
+    for norm in ("l2", "linf"):
+        rep = estimate(net, data=data, methods=_methods(norm), norm=norm, ascent_starts=4, ascent_steps=5)
+        for r in rep.results:
+            if r.kind == "lower":
+                assert abs(r.value - exact[norm]) <= 1e-9 * exact[norm], (norm, r.method, r.value, exact[norm])
+            elif "convert" in r.method:  # √n · ℓ2: sound, not exact
+                assert r.certified and r.value >= exact[norm] * (1 - 1e-7)
+            else:
+                assert r.certified, (norm, r.method, r.status)
+                assert abs(r.value - exact[norm]) <= 1e-5 * exact[norm], (norm, r.method, r.value, exact[norm])
+
+
+def test_ascent_on_an_affine_map_no_longer_crashes() -> None:
+    """The reported bug: ``element 0 of tensors does not require grad`` from the ascent on ``Linear(3, 2)``."""
+    torch.manual_seed(0)
+    net = nn.Sequential(nn.Linear(3, 2))
+    data = np.random.default_rng(0).normal(size=(10, 3))
+    rep = estimate(net, data=data)
+    spectral = float(np.linalg.norm(net[0].weight.detach().numpy(), 2))
+    assert abs(rep.best_lower().value - spectral) < 1e-6
+    assert abs(rep.best_upper().value - spectral) < 1e-6 * spectral
+
+
+def test_ascent_starts_at_the_best_data_point_and_climbs() -> None:
+    """On a net whose data points sit where the slope is small, the ascent starts at the data bound and
+    climbs above it; with ``steps=0`` it is the data bound (to rounding, never below)."""
+    torch.manual_seed(3)
+    net = nn.Sequential(nn.Linear(4, 16), nn.Tanh(), nn.Linear(16, 3)).double()
+    with torch.no_grad():
+        net[0].bias.fill_(3.0)  # saturated near the origin
+    data = np.random.default_rng(1).normal(scale=0.1, size=(32, 4))
+    for norm in ("l2", "linf"):
+        d = data_lower_bound(net, data, norm=norm).value
+        zero = ascent_lower_bound(net, data=data, norm=norm, starts=4, steps=0).value
+        climbed = ascent_lower_bound(net, data=data, norm=norm, starts=8, steps=60).value
+        assert d <= zero <= d * (1 + 1e-12)
+        assert climbed > 1.5 * d, (norm, d, climbed)
