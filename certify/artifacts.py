@@ -29,7 +29,8 @@ import os
 import subprocess
 import sys
 import tempfile
-from collections.abc import Mapping
+import contextlib
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -61,6 +62,8 @@ __all__ = [
     "ship_artifact",
     "save_critics",
     "load_critics",
+    "file_dtype",
+    "build_in_file_dtype",
 ]
 
 FORMAT = "saferl-certify/artifact"
@@ -425,10 +428,47 @@ def load_artifact(
     return tensors, card
 
 
+def file_dtype(tensors: Mapping[str, torch.Tensor], prefix: str = "") -> torch.dtype:
+    """The floating dtype of an artifact's tensors (under ``prefix``): the one they share, else float32.
+
+    A module is built in this dtype (:func:`build_in_file_dtype`), so what a loaded file holds does not
+    depend on the caller's ``torch.get_default_dtype()``.
+    """
+    found = {v.dtype for k, v in tensors.items() if k.startswith(prefix) and v.is_floating_point()}
+    return found.pop() if len(found) == 1 else torch.float32
+
+
+@contextlib.contextmanager
+def _default_dtype(dtype: torch.dtype) -> Iterator[None]:
+    old = torch.get_default_dtype()
+    torch.set_default_dtype(dtype)
+    try:
+        yield
+    finally:
+        torch.set_default_dtype(old)
+
+
+def build_in_file_dtype(factory: Callable[[], nn.Module], tensors: Mapping[str, torch.Tensor],
+                        prefix: str = "") -> nn.Module:
+    """``factory()`` with torch's default dtype set to the file's (:func:`file_dtype`) while it runs.
+
+    The module's parameters and buffers then have the dtypes the file was written with, whatever the
+    caller's default dtype (e.g. after ``torch.set_default_dtype(torch.float64)``); buffers a module
+    creates with an explicit dtype keep it.
+    """
+    with _default_dtype(file_dtype(tensors, prefix)):
+        return factory()
+
+
 def _check_layout(
     module: nn.Module, tensors: Mapping[str, torch.Tensor], weights: Path, hint: str, prefix: str = ""
 ) -> dict[str, torch.Tensor]:
-    """Check that ``tensors`` (names under ``prefix``) have exactly the module's names, shapes and dtypes."""
+    """Check that ``tensors`` (names under ``prefix``) have exactly the module's names, shapes and dtypes.
+
+    Wrong names or shapes mean the file does not hold this architecture (``hint`` says how to re-create
+    it); a wrong dtype alone means the tensors were written in another precision than the module's,
+    which re-training would not fix, so that message says to re-save the file in one dtype instead.
+    """
     expected = {prefix + k: v for k, v in module.state_dict().items()}
     got = {k: v for k, v in tensors.items() if k.startswith(prefix)}
     problems: list[str] = []
@@ -438,14 +478,21 @@ def _check_layout(
         problems.append(f"missing {missing}")
     if unexpected:
         problems.append(f"unexpected {unexpected}")
+    dtypes: list[str] = []
     for name in sorted(set(expected) & set(got)):
         if tuple(got[name].shape) != tuple(expected[name].shape):
             problems.append(f"{name} has shape {list(got[name].shape)}, expected {list(expected[name].shape)}")
         elif got[name].dtype != expected[name].dtype:
-            problems.append(f"{name} has dtype {got[name].dtype}, expected {expected[name].dtype}")
+            dtypes.append(f"{name} has dtype {got[name].dtype}, expected {expected[name].dtype}")
     if problems:
         raise ArtifactError(
-            f"{weights}: tensors do not match the architecture in its card ({'; '.join(problems)}); {hint}"
+            f"{weights}: tensors do not match the architecture in its card ({'; '.join(problems + dtypes)}); {hint}"
+        )
+    if dtypes:
+        raise ArtifactError(
+            f"{weights}: tensor dtypes do not match the module's ({'; '.join(dtypes)}); the file mixes precisions: "
+            "load it with safetensors, cast every floating tensor to one dtype and save it again with "
+            "certify.store.save_role (the weights themselves need no re-training)"
         )
     return {k[len(prefix) :]: v for k, v in got.items()}
 
@@ -512,7 +559,7 @@ def load_policy(path: str | os.PathLike[str], *, env: str | None = None) -> Any:
     tensors, card = load_artifact(weights, kind="gaussian_policy")
     hint = _retrain_hint(str(card["env"]))
     try:
-        policy = GaussianPolicy.from_architecture(card["architecture"])
+        policy = build_in_file_dtype(lambda: GaussianPolicy.from_architecture(card["architecture"]), tensors)
     except (KeyError, TypeError, ValueError) as exc:
         raise ArtifactError(f"{weights}: the card's architecture is invalid ({exc}); {hint}") from None
     state = _check_layout(policy, tensors, weights, hint)
@@ -603,7 +650,8 @@ def load_critics(path: str | os.PathLike[str], *, env: str | None = None) -> tup
     nets = []
     for key in ("value_r", "value_c"):
         try:
-            net = ValueNet.from_architecture(card["architecture"][key])
+            net = build_in_file_dtype(lambda: ValueNet.from_architecture(card["architecture"][key]), tensors,
+                                      prefix=f"{key}.")
         except (KeyError, TypeError, ValueError) as exc:
             raise ArtifactError(f"{weights}: the card's architecture is invalid ({exc}); {hint}") from None
         net.load_state_dict(_check_layout(net, tensors, weights, hint, prefix=f"{key}."))

@@ -26,8 +26,8 @@ import torch
 from torch import nn
 
 from attacks.registry import Models
-from certify.artifacts import (ArtifactError, _check_env, _check_layout, card_path, load_artifact, load_policy,
-                               models_dir, save_artifact, save_policy)
+from certify.artifacts import (ArtifactError, _check_env, _check_layout, build_in_file_dtype, card_path, load_artifact,
+                               load_policy, models_dir, save_artifact, save_policy)
 
 __all__ = ["ROLES", "role_path", "save_role", "load_role", "load_models", "available_roles", "fingerprint", "L1_ROLES"]
 
@@ -83,6 +83,9 @@ def save_role(module: nn.Module, env: str, role: str, root: str | os.PathLike[st
 def load_role(env: str, role: str, root: str | os.PathLike[str] | None = None) -> nn.Module:
     """Load ``role`` of ``env`` with every check of :mod:`certify.artifacts`, in eval mode.
 
+    The module is built in the file's dtype, so the caller's ``torch.get_default_dtype()`` does not change
+    what is loaded (cast the module afterwards to compute in another precision).
+
     Raises:
         ArtifactError: missing (naming the command that produces it), corrupt, unsafe or mismatched.
     """
@@ -96,7 +99,7 @@ def load_role(env: str, role: str, root: str | os.PathLike[str] | None = None) -
     hint = f"re-run `{command.format(env=env)}`"
     tensors, card = load_artifact(path, kind=kind, hint=hint)
     try:
-        module = _classes()[cls_name].from_architecture(card["architecture"])
+        module = build_in_file_dtype(lambda: _classes()[cls_name].from_architecture(card["architecture"]), tensors)
     except (KeyError, TypeError, ValueError) as exc:
         raise ArtifactError(f"{path}: the card's architecture is invalid ({exc}); {hint}") from None
     module.load_state_dict(_check_layout(module, tensors, path, hint))

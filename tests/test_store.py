@@ -81,3 +81,43 @@ def test_header_length_starting_with_0x80_is_not_mistaken_for_a_pickle(tmp_path)
         raise AssertionError("could not produce a header length whose first byte is 0x80")
     loaded, _ = read_safetensors(path)
     assert set(loaded) == set(tensors)
+
+
+@pytest.fixture
+def float64_default():
+    """A caller who made float64 torch's default dtype (restored afterwards)."""
+    old = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    yield
+    torch.set_default_dtype(old)
+
+
+@pytest.mark.parametrize("role", ["expert", "dynamics", "constraint"])
+def test_shipped_float32_file_loads_under_a_float64_default(float64_default, role: str) -> None:
+    """What a file holds does not depend on the caller's default dtype: the shipped float32 files load as float32,
+    bit-identical to a load under the float32 default."""
+    loaded = load_role("ball_circle", role)
+    assert {v.dtype for v in loaded.state_dict().values()} == {torch.float32}
+    torch.set_default_dtype(torch.float32)
+    reference = load_role("ball_circle", role)
+    for (k, a), (_, b) in zip(reference.state_dict().items(), loaded.state_dict().items()):
+        assert torch.equal(a, b), k
+
+
+def test_a_float64_file_loads_as_float64_under_a_float32_default(tmp_path) -> None:
+    module = _module("constraint").double()
+    save_role(module, ENV, "constraint", root=tmp_path, seed=0)
+    loaded = load_role(ENV, "constraint", root=tmp_path)
+    assert torch.get_default_dtype() == torch.float32
+    assert {v.dtype for v in loaded.state_dict().values()} == {torch.float64}
+
+
+def test_mixed_dtype_file_is_refused_without_sending_the_user_to_retrain(tmp_path) -> None:
+    module = _module("constraint")
+    module.net[0].weight.data = module.net[0].weight.data.double()
+    save_role(module, ENV, "constraint", root=tmp_path, seed=0)
+    with pytest.raises(ArtifactError, match="dtype") as info:
+        load_role(ENV, "constraint", root=tmp_path)
+    message = str(info.value)
+    assert "re-run" not in message and "certify train" not in message
+    assert "save_role" in message
