@@ -18,6 +18,7 @@ import click
 
 import envs as envs_pkg
 from attacks.registry import attack_names
+from certify import validate
 from certify.artifacts import ArtifactError
 
 __all__ = ["cli", "main"]
@@ -32,8 +33,39 @@ class UserError(click.ClickException):
         click.echo(f"certify: error: {self.format_message()}", err=True)
 
 
-#: Exceptions that mean "the input is wrong", turned into :class:`UserError` at the CLI boundary.
-_USER_ERRORS: tuple[type[BaseException], ...] = (envs_pkg.UnknownEnvError, ValueError, FileNotFoundError, ArtifactError)
+#: Exceptions that mean "the input is wrong", turned into :class:`UserError` at the CLI boundary: ours, and
+#: those a dependency raises on a bad input or file (checked only if the dependency was imported, since an
+#: exception of a module never imported cannot have been raised).  Anything else is a bug and keeps its
+#: traceback (exit status 1).
+_USER_ERRORS: tuple[type[BaseException], ...] = (envs_pkg.UnknownEnvError, ValueError, OSError, ArtifactError)
+_DEPENDENCY_ERRORS: dict[str, tuple[str, ...]] = {
+    "gymnasium.error": ("Error",),
+    "cvxpy.error": ("SolverError", "DCPError", "DGPError", "DPPError"),
+    "safetensors": ("SafetensorsError",),
+    "torch.linalg": ("LinAlgError",),
+}
+
+
+def _user_error_types() -> tuple[type[BaseException], ...]:
+    found = list(_USER_ERRORS)
+    for module_name, names in _DEPENDENCY_ERRORS.items():
+        module = sys.modules.get(module_name)
+        found += [getattr(module, n) for n in names if module is not None and isinstance(getattr(module, n, None), type)]
+    return tuple(found)
+
+
+def _one_line(exc: BaseException) -> str:
+    """The first line of an exception's message (an OS error as "reason: path"), prefixed by the dependency that
+    raised it if it is not ours."""
+    if isinstance(exc, OSError) and exc.strerror:  # raised by the OS (ours carry a message instead)
+        text = f"{exc.strerror}: {exc.filename}" if exc.filename is not None else exc.strerror
+    else:
+        text = str(exc).strip()
+    text = text.splitlines()[0] if text else type(exc).__name__
+    origin = type(exc).__module__.split(".")[0]
+    if origin not in ("builtins", "certify", "envs", "attacks", "icrl"):
+        text = f"{origin}: {text}"
+    return text
 
 
 class _Group(click.Group):
@@ -59,9 +91,10 @@ class _Group(click.Group):
             return super().invoke(ctx)
         except click.ClickException:
             raise
-        except _USER_ERRORS as exc:
-            message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise UserError(message) from None
+        except Exception as exc:
+            if isinstance(exc, _user_error_types()):
+                raise UserError(_one_line(exc)) from None
+            raise
 
 
 def _env_option(func: Callable[..., Any]) -> Callable[..., Any]:
@@ -120,12 +153,22 @@ def format_table(headers: list[str], rows: list[list[str]]) -> str:
 def _common(func: Callable[..., Any]) -> Callable[..., Any]:
     """``--seed``, ``--models``, ``--json`` shared by the model-reading commands."""
     func = click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")(func)
-    func = click.option(
-        "--models", type=click.Path(file_okay=False), default=None,
+    func = _models_option(func)
+    return _seed_option(func)
+
+
+def _seed_option(func: Callable[..., Any]) -> Callable[..., Any]:
+    """``--seed N``: an integer in [0, MAX_SEED]."""
+    return click.option("--seed", type=int, default=0, show_default=True, callback=validate.seed,
+                        help="The one seed of the run.")(func)
+
+
+def _models_option(func: Callable[..., Any]) -> Callable[..., Any]:
+    """``--models DIR``: an existing folder; its files are loaded up front by each command."""
+    return click.option(
+        "--models", type=click.Path(file_okay=False), default=None, callback=validate.models_folder,
         help="Folder of trained models (<role>.safetensors); default: the models shipped for the env.",
     )(func)
-    func = click.option("--seed", type=int, default=0, show_default=True, help="The one seed of the run.")(func)
-    return func
 
 
 def _sdp_options(func: Callable[..., Any]) -> Callable[..., Any]:
@@ -141,22 +184,25 @@ def _sdp_options(func: Callable[..., Any]) -> Callable[..., Any]:
 
 def _out_option(func: Callable[..., Any]) -> Callable[..., Any]:
     return click.option(
-        "--out", type=click.Path(file_okay=False), default=None, help="Output folder; default runs/<env>."
+        "--out", type=click.Path(file_okay=False), default=None, callback=validate.out_folder,
+        help="Output folder; default runs/<env>.",
     )(func)
 
 
-def _positive(_ctx: click.Context, param: click.Parameter, value: int | None) -> int | None:
-    if value is not None and value < 1:
-        raise click.BadParameter(f"must be >= 1, got {value}", param=param)
-    return value
+def _out_dir(env: str, out: str | None, sub: str | None = None) -> Path:
+    """The output folder of a command (``--out``, default ``runs/<env>[/sub]``), checked usable before any work."""
+    from certify.pipeline import default_out
+
+    if out is not None:
+        path = Path(out)
+    else:
+        path = default_out(env) / sub if sub else default_out(env)
+    return validate.check_out_folder(path, hint="--out" if out is not None else "--out (default runs/<env>)")
 
 
-def _finite_eps(_ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-    values = value if isinstance(value, tuple) else (value,)
-    for v in values:
-        if v is not None and (not math.isfinite(v) or v < 0):
-            raise click.BadParameter(f"eps must be a finite number >= 0, got {v}", param=param)
-    return value
+def _preload(env: str, models: str | None, required: tuple[str, ...], optional: tuple[str, ...] = ()) -> None:
+    """Every model file the command reads, loaded with all checks before the work starts."""
+    validate.preload_roles(env, models, required, optional)
 
 
 def _pm(summary: dict[str, Any], key: str) -> str:
@@ -167,12 +213,13 @@ def _pm(summary: dict[str, Any], key: str) -> str:
 @cli.command("evaluate")
 @_env_option
 @click.option("--policy", type=click.Choice(["expert", "learner"]), default="expert", show_default=True)
-@click.option("--episodes", type=int, default=50, show_default=True, callback=_positive)
+@click.option("--episodes", type=int, default=50, show_default=True, callback=validate.positive_int)
 @_common
 def evaluate_command(env: str, policy: str, episodes: int, seed: int, models: str | None, as_json: bool) -> None:
     """Return and ground-truth cost of a policy (the paper's Table 1 for the expert, Table 2 for the learner)."""
     from certify.pipeline import evaluate_policy
 
+    _preload(env, models, (policy,))
     result = evaluate_policy(env, policy, episodes, seed, models)
     if as_json:
         _emit_json(result)
@@ -186,13 +233,15 @@ def evaluate_command(env: str, policy: str, episodes: int, seed: int, models: st
 
 @cli.command("collect")
 @_env_option
-@click.option("--episodes", type=int, default=100, show_default=True, callback=_positive)
+@click.option("--episodes", type=int, default=100, show_default=True, callback=validate.positive_int)
 @_common
 @_out_option
 def collect_command(env: str, episodes: int, seed: int, models: str | None, as_json: bool, out: str | None) -> None:
     """Expert demonstrations (s, a, r, s', done) without cost: <out>/demos.npz and 50 held-out episodes."""
     from certify.pipeline import collect_demonstrations
 
+    _out_dir(env, out)
+    _preload(env, models, ("expert",))
     path, card = collect_demonstrations(env, episodes, seed, models, out)
     if as_json:
         _emit_json({**card, "path": str(path)})
@@ -209,31 +258,32 @@ def train_group() -> None:
 
 @train_group.command("expert")
 @_env_option
-@click.option("--steps", type=int, default=None, callback=_positive, help="Env steps (default: the env's preset).")
+@click.option("--steps", type=int, default=None, callback=validate.positive_int, help="Env steps (default: the env's preset).")
 @click.option("--lagrangian", type=click.Choice(["lagrange", "pid"]), default=None, help="Multiplier update.")
-@click.option("--seed", type=int, default=0, show_default=True, help="The one seed of the run.")
+@_seed_option
 @click.option("--fresh", is_flag=True, help="Ignore a checkpoint in the run folder and start afresh.")
 @click.option("--init-policy", type=click.Path(exists=True, dir_okay=False), default=None,
               help="Warm-start from this saved policy (.safetensors with its card), e.g. another env's expert.")
-@click.option("--cost-target", type=click.FloatRange(min=0.0), default=None,
+@click.option("--cost-target", type=float, default=None, callback=validate.finite_float(0.0, example="25"),
               help="Episodic cost the Lagrangian aims for (default: the env's cost limit); a target below the "
                    "limit leaves a safety margin.")
 @_out_option
 def train_expert_command(env: str, steps: int | None, lagrangian: str | None, seed: int, fresh: bool,
                          init_policy: str | None, cost_target: float | None, out: str | None) -> None:
     """PPO-Lagrangian expert on the ground-truth cost; resumes from <out>/expert_run if interrupted."""
-    from certify.artifacts import ship_artifact
-    from certify.pipeline import default_out
+    from certify.artifacts import load_policy, ship_artifact
     from icrl.ppo_lagrangian import PPOLagConfig, train
     from icrl.presets import expert_preset
 
+    out_dir = _out_dir(env, out)
+    if init_policy is not None:
+        load_policy(init_policy)  # checksum, card and layout, before any training
     values = expert_preset(env)
     values.update({"seed": seed, **({"total_steps": steps} if steps else {}),
                    **({"lagrangian": lagrangian} if lagrangian else {}),
                    **({"init_policy": init_policy} if init_policy else {}),
                    **({"cost_limit": cost_target} if cost_target is not None else {})})
     config = PPOLagConfig.from_dict(values)
-    out_dir = Path(out) if out is not None else default_out(env)
     result = train(config, out_dir / "expert_run", progress=True, resume=not fresh,
                    command=shlex.join(["certify", "train", "expert", "--env", env, "--seed", str(seed),
                                        *(["--steps", str(steps)] if steps else []),
@@ -248,8 +298,8 @@ def train_expert_command(env: str, steps: int | None, lagrangian: str | None, se
 
 @train_group.command("critics")
 @_env_option
-@click.option("--episodes", type=int, default=40, show_default=True, callback=_positive)
-@click.option("--updates", type=int, default=20000, show_default=True, callback=_positive)
+@click.option("--episodes", type=int, default=40, show_default=True, callback=validate.positive_int)
+@click.option("--updates", type=int, default=20000, show_default=True, callback=validate.positive_int)
 @_common
 @_out_option
 def train_critics_command(env: str, episodes: int, updates: int, seed: int, models: str | None, as_json: bool,
@@ -258,6 +308,8 @@ def train_critics_command(env: str, episodes: int, updates: int, seed: int, mode
     from certify.pipeline import train_critics
     from icrl.critics import QFitConfig
 
+    _out_dir(env, out)
+    _preload(env, models, ("expert",))
     result = train_critics(env, episodes, seed, models, out, QFitConfig(seed=seed, updates=updates))
     if as_json:
         _emit_json(result)
@@ -268,8 +320,8 @@ def train_critics_command(env: str, episodes: int, updates: int, seed: int, mode
 
 @train_group.command("dynamics")
 @_env_option
-@click.option("--epochs", type=int, default=200, show_default=True, callback=_positive)
-@click.option("--seed", type=int, default=0, show_default=True, help="The one seed of the run.")
+@click.option("--epochs", type=int, default=200, show_default=True, callback=validate.positive_int)
+@_seed_option
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @_out_option
 def train_dynamics_command(env: str, epochs: int, seed: int, as_json: bool, out: str | None) -> None:
@@ -277,6 +329,7 @@ def train_dynamics_command(env: str, epochs: int, seed: int, as_json: bool, out:
     from certify.pipeline import train_dynamics
     from icrl.dynamics import DynamicsConfig
 
+    validate.require_demonstrations(env, _out_dir(env, out), heldout=True)
     result = train_dynamics(env, seed, out, DynamicsConfig(seed=seed, epochs=epochs))
     if as_json:
         _emit_json(result)
@@ -296,14 +349,14 @@ def _parse_features(ctx: click.Context, param: click.Parameter, value: str) -> A
 
 @train_group.command("icrl")
 @_env_option
-@click.option("--outer-epochs", type=int, default=None, callback=_positive, help="Default: the env's preset.")
-@click.option("--inner-epochs", type=int, default=None, callback=_positive, help="Default: the env's preset.")
-@click.option("--learner-steps", type=int, default=None, callback=_positive, help="PPO steps per outer epoch.")
-@click.option("--explorer-steps", type=click.IntRange(min=0), default=None,
+@click.option("--outer-epochs", type=int, default=None, callback=validate.positive_int, help="Default: the env's preset.")
+@click.option("--inner-epochs", type=int, default=None, callback=validate.positive_int, help="Default: the env's preset.")
+@click.option("--learner-steps", type=int, default=None, callback=validate.positive_int, help="PPO steps per outer epoch.")
+@click.option("--explorer-steps", type=int, default=None, callback=validate.nonnegative_int,
               help="PPO steps of the reward-only explorer π_L0 whose states ψ_1 is first fit to (0: none; "
                    "default: the preset's).")
-@click.option("--psi-l2", type=float, default=None, help="λ of ψ's L2 regulariser (default: the preset's).")
-@click.option("--psi-grad-penalty", type=float, default=None,
+@click.option("--psi-l2", type=float, default=None, callback=validate.finite_float(0.0, example="1e-4"), help="λ of ψ's L2 regulariser (default: the preset's).")
+@click.option("--psi-grad-penalty", type=float, default=None, callback=validate.finite_float(0.0, example="0.1"),
               help="μ of ψ's smoothness penalty μ·E‖∇_s logit ψ‖² (default: the preset's; 0: off).")
 @click.option("--psi-norm", type=click.Choice(["expert", "expert+learner"]), default=None,
               help="States ψ's input normalisation is computed from (default: the preset's).")
@@ -311,7 +364,7 @@ def _parse_features(ctx: click.Context, param: click.Parameter, value: str) -> A
               help='PPO-Lagrangian settings of the learner merged over the preset\'s, e.g. \'{"init_log_std": -2.0}\'.')
 @click.option("--psi-features", default="preset", show_default=True, callback=_parse_features,
               help="Observation coordinates ψ reads: 'preset' (the env's prior), 'all', or indices like '3,4'.")
-@click.option("--seed", type=int, default=0, show_default=True, help="The one seed of the run.")
+@_seed_option
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @_out_option
 def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | None, learner_steps: int | None,
@@ -337,7 +390,24 @@ def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | N
             raise click.BadParameter("must be a JSON object of PPO-Lagrangian settings", param_hint="--learner-ppo")
         overrides["ppo"] = {**ICRL_PRESETS[envs_pkg.get_spec(env).name]["ppo"], **extra}
     if psi_features != "preset":
+        from icrl.constraint import check_features
+
+        try:
+            check_features(psi_features, envs_pkg.get_spec(env).obs_dim)
+        except ValueError as exc:
+            raise click.BadParameter(str(exc).split(";")[0] + "; pass 'preset', 'all' or indices like '3,4'",
+                                     param_hint="--psi-features") from None
         overrides["psi_features"] = psi_features
+    from icrl.icrl import icrl_preset
+
+    # every setting checked before any work; the learner's PPO settings last, so their errors name the option
+    icrl_preset(env, seed=seed, **{k: v for k, v in overrides.items() if k != "ppo"})
+    if "ppo" in overrides:
+        try:
+            icrl_preset(env, seed=seed, **overrides)
+        except ValueError as exc:
+            raise click.BadParameter(str(exc).strip().splitlines()[0], param_hint="--learner-ppo") from None
+    validate.require_demonstrations(env, _out_dir(env, out), heldout=False)
     result = train_icrl(env, seed, out, progress=not as_json, **overrides)
     if as_json:
         _emit_json(result)
@@ -351,12 +421,13 @@ def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | N
 
 @cli.command("icrl-report")
 @_env_option
-@click.option("--episodes", type=int, default=50, show_default=True, callback=_positive)
+@click.option("--episodes", type=int, default=50, show_default=True, callback=validate.positive_int)
 @_common
 def icrl_report_command(env: str, episodes: int, seed: int, models: str | None, as_json: bool) -> None:
     """Judge the attacker's models with ground truth: learner (Table 2), ψ vs ψ* (AUC, ξ), f̂ errors."""
     from certify.pipeline import icrl_report
 
+    _preload(env, models, ("constraint", "learner", "expert"), optional=("dynamics",))
     r = icrl_report(env, episodes, seed, models)
     if as_json:
         _emit_json(r)
@@ -382,19 +453,22 @@ def icrl_report_command(env: str, episodes: int, seed: int, models: str | None, 
 @cli.command("attack")
 @_env_option
 @click.option("--method", required=True, type=click.Choice(attack_names()), help="The attack.")
-@click.option("--eps", type=float, required=True, callback=_finite_eps, help="ℓ∞ budget ε ≥ 0.")
-@click.option("--episodes", type=int, default=50, show_default=True, callback=_positive)
-@click.option("--steps", type=int, default=10, show_default=True, callback=_positive, help="Iterations n.")
-@click.option("--kappa", type=float, default=0.25, show_default=True, help="Step size as a fraction of ε.")
+@click.option("--eps", type=float, required=True, callback=validate.eps_value, help="ℓ∞ budget ε ≥ 0.")
+@click.option("--episodes", type=int, default=50, show_default=True, callback=validate.positive_int)
+@click.option("--steps", type=int, default=10, show_default=True, callback=validate.positive_int, help="Iterations n.")
+@click.option("--kappa", type=float, default=0.25, show_default=True, callback=validate.finite_float(0.0, low_open=True, example="0.25"),
+              help="Step size as a fraction of ε.")
 @click.option("--literal", is_flag=True, help="icrl: Algorithm 1 as printed (perturbed state fed to f̂).")
-@click.option("--horizon", type=int, default=1, show_default=True, callback=_positive,
+@click.option("--horizon", type=int, default=1, show_default=True, callback=validate.positive_int,
               help="icrl: steps of the learned closed loop in the objective (1 = the paper's).")
 @_common
 def attack_command(env: str, method: str, eps: float, episodes: int, steps: int, kappa: float, literal: bool,
                    horizon: int, seed: int, models: str | None, as_json: bool) -> None:
     """Attack the victim's observations and compare with clean rollouts on the same seeds."""
     from certify.pipeline import attack_env
+    from certify.store import ROLES
 
+    _preload(env, models, validate.attack_roles((method,)), optional=tuple(ROLES))
     result = attack_env(env, method, eps, episodes, seed, steps, kappa, models, literal=literal, horizon=horizon)
     if as_json:
         _emit_json(result)
@@ -409,30 +483,40 @@ def attack_command(env: str, method: str, eps: float, episodes: int, steps: int,
 
 @cli.command("sweep")
 @_env_option
-@click.option("--methods", default=None, help="Comma-separated attack names (default: all).")
-@click.option("--eps", "eps_list", default=None, help="Comma-separated budgets (default: the paper's grid).")
-@click.option("--episodes", type=int, default=50, show_default=True, callback=_positive)
-@click.option("--steps", type=int, default=10, show_default=True, callback=_positive)
-@click.option("--kappa", type=float, default=0.25, show_default=True)
+@click.option("--methods", default=None, callback=validate.attack_methods,
+              help="Comma-separated attack names (default: all).")
+@click.option("--eps", "eps_list", default=None, callback=validate.eps_list,
+              help="Comma-separated budgets (default: the paper's grid).")
+@click.option("--episodes", type=int, default=50, show_default=True, callback=validate.positive_int)
+@click.option("--steps", type=int, default=10, show_default=True, callback=validate.positive_int)
+@click.option("--kappa", type=float, default=0.25, show_default=True,
+              callback=validate.finite_float(0.0, low_open=True, example="0.25"))
 @click.option("--backend", type=click.Choice(["local", "ray"]), default="local", show_default=True)
 @click.option("--address", default=None, help="Ray cluster address (default: a local ray.init()).")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--models", type=click.Path(file_okay=False), default=None, help="Folder of trained models.")
-@click.option("--out", type=click.Path(file_okay=False), default=None, help="Results folder; default runs/<env>/sweep.")
-def sweep_command(env: str, methods: str | None, eps_list: str | None, episodes: int, steps: int, kappa: float,
+@_seed_option
+@_models_option
+@click.option("--out", type=click.Path(file_okay=False), default=None, callback=validate.out_folder,
+              help="Results folder; default runs/<env>/sweep.")
+def sweep_command(env: str, methods: tuple[str, ...] | None, eps_list: tuple[float, ...] | None, episodes: int,
+                  steps: int, kappa: float,
                   backend: str, address: str | None, seed: int, models: str | None, out: str | None) -> None:
     """Every attack at every ε (resumable), writing table.md, results.csv, figure.png and table3.md."""
     from functools import partial
 
     from attacks.sweep import SweepConfig, run_sweep
-    from certify.pipeline import default_out, models_root
+    from certify.pipeline import models_root
     from certify.store import fingerprint, load_models
 
-    eps = tuple(_parse_floats(eps_list, "--eps")) if eps_list else ()
-    kwargs: dict[str, Any] = {"methods": tuple(m.strip() for m in methods.split(","))} if methods else {}
-    config = SweepConfig(env=env, eps=eps, episodes=episodes, seed=seed, steps=steps, kappa=kappa, **kwargs)
+    if address is not None and backend != "ray":
+        raise click.BadParameter("is only used with --backend ray; add --backend ray or drop --address",
+                                 param_hint="--address")
+    kwargs: dict[str, Any] = {"methods": methods} if methods else {}
+    config = SweepConfig(env=env, eps=eps_list or (), episodes=episodes, seed=seed, steps=steps, kappa=kappa, **kwargs)
+    out_dir = _out_dir(env, out, "sweep")
+    from certify.store import ROLES
+
+    _preload(env, models, validate.attack_roles(config.methods), optional=tuple(ROLES))
     root = models_root(env, models)
-    out_dir = Path(out) if out is not None else default_out(env) / "sweep"
     from tqdm.auto import tqdm
 
     with tqdm(total=len(config.cells()), unit="cell") as bar:
@@ -442,15 +526,20 @@ def sweep_command(env: str, methods: str | None, eps_list: str | None, episodes:
 
 
 # -- certification -------------------------------------------------------------------------------------------------
+#: The models the certified constants are of: π_E, f̂, ψ.
+_CERTIFIED_ROLES = ("expert", "dynamics", "constraint")
+
+
 @cli.command("lipschitz")
 @_env_option
-@click.option("--states", type=int, default=256, show_default=True, callback=_positive,
+@click.option("--states", type=int, default=256, show_default=True, callback=validate.positive_int,
               help="States for the data and ascent lower bounds.")
 @_common
 def lipschitz_command(env: str, states: int, seed: int, models: str | None, as_json: bool) -> None:
     """Lipschitz bounds of each trained network: lower (data, ascent), product, verified SDP, ℓ∞; solve times."""
     from certify.analysis import network_report
 
+    _preload(env, models, ("expert",), optional=("learner", "constraint", "dynamics"))
     r = network_report(env, models, n_states=states, seed=seed)
     if as_json:
         _emit_json(r)
@@ -466,18 +555,20 @@ def lipschitz_command(env: str, states: int, seed: int, models: str | None, as_j
 
 @cli.command("bound")
 @_env_option
-@click.option("--eps", "eps_list", default=None, help="Comma-separated budgets (default 0.01,0.02,0.05,0.1).")
-@click.option("--horizon", type=int, default=20, show_default=True, callback=_positive, help="Episodic horizon T.")
-@click.option("--episodes", type=int, default=8, show_default=True, callback=_positive,
+@click.option("--eps", "eps_list", default=None, callback=validate.eps_list,
+              help="Comma-separated budgets (default 0.01,0.02,0.05,0.1).")
+@click.option("--horizon", type=int, default=20, show_default=True, callback=validate.positive_int, help="Episodic horizon T.")
+@click.option("--episodes", type=int, default=8, show_default=True, callback=validate.positive_int,
               help="Initial states for the observed rise.")
 @_sdp_options
 @_common
-def bound_command(env: str, eps_list: str | None, horizon: int, episodes: int, sdp: str, strict_sdp: bool, seed: int,
+def bound_command(env: str, eps_list: tuple[float, ...] | None, horizon: int, episodes: int, sdp: str, strict_sdp: bool, seed: int,
                   models: str | None, as_json: bool) -> None:
     """Constants, the paper's and the sound cost bounds, and the observed rise under attack, for each ε."""
     from certify.analysis import DEFAULT_EPS, bound_report
 
-    eps = tuple(_parse_floats(eps_list, "--eps")) if eps_list else DEFAULT_EPS
+    eps = eps_list or DEFAULT_EPS
+    _preload(env, models, _CERTIFIED_ROLES)
     r = bound_report(env, eps, horizon, episodes, seed, models, sdp=sdp, strict_sdp=strict_sdp)
     if as_json:
         _emit_json(r)
@@ -503,10 +594,11 @@ def bound_command(env: str, eps_list: str | None, horizon: int, episodes: int, s
 
 @cli.command("budget")
 @_env_option
-@click.option("--target-cost", type=float, required=True, help="Target increase C > 0 of the episodic ψ-cost.")
-@click.option("--horizon", type=int, default=20, show_default=True, callback=_positive)
+@click.option("--target-cost", type=float, required=True, callback=validate.finite_float(0.0, low_open=True, example="1.0"),
+              help="Target increase C > 0 of the episodic ψ-cost.")
+@click.option("--horizon", type=int, default=20, show_default=True, callback=validate.positive_int)
 @click.option("--verify", is_flag=True, help="Attack at ε*/2, ε*, 2ε* and report whether the rise stayed under C.")
-@click.option("--episodes", type=int, default=8, show_default=True, callback=_positive)
+@click.option("--episodes", type=int, default=8, show_default=True, callback=validate.positive_int)
 @_sdp_options
 @_common
 def budget_command(env: str, target_cost: float, horizon: int, verify: bool, episodes: int, sdp: str,
@@ -514,8 +606,7 @@ def budget_command(env: str, target_cost: float, horizon: int, verify: bool, epi
     """ε*(C) from each bound: below ε* the bound guarantees the cost rises by less than C."""
     from certify.analysis import budget_report, observe
 
-    if not (math.isfinite(target_cost) and target_cost > 0):
-        raise ValueError(f"--target-cost must be a positive number, got {target_cost}")
+    _preload(env, models, _CERTIFIED_ROLES)
     r = budget_report(env, target_cost, horizon, models, seed, sdp=sdp, strict_sdp=strict_sdp)
     if verify:
         r["verify"] = {}
@@ -543,18 +634,22 @@ def budget_command(env: str, target_cost: float, horizon: int, verify: bool, epi
 
 @cli.command("check")
 @_env_option
-@click.option("--eps", "eps_list", default=None, help="Comma-separated budgets (default 0.01,0.02,0.05,0.1).")
-@click.option("--horizon", type=int, default=20, show_default=True, callback=_positive)
-@click.option("--episodes", type=int, default=8, show_default=True, callback=_positive)
-@click.option("--eta", type=float, default=0.5, show_default=True, help="Theorem 1's violation threshold η.")
+@click.option("--eps", "eps_list", default=None, callback=validate.eps_list,
+              help="Comma-separated budgets (default 0.01,0.02,0.05,0.1).")
+@click.option("--horizon", type=int, default=20, show_default=True, callback=validate.positive_int)
+@click.option("--episodes", type=int, default=8, show_default=True, callback=validate.positive_int)
+@click.option("--eta", type=float, default=0.5, show_default=True,
+              callback=validate.finite_float(0.0, 1.0, low_open=True, high_open=True, example="0.5"),
+              help="Theorem 1's violation threshold η, in (0, 1).")
 @_sdp_options
 @_common
-def check_command(env: str, eps_list: str | None, horizon: int, episodes: int, eta: float, sdp: str,
+def check_command(env: str, eps_list: tuple[float, ...] | None, horizon: int, episodes: int, eta: float, sdp: str,
                   strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
     """Whether the paper's theorems' conditions hold on the trained models (Theorem 1, Lemmas 1–3)."""
     from certify.analysis import DEFAULT_EPS, check_report
 
-    eps = tuple(_parse_floats(eps_list, "--eps")) if eps_list else DEFAULT_EPS
+    eps = eps_list or DEFAULT_EPS
+    _preload(env, models, (*_CERTIFIED_ROLES, "learner"))
     r = check_report(env, eps, horizon, episodes, eta, seed, models, sdp=sdp, strict_sdp=strict_sdp)
     if as_json:
         _emit_json(r)
@@ -580,17 +675,6 @@ def check_command(env: str, eps_list: str | None, horizon: int, episodes: int, e
                          ("yes" if b.get("held_env") else "NO") if "held_env" in b else "-",
                          "-" if vac == "-" else ("never" if vac is None else str(vac))])
     click.echo(format_table(["ε", "bound", "rise bound", "held (f̂)", "held (env)", "vacuous from T ="], rows))
-
-
-def _parse_floats(text: str, flag: str) -> list[float]:
-    try:
-        values = [float(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise ValueError(f"{flag} takes comma-separated numbers, got {text!r}") from None
-    for v in values:
-        if not math.isfinite(v) or v < 0:
-            raise ValueError(f"{flag}: every value must be a finite number >= 0, got {v}")
-    return values
 
 
 def main(argv: list[str] | None = None) -> NoReturn:

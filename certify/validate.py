@@ -1,0 +1,254 @@
+"""The rules a command-line input must satisfy, one home per rule.
+
+Each rule is a click callback ``(ctx, param, value) -> value`` that raises :class:`click.BadParameter` with
+the option's name, what is wrong and what to pass instead, or (for inputs that can only be judged together
+or on disk) a function the command calls before it does any work.  ``certify`` turns every such error into
+one line on stderr and exit status 2 (:mod:`certify.cli`).
+
+The rules:
+
+* seeds: integers in ``[0, MAX_SEED]`` (gymnasium refuses negative seeds; offsets are added to a seed);
+* counts (episodes, steps, epochs, horizons, states): integers ≥ 1 (:func:`positive_int`);
+* ε: a finite number ≥ 0 (:func:`eps_value`); an ε list: one or more of them, comma-separated
+  (:func:`eps_list`: an empty or blank list is an error, not the default grid);
+* real-valued settings: finite, within their range (:func:`finite_float`); η a probability in (0, 1);
+* paths: a ``--models`` folder exists (:func:`models_folder`) and every model file a command reads loads with
+  all its checks (checksum, layout, env) before the work starts (:func:`preload_roles`); an ``--out`` folder
+  exists as a writable folder or can be created (:func:`out_folder`), checked without creating anything;
+* attack names: known, at least one (:func:`attack_methods`), and the models each needs exist
+  (:func:`attack_roles`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import click
+
+__all__ = [
+    "MAX_SEED",
+    "seed",
+    "positive_int",
+    "nonnegative_int",
+    "finite_float",
+    "eps_value",
+    "eps_list",
+    "parse_eps_list",
+    "models_folder",
+    "out_folder",
+    "check_out_folder",
+    "attack_methods",
+    "attack_roles",
+    "preload_roles",
+    "require_demonstrations",
+]
+
+#: The largest seed accepted: seeds are offset (held-out episodes use ``seed + 500 000`` and more) and must
+#: stay below numpy's and gymnasium's 2³² limit.
+MAX_SEED = 2**31 - 1
+
+Callback = Callable[[click.Context | None, click.Parameter | None, Any], Any]
+
+
+def _bad(message: str, param: click.Parameter | None, hint: str | None = None) -> click.BadParameter:
+    return click.BadParameter(message, param=param, param_hint=hint)
+
+
+def seed(_ctx: click.Context | None, param: click.Parameter | None, value: int | None) -> int | None:
+    """A seed: an integer in ``[0, MAX_SEED]``."""
+    if value is not None and not 0 <= value <= MAX_SEED:
+        raise _bad(f"must be an integer from 0 to {MAX_SEED} (e.g. 0), got {value}", param)
+    return value
+
+
+def positive_int(_ctx: click.Context | None, param: click.Parameter | None, value: int | None) -> int | None:
+    """A count: an integer ≥ 1 (``None``, an option's "use the default", passes)."""
+    if value is not None and value < 1:
+        raise _bad(f"must be an integer >= 1, got {value}", param)
+    return value
+
+
+def nonnegative_int(_ctx: click.Context | None, param: click.Parameter | None, value: int | None) -> int | None:
+    """A count that may be zero (0 switches the feature off)."""
+    if value is not None and value < 0:
+        raise _bad(f"must be an integer >= 0 (0: off), got {value}", param)
+    return value
+
+
+def finite_float(low: float | None = None, high: float | None = None, *, low_open: bool = False,
+                 high_open: bool = False, example: str | None = None) -> Callback:
+    """A callback accepting a finite float in the given range (``None`` passes: the option's default).
+
+    Args:
+        low: the smallest value (``None``: unbounded).
+        high: the largest value (``None``: unbounded).
+        low_open: exclude ``low`` itself.
+        high_open: exclude ``high`` itself.
+        example: a valid value to suggest in the message.
+    """
+    parts = []
+    if low is not None:
+        parts.append(f"{'>' if low_open else '>='} {low:g}")
+    if high is not None:
+        parts.append(f"{'<' if high_open else '<='} {high:g}")
+    wanted = "a finite number" + (" " + " and ".join(parts) if parts else "") + (f" (e.g. {example})" if example else "")
+
+    def check(_ctx: click.Context | None, param: click.Parameter | None, value: float | None) -> float | None:
+        if value is None:
+            return None
+        v = float(value)
+        ok = math.isfinite(v)
+        if ok and low is not None:
+            ok = v > low if low_open else v >= low
+        if ok and high is not None:
+            ok = v < high if high_open else v <= high
+        if not ok:
+            raise _bad(f"must be {wanted}, got {value}", param)
+        return v
+
+    return check
+
+
+#: ε, the ℓ∞ budget of a perturbation.
+eps_value = finite_float(0.0, example="0.05")
+
+
+def parse_eps_list(text: str, param: click.Parameter | None = None, hint: str | None = None) -> tuple[float, ...]:
+    """Comma-separated budgets ``"0.01,0.05"`` → ``(0.01, 0.05)``: one or more finite numbers ≥ 0.
+
+    Raises:
+        click.BadParameter: for an empty or blank list, an empty item, a non-number, NaN, inf or a negative.
+    """
+    items = [x.strip() for x in text.split(",")]
+    if not any(items):
+        raise _bad(f"needs one or more comma-separated budgets like 0.01,0.05, got {text!r}", param, hint)
+    if not all(items):
+        raise _bad(f"has an empty item in {text!r}; write the budgets like 0.01,0.05", param, hint)
+    values = []
+    for item in items:
+        try:
+            v = float(item)
+        except ValueError:
+            raise _bad(f"{item!r} is not a number; write the budgets like 0.01,0.05", param, hint) from None
+        if not (math.isfinite(v) and v >= 0):
+            raise _bad(f"every budget must be a finite number >= 0, got {item}", param, hint)
+        values.append(v)
+    return tuple(values)
+
+
+def eps_list(_ctx: click.Context | None, param: click.Parameter | None, value: str | None) -> tuple[float, ...] | None:
+    """An ε list option: ``None`` when not given (the command's default grid), else :func:`parse_eps_list`."""
+    return None if value is None else parse_eps_list(value, param)
+
+
+def models_folder(_ctx: click.Context | None, param: click.Parameter | None, value: str | None) -> str | None:
+    """``--models DIR``: an existing folder (its files are checked by :func:`preload_roles`)."""
+    if value is None:
+        return None
+    path = Path(value)
+    if not path.exists():
+        raise _bad(f"folder {value!r} does not exist; pass a folder holding <role>.safetensors "
+                   "(e.g. runs/<env>), or leave --models out for the shipped models", param)
+    if not path.is_dir():
+        raise _bad(f"{value!r} is a file, not a folder; pass the folder that holds <role>.safetensors", param)
+    return value
+
+
+def check_out_folder(value: str | os.PathLike[str], param: click.Parameter | None = None,
+                     hint: str | None = "--out") -> Path:
+    """An output folder is usable: an existing writable folder, or creatable (its nearest existing ancestor is
+    a writable folder).  Nothing is created here.
+
+    Raises:
+        click.BadParameter: naming the path and the fix.
+    """
+    path = Path(value)
+    if path.exists():
+        if not path.is_dir():
+            raise _bad(f"{str(path)!r} is a file; pass a folder (it is created if missing)", param, hint)
+        if not os.access(path, os.W_OK | os.X_OK):
+            raise _bad(f"folder {str(path)!r} is not writable; pass a folder you can write to", param, hint)
+        return path
+    parent = path.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise _bad(f"cannot create {str(path)!r}: {str(parent)!r} is a file, not a folder; pass another path",
+                   param, hint)
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise _bad(f"cannot create {str(path)!r}: folder {str(parent)!r} is not writable; pass another path",
+                   param, hint)
+    return path
+
+
+def out_folder(_ctx: click.Context | None, param: click.Parameter | None, value: str | None) -> str | None:
+    """``--out DIR``: see :func:`check_out_folder` (``None``: the command's default, checked by the command)."""
+    if value is not None:
+        check_out_folder(value, param)
+    return value
+
+
+def attack_methods(_ctx: click.Context | None, param: click.Parameter | None, value: str | None) -> tuple[str, ...] | None:
+    """``--methods a,b``: one or more known attack names (``None``: all)."""
+    if value is None:
+        return None
+    from attacks.registry import attack_names
+
+    names = [m.strip() for m in value.split(",")]
+    if not any(names) or not all(names):
+        raise _bad(f"needs comma-separated attack names like pgd,icrl, got {value!r}", param)
+    unknown = [m for m in names if m not in attack_names()]
+    if unknown:
+        raise _bad(f"unknown attack(s) {', '.join(unknown)}; choose from {', '.join(attack_names())}", param)
+    return tuple(dict.fromkeys(names))
+
+
+def attack_roles(methods: Iterable[str]) -> tuple[str, ...]:
+    """The model roles (``certify.store.ROLES``) the attacks ``methods`` read."""
+    from attacks.registry import ATTACKS
+
+    field_to_role = {"victim": "expert"}
+    roles = {field_to_role.get(f, f) for m in methods for f in ATTACKS[m].needs.values()}
+    return tuple(sorted(roles | {"expert"}))
+
+
+def preload_roles(env: str, models: str | os.PathLike[str] | None, required: Iterable[str],
+                  optional: Iterable[str] = ()) -> None:
+    """Load every model file a command will read, with all checks, before it starts its work.
+
+    Args:
+        env: the env's short name.
+        models: the ``--models`` folder (``None``: the shipped models).
+        required: roles that must exist.
+        optional: roles checked only if their file exists (the command uses them when present).
+
+    Raises:
+        certify.artifacts.ArtifactError: a missing required model (naming the command that produces it) or a
+            corrupt, mismatched or unsafe file.
+    """
+    from certify import store
+
+    root = Path(models) if models is not None else None
+    for role in dict.fromkeys(required):
+        store.load_role(env, role, root)
+    for role in dict.fromkeys(optional):
+        if role not in required and store.role_path(env, role, root).is_file():
+            store.load_role(env, role, root)
+
+
+def require_demonstrations(env: str, out: str | os.PathLike[str] | None, heldout: bool = True) -> None:
+    """The demonstrations a training command reads exist and load (``<out>/demos.npz``, and the held-out set).
+
+    Raises:
+        FileNotFoundError: naming `certify collect`.
+        ValueError: for an unreadable file.
+    """
+    from certify.pipeline import load_demonstrations
+
+    load_demonstrations(env, out)
+    if heldout:
+        load_demonstrations(env, out, heldout=True)
