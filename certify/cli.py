@@ -166,7 +166,7 @@ def _seed_option(func: Callable[..., Any]) -> Callable[..., Any]:
 def _models_option(func: Callable[..., Any]) -> Callable[..., Any]:
     """``--models DIR``: an existing folder; its files are loaded up front by each command."""
     return click.option(
-        "--models", type=click.Path(file_okay=False), default=None, callback=validate.models_folder,
+        "--models", type=click.Path(), default=None, callback=validate.models_folder,
         help="Folder of trained models (<role>.safetensors); default: the models shipped for the env.",
     )(func)
 
@@ -184,7 +184,7 @@ def _sdp_options(func: Callable[..., Any]) -> Callable[..., Any]:
 
 def _out_option(func: Callable[..., Any]) -> Callable[..., Any]:
     return click.option(
-        "--out", type=click.Path(file_okay=False), default=None, callback=validate.out_folder,
+        "--out", type=click.Path(), default=None, callback=validate.out_folder,
         help="Output folder; default runs/<env>.",
     )(func)
 
@@ -495,7 +495,7 @@ def attack_command(env: str, method: str, eps: float, episodes: int, steps: int,
 @click.option("--address", default=None, help="Ray cluster address (default: a local ray.init()).")
 @_seed_option
 @_models_option
-@click.option("--out", type=click.Path(file_okay=False), default=None, callback=validate.out_folder,
+@click.option("--out", type=click.Path(), default=None, callback=validate.out_folder,
               help="Results folder; default runs/<env>/sweep.")
 def sweep_command(env: str, methods: tuple[str, ...] | None, eps_list: tuple[float, ...] | None, episodes: int,
                   steps: int, kappa: float,

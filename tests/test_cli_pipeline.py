@@ -111,8 +111,8 @@ def test_attack_and_report_commands(models) -> None:
         (["bound", "--env", ENV, "--horizon", "0"], "must be >= 1"),
         (["bound", "--env", ENV, "--eps", "nan"], "finite"),
         (["bound", "--env", ENV, "--eps", "-0.1"], "finite number >= 0"),
-        (["budget", "--env", ENV, "--target-cost", "0"], "positive"),
-        (["budget", "--env", ENV, "--target-cost", "-3"], "positive"),
+        (["budget", "--env", ENV, "--target-cost", "0"], "finite number > 0"),
+        (["budget", "--env", ENV, "--target-cost", "-3"], "finite number > 0"),
         (["attack", "--env", ENV, "--method", "nope", "--eps", "0.1"], "'nope' is not one of"),
         (["attack", "--env", "ant", "--method", "icrl", "--eps", "0.1"], "unknown env"),
         (["attack", "--env", ENV, "--method", "icrl", "--eps", "inf"], "finite"),
@@ -186,13 +186,13 @@ def test_sdp_the_solver_fails_on(models, monkeypatch) -> None:
 
 
 @pytest.mark.parametrize(("flags", "needle"), [(["--psi-features", "0,99"], "features must be distinct indices in [0, 7)"),
-                                              (["--psi-grad-penalty", "-1"], "psi_grad_penalty must be >= 0"),
-                                              (["--psi-grad-penalty", "inf"], "psi_grad_penalty must be >= 0"),
+                                              (["--psi-grad-penalty", "-1"], "'--psi-grad-penalty': must be a finite number >= 0"),
+                                              (["--psi-grad-penalty", "inf"], "'--psi-grad-penalty': must be a finite number >= 0"),
                                               (["--learner-ppo", '{"bogus": 1}'], "unknown config keys ['bogus']"),
                                               (["--learner-ppo", '{"seed": 1}'], "set by ICRL itself"),
                                               (["--learner-ppo", '{"init_log_std": "x"}'], "must be a number"),
                                               (["--learner-ppo", "[1]"], "must be a JSON object"),
-                                              (["--explorer-steps", "-5"], "not in the range x>=0")])
+                                              (["--explorer-steps", "-5"], "must be an integer >= 0")])
 def test_bad_icrl_settings_are_refused_before_anything_is_written(models, tmp_path, flags, needle) -> None:
     import shutil
 
