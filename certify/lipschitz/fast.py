@@ -279,6 +279,7 @@ def _interior_point(
     rel_tol: float,
     max_iter: int,
     deadline: float | None,
+    stop_below: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None, PDTrace]:
     """Primal-dual interior point (HKM direction, Mehrotra predictor-corrector).
 
@@ -287,6 +288,8 @@ def _interior_point(
     ``max ⟨F_const, X⟩, L*(X) = c, X ⪰ 0``, started at the strictly feasible point of
     :func:`_dual_start` (which the Newton steps keep feasible), or, if that point is singular
     (e.g. a neuron with all-zero weights), at ``μ₀S⁻¹`` with its residual driven to zero.
+    ``stop_below`` stops as soon as the primal objective ``cᵀθ`` is below it (every primal iterate
+    is strictly feasible, so the current one is certifiable).
     """
     trace = PDTrace()
     n = float(prob.n)
@@ -318,6 +321,9 @@ def _interior_point(
         trace.dual_infeasibility = float(np.linalg.norm(rd)) / cnorm
         if abs(pobj - dobj) <= rel_tol * (1.0 + abs(pobj)) and trace.dual_infeasibility <= rel_tol:
             trace.stopped = "converged"
+            break
+        if stop_below is not None and pobj < stop_below:
+            trace.stopped = "below target"
             break
         if trace.iterations >= max_iter or (deadline is not None and time.perf_counter() > deadline):
             trace.stopped = "iteration or time limit"
@@ -368,6 +374,7 @@ def fast_lipsdp(
     margin: float = DEFAULT_MARGIN,
     block: str = "full",
     threads: int | None = 1,
+    target: float | None = None,
 ) -> LipschitzResult:
     """Verified LipSDP-Neuron/-Layer bound (ℓ2, or the ℓ∞ GeoLIP-equivalent) by a structured IPM.
 
@@ -384,6 +391,10 @@ def fast_lipsdp(
         block: label for the report.
         threads: OpenBLAS threads during the solve (default 1, see :mod:`certify.lipschitz._blas`;
             ``None`` leaves the setting alone).
+        target: stop as soon as the primal value (the bound the current multipliers give) is
+            below ``target`` instead of converging, for a caller that only needs *some* certified
+            bound below it (e.g. to show that an output row is not the largest); the result is
+            certified as usual.
 
     Returns:
         A :class:`LipschitzResult` (``status`` ``"verified"``, or ``"unverified"`` with value
@@ -397,7 +408,7 @@ def fast_lipsdp(
     if input_norm not in ("l2", "linf"):
         raise ValueError(f"input_norm must be 'l2' or 'linf', got {input_norm!r}.")
     with blas_threads(threads):
-        return _fast(net, variant, input_norm, rel_tol, max_iter, time_limit, margin, block)
+        return _fast(net, variant, input_norm, rel_tol, max_iter, time_limit, margin, block, target)
 
 
 def _fast(
@@ -409,6 +420,7 @@ def _fast(
     time_limit: float | None,
     margin: float,
     block: str,
+    target: float | None = None,
 ) -> LipschitzResult:
     t0 = time.perf_counter()
     spec = extract_network(net).effective()
@@ -419,7 +431,9 @@ def _fast(
     s0 = exact_scale(spec_hat, t_start)
     theta = np.concatenate([np.full(prob.n_in, 2.0 * s0 + 1e-3), theta_h])
     deadline = None if time_limit is None else t0 + float(time_limit)
-    theta, _x, trace = _interior_point(prob, theta, rel_tol=rel_tol, max_iter=max_iter, deadline=deadline)
+    stop_below = None if target is None or not target > 0 else float(target) ** 2 / gamma
+    theta, _x, trace = _interior_point(prob, theta, rel_tol=rel_tol, max_iter=max_iter, deadline=deadline,
+                                       stop_below=stop_below)
     tau_hat, t_hat = prob.split(theta)
     t_orig = denormalize_multipliers(spec, t_hat, c, gamma)
     d = None if input_norm == "l2" else tau_hat / float(np.max(tau_hat))

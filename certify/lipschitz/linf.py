@@ -33,13 +33,16 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from typing import Any
 
 import cvxpy as cp
 import numpy as np
+import scipy.linalg as sla
 from torch import nn
 
+from certify.lipschitz._blas import blas_threads
 from certify.lipschitz.fast import denormalize_multipliers, fast_lipsdp, normalize
 from certify.lipschitz.lipsdp import repair_multipliers
 from certify.lipschitz.network import NetworkSpec, extract_network
@@ -47,7 +50,8 @@ from certify.lipschitz.norms import convert_result
 from certify.lipschitz.result import LipschitzResult
 from certify.lipschitz.verify import DEFAULT_MARGIN, Certificate, certify_multipliers, lmi_matrix
 
-__all__ = ["geolip", "geolip_matrix", "linf_fast", "linf_from_l2"]
+__all__ = ["geolip", "geolip_matrix", "linf_fast", "linf_from_l2", "interval_row_bounds", "pooled_row_bounds",
+           "certify_row"]
 
 
 def _output_vector(spec: NetworkSpec) -> np.ndarray:
@@ -228,12 +232,159 @@ def geolip(
     )
 
 
+#: GeoLIP multipliers ``(τ, t)`` of a network (input weights, hidden multipliers; original units).
+Multipliers = tuple[np.ndarray, np.ndarray]
+
+
+def interval_row_bounds(spec: NetworkSpec) -> np.ndarray:
+    """Per-output-row ``sup_x ‖∇f_i(x)‖₁`` bounded by interval arithmetic on the Jacobian (slopes in [0, 1]).
+
+    ``J_i = u_iᵀ D_l W_{l-1} ⋯ D_1 W_0 + c_i`` with every ``D_k`` diagonal in ``[0, 1]``: the set of
+    possible rows is enclosed coordinatewise, layer by layer from the output, and each row's bound is
+    the ℓ1 norm of the largest magnitudes.  Cheap and sound but loose (no cancellation between
+    paths); used here only to order rows and weight the joint program.
+    """
+    spec = spec.effective()
+    w = spec.weights
+    lo = hi = w[-1].copy()
+    for k in range(spec.n_hidden_layers, 0, -1):
+        lo, hi = np.minimum(lo, 0.0), np.maximum(hi, 0.0)
+        mid, rad = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        mid, rad = mid @ w[k - 1], rad @ np.abs(w[k - 1])
+        lo, hi = mid - rad, mid + rad
+    if spec.skip is not None:
+        lo, hi = lo + spec.skip, hi + spec.skip
+    return np.maximum(np.abs(lo), np.abs(hi)).sum(axis=1)
+
+
+def pooled_row_bounds(spec: NetworkSpec, multipliers: Multipliers) -> np.ndarray:
+    """Every output row's ℓ∞ bound from one set of GeoLIP multipliers, as computed in floating point.
+
+    The matrix ``K(τ, t)`` of the module docstring does not depend on the output row (only ``b`` does), so
+    one Cholesky factor of ``−K`` gives ``β_i = b_iᵀ(−K)⁻¹b_i`` for all rows and the bounds
+    ``√(β_i Στ)``.  These are estimates for choosing what to solve; a reported value is always
+    re-certified (:func:`certify_row`).  ``inf`` where ``−K`` is not positive definite.
+    """
+    tau, t = multipliers
+    m = spec.output_dim
+    try:
+        chol = np.linalg.cholesky(-_k_matrix(spec.select_outputs([0]), t, tau))
+    except np.linalg.LinAlgError:
+        return np.full(m, math.inf)
+    b = np.stack([_output_vector(spec.select_outputs([i])) for i in range(m)], axis=1)
+    y = sla.solve_triangular(chol, b, lower=True, check_finite=False)
+    with np.errstate(invalid="ignore", over="ignore"):
+        out = np.sqrt(np.sum(y * y, axis=0) * float(np.sum(tau)))
+    return np.where(np.isfinite(out), out, math.inf)
+
+
+def certify_row(spec: NetworkSpec, row: int, multipliers: Multipliers, margin: float = DEFAULT_MARGIN) -> Certificate:
+    """A verified ℓ∞ bound of output ``row`` from GeoLIP multipliers found for any row (or all rows)."""
+    tau, t = multipliers
+    return _certify_geolip(spec.select_outputs([row]), t, tau, margin)
+
+
+def _geolip_multipliers(res: LipschitzResult) -> Multipliers | None:
+    """``(τ, t)`` of a verified ℓ∞ certificate of :func:`fast_lipsdp` (``τ = s·d``), else ``None``."""
+    cert = res.details.get("certificate") if isinstance(res.details, dict) else None
+    if cert is None or not cert.verified or cert.d is None:
+        return None
+    return float(cert.scale) * np.asarray(cert.d, dtype=np.float64), np.asarray(cert.t, dtype=np.float64)
+
+
+def _scaled_outputs(spec: NetworkSpec, scale: np.ndarray) -> NetworkSpec:
+    """``diag(scale) f``: the output rows (last layer, bias, skip) scaled."""
+    weights = spec.weights[:-1] + (scale[:, None] * spec.weights[-1],)
+    biases = spec.biases[:-1] + (scale * spec.biases[-1],)
+    skip = None if spec.skip is None else scale[:, None] * spec.skip
+    return replace(spec, weights=weights, biases=biases, skip=skip)
+
+
+def _screened_rows(spec: NetworkSpec, variant: str, hints: Sequence[Multipliers], margin: float,
+                   **kwargs: Any) -> tuple[list[float], dict[str, Any]]:
+    """Per-row verified ℓ∞ bounds whose maximum is the per-row programs' maximum, solving few of them.
+
+    The ℓ∞ → ℓ∞ constant is ``max_i`` of the rows' constants, so only the largest row needs its own
+    optimum; every other row only needs *some* certified bound below it.  Rows are solved in the order
+    of their current bound (from ``hints``, from one joint program over all rows, and from the rows
+    already solved: one set of GeoLIP multipliers bounds every row, :func:`pooled_row_bounds`); the first
+    is solved to optimality, the others only until their bound is below the largest found so far
+    (``target``).  Without hints the joint program comes first, so that the first row solved is the
+    likely largest.  A row whose bound from the pool is already below it is only re-certified.  Hence the
+    maximum equals the largest row's own optimum, as when every row is solved, while most rows cost a
+    Cholesky factorisation.
+
+    Returns:
+        The verified bound of every row (``inf`` if a row could not be certified), and details.
+    """
+    m = spec.output_dim
+    pool: list[Multipliers] = []
+    bounds: list[np.ndarray] = []  # pooled_row_bounds of each pool entry
+    tried: set[tuple[int, int]] = set()  # (row, pool entry) already certified
+    proxy = interval_row_bounds(spec)
+    solved: dict[int, LipschitzResult] = {}
+    joint: LipschitzResult | None = None
+    best = 0.0
+    values = [math.inf] * m
+
+    def add(mult: Multipliers | None) -> None:
+        if mult is not None:
+            pool.append(mult)
+            bounds.append(pooled_row_bounds(spec, mult))
+
+    def solve(i: int) -> None:
+        nonlocal best
+        target = best * (1.0 - 1e-4) if best > 0 else None
+        res = fast_lipsdp(spec.select_outputs([i]), variant=variant, input_norm="linf", margin=margin,
+                          target=target, **kwargs)
+        solved[i] = res
+        if res.status == "verified":
+            values[i] = min(values[i], res.value)
+            best = max(best, values[i])
+            add(_geolip_multipliers(res))
+
+    for mult in hints:
+        add(mult)
+    while True:
+        est = np.min(np.stack(bounds), axis=0) if bounds else np.full(m, math.inf)
+        open_rows = [i for i in range(m) if i not in solved and not values[i] <= best]
+        if best > 0:
+            # certify the rows the pool puts below the largest row so far, best multipliers first
+            for i in open_rows:
+                for k in sorted(range(len(pool)), key=lambda k: bounds[k][i]):
+                    if not bounds[k][i] < best or values[i] <= best:
+                        break
+                    if (i, k) not in tried:
+                        tried.add((i, k))
+                        cert = certify_row(spec, i, pool[k], margin)
+                        if cert.verified:
+                            values[i] = min(values[i], cert.value)
+            open_rows = [i for i in open_rows if not values[i] <= best]
+        if not open_rows:
+            break
+        if joint is None and len(open_rows) > 2 and (best > 0 or not pool):
+            # one program over all rows (scaled to comparable size) bounds every row at once
+            scale = 1.0 / np.maximum(proxy, 1e-300)
+            joint = fast_lipsdp(_scaled_outputs(spec, scale / scale.max()), variant=variant, input_norm="linf",
+                                margin=margin, **kwargs)
+            add(_geolip_multipliers(joint))
+            continue
+        order = est if np.isfinite(est[open_rows]).any() else proxy
+        solve(max(open_rows, key=lambda r: (order[r], proxy[r])))
+    details = {"solved_rows": sorted(solved), "rows": [solved[i] for i in sorted(solved)], "joint": joint,
+               "row_values": values, "multipliers": pool}
+    return values, details
+
+
 def linf_fast(
     net: nn.Module | NetworkSpec,
     *,
     variant: str = "neuron",
     per_output: bool = True,
+    screen: bool = True,
+    hints: Sequence[Multipliers] = (),
     block: str = "full",
+    margin: float = DEFAULT_MARGIN,
     **kwargs: Any,
 ) -> LipschitzResult:
     """The GeoLIP-equivalent ℓ∞ bound by the fast interior-point solver.
@@ -242,19 +393,41 @@ def linf_fast(
         net: the network.
         variant: ``"neuron"`` or ``"layer"``.
         per_output: for vector outputs, bound each row separately and take the maximum (the
-            ℓ∞ → ℓ∞ constant; one solve per row); otherwise one ℓ∞ → ℓ2 bound.
+            ℓ∞ → ℓ∞ constant); otherwise one ℓ∞ → ℓ2 bound.
+        screen: with ``per_output``, solve only the rows that can be the largest and certify the
+            others from shared multipliers (:func:`_screened_rows`; the same maximum as solving
+            every row, in a fraction of the time); ``False`` solves every row to optimality.
+        hints: GeoLIP multipliers ``(τ, t)`` valid for this network (e.g. those of the full input,
+            restricted to a block: ``(τ[block], t)``), tried before anything is solved.
         block: label for the report.
+        margin: relative margin used by the verifier.
         **kwargs: passed to :func:`certify.lipschitz.fast.fast_lipsdp`.
+
+    Returns:
+        The bound; for ``per_output``, ``details`` holds each row's verified bound
+        (``row_values``), the rows solved by their own program, and the GeoLIP multipliers found
+        (``multipliers``, for reuse as ``hints``).
     """
     t0 = time.perf_counter()
     spec = extract_network(net).effective()
     if spec.output_dim == 1 or not per_output:
-        res = fast_lipsdp(spec, variant=variant, input_norm="linf", block=block, **kwargs)
+        res = fast_lipsdp(spec, variant=variant, input_norm="linf", block=block, margin=margin, **kwargs)
+        mult = _geolip_multipliers(res) if spec.output_dim == 1 else None
+        if mult is not None:
+            res.details["multipliers"] = [mult]
         return res
-    parts = [fast_lipsdp(spec.select_outputs([i]), variant=variant, input_norm="linf", **kwargs) for i in range(spec.output_dim)]
-    verified = all(p.status == "verified" for p in parts)
+    if screen and spec.n_hidden_layers > 0:
+        with blas_threads(kwargs.get("threads", 1)):
+            values, details = _screened_rows(spec, variant, hints, margin, **kwargs)
+    else:
+        parts = [fast_lipsdp(spec.select_outputs([i]), variant=variant, input_norm="linf", margin=margin, **kwargs)
+                 for i in range(spec.output_dim)]
+        values = [p.value if p.status == "verified" else math.inf for p in parts]
+        details = {"rows": parts, "solved_rows": list(range(spec.output_dim)), "row_values": values,
+                   "multipliers": [m for m in map(_geolip_multipliers, parts) if m is not None]}
+    verified = all(math.isfinite(v) for v in values)
     return LipschitzResult(
-        value=max(p.value for p in parts) if verified else math.inf,
+        value=max(values) if verified else math.inf,
         norm="linf",
         method=f"fast-linf-{variant}-per-output",
         status="verified" if verified else "unverified",
@@ -263,7 +436,7 @@ def linf_fast(
         block=block,
         input_dim=spec.input_dim,
         output_dim=spec.output_dim,
-        details={"rows": parts},
+        details=details,
     )
 
 
