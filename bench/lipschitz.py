@@ -1,7 +1,16 @@
-"""LipSDP solve time and tightness by network size and method, measured side by side in one run.
+"""LipSDP solve time and tightness by network size and method, measured side by side in one run; and
+``certify lipschitz`` on an env's shipped networks, today's ℓ∞ path beside the screened one.
 
 Usage: ``python bench/lipschitz.py [--sizes 2x64 2x128 2x256 3x256] [--outputs 1 30]
-[--input 30] [--timeout 60] [--reference-sizes 2x16 2x32]``
+[--input 30] [--timeout 60] [--reference-sizes 2x16 2x32]``, or
+``python bench/lipschitz.py --command ant_velocity [--models DIR] [--skip-exhaustive]``
+
+``--command ENV`` runs what ``certify lipschitz --env ENV`` runs (:func:`certify.analysis.network_report`)
+twice in one process: with the ℓ∞ per-output certificates solved row by row for every row (the path before
+issue 17) and with the screened rows (:func:`certify.lipschitz.linf.linf_fast`, ``screen=True``: the
+default).  It prints, per network, norm and block, both certified values and times and their ratios, the
+wall time of each whole run and its ratio, and each network's certified ÷ best lower bound (ℓ2 and ℓ∞,
+per block).  ``--skip-exhaustive`` runs only the screened path (the exhaustive one takes ~10 min on 2 cores).
 
 For each tanh MLP (PyTorch default initialisation, fixed seed) it prints, per method, the solve
 time, the certified value and the ratios certified/lower and certified/product (lower = the best
@@ -73,8 +82,67 @@ def row(size: str, n_out: int, name: str, res: LipschitzResult | None, lower: fl
     return f"{size:>6} {n_out:>4}  {name:<18} {res.solve_time:>9.2f} {val:>12} {r_lo:>9} {r_pr:>9} {gap_s:>10} {vs:>10}  {note}"
 
 
+def _report(env: str, models: str | None, exhaustive: bool) -> tuple[dict, float]:
+    """``network_report`` as ``certify lipschitz`` calls it; ``exhaustive`` solves every ℓ∞ row (the old path)."""
+    from functools import partial
+    from unittest import mock
+
+    import certify.lipschitz.estimate as est
+    from certify.analysis import network_report
+
+    t0 = time.perf_counter()
+    if exhaustive:
+        with mock.patch.object(est, "linf_fast", partial(linf_fast, screen=False)):
+            r = network_report(env, models)
+    else:
+        r = network_report(env, models)
+    return r, time.perf_counter() - t0
+
+
+def command_bench(env: str, models: str | None, skip_exhaustive: bool) -> None:
+    """``certify lipschitz --env ENV`` before/after, side by side (module docstring)."""
+    runs = {"screened": _report(env, models, exhaustive=False)}
+    if not skip_exhaustive:
+        runs["exhaustive"] = _report(env, models, exhaustive=True)
+    new, t_new = runs["screened"]
+    old, t_old = runs.get("exhaustive", (None, math.nan))
+    print(f"certify lipschitz --env {env}: network_report wall time, torch and BLAS on 1 thread, this machine")
+    print(f"  screened ℓ∞ rows (now)        {t_new:8.1f} s")
+    if old is not None:
+        print(f"  every ℓ∞ row solved (before)  {t_old:8.1f} s   before/now = {t_old / t_new:.1f}x")
+    header = (f"{'network':<11}{'norm':<6}{'block':<8}{'method':<30}{'now':>12}{'time s':>8}"
+              f"{'before':>12}{'time s':>8}{'now/before':>11}")
+    print(header)
+    print("-" * len(header))
+    for role, entry in new["networks"].items():
+        for norm, rep in entry.items():
+            for k, res in enumerate(rep["results"]):
+                if res["kind"] != "upper" or res["method"] == "product":
+                    continue
+                line = (f"{role:<11}{norm:<6}{res['block']:<8}{res['method']:<30}{res['value']:>12.6g}"
+                        f"{res['solve_time']:>8.1f}")
+                if old is not None:
+                    was = old["networks"][role][norm]["results"][k]
+                    line += f"{was['value']:>12.6g}{was['solve_time']:>8.1f}{res['value'] / was['value']:>11.6f}"
+                print(line)
+    print()
+    print("certified ÷ best lower bound (now): aim ≤ 1.5")
+    print(f"{'network':<11}{'norm':<6}{'block':<8}{'lower':>11}{'(method)':>10}{'certified':>12}{'ratio':>8}")
+    for role, entry in new["networks"].items():
+        for norm, rep in entry.items():
+            for block, best in rep["best"].items():
+                lower = max((r for r in rep["results"] if r["kind"] == "lower" and r["block"] == block),
+                            key=lambda r: r["value"])
+                print(f"{role:<11}{norm:<6}{block:<8}{best['lower']:>11.5g}{lower['method']:>10}{best['upper']:>12.5g}"
+                      f"{best['upper'] / best['lower']:>8.2f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--command", metavar="ENV", default=None,
+                    help="bench `certify lipschitz --env ENV` (before/after) instead of the size sweep")
+    ap.add_argument("--models", default=None, help="with --command: a models folder (default: the shipped)")
+    ap.add_argument("--skip-exhaustive", action="store_true", help="with --command: only the screened path")
     ap.add_argument("--sizes", nargs="+", default=["2x64", "2x128", "2x256", "3x256"])
     ap.add_argument("--reference-sizes", nargs="*", default=["2x16", "2x32"])
     ap.add_argument("--outputs", nargs="+", type=int, default=[1, 30])
@@ -82,6 +150,10 @@ def main() -> None:
     ap.add_argument("--timeout", type=float, default=60.0, help="per-solve limit for Clarabel and SCS")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
+    torch.set_num_threads(1)
+    if args.command is not None:
+        command_bench(args.command, args.models, args.skip_exhaustive)
+        return
 
     sizes = args.reference_sizes + args.sizes
     header = (

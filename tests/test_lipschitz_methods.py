@@ -114,3 +114,55 @@ def test_ascent_starts_at_the_best_data_point_and_climbs() -> None:
         climbed = ascent_lower_bound(net, data=data, norm=norm, starts=8, steps=60).value
         assert d <= zero <= d * (1 + 1e-12)
         assert climbed > 1.5 * d, (norm, d, climbed)
+
+
+def _wide_rows_net(seed: int, n_in: int = 5, width: int = 10, n_out: int = 6) -> nn.Sequential:
+    """Rows on very different scales (as a dynamics model's state coordinates are)."""
+    net = _net(seed, n_in, [width, width], n_out, "tanh", False)
+    with torch.no_grad():
+        net[-1].weight.mul_(torch.logspace(-2, 1, n_out, dtype=torch.float64)[:, None])
+    return net
+
+
+@settings(max_examples=4, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), with_skip=st.booleans())
+def test_screened_linf_rows_equal_solving_every_row_and_stay_above_lower_bounds(seed: int, with_skip: bool) -> None:
+    from certify.lipschitz import linf_fast
+    from certify.lipschitz.network import extract_network
+
+    net = _wide_rows_net(seed)
+    skip = np.random.default_rng(seed).normal(size=(6, 5)) if with_skip else None
+    spec = extract_network(net, skip=skip)
+    every = linf_fast(spec, screen=False)
+    screened = linf_fast(spec)
+    assert every.status == screened.status == "verified"
+    # the same maximum (the largest row is solved to optimality either way), never above it
+    assert screened.value <= every.value * (1 + 1e-6)
+    assert screened.value >= every.value * (1 - 1e-4)
+    assert len(screened.details["solved_rows"]) < spec.output_dim
+    # every row's bound, however obtained, is above that row's Jacobian ℓ1 norms at many points
+    from certify.lipschitz.network import to_torch
+
+    data = np.random.default_rng(seed + 1).normal(scale=2.0, size=(400, 5))
+    jac = spec.jacobians(data)
+    for i, v in enumerate(screened.details["row_values"]):
+        assert np.abs(jac[:, i, :]).sum(-1).max() <= v * (1 + 1e-9)
+        row_low = ascent_lower_bound(to_torch(spec.select_outputs([i])), data=data, norm="linf", starts=6, steps=20).value
+        assert row_low <= v * (1 + 1e-9)
+
+
+def test_full_input_multipliers_restricted_to_a_block_are_sound_hints() -> None:
+    from certify.lipschitz import linf_fast
+    from certify.lipschitz.network import extract_network
+
+    spec = extract_network(_wide_rows_net(7))
+    full = linf_fast(spec)
+    block = np.array([0, 2, 3])
+    sub = spec.restrict_inputs(block)
+    hinted = linf_fast(sub, hints=[(tau[block], t) for tau, t in full.details["multipliers"]])
+    plain = linf_fast(sub, screen=False)
+    assert hinted.status == plain.status == "verified"
+    assert hinted.value <= plain.value * (1 + 1e-6)
+    data = np.random.default_rng(0).normal(scale=2.0, size=(400, 5))
+    jac = spec.jacobians(data)[:, :, block]
+    assert np.abs(jac).sum(-1).max() <= hinted.value

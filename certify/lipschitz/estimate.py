@@ -105,14 +105,15 @@ class LipschitzReport:
         return out
 
 
-def _upper(spec: NetworkSpec, method: str, norm: str, name: str, solver_opts: Mapping[str, Any]) -> LipschitzResult:
+def _upper(spec: NetworkSpec, method: str, norm: str, name: str, solver_opts: Mapping[str, Any],
+           hints: Sequence[tuple[np.ndarray, np.ndarray]] = ()) -> LipschitzResult:
     if method == "product":
         return product_bound(spec, norm=norm, block=name)
     if method in ("fast", "fast-layer"):
         variant = "neuron" if method == "fast" else "layer"
         if norm == "l2":
             return fast_lipsdp(spec, variant=variant, block=name)
-        return linf_fast(spec, variant=variant, block=name)
+        return linf_fast(spec, variant=variant, block=name, hints=hints)
     if method in ("lipsdp", "lipsdp-layer", "lipsdp-scs"):
         variant = "layer" if method == "lipsdp-layer" else "neuron"
         solver = "SCS" if method == "lipsdp-scs" else "CLARABEL"
@@ -189,6 +190,8 @@ def estimate(
     data_blocks = {name: (None if name == "full" else idx) for name, idx in all_blocks.items()}
     data_bounds = data_lower_bounds(fn, data, data_blocks, norm=norm) if "data" in methods else {}
     results: list[LipschitzResult] = []
+    # ℓ∞ multipliers found for the full input, restricted to a block, are valid for it: try them first
+    full_multipliers: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     for name, idx in all_blocks.items():
         sub = spec if name == "full" else spec.restrict_inputs(idx)
         col = None if name == "full" else idx
@@ -211,5 +214,9 @@ def estimate(
                     )
                 )
             else:
-                results.append(_upper(sub, m, norm, name, solver_opts or {}))
+                hints = [(tau[idx], t) for tau, t in full_multipliers.get(m, [])] if name != "full" else []
+                res = _upper(sub, m, norm, name, solver_opts or {}, hints)
+                if name == "full" and isinstance(res.details, dict) and "multipliers" in res.details:
+                    full_multipliers[m] = list(res.details["multipliers"])
+                results.append(res)
     return LipschitzReport(results=results, norm=norm, blocks=all_blocks)

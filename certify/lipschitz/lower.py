@@ -163,6 +163,54 @@ def spec_of(net: nn.Module | NetworkSpec | TorchFn) -> NetworkSpec | None:
     return None
 
 
+class _ClosedFormJacobian:
+    """Batched, differentiable Jacobians of a plain MLP in closed form (torch, float64).
+
+    ``J(x) = σ'(·) (W_l D_l(x) W_{l−1} ⋯ D_1(x) W_0 + C)`` formed with one batched matrix product per layer
+    (the conventions of :meth:`NetworkSpec.jacobians`), from the output side when there are fewer outputs
+    than block inputs and from the input side otherwise, differentiable in ``x``: the ascent's objective
+    without ``vmap(jacrev)``'s one backward pass per output.  With ``beta`` every ReLU's slope is that of
+    ``Softplus(beta)`` (the smooth surrogate the ascent follows).
+    """
+
+    def __init__(self, spec: NetworkSpec) -> None:
+        self.spec = spec
+        self.w = [torch.from_numpy(np.ascontiguousarray(w)) for w in spec.weights]
+        self.b = [torch.from_numpy(np.ascontiguousarray(b)) for b in spec.biases]
+        self.skip = None if spec.skip is None else torch.from_numpy(np.ascontiguousarray(spec.skip))
+
+    def __call__(self, x: torch.Tensor, block: np.ndarray | None = None, beta: float | None = None) -> torch.Tensor:
+        h, slopes = x, []
+        for w, b, act in zip(self.w[:-1], self.b[:-1], self.spec.activations):
+            z = h @ w.T + b
+            if act == "tanh":
+                h = torch.tanh(z)
+                slopes.append(1.0 - h * h)
+            elif beta is None:
+                h = torch.relu(z)
+                slopes.append((z > 0).to(z.dtype))
+            else:
+                h = torch.nn.functional.softplus(z, beta=beta)
+                slopes.append(torch.sigmoid(beta * z))
+        w0 = self.w[0] if block is None else self.w[0][:, torch.as_tensor(block, dtype=torch.long)]
+        ws = [w0, *self.w[1:]]
+        if ws[-1].shape[0] <= w0.shape[1]:  # reverse mode: rows of J
+            jac = ws[-1].expand(x.shape[0], *ws[-1].shape)
+            for k in range(len(slopes) - 1, -1, -1):
+                jac = (jac * slopes[k][:, None, :]) @ ws[k]
+        else:  # forward mode: columns of J
+            jac = w0.expand(x.shape[0], *w0.shape)
+            for k, slope in enumerate(slopes):
+                jac = ws[k + 1] @ (slope[:, :, None] * jac)
+        if self.skip is not None:
+            jac = jac + (self.skip if block is None else self.skip[:, torch.as_tensor(block, dtype=torch.long)])
+        if self.spec.output_slope != 1.0:  # the sigmoid output (the only one a NetworkSpec evaluates)
+            out = h @ self.w[-1].T + self.b[-1] + (0.0 if self.skip is None else x @ self.skip.T)
+            sig = torch.sigmoid(out)
+            jac = jac * (sig * (1.0 - sig))[:, :, None]
+        return jac
+
+
 def _block_jacobian_norms(
     net: nn.Module | NetworkSpec | TorchFn,
     x: torch.Tensor,
@@ -339,7 +387,12 @@ def ascent_lower_bound(
         raise ValueError(f"need starts >= 1 and steps >= 0, got starts={starts}, steps={steps}.")
     t0 = time.perf_counter()
     fn = as_function(net)
-    if surrogate is None and isinstance(net, nn.Module):
+    plain = spec_of(net) if surrogate is None else None
+    closed = _ClosedFormJacobian(plain) if plain is not None else None
+    relu = plain is not None and "relu" in plain.activations
+    if closed is not None:
+        surrogate = None
+    elif surrogate is None and isinstance(net, nn.Module):
         sur_mod = smooth_surrogate(net)
         surrogate = None if sur_mod is None else as_function(sur_mod)
     elif isinstance(surrogate, nn.Module):
@@ -389,6 +442,7 @@ def ascent_lower_bound(
     z = ((x0 - center) / sc).clone().requires_grad_(True)
     opt = torch.optim.Adam([z], lr=lr)
     rows: torch.Tensor | None = None
+    v_top: torch.Tensor | None = None
     m_out, done = None, 0
 
     def _record(vals: torch.Tensor, pts_: torch.Tensor) -> None:
@@ -400,15 +454,32 @@ def ascent_lower_bound(
     with blas_threads(1):
         for _ in range(steps + 1):
             x = center + sc * z
-            real = jacobians(fn, x if surrogate is None else x.detach(), block=idx)
+            if closed is not None:  # plain MLP: closed form (a ReLU net ascends its Softplus slopes)
+                real = closed(x if not relu else x.detach(), idx)
+            else:
+                real = jacobians(fn, x if surrogate is None else x.detach(), block=idx)
             m_out = int(real.shape[1])
             _record(operator_norm(real.detach(), norm), x)  # type: ignore[arg-type]
             if done == steps or (time_limit is not None and time.perf_counter() - t0 > time_limit):
                 break
-            jac = real if surrogate is None else jacobians(surrogate, x, block=idx)
+            if closed is not None:
+                jac = closed(x, idx, beta=20.0) if relu else real
+            else:
+                jac = real if surrogate is None else jacobians(surrogate, x, block=idx)
             if not jac.requires_grad:  # the Jacobian is constant (an affine map): nothing to ascend
                 break
-            if norm == "linf" and m_out > 1:
+            if norm == "l2" and min(jac.shape[1], jac.shape[2]) > 1:
+                # ‖J‖₂ = max uᵀJv: its gradient is that of uᵀJv at the top singular pair (Danskin), found by
+                # a few power steps warm-started from the last (no SVD to differentiate through)
+                with torch.no_grad():
+                    jd = jac.detach()
+                    if v_top is None:
+                        v_top = torch.ones(jd.shape[0], jd.shape[2], dtype=jd.dtype)
+                    for _ in range(4):
+                        u_top = torch.nn.functional.normalize(torch.bmm(jd, v_top[:, :, None])[:, :, 0], dim=1)
+                        v_top = torch.nn.functional.normalize(torch.bmm(jd.transpose(1, 2), u_top[:, :, None])[:, :, 0], dim=1)
+                objective = torch.einsum("bi,bij,bj->b", u_top, jac, v_top)
+            elif norm == "linf" and m_out > 1:
                 if rows is None:  # each start ascends one row: the largest at its start, else rows in turn
                     rows = jac.detach().abs().sum(-1).argmax(-1)
                     n_top_rows = n_top if data is not None else 0
