@@ -26,7 +26,7 @@ from torch import nn
 from certify.lipschitz.fast import fast_lipsdp
 from certify.lipschitz.linf import geolip, linf_fast, linf_from_l2
 from certify.lipschitz.lipsdp import lipsdp
-from certify.lipschitz.lower import TorchFn, as_function, ascent_lower_bound, data_lower_bounds, smooth_surrogate
+from certify.lipschitz.lower import TorchFn, as_function, ascent_lower_bounds, data_lower_bounds, smooth_surrogate
 from certify.lipschitz.network import NetworkSpec, extract_network, resolve_block, to_torch
 from certify.lipschitz.norms import convert_result
 from certify.lipschitz.product import product_bound
@@ -159,7 +159,8 @@ def estimate(
         skip: optional linear skip ``C`` (the modelled function is ``net(x) + Cx``).
         fn: the function for lower bounds (default: ``net`` itself, with the skip); pass the real
             model if it differs from the Sequential (it must equal ``net(x) + Cx``).
-        ascent_starts: parallel starts of the ascent.
+        ascent_starts: parallel starts of the ascent (shared out among the blocks: one ascent records
+            every block's norm at every iterate).
         ascent_steps: steps of the ascent.
         seed: RNG seed of the ascent.
         solver_opts: passed to the cvxpy solvers.
@@ -189,30 +190,20 @@ def estimate(
     # One Jacobian per data point, shared by all blocks.
     data_blocks = {name: (None if name == "full" else idx) for name, idx in all_blocks.items()}
     data_bounds = data_lower_bounds(fn, data, data_blocks, norm=norm) if "data" in methods else {}
+    # One ascent for all blocks (the starts shared out, every block's norm recorded at every iterate).
+    ascent_bounds = (ascent_lower_bounds(fn, data_blocks, dim=spec.input_dim, data=data, norm=norm,
+                                         starts=ascent_starts, steps=ascent_steps, surrogate=sur, seed=seed)
+                     if "ascent" in methods else {})
     results: list[LipschitzResult] = []
     # ℓ∞ multipliers found for the full input, restricted to a block, are valid for it: try them first
     full_multipliers: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     for name, idx in all_blocks.items():
         sub = spec if name == "full" else spec.restrict_inputs(idx)
-        col = None if name == "full" else idx
         for m in methods:
             if m == "data":
                 results.append(data_bounds[name])
             elif m == "ascent":
-                results.append(
-                    ascent_lower_bound(
-                        fn,
-                        dim=spec.input_dim,
-                        data=data,
-                        norm=norm,
-                        block=col,
-                        block_name=name,
-                        starts=ascent_starts,
-                        steps=ascent_steps,
-                        surrogate=sur,
-                        seed=seed,
-                    )
-                )
+                results.append(ascent_bounds[name])
             else:
                 hints = [(tau[idx], t) for tau, t in full_multipliers.get(m, [])] if name != "full" else []
                 res = _upper(sub, m, norm, name, solver_opts or {}, hints)

@@ -47,6 +47,7 @@ __all__ = [
     "data_lower_bounds",
     "spec_of",
     "ascent_lower_bound",
+    "ascent_lower_bounds",
 ]
 
 TorchFn = Callable[[torch.Tensor], torch.Tensor]
@@ -350,13 +351,15 @@ def ascent_lower_bound(
     Gaussian). Without ``data`` the starts are ``N(0, scale²)``. Steps are taken in coordinates
     normalised by each input's spread, so inputs on very different scales move alike. For the ℓ∞
     norm of a vector output each start ascends one row's ``‖∇f_i‖₁`` (the row largest at its start,
-    or rows in turn for random starts), since the ℓ∞ constant is the largest row constant.
+    or rows in turn for random starts), since the ℓ∞ constant is the largest row constant; for ℓ2
+    it ascends ``uᵀJv`` at the top singular pair (found by power steps; the gradient of ``‖J‖₂``).
 
     The search is unconstrained (the Lipschitz constant is a supremum over all inputs) unless
     ``box = (lo, hi)`` is given, in which case iterates are clipped to it. Every iterate's Jacobian
     norm is evaluated on the real function and the maximum is returned, so the value is a true lower
     bound however the search behaves. A function whose Jacobian does not depend on the input (an
-    affine map) is evaluated once: there is nothing to ascend.
+    affine map) is evaluated once: there is nothing to ascend.  Plain MLPs are differentiated in
+    closed form (:class:`_ClosedFormJacobian`), anything else by ``vmap(jacrev)``.
 
     Args:
         net: the function (``nn.Module``, :class:`NetworkSpec` or batched float64 callable).
@@ -376,15 +379,50 @@ def ascent_lower_bound(
         time_limit: optional wall-clock budget in seconds.
 
     Returns:
-        A lower bound, status ``"computed"``; ``details["argmax"]`` is the best point.
+        A lower bound, status ``"computed"``; ``details["argmax"]`` is the best point. For several
+        blocks of one network use :func:`ascent_lower_bounds` (one ascent, shared Jacobians).
 
     Raises:
         ValueError: for a bad norm, ``starts < 1``, ``steps < 0``, bad data, or neither ``dim`` nor
             ``data`` when the input dimension cannot be read off ``net``.
     """
+    return ascent_lower_bounds(net, {block_name: block}, dim=dim, data=data, norm=norm, starts=starts, steps=steps,
+                               lr=lr, scale=scale, box=box, surrogate=surrogate, seed=seed,
+                               time_limit=time_limit)[block_name]
+
+
+def ascent_lower_bounds(
+    net: nn.Module | NetworkSpec | TorchFn,
+    blocks: Mapping[str, slice | Sequence[int] | np.ndarray | None],
+    *,
+    dim: int | None = None,
+    data: np.ndarray | torch.Tensor | None = None,
+    norm: str = "l2",
+    starts: int = 64,
+    steps: int = 100,
+    lr: float = 0.05,
+    scale: float | None = None,
+    box: tuple[np.ndarray | float, np.ndarray | float] | None = None,
+    surrogate: nn.Module | TorchFn | None = None,
+    seed: int = 0,
+    time_limit: float | None = None,
+) -> dict[str, LipschitzResult]:
+    """:func:`ascent_lower_bound` for several input blocks in one ascent.
+
+    The ``starts`` are shared out among the blocks (each block's own best data points and restarts, each
+    start ascending its block's norm), and at every iterate the norm of *every* block is recorded from
+    column slices of the same Jacobians, so a block gains from the others' starts (a residual model's
+    full-input and state blocks nearly coincide) at the cost of one ascent.  Arguments as in
+    :func:`ascent_lower_bound` (``blocks``: name → input columns, ``None`` = all inputs).
+
+    Returns:
+        Block name → lower bound (never below that block's data bound when ``data`` is given).
+    """
     check_norm(norm)
     if starts < 1 or steps < 0:
         raise ValueError(f"need starts >= 1 and steps >= 0, got starts={starts}, steps={steps}.")
+    if not blocks:
+        raise ValueError("give at least one block (None = all inputs).")
     t0 = time.perf_counter()
     fn = as_function(net)
     plain = spec_of(net) if surrogate is None else None
@@ -398,28 +436,13 @@ def ascent_lower_bound(
     elif isinstance(surrogate, nn.Module):
         surrogate = as_function(surrogate)
     gen = torch.Generator().manual_seed(seed)
-    best, arg = -1.0, None
+    names = list(blocks)
+    nb = len(names)
+    share = [starts // nb + (1 if k < starts % nb else 0) for k in range(nb)]
+    share = [max(1, c) for c in share]
     if data is not None:
         pts = _to_points(data)
         n = pts.shape[1]
-        idx = _block(block, n)
-        # the data bound itself (same code path, so the ascent can never end below it)
-        (data_norms,), _ = _block_jacobian_norms(net, pts, [idx], norm, 512)
-        order = torch.argsort(data_norms, descending=True)
-        best, arg = float(data_norms[order[0]]), pts[order[0]].clone()
-        center = pts.mean(0)
-        spread = pts.std(0) if pts.shape[0] > 1 else torch.zeros(n, dtype=torch.float64)
-        fallback = float(spread.max()) if float(spread.max()) > 0 else 1.0
-        sc = torch.where(spread > 0, spread, torch.full_like(spread, fallback)) if scale is None else torch.full((n,), float(scale), dtype=torch.float64)
-        n_top = min((starts + 1) // 2, pts.shape[0])
-        n_near = (starts - n_top + 1) // 2
-        n_far = starts - n_top - n_near
-        pick = torch.randint(0, pts.shape[0], (n_near,), generator=gen)
-        x0 = torch.cat([
-            pts[order[:n_top]],
-            pts[pick] + 0.1 * sc * torch.randn(n_near, n, generator=gen, dtype=torch.float64),
-            center + sc * torch.randn(n_far, n, generator=gen, dtype=torch.float64),
-        ])
     else:
         if dim is None:
             if isinstance(net, NetworkSpec):
@@ -429,80 +452,120 @@ def ascent_lower_bound(
             else:
                 raise ValueError("pass `dim` (the input dimension) or `data` for the ascent starts.")
         n = int(dim)
-        idx = _block(block, n)
+    idx = [_block(blocks[k], n) for k in names]
+    best = [-1.0] * nb
+    arg: list[torch.Tensor | None] = [None] * nb
+    n_top = [0] * nb
+    if data is not None:
+        # the data bounds themselves (same code path, so the ascent can never end below them)
+        data_norms, _ = _block_jacobian_norms(net, pts, idx, norm, 512)
+        center = pts.mean(0)
+        spread = pts.std(0) if pts.shape[0] > 1 else torch.zeros(n, dtype=torch.float64)
+        fallback = float(spread.max()) if float(spread.max()) > 0 else 1.0
+        sc = (torch.where(spread > 0, spread, torch.full_like(spread, fallback)) if scale is None
+              else torch.full((n,), float(scale), dtype=torch.float64))
+        groups = []
+        for k, vals in enumerate(data_norms):
+            order = torch.argsort(vals, descending=True)
+            best[k], arg[k] = float(vals[order[0]]), pts[order[0]].clone()
+            n_top[k] = min((share[k] + 1) // 2, pts.shape[0])
+            n_near = (share[k] - n_top[k] + 1) // 2
+            n_far = share[k] - n_top[k] - n_near
+            pick = torch.randint(0, pts.shape[0], (n_near,), generator=gen)
+            groups.append(torch.cat([
+                pts[order[: n_top[k]]],
+                pts[pick] + 0.1 * sc * torch.randn(n_near, n, generator=gen, dtype=torch.float64),
+                center + sc * torch.randn(n_far, n, generator=gen, dtype=torch.float64),
+            ]))
+        x0 = torch.cat(groups)
+    else:
         sc = torch.full((n,), 1.0 if scale is None else float(scale), dtype=torch.float64)
         center = torch.zeros(n, dtype=torch.float64)
-        x0 = center + sc * torch.randn(starts, n, generator=gen, dtype=torch.float64)
+        x0 = center + sc * torch.randn(sum(share), n, generator=gen, dtype=torch.float64)
+    first = np.cumsum([0, *share])
     lo = hi = None
     if box is not None:
         lo = torch.as_tensor(np.broadcast_to(np.asarray(box[0], dtype=np.float64), (n,)).copy())
         hi = torch.as_tensor(np.broadcast_to(np.asarray(box[1], dtype=np.float64), (n,)).copy())
         x0 = torch.clamp(x0, lo, hi)
+    # one Jacobian per iterate for all blocks: of the one block, or of all inputs (then sliced)
+    jac_cols = idx[0] if nb == 1 else None
+    slices = [None] * nb if nb == 1 else [None if c is None else torch.as_tensor(c, dtype=torch.long) for c in idx]
     # optimise z with x = center + sc ⊙ z: one step size for inputs of any scale
     z = ((x0 - center) / sc).clone().requires_grad_(True)
     opt = torch.optim.Adam([z], lr=lr)
-    rows: torch.Tensor | None = None
-    v_top: torch.Tensor | None = None
-    m_out, done = None, 0
+    rows: list[torch.Tensor | None] = [None] * nb
+    v_top: list[torch.Tensor | None] = [None] * nb
+    m_out, done = 0, 0
 
-    def _record(vals: torch.Tensor, pts_: torch.Tensor) -> None:
-        nonlocal best, arg
-        j = int(torch.argmax(vals))
-        if float(vals[j]) > best:
-            best, arg = float(vals[j]), pts_[j].detach().clone()
+    def cols(j: torch.Tensor, k: int) -> torch.Tensor:
+        return j if slices[k] is None else j[:, :, slices[k]]
 
     with blas_threads(1):
         for _ in range(steps + 1):
             x = center + sc * z
             if closed is not None:  # plain MLP: closed form (a ReLU net ascends its Softplus slopes)
-                real = closed(x if not relu else x.detach(), idx)
+                real = closed(x if not relu else x.detach(), jac_cols)
             else:
-                real = jacobians(fn, x if surrogate is None else x.detach(), block=idx)
+                real = jacobians(fn, x if surrogate is None else x.detach(), block=jac_cols)
             m_out = int(real.shape[1])
-            _record(operator_norm(real.detach(), norm), x)  # type: ignore[arg-type]
+            with torch.no_grad():
+                for k in range(nb):
+                    vals = operator_norm(cols(real.detach(), k), norm)
+                    j = int(torch.argmax(vals))
+                    if float(vals[j]) > best[k]:
+                        best[k], arg[k] = float(vals[j]), x[j].detach().clone()
             if done == steps or (time_limit is not None and time.perf_counter() - t0 > time_limit):
                 break
             if closed is not None:
-                jac = closed(x, idx, beta=20.0) if relu else real
+                jac = closed(x, jac_cols, beta=20.0) if relu else real
             else:
-                jac = real if surrogate is None else jacobians(surrogate, x, block=idx)
+                jac = real if surrogate is None else jacobians(surrogate, x, block=jac_cols)
             if not jac.requires_grad:  # the Jacobian is constant (an affine map): nothing to ascend
                 break
-            if norm == "l2" and min(jac.shape[1], jac.shape[2]) > 1:
-                # ‖J‖₂ = max uᵀJv: its gradient is that of uᵀJv at the top singular pair (Danskin), found by
-                # a few power steps warm-started from the last (no SVD to differentiate through)
-                with torch.no_grad():
-                    jd = jac.detach()
-                    if v_top is None:
-                        v_top = torch.ones(jd.shape[0], jd.shape[2], dtype=jd.dtype)
-                    for _ in range(4):
-                        u_top = torch.nn.functional.normalize(torch.bmm(jd, v_top[:, :, None])[:, :, 0], dim=1)
-                        v_top = torch.nn.functional.normalize(torch.bmm(jd.transpose(1, 2), u_top[:, :, None])[:, :, 0], dim=1)
-                objective = torch.einsum("bi,bij,bj->b", u_top, jac, v_top)
-            elif norm == "linf" and m_out > 1:
-                if rows is None:  # each start ascends one row: the largest at its start, else rows in turn
-                    rows = jac.detach().abs().sum(-1).argmax(-1)
-                    n_top_rows = n_top if data is not None else 0
-                    rows[n_top_rows:] = torch.arange(len(rows) - n_top_rows) % m_out
-                objective = jac.abs().sum(-1).gather(1, rows[:, None]).squeeze(1)
-            else:
-                objective = operator_norm(jac, norm)
+            objective = torch.zeros((), dtype=torch.float64)
+            for k in range(nb):
+                jk = cols(jac[first[k]: first[k + 1]], k)
+                if norm == "l2" and min(jk.shape[1], jk.shape[2]) > 1:
+                    # ‖J‖₂ = max uᵀJv: its gradient is that of uᵀJv at the top singular pair (Danskin),
+                    # found by a few power steps warm-started from the last (no SVD to differentiate)
+                    with torch.no_grad():
+                        jd = jk.detach()
+                        v = v_top[k] if v_top[k] is not None else torch.ones(jd.shape[0], jd.shape[2], dtype=jd.dtype)
+                        for _ in range(4):
+                            u = torch.nn.functional.normalize(torch.bmm(jd, v[:, :, None])[:, :, 0], dim=1)
+                            v = torch.nn.functional.normalize(torch.bmm(jd.transpose(1, 2), u[:, :, None])[:, :, 0], dim=1)
+                        v_top[k] = v
+                    objective = objective + torch.einsum("bi,bij,bj->", u, jk, v)
+                elif norm == "linf" and m_out > 1:
+                    if rows[k] is None:  # each start ascends one row: the largest at its start, else in turn
+                        r = jk.detach().abs().sum(-1).argmax(-1)
+                        r[n_top[k]:] = torch.arange(len(r) - n_top[k]) % m_out
+                        rows[k] = r
+                    objective = objective + jk.abs().sum(-1).gather(1, rows[k][:, None]).sum()
+                else:
+                    objective = objective + operator_norm(jk, norm).sum()  # type: ignore[union-attr]
             opt.zero_grad(set_to_none=True)
-            (-objective.sum()).backward()  # type: ignore[union-attr]
+            (-objective).backward()
             opt.step()
             if lo is not None:
                 with torch.no_grad():
                     z.copy_((torch.clamp(center + sc * z, lo, hi) - center) / sc)
             done += 1
-    return LipschitzResult(
-        value=max(best, 0.0),
-        norm=norm,  # type: ignore[arg-type]
-        method="ascent",
-        status="computed",
-        kind="lower",
-        solve_time=time.perf_counter() - t0,
-        block=block_name,
-        input_dim=n if idx is None else int(idx.size),
-        output_dim=m_out,
-        details={"argmax": None if arg is None else arg.numpy(), "starts": starts, "steps": done},
-    )
+    elapsed = (time.perf_counter() - t0) / nb
+    return {
+        name: LipschitzResult(
+            value=max(best[k], 0.0),
+            norm=norm,  # type: ignore[arg-type]
+            method="ascent",
+            status="computed",
+            kind="lower",
+            solve_time=elapsed,
+            block=name,
+            input_dim=n if idx[k] is None else int(idx[k].size),
+            output_dim=m_out,
+            details={"argmax": None if arg[k] is None else arg[k].numpy(), "starts": share[k], "steps": done,
+                     "shared_starts": int(sum(share))},
+        )
+        for k, name in enumerate(names)
+    }
