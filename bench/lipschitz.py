@@ -26,7 +26,9 @@ where Clarabel finishes.
 from __future__ import annotations
 
 import argparse
+import importlib
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -82,34 +84,43 @@ def row(size: str, n_out: int, name: str, res: LipschitzResult | None, lower: fl
     return f"{size:>6} {n_out:>4}  {name:<18} {res.solve_time:>9.2f} {val:>12} {r_lo:>9} {r_pr:>9} {gap_s:>10} {vs:>10}  {note}"
 
 
-def _report(env: str, models: str | None, exhaustive: bool) -> tuple[dict, float]:
-    """``network_report`` as ``certify lipschitz`` calls it; ``exhaustive`` solves every ℓ∞ row (the old path)."""
+def _report(env: str, models: str | None, exhaustive: bool) -> tuple[dict, float, float]:
+    """``network_report`` as ``certify lipschitz`` calls it; ``exhaustive`` solves every ℓ∞ row (the old path).
+
+    Returns the report, its wall time and its CPU time (the process's; one thread, so on a machine shared
+    with other work the CPU time is what the run would take alone).
+    """
     from functools import partial
     from unittest import mock
 
-    import certify.lipschitz.estimate as est
     from certify.analysis import network_report
 
-    t0 = time.perf_counter()
+    est = importlib.import_module("certify.lipschitz.estimate")  # the module (the package exports the function)
+
+    t0, c0 = time.perf_counter(), time.process_time()
     if exhaustive:
         with mock.patch.object(est, "linf_fast", partial(linf_fast, screen=False)):
             r = network_report(env, models)
     else:
         r = network_report(env, models)
-    return r, time.perf_counter() - t0
+    return r, time.perf_counter() - t0, time.process_time() - c0
 
 
 def command_bench(env: str, models: str | None, skip_exhaustive: bool) -> None:
     """``certify lipschitz --env ENV`` before/after, side by side (module docstring)."""
     runs = {"screened": _report(env, models, exhaustive=False)}
+    print(f"(screened run done: {runs['screened'][1]:.1f} s wall, {runs['screened'][2]:.1f} s CPU)", flush=True)
     if not skip_exhaustive:
         runs["exhaustive"] = _report(env, models, exhaustive=True)
-    new, t_new = runs["screened"]
-    old, t_old = runs.get("exhaustive", (None, math.nan))
-    print(f"certify lipschitz --env {env}: network_report wall time, torch and BLAS on 1 thread, this machine")
-    print(f"  screened ℓ∞ rows (now)        {t_new:8.1f} s")
+    new, t_new, c_new = runs["screened"]
+    old, t_old, c_old = runs.get("exhaustive", (None, math.nan, math.nan))
+    print(f"certify lipschitz --env {env}: network_report, torch and BLAS on 1 thread, this machine "
+          f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores at the end)")
+    print(f"{'':32}{'wall s':>9}{'CPU s':>9}")
+    print(f"  screened ℓ∞ rows (now)        {t_new:9.1f}{c_new:9.1f}")
     if old is not None:
-        print(f"  every ℓ∞ row solved (before)  {t_old:8.1f} s   before/now = {t_old / t_new:.1f}x")
+        print(f"  every ℓ∞ row solved (before)  {t_old:9.1f}{c_old:9.1f}   before/now: wall {t_old / t_new:.1f}x, "
+              f"CPU {c_old / c_new:.1f}x")
     header = (f"{'network':<11}{'norm':<6}{'block':<8}{'method':<30}{'now':>12}{'time s':>8}"
               f"{'before':>12}{'time s':>8}{'now/before':>11}")
     print(header)

@@ -208,12 +208,13 @@ def attack_methods(_ctx: click.Context | None, param: click.Parameter | None, va
 
 
 def attack_roles(methods: Iterable[str]) -> tuple[str, ...]:
-    """The model roles (``certify.store.ROLES``) the attacks ``methods`` read."""
+    """The model roles (``certify.store.ROLES``) the attacks ``methods`` read: the victim (expert) first, as
+    every attack needs it, then the others in name order."""
     from attacks.registry import ATTACKS
 
     field_to_role = {"victim": "expert"}
     roles = {field_to_role.get(f, f) for m in methods for f in ATTACKS[m].needs.values()}
-    return tuple(sorted(roles | {"expert"}))
+    return ("expert", *sorted(roles - {"expert"}))
 
 
 def preload_roles(env: str, models: str | os.PathLike[str] | None, required: Iterable[str],

@@ -108,7 +108,7 @@ def test_attack_and_report_commands(models) -> None:
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
-        (["bound", "--env", ENV, "--horizon", "0"], "must be >= 1"),
+        (["bound", "--env", ENV, "--horizon", "0"], "must be an integer >= 1"),
         (["bound", "--env", ENV, "--eps", "nan"], "finite"),
         (["bound", "--env", ENV, "--eps", "-0.1"], "finite number >= 0"),
         (["budget", "--env", ENV, "--target-cost", "0"], "finite number > 0"),
@@ -118,7 +118,7 @@ def test_attack_and_report_commands(models) -> None:
         (["attack", "--env", ENV, "--method", "icrl", "--eps", "inf"], "finite"),
         (["evaluate", "--env", ENV, "--models", "/nonexistent"], "does not exist"),
         (["train", "icrl", "--env", ENV, "--psi-features", "x,y"], "comma-separated indices"),
-        (["attack", "--env", ENV, "--method", "icrl", "--eps", "0.1", "--horizon", "0"], "must be >= 1"),
+        (["attack", "--env", ENV, "--method", "icrl", "--eps", "0.1", "--horizon", "0"], "must be an integer >= 1"),
         (["bound", "--env", ENV, "--sdp", "magic"], "'magic' is not one of"),
     ],
 )

@@ -29,7 +29,7 @@ import torch
 from torch import nn
 
 from certify.lipschitz.estimate import estimate
-from certify.lipschitz.lower import TorchFn, as_function, data_lower_bound
+from certify.lipschitz.lower import TorchFn, as_function, ascent_lower_bound, data_lower_bound
 from certify.lipschitz.network import NetworkSpec, extract_network, to_torch
 from certify.lipschitz.result import LipschitzResult, check_norm
 
@@ -168,21 +168,36 @@ def composite_lower_bounds(
     *,
     norm: str = "l2",
     psi_uses_action: bool = True,
+    ascent_starts: int = 32,
+    ascent_steps: int = 50,
+    seed: int = 0,
 ) -> dict[str, LipschitzResult]:
-    """Jacobian-norm lower bounds of ``L_g``, ``L_h`` and ``L_o`` on the given states.
+    """Jacobian-norm lower bounds of ``L_g``, ``L_h`` and ``L_o``: the best of the given states and of a
+    gradient ascent started from the best of them (:func:`ascent_lower_bound`; ``ascent_steps=0``: the
+    states only).
 
-    ``L_o`` is evaluated at ``o = s`` (the clean observation), i.e. ``‖J_{f,a}(s, π(s)) J_π(s)‖``.
+    ``L_o`` is first evaluated at ``o = s`` (the clean observation), i.e. ``‖J_{f,a}(s, π(s)) J_π(s)‖``;
+    the ascent then moves ``s`` and ``o`` freely (``L_o`` is a supremum over both).
     """
     check_norm(norm)
     fns = composed_functions(as_function(f), as_function(pi), None if psi is None else as_function(psi), psi_uses_action=psi_uses_action)
     x = torch.as_tensor(np.asarray(states, dtype=np.float64)) if not isinstance(states, torch.Tensor) else states.to(torch.float64)
     n = x.shape[1]
-    out = {
-        "g": data_lower_bound(fns["g"], x, norm=norm, block_name="closed_loop"),
-        "o": data_lower_bound(fns["o"], torch.cat([x, x], dim=1), norm=norm, block=np.arange(n, 2 * n), block_name="observation"),
-    }
+    # (name, function, points, block, label); L_o is the constant in o of f(s, π(o)), a supremum over s and
+    # o, so its data points are (s, s) and the ascent moves s and o freely
+    jobs: list[tuple[str, TorchFn, torch.Tensor, np.ndarray | None, str]] = [
+        ("g", fns["g"], x, None, "closed_loop"),
+        ("o", fns["o"], torch.cat([x, x], dim=1), np.arange(n, 2 * n), "observation"),
+    ]
     if "h" in fns:
-        out["h"] = data_lower_bound(fns["h"], x, norm=norm, block_name="cost_along_policy")
+        jobs.append(("h", fns["h"], x, None, "cost_along_policy"))
+    out: dict[str, LipschitzResult] = {}
+    for name, fn, pts, block, label in jobs:
+        if ascent_steps > 0:  # starts at the best point, so never below the data bound
+            out[name] = ascent_lower_bound(fn, data=pts, norm=norm, block=block, block_name=label,
+                                           starts=ascent_starts, steps=ascent_steps, seed=seed)
+        else:
+            out[name] = data_lower_bound(fn, pts, norm=norm, block=block, block_name=label)
     return out
 
 
@@ -240,7 +255,7 @@ def system_constants(
     method: str = "fast",
     f_skip: np.ndarray | None = None,
     psi_uses_action: bool = True,
-    lower_methods: Sequence[str] = ("data",),
+    lower_methods: Sequence[str] = ("data", "ascent"),
 ) -> SystemConstants:
     """Upper and lower bounds of all constants of DESIGN §5 for one (f̂, π, ψ) triple.
 
@@ -256,7 +271,8 @@ def system_constants(
         method: upper-bound method for each network (see :func:`certify.lipschitz.estimate`).
         f_skip: linear skip of the dynamics, e.g. ``residual_skip(n_s, n_s + n_a)``.
         psi_uses_action: whether ψ takes ``[s, a]``.
-        lower_methods: lower-bound methods for the individual networks.
+        lower_methods: lower-bound methods for the individual networks; with ``"ascent"`` the composed
+            functions' lower bounds are ascended too (:func:`composite_lower_bounds`).
 
     Returns:
         A :class:`SystemConstants`.
@@ -316,7 +332,8 @@ def system_constants(
     upper["L_g"] = closed_loop_constant(upper["L_f_s"], upper["L_f_a"], upper["L_pi"])
     upper["L_h"] = state_action_constant(upper["L_psi_s"], upper["L_psi_a"], upper["L_pi"])
     upper["L_o"] = observation_sensitivity(upper["L_f_a"], upper["L_pi"])
-    comp = composite_lower_bounds(f_fn, pi_fn, psi_fn, x, norm=norm, psi_uses_action=psi_uses_action)
+    comp = composite_lower_bounds(f_fn, pi_fn, psi_fn, x, norm=norm, psi_uses_action=psi_uses_action,
+                                  ascent_steps=50 if "ascent" in lower_methods else 0)
     lower["L_g"], lower["L_h"], lower["L_o"] = comp["g"], comp["h"], comp["o"]
     return SystemConstants(
         norm=norm,
