@@ -189,6 +189,17 @@ def _out_option(func: Callable[..., Any]) -> Callable[..., Any]:
     )(func)
 
 
+#: Names the commands used before the rules moved to :mod:`certify.validate` (kept so that code written
+#: against them keeps working); each is the validator itself, not a second copy of its rule.
+_positive = validate.positive_int
+_finite_eps = validate.eps_value
+
+
+def _parse_floats(text: str, flag: str) -> list[float]:
+    """Comma-separated budgets (:func:`certify.validate.parse_eps_list`, the one rule) as a list."""
+    return list(validate.parse_eps_list(text, hint=flag))
+
+
 def _out_dir(env: str, out: str | None, sub: str | None = None) -> Path:
     """The output folder of a command (``--out``, default ``runs/<env>[/sub]``), checked usable before any work."""
     from certify.pipeline import default_out
