@@ -365,8 +365,9 @@ def _screened_rows(spec: NetworkSpec, variant: str, hints: Sequence[Multipliers]
         if joint is None and len(open_rows) > 2 and (best > 0 or not pool):
             # one program over all rows (scaled to comparable size) bounds every row at once
             scale = 1.0 / np.maximum(proxy, 1e-300)
+            # (it only prunes, so a looser tolerance will do: the maximum comes from a row's own program)
             joint = fast_lipsdp(_scaled_outputs(spec, scale / scale.max()), variant=variant, input_norm="linf",
-                                margin=margin, **kwargs)
+                                margin=margin, **{**kwargs, "rel_tol": max(float(kwargs.get("rel_tol", 0.0)), 1e-4)})
             add(_geolip_multipliers(joint))
             continue
         order = est if np.isfinite(est[open_rows]).any() else proxy
