@@ -27,6 +27,19 @@ For a scalar output ``f``, the ℓ∞ → |·| constant is ``sup_x ‖∇f(x)‖
 For vector outputs the ℓ∞ → ℓ∞ constant is ``max_i`` of the scalar constants of the rows
 (``per_output=True``); a single ℓ∞ → ℓ2 bound (which also bounds ℓ∞ → ℓ∞) is the cheaper
 alternative.
+
+*Screening the rows* (``linf_fast(..., screen=True)``, the default). ``K`` above depends on the
+network and the multipliers but not on the output row (only ``b`` does), so one set of multipliers
+bounds every row: ``β_i = b_iᵀ(−K)⁻¹b_i`` from one Cholesky factor, certified per row by the same
+mapping and verifier as the row's own. The maximum over rows needs only the largest row's own
+optimum; every other row needs *some* certified bound below it. So: one program over all rows
+(outputs scaled to comparable size by :func:`interval_row_bounds`, an ℓ∞ → ℓ2 program whose
+multipliers bound each row), then the rows that can still be the largest are solved, the first to
+optimality and the others only until their bound is below it. The result equals the maximum of
+solving every row (each solved row gives the same optimum; an unsolved row's certified bound is below
+a solved row's) at the cost of a few programs; multipliers found for the full input, restricted to
+an input block (``τ[block]``, ``t``; a principal submatrix of ``−K`` stays definite and
+``b_Bᵀ(−K_BB)⁻¹b_B ≤ bᵀ(−K)⁻¹b``), are valid for the block and are passed on as ``hints``.
 """
 
 from __future__ import annotations
