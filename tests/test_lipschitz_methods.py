@@ -166,3 +166,23 @@ def test_full_input_multipliers_restricted_to_a_block_are_sound_hints() -> None:
     data = np.random.default_rng(0).normal(scale=2.0, size=(400, 5))
     jac = spec.jacobians(data)[:, :, block]
     assert np.abs(jac).sum(-1).max() <= hinted.value
+
+
+def test_composite_lower_bounds_ascend_above_the_states() -> None:
+    """The closed-loop, observation and cost composites start at the best state and climb."""
+    from certify.lipschitz import composite_lower_bounds, residual_skip, to_torch
+    from certify.lipschitz.network import extract_network
+
+    f = _net(31, 5, [8], 3, "tanh", False)
+    pi = _net(32, 3, [6], 2, "tanh", False)
+    psi = _net(33, 3, [6], 1, "tanh", True)
+    states = np.random.default_rng(34).normal(scale=0.3, size=(48, 3))
+    f_fn = to_torch(extract_network(f, skip=residual_skip(3, 5)))
+    for norm in ("l2", "linf"):
+        plain = composite_lower_bounds(f_fn, pi, psi, states, norm=norm, psi_uses_action=False, ascent_steps=0)
+        climbed = composite_lower_bounds(f_fn, pi, psi, states, norm=norm, psi_uses_action=False)
+        for key in ("g", "o", "h"):
+            assert climbed[key].value >= plain[key].value, (norm, key)
+        assert any(climbed[k].value > 1.01 * plain[k].value for k in ("g", "o", "h")), norm
+    # (that they stay below the certified constants, with the ascent now on by default, is
+    # test_lipschitz.py::test_system_constants_with_residual_dynamics_are_consistent)
