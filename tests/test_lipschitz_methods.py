@@ -180,7 +180,8 @@ def test_composite_lower_bounds_ascend_above_the_states() -> None:
     f_fn = to_torch(extract_network(f, skip=residual_skip(3, 5)))
     for norm in ("l2", "linf"):
         plain = composite_lower_bounds(f_fn, pi, psi, states, norm=norm, psi_uses_action=False, ascent_steps=0)
-        climbed = composite_lower_bounds(f_fn, pi, psi, states, norm=norm, psi_uses_action=False)
+        climbed = composite_lower_bounds(f_fn, pi, psi, states, norm=norm, psi_uses_action=False,
+                                         ascent_starts=8, ascent_steps=20)
         for key in ("g", "o", "h"):
             assert climbed[key].value >= plain[key].value, (norm, key)
         assert any(climbed[k].value > 1.01 * plain[k].value for k in ("g", "o", "h")), norm
