@@ -11,8 +11,12 @@ issue 17) and with the screened rows (:func:`certify.lipschitz.linf.linf_fast`, 
 default).  It prints, per network, norm and block, both certified values and times and their ratios, the
 wall time of each whole run and its ratio, and each network's certified ÷ best lower bound (ℓ2 and ℓ∞,
 per block).  ``--skip-exhaustive`` runs only the screened path (the exhaustive one takes ~10 min on 2 cores).
+Measured (issue 17, ant_velocity, 2 cores shared with training runs, load average ~5): every row solved
+1880 s wall / 786 s CPU, screened 189 s wall / 95 s CPU (9.9x / 8.3x), every certified value identical
+(now/before = 1.000000); ``certify lipschitz --env ant_velocity`` itself 14:14 → 2:17 wall (555 → 107 s
+user).
 
-For each tanh MLP (PyTorch default initialisation, fixed seed) it prints, per method, the solve
+Without ``--command``: for each tanh MLP (PyTorch default initialisation, fixed seed) it prints, per method, the solve
 time, the certified value and the ratios certified/lower and certified/product (lower = the best
 of a data and a gradient-ascent lower bound; product = product of spectral norms), and for the
 fast solver its certified optimality gap (primal vs dual objective) and its agreement with
