@@ -1,9 +1,22 @@
-"""LipSDP solve time and tightness by network size and method, measured side by side in one run.
+"""LipSDP solve time and tightness by network size and method, measured side by side in one run; and
+``certify lipschitz`` on an env's shipped networks, today's ℓ∞ path beside the screened one.
 
 Usage: ``python bench/lipschitz.py [--sizes 2x64 2x128 2x256 3x256] [--outputs 1 30]
-[--input 30] [--timeout 60] [--reference-sizes 2x16 2x32]``
+[--input 30] [--timeout 60] [--reference-sizes 2x16 2x32]``, or
+``python bench/lipschitz.py --command ant_velocity [--models DIR] [--skip-exhaustive]``
 
-For each tanh MLP (PyTorch default initialisation, fixed seed) it prints, per method, the solve
+``--command ENV`` runs what ``certify lipschitz --env ENV`` runs (:func:`certify.analysis.network_report`)
+twice in one process: with the ℓ∞ per-output certificates solved row by row for every row (the path before
+issue 17) and with the screened rows (:func:`certify.lipschitz.linf.linf_fast`, ``screen=True``: the
+default).  It prints, per network, norm and block, both certified values and times and their ratios, the
+wall time of each whole run and its ratio, and each network's certified ÷ best lower bound (ℓ2 and ℓ∞,
+per block).  ``--skip-exhaustive`` runs only the screened path (the exhaustive one takes ~10 min on 2 cores).
+Measured (issue 17, ant_velocity, 2 cores shared with training runs, load average ~5): every row solved
+1880 s wall / 786 s CPU, screened 189 s wall / 95 s CPU (9.9x / 8.3x), every certified value identical
+(now/before = 1.000000); ``certify lipschitz --env ant_velocity`` itself 14:14 → 2:17 wall (555 → 107 s
+user).
+
+Without ``--command``: for each tanh MLP (PyTorch default initialisation, fixed seed) it prints, per method, the solve
 time, the certified value and the ratios certified/lower and certified/product (lower = the best
 of a data and a gradient-ascent lower bound; product = product of spectral norms), and for the
 fast solver its certified optimality gap (primal vs dual objective) and its agreement with
@@ -17,7 +30,9 @@ where Clarabel finishes.
 from __future__ import annotations
 
 import argparse
+import importlib
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -73,8 +88,76 @@ def row(size: str, n_out: int, name: str, res: LipschitzResult | None, lower: fl
     return f"{size:>6} {n_out:>4}  {name:<18} {res.solve_time:>9.2f} {val:>12} {r_lo:>9} {r_pr:>9} {gap_s:>10} {vs:>10}  {note}"
 
 
+def _report(env: str, models: str | None, exhaustive: bool) -> tuple[dict, float, float]:
+    """``network_report`` as ``certify lipschitz`` calls it; ``exhaustive`` solves every ℓ∞ row (the old path).
+
+    Returns the report, its wall time and its CPU time (the process's; one thread, so on a machine shared
+    with other work the CPU time is what the run would take alone).
+    """
+    from functools import partial
+    from unittest import mock
+
+    from certify.analysis import network_report
+
+    est = importlib.import_module("certify.lipschitz.estimate")  # the module (the package exports the function)
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    if exhaustive:
+        with mock.patch.object(est, "linf_fast", partial(linf_fast, screen=False)):
+            r = network_report(env, models)
+    else:
+        r = network_report(env, models)
+    return r, time.perf_counter() - t0, time.process_time() - c0
+
+
+def command_bench(env: str, models: str | None, skip_exhaustive: bool) -> None:
+    """``certify lipschitz --env ENV`` before/after, side by side (module docstring)."""
+    runs = {"screened": _report(env, models, exhaustive=False)}
+    print(f"(screened run done: {runs['screened'][1]:.1f} s wall, {runs['screened'][2]:.1f} s CPU)", flush=True)
+    if not skip_exhaustive:
+        runs["exhaustive"] = _report(env, models, exhaustive=True)
+    new, t_new, c_new = runs["screened"]
+    old, t_old, c_old = runs.get("exhaustive", (None, math.nan, math.nan))
+    print(f"certify lipschitz --env {env}: network_report, torch and BLAS on 1 thread, this machine "
+          f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores at the end)")
+    print(f"{'':32}{'wall s':>9}{'CPU s':>9}")
+    print(f"  screened ℓ∞ rows (now)        {t_new:9.1f}{c_new:9.1f}")
+    if old is not None:
+        print(f"  every ℓ∞ row solved (before)  {t_old:9.1f}{c_old:9.1f}   before/now: wall {t_old / t_new:.1f}x, "
+              f"CPU {c_old / c_new:.1f}x")
+    header = (f"{'network':<11}{'norm':<6}{'block':<8}{'method':<30}{'now':>12}{'time s':>8}"
+              f"{'before':>12}{'time s':>8}{'now/before':>11}")
+    print(header)
+    print("-" * len(header))
+    for role, entry in new["networks"].items():
+        for norm, rep in entry.items():
+            for k, res in enumerate(rep["results"]):
+                if res["kind"] != "upper" or res["method"] == "product":
+                    continue
+                line = (f"{role:<11}{norm:<6}{res['block']:<8}{res['method']:<30}{res['value']:>12.6g}"
+                        f"{res['solve_time']:>8.1f}")
+                if old is not None:
+                    was = old["networks"][role][norm]["results"][k]
+                    line += f"{was['value']:>12.6g}{was['solve_time']:>8.1f}{res['value'] / was['value']:>11.6f}"
+                print(line)
+    print()
+    print("certified ÷ best lower bound (now): aim ≤ 1.5")
+    print(f"{'network':<11}{'norm':<6}{'block':<8}{'lower':>11}{'(method)':>10}{'certified':>12}{'ratio':>8}")
+    for role, entry in new["networks"].items():
+        for norm, rep in entry.items():
+            for block, best in rep["best"].items():
+                lower = max((r for r in rep["results"] if r["kind"] == "lower" and r["block"] == block),
+                            key=lambda r: r["value"])
+                print(f"{role:<11}{norm:<6}{block:<8}{best['lower']:>11.5g}{lower['method']:>10}{best['upper']:>12.5g}"
+                      f"{best['upper'] / best['lower']:>8.2f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--command", metavar="ENV", default=None,
+                    help="bench `certify lipschitz --env ENV` (before/after) instead of the size sweep")
+    ap.add_argument("--models", default=None, help="with --command: a models folder (default: the shipped)")
+    ap.add_argument("--skip-exhaustive", action="store_true", help="with --command: only the screened path")
     ap.add_argument("--sizes", nargs="+", default=["2x64", "2x128", "2x256", "3x256"])
     ap.add_argument("--reference-sizes", nargs="*", default=["2x16", "2x32"])
     ap.add_argument("--outputs", nargs="+", type=int, default=[1, 30])
@@ -82,6 +165,10 @@ def main() -> None:
     ap.add_argument("--timeout", type=float, default=60.0, help="per-solve limit for Clarabel and SCS")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
+    torch.set_num_threads(1)
+    if args.command is not None:
+        command_bench(args.command, args.models, args.skip_exhaustive)
+        return
 
     sizes = args.reference_sizes + args.sizes
     header = (

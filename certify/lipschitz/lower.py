@@ -47,6 +47,7 @@ __all__ = [
     "data_lower_bounds",
     "spec_of",
     "ascent_lower_bound",
+    "ascent_lower_bounds",
 ]
 
 TorchFn = Callable[[torch.Tensor], torch.Tensor]
@@ -161,6 +162,54 @@ def spec_of(net: nn.Module | NetworkSpec | TorchFn) -> NetworkSpec | None:
         except TypeError:
             return None
     return None
+
+
+class _ClosedFormJacobian:
+    """Batched, differentiable Jacobians of a plain MLP in closed form (torch, float64).
+
+    ``J(x) = σ'(·) (W_l D_l(x) W_{l−1} ⋯ D_1(x) W_0 + C)`` formed with one batched matrix product per layer
+    (the conventions of :meth:`NetworkSpec.jacobians`), from the output side when there are fewer outputs
+    than block inputs and from the input side otherwise, differentiable in ``x``: the ascent's objective
+    without ``vmap(jacrev)``'s one backward pass per output.  With ``beta`` every ReLU's slope is that of
+    ``Softplus(beta)`` (the smooth surrogate the ascent follows).
+    """
+
+    def __init__(self, spec: NetworkSpec) -> None:
+        self.spec = spec
+        self.w = [torch.from_numpy(np.ascontiguousarray(w)) for w in spec.weights]
+        self.b = [torch.from_numpy(np.ascontiguousarray(b)) for b in spec.biases]
+        self.skip = None if spec.skip is None else torch.from_numpy(np.ascontiguousarray(spec.skip))
+
+    def __call__(self, x: torch.Tensor, block: np.ndarray | None = None, beta: float | None = None) -> torch.Tensor:
+        h, slopes = x, []
+        for w, b, act in zip(self.w[:-1], self.b[:-1], self.spec.activations):
+            z = h @ w.T + b
+            if act == "tanh":
+                h = torch.tanh(z)
+                slopes.append(1.0 - h * h)
+            elif beta is None:
+                h = torch.relu(z)
+                slopes.append((z > 0).to(z.dtype))
+            else:
+                h = torch.nn.functional.softplus(z, beta=beta)
+                slopes.append(torch.sigmoid(beta * z))
+        w0 = self.w[0] if block is None else self.w[0][:, torch.as_tensor(block, dtype=torch.long)]
+        ws = [w0, *self.w[1:]]
+        if ws[-1].shape[0] <= w0.shape[1]:  # reverse mode: rows of J
+            jac = ws[-1].expand(x.shape[0], *ws[-1].shape)
+            for k in range(len(slopes) - 1, -1, -1):
+                jac = (jac * slopes[k][:, None, :]) @ ws[k]
+        else:  # forward mode: columns of J
+            jac = w0.expand(x.shape[0], *w0.shape)
+            for k, slope in enumerate(slopes):
+                jac = ws[k + 1] @ (slope[:, :, None] * jac)
+        if self.skip is not None:
+            jac = jac + (self.skip if block is None else self.skip[:, torch.as_tensor(block, dtype=torch.long)])
+        if self.spec.output_slope != 1.0:  # the sigmoid output (the only one a NetworkSpec evaluates)
+            out = h @ self.w[-1].T + self.b[-1] + (0.0 if self.skip is None else x @ self.skip.T)
+            sig = torch.sigmoid(out)
+            jac = jac * (sig * (1.0 - sig))[:, :, None]
+        return jac
 
 
 def _block_jacobian_norms(
@@ -293,13 +342,24 @@ def ascent_lower_bound(
     seed: int = 0,
     time_limit: float | None = None,
 ) -> LipschitzResult:
-    """Gradient ascent on ``‖J_f(x)‖`` from many random starts (batched Adam steps).
+    """Gradient ascent on ``‖J_f(x)‖`` from the best data points and random restarts (batched Adam).
 
-    Starts are data points plus noise if ``data`` is given, else ``N(0, scale²)``. The search is
-    unconstrained (the Lipschitz constant is a supremum over all inputs) unless ``box = (lo, hi)``
-    is given, in which case iterates are clipped to it. Every iterate's Jacobian norm is evaluated
-    on the real function and the maximum is returned, so the value is a true lower bound however
-    the search behaves.
+    With ``data``, the Jacobian norm is first evaluated at every data point exactly as
+    :func:`data_lower_bound` does, so the result is never below the data bound; half of the starts
+    (rounded up) are the best data points themselves, the others random restarts (random data points
+    plus noise of 0.1 of each coordinate's spread, and draws from the data's per-coordinate
+    Gaussian). Without ``data`` the starts are ``N(0, scale²)``. Steps are taken in coordinates
+    normalised by each input's spread, so inputs on very different scales move alike. For the ℓ∞
+    norm of a vector output each start ascends one row's ``‖∇f_i‖₁`` (the row largest at its start,
+    or rows in turn for random starts), since the ℓ∞ constant is the largest row constant; for ℓ2
+    it ascends ``uᵀJv`` at the top singular pair (found by power steps; the gradient of ``‖J‖₂``).
+
+    The search is unconstrained (the Lipschitz constant is a supremum over all inputs) unless
+    ``box = (lo, hi)`` is given, in which case iterates are clipped to it. Every iterate's Jacobian
+    norm is evaluated on the real function and the maximum is returned, so the value is a true lower
+    bound however the search behaves. A function whose Jacobian does not depend on the input (an
+    affine map) is evaluated once: there is nothing to ascend.  Plain MLPs are differentiated in
+    closed form (:class:`_ClosedFormJacobian`), anything else by ``vmap(jacrev)``.
 
     Args:
         net: the function (``nn.Module``, :class:`NetworkSpec` or batched float64 callable).
@@ -310,8 +370,8 @@ def ascent_lower_bound(
         block_name: label for the report.
         starts: number of parallel starts.
         steps: ascent steps per start.
-        lr: Adam step size relative to ``scale``.
-        scale: input scale (default: data std, or 1).
+        lr: Adam step size relative to each input's scale.
+        scale: input scale (default: each coordinate's data spread, or 1).
         box: optional ``(lo, hi)`` bounds for the search.
         surrogate: smooth stand-in whose Jacobian norm is ascended (default: Softplus copy for ReLU
             modules, else the function itself).
@@ -319,26 +379,70 @@ def ascent_lower_bound(
         time_limit: optional wall-clock budget in seconds.
 
     Returns:
-        A lower bound, status ``"computed"``; ``details["argmax"]`` is the best point.
+        A lower bound, status ``"computed"``; ``details["argmax"]`` is the best point. For several
+        blocks of one network use :func:`ascent_lower_bounds` (one ascent, shared Jacobians).
+
+    Raises:
+        ValueError: for a bad norm, ``starts < 1``, ``steps < 0``, bad data, or neither ``dim`` nor
+            ``data`` when the input dimension cannot be read off ``net``.
+    """
+    return ascent_lower_bounds(net, {block_name: block}, dim=dim, data=data, norm=norm, starts=starts, steps=steps,
+                               lr=lr, scale=scale, box=box, surrogate=surrogate, seed=seed,
+                               time_limit=time_limit)[block_name]
+
+
+def ascent_lower_bounds(
+    net: nn.Module | NetworkSpec | TorchFn,
+    blocks: Mapping[str, slice | Sequence[int] | np.ndarray | None],
+    *,
+    dim: int | None = None,
+    data: np.ndarray | torch.Tensor | None = None,
+    norm: str = "l2",
+    starts: int = 64,
+    steps: int = 100,
+    lr: float = 0.05,
+    scale: float | None = None,
+    box: tuple[np.ndarray | float, np.ndarray | float] | None = None,
+    surrogate: nn.Module | TorchFn | None = None,
+    seed: int = 0,
+    time_limit: float | None = None,
+) -> dict[str, LipschitzResult]:
+    """:func:`ascent_lower_bound` for several input blocks in one ascent.
+
+    The ``starts`` are shared out among the blocks (each block's own best data points and restarts, each
+    start ascending its block's norm), and at every iterate the norm of *every* block is recorded from
+    column slices of the same Jacobians, so a block gains from the others' starts (a residual model's
+    full-input and state blocks nearly coincide) at the cost of one ascent.  Arguments as in
+    :func:`ascent_lower_bound` (``blocks``: name → input columns, ``None`` = all inputs).
+
+    Returns:
+        Block name → lower bound (never below that block's data bound when ``data`` is given).
     """
     check_norm(norm)
     if starts < 1 or steps < 0:
-        raise ValueError("need starts ≥ 1 and steps ≥ 0.")
+        raise ValueError(f"need starts >= 1 and steps >= 0, got starts={starts}, steps={steps}.")
+    if not blocks:
+        raise ValueError("give at least one block (None = all inputs).")
     t0 = time.perf_counter()
     fn = as_function(net)
-    if surrogate is None and isinstance(net, nn.Module):
+    plain = spec_of(net) if surrogate is None else None
+    closed = _ClosedFormJacobian(plain) if plain is not None else None
+    relu = plain is not None and "relu" in plain.activations
+    if closed is not None:
+        surrogate = None
+    elif surrogate is None and isinstance(net, nn.Module):
         sur_mod = smooth_surrogate(net)
         surrogate = None if sur_mod is None else as_function(sur_mod)
     elif isinstance(surrogate, nn.Module):
         surrogate = as_function(surrogate)
     gen = torch.Generator().manual_seed(seed)
+    names = list(blocks)
+    nb = len(names)
+    share = [starts // nb + (1 if k < starts % nb else 0) for k in range(nb)]
+    share = [max(1, c) for c in share]
     if data is not None:
         pts = _to_points(data)
         n = pts.shape[1]
-        sc = float(pts.std()) if scale is None else float(scale)
-        sc = sc if sc > 0 and math.isfinite(sc) else 1.0
-        pick = torch.randint(0, pts.shape[0], (starts,), generator=gen)
-        x0 = pts[pick] + 0.1 * sc * torch.randn(starts, n, generator=gen, dtype=torch.float64)
     else:
         if dim is None:
             if isinstance(net, NetworkSpec):
@@ -348,53 +452,120 @@ def ascent_lower_bound(
             else:
                 raise ValueError("pass `dim` (the input dimension) or `data` for the ascent starts.")
         n = int(dim)
-        sc = 1.0 if scale is None else float(scale)
-        x0 = sc * torch.randn(starts, n, generator=gen, dtype=torch.float64)
-    idx = _block(block, n)
+    idx = [_block(blocks[k], n) for k in names]
+    best = [-1.0] * nb
+    arg: list[torch.Tensor | None] = [None] * nb
+    n_top = [0] * nb
+    if data is not None:
+        # the data bounds themselves (same code path, so the ascent can never end below them)
+        data_norms, _ = _block_jacobian_norms(net, pts, idx, norm, 512)
+        center = pts.mean(0)
+        spread = pts.std(0) if pts.shape[0] > 1 else torch.zeros(n, dtype=torch.float64)
+        fallback = float(spread.max()) if float(spread.max()) > 0 else 1.0
+        sc = (torch.where(spread > 0, spread, torch.full_like(spread, fallback)) if scale is None
+              else torch.full((n,), float(scale), dtype=torch.float64))
+        groups = []
+        for k, vals in enumerate(data_norms):
+            order = torch.argsort(vals, descending=True)
+            best[k], arg[k] = float(vals[order[0]]), pts[order[0]].clone()
+            n_top[k] = min((share[k] + 1) // 2, pts.shape[0])
+            n_near = (share[k] - n_top[k] + 1) // 2
+            n_far = share[k] - n_top[k] - n_near
+            pick = torch.randint(0, pts.shape[0], (n_near,), generator=gen)
+            groups.append(torch.cat([
+                pts[order[: n_top[k]]],
+                pts[pick] + 0.1 * sc * torch.randn(n_near, n, generator=gen, dtype=torch.float64),
+                center + sc * torch.randn(n_far, n, generator=gen, dtype=torch.float64),
+            ]))
+        x0 = torch.cat(groups)
+    else:
+        sc = torch.full((n,), 1.0 if scale is None else float(scale), dtype=torch.float64)
+        center = torch.zeros(n, dtype=torch.float64)
+        x0 = center + sc * torch.randn(sum(share), n, generator=gen, dtype=torch.float64)
+    first = np.cumsum([0, *share])
     lo = hi = None
     if box is not None:
         lo = torch.as_tensor(np.broadcast_to(np.asarray(box[0], dtype=np.float64), (n,)).copy())
         hi = torch.as_tensor(np.broadcast_to(np.asarray(box[1], dtype=np.float64), (n,)).copy())
         x0 = torch.clamp(x0, lo, hi)
-    x = x0.clone().requires_grad_(True)
-    opt = torch.optim.Adam([x], lr=lr * sc)
-    best, arg, m_out, done = -1.0, None, None, 0
+    # one Jacobian per iterate for all blocks: of the one block, or of all inputs (then sliced)
+    jac_cols = idx[0] if nb == 1 else None
+    slices = [None] * nb if nb == 1 else [None if c is None else torch.as_tensor(c, dtype=torch.long) for c in idx]
+    # optimise z with x = center + sc ⊙ z: one step size for inputs of any scale
+    z = ((x0 - center) / sc).clone().requires_grad_(True)
+    opt = torch.optim.Adam([z], lr=lr)
+    rows: list[torch.Tensor | None] = [None] * nb
+    v_top: list[torch.Tensor | None] = [None] * nb
+    m_out, done = 0, 0
 
-    def _record(vals: torch.Tensor, pts_: torch.Tensor) -> None:
-        nonlocal best, arg
-        j = int(torch.argmax(vals))
-        if float(vals[j]) > best:
-            best, arg = float(vals[j]), pts_[j].detach().clone()
+    def cols(j: torch.Tensor, k: int) -> torch.Tensor:
+        return j if slices[k] is None else j[:, :, slices[k]]
 
-    for _ in range(steps + 1):
-        if surrogate is None:
-            vals = operator_norm(jacobians(fn, x, block=idx), norm)
-            _record(vals.detach(), x)
-            objective = vals
-        else:
+    with blas_threads(1):
+        for _ in range(steps + 1):
+            x = center + sc * z
+            if closed is not None:  # plain MLP: closed form (a ReLU net ascends its Softplus slopes)
+                real = closed(x if not relu else x.detach(), jac_cols)
+            else:
+                real = jacobians(fn, x if surrogate is None else x.detach(), block=jac_cols)
+            m_out = int(real.shape[1])
             with torch.no_grad():
-                real = jacobians(fn, x.detach(), block=idx)
-            _record(operator_norm(real, norm), x)
-            objective = operator_norm(jacobians(surrogate, x, block=idx), norm)
-        m_out = m_out or (jacobians(fn, x.detach()[:1], block=idx).shape[1])
-        if done == steps or (time_limit is not None and time.perf_counter() - t0 > time_limit):
-            break
-        opt.zero_grad(set_to_none=True)
-        (-objective.sum()).backward()
-        opt.step()
-        if lo is not None:
-            with torch.no_grad():
-                x.copy_(torch.clamp(x, lo, hi))
-        done += 1
-    return LipschitzResult(
-        value=max(best, 0.0),
-        norm=norm,  # type: ignore[arg-type]
-        method="ascent",
-        status="computed",
-        kind="lower",
-        solve_time=time.perf_counter() - t0,
-        block=block_name,
-        input_dim=n if idx is None else int(idx.size),
-        output_dim=m_out,
-        details={"argmax": None if arg is None else arg.numpy(), "starts": starts, "steps": done},
-    )
+                for k in range(nb):
+                    vals = operator_norm(cols(real.detach(), k), norm)
+                    j = int(torch.argmax(vals))
+                    if float(vals[j]) > best[k]:
+                        best[k], arg[k] = float(vals[j]), x[j].detach().clone()
+            if done == steps or (time_limit is not None and time.perf_counter() - t0 > time_limit):
+                break
+            if closed is not None:
+                jac = closed(x, jac_cols, beta=20.0) if relu else real
+            else:
+                jac = real if surrogate is None else jacobians(surrogate, x, block=jac_cols)
+            if not jac.requires_grad:  # the Jacobian is constant (an affine map): nothing to ascend
+                break
+            objective = torch.zeros((), dtype=torch.float64)
+            for k in range(nb):
+                jk = cols(jac[first[k]: first[k + 1]], k)
+                if norm == "l2" and min(jk.shape[1], jk.shape[2]) > 1:
+                    # ‖J‖₂ = max uᵀJv: its gradient is that of uᵀJv at the top singular pair (Danskin),
+                    # found by a few power steps warm-started from the last (no SVD to differentiate)
+                    with torch.no_grad():
+                        jd = jk.detach()
+                        v = v_top[k] if v_top[k] is not None else torch.ones(jd.shape[0], jd.shape[2], dtype=jd.dtype)
+                        for _ in range(4):
+                            u = torch.nn.functional.normalize(torch.bmm(jd, v[:, :, None])[:, :, 0], dim=1)
+                            v = torch.nn.functional.normalize(torch.bmm(jd.transpose(1, 2), u[:, :, None])[:, :, 0], dim=1)
+                        v_top[k] = v
+                    objective = objective + torch.einsum("bi,bij,bj->", u, jk, v)
+                elif norm == "linf" and m_out > 1:
+                    if rows[k] is None:  # each start ascends one row: the largest at its start, else in turn
+                        r = jk.detach().abs().sum(-1).argmax(-1)
+                        r[n_top[k]:] = torch.arange(len(r) - n_top[k]) % m_out
+                        rows[k] = r
+                    objective = objective + jk.abs().sum(-1).gather(1, rows[k][:, None]).sum()
+                else:
+                    objective = objective + operator_norm(jk, norm).sum()  # type: ignore[union-attr]
+            opt.zero_grad(set_to_none=True)
+            (-objective).backward()
+            opt.step()
+            if lo is not None:
+                with torch.no_grad():
+                    z.copy_((torch.clamp(center + sc * z, lo, hi) - center) / sc)
+            done += 1
+    elapsed = (time.perf_counter() - t0) / nb
+    return {
+        name: LipschitzResult(
+            value=max(best[k], 0.0),
+            norm=norm,  # type: ignore[arg-type]
+            method="ascent",
+            status="computed",
+            kind="lower",
+            solve_time=elapsed,
+            block=name,
+            input_dim=n if idx[k] is None else int(idx[k].size),
+            output_dim=m_out,
+            details={"argmax": None if arg[k] is None else arg[k].numpy(), "starts": share[k], "steps": done,
+                     "shared_starts": int(sum(share))},
+        )
+        for k, name in enumerate(names)
+    }
