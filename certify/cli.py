@@ -276,14 +276,26 @@ def train_critics_command(env: str, episodes: int, updates: int, seed: int, mode
 @_env_option
 @click.option("--epochs", type=int, default=200, show_default=True, callback=_positive)
 @click.option("--seed", type=int, default=0, show_default=True, help="The one seed of the run.")
+@click.option("--jacobian-penalty", type=click.FloatRange(min=0.0), default=0.0, show_default=True,
+              help="Weight μ of the smoothness term μ·E‖∂R/∂(s, a)‖_F² on f̂'s residual (raw units), for models "
+                   "that certify better; 0: the plain MSE fit.")
+@click.option("--jacobian-noise", type=click.FloatRange(min=0.0), default=0.1, show_default=True,
+              help="Std (normalised units) of the Gaussian moving each training point before the Jacobian is "
+                   "measured there.")
+@click.option("--min-state-std", type=click.FloatRange(min=0.0), default=0.0, show_default=True,
+              help="Floor on the state scale σ_s of f̂'s input normalisation (0: none), so near-constant "
+                   "coordinates do not make its first layer steep.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @_out_option
-def train_dynamics_command(env: str, epochs: int, seed: int, as_json: bool, out: str | None) -> None:
+def train_dynamics_command(env: str, epochs: int, seed: int, jacobian_penalty: float, jacobian_noise: float,
+                           min_state_std: float, as_json: bool, out: str | None) -> None:
     """System identification f̂(s, a) → s' on <out>/demos.npz (L1: reads only the demonstrations)."""
     from certify.pipeline import train_dynamics
     from icrl.dynamics import DynamicsConfig
 
-    result = train_dynamics(env, seed, out, DynamicsConfig(seed=seed, epochs=epochs))
+    config = DynamicsConfig(seed=seed, epochs=epochs, jacobian_penalty=jacobian_penalty,
+                            jacobian_noise=jacobian_noise, min_state_std=min_state_std)
+    result = train_dynamics(env, seed, out, config)
     if as_json:
         _emit_json(result)
     else:

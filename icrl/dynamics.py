@@ -11,6 +11,15 @@ and the Lipschitz constants of f̂ follow from R's: ``L_f,s ≤ 1 + L_R,s`` and 
 
 Held-out error is reported as the mean squared error over all state coordinates, in raw observation units
 (the unit of the paper's 6.72e-4 on Ant-Velocity) and in units of each coordinate's state-change std.
+
+Two options make f̂ easier to certify (both off by default, which is the paper's plain MSE fit):
+
+* a *Jacobian penalty* μ·E‖∂R/∂(s, a)‖_F² on the raw-unit residual R (the Jacobian the closed-loop
+  certificate propagates ℓ∞ boxes through, :mod:`certify.propagation.loop`), measured at training points
+  moved by a small Gaussian in normalised units and estimated by one random projection per point
+  (Hutchinson: E_u‖uᵀJ‖² = ‖J‖_F² for u with E[uuᵀ] = I);
+* a *floor on the state scale* σ_s, so that a coordinate that barely varies in the data is not divided by
+  its tiny std (which makes the folded first layer steep in that coordinate).
 """
 
 from __future__ import annotations
@@ -25,7 +34,8 @@ from torch import Tensor, nn
 
 from icrl.policy import build_mlp, robust_std
 
-__all__ = ["DynamicsConfig", "DynamicsModel", "fit_dynamics", "rollout_error"]
+__all__ = ["DynamicsConfig", "DynamicsModel", "fit_dynamics", "rollout_error", "residual_jacobian",
+           "jacobian_penalty"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,6 +51,12 @@ class DynamicsConfig:
         val_fraction: Share of training *episodes* held out for early stopping.
         patience: Epochs without validation improvement before stopping.
         seed: Seed of initialisation, shuffling and the validation split.
+        jacobian_penalty: Weight μ ≥ 0 of the smoothness term μ·E‖∂R/∂(s, a)‖_F² added to the MSE loss
+            (:func:`jacobian_penalty`); 0 trains exactly as without it.
+        jacobian_noise: Standard deviation, in normalised units (σ_s for states, 1 for actions), of the
+            Gaussian that moves each training point before the Jacobian is measured there (0: on the data).
+        min_state_std: Floor ≥ 0 on the state scale σ_s of the input normalisation, applied after
+            :func:`icrl.policy.robust_std` (0: no floor, today's rule).
     """
 
     hidden: tuple[int, ...] = (256, 256)
@@ -51,6 +67,9 @@ class DynamicsConfig:
     val_fraction: float = 0.1
     patience: int = 15
     seed: int = 0
+    jacobian_penalty: float = 0.0
+    jacobian_noise: float = 0.1
+    min_state_std: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
@@ -62,6 +81,11 @@ class DynamicsConfig:
             raise ValueError(f"lr must be > 0, got {self.lr}")
         if not 0 < self.val_fraction < 1:
             raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
+        for name in ("jacobian_penalty", "jacobian_noise", "min_state_std"):
+            value = float(getattr(self, name))
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)}")
+            object.__setattr__(self, name, value)
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
 
 
@@ -91,12 +115,15 @@ class DynamicsModel(nn.Module):
     def from_architecture(cls, arch: dict[str, Any]) -> DynamicsModel:
         return cls(int(arch["obs_dim"]), int(arch["act_dim"]), tuple(arch["hidden"]))
 
-    def set_normalization(self, states: np.ndarray, deltas: np.ndarray) -> None:
-        """Set μ_s, σ_s, μ_Δ, σ_Δ from training data (constant state coordinates not scaled: :func:`robust_std`;
-        σ_Δ floored at 1e-6 — it scales the output, so a small one only makes f̂ smoother)."""
+    def set_normalization(self, states: np.ndarray, deltas: np.ndarray, min_state_std: float = 0.0) -> None:
+        """Set μ_s, σ_s, μ_Δ, σ_Δ from training data.
+
+        Constant state coordinates are not scaled (:func:`robust_std`), and σ_s is at least ``min_state_std``
+        (0: no floor); σ_Δ is floored at 1e-6 — it scales the output, so a small one only makes f̂ smoother.
+        """
         as_t = lambda x: torch.as_tensor(np.asarray(x), dtype=self.s_mean.dtype)  # noqa: E731
         self.s_mean.copy_(as_t(states.mean(0)))
-        self.s_std.copy_(as_t(robust_std(states.std(0))))
+        self.s_std.copy_(as_t(np.maximum(robust_std(states.std(0)), min_state_std)))
         self.d_mean.copy_(as_t(deltas.mean(0)))
         self.d_std.copy_(as_t(np.maximum(deltas.std(0), 1e-6)))
 
@@ -104,7 +131,12 @@ class DynamicsModel(nn.Module):
         """g((s − μ_s)/σ_s, a): the prediction of (Δ − μ_Δ)/σ_Δ."""
         return self.net(torch.cat([(state - self.s_mean) / self.s_std, action], dim=-1))
 
+    def residual(self, state: Tensor, action: Tensor) -> Tensor:
+        """R(s, a) = μ_Δ + σ_Δ ⊙ g((s − μ_s)/σ_s, a), so that f̂(s, a) = s + R(s, a) (raw units)."""
+        return self.d_mean + self.d_std * self.normalized_delta(state, action)
+
     def forward(self, state: Tensor, action: Tensor) -> Tensor:
+        # s + R(s, a), summed left to right as before R had a name (bit-identical held-out figures)
         return state + self.d_mean + self.d_std * self.normalized_delta(state, action)
 
     def as_sequential(self, dtype: torch.dtype = torch.float64) -> nn.Sequential:
@@ -133,6 +165,45 @@ class DynamicsModel(nn.Module):
         return nn.Sequential(*layers)
 
 
+def residual_jacobian(model: DynamicsModel, states: Tensor, actions: Tensor) -> Tensor:
+    """The exact Jacobian ∂R/∂(s, a) of f̂'s residual at each point, raw units, shape ``(B, n, n + m)``.
+
+    The state block plus the identity is ∂f̂/∂s; the last ``m`` columns are ∂f̂/∂a.
+    """
+    n = model.obs_dim
+
+    def single(x: Tensor) -> Tensor:
+        return model.residual(x[None, :n], x[None, n:])[0]
+
+    x = torch.cat([torch.as_tensor(states), torch.as_tensor(actions)], dim=-1).to(model.s_mean.dtype)
+    return torch.func.vmap(torch.func.jacrev(single))(x)
+
+
+def jacobian_penalty(model: DynamicsModel, states: Tensor, actions: Tensor, noise: float,
+                     generator: torch.Generator) -> Tensor:
+    """An unbiased estimate of E‖∂R/∂(s, a)‖_F² over the points, each moved by N(0, noise²) in normalised units.
+
+    One Rademacher projection u per point: ‖uᵀJ‖² has expectation ‖J‖_F² (Hutchinson), and uᵀJ is one
+    vector-Jacobian product, so the term costs about one extra backward pass (differentiable in the weights).
+
+    Args:
+        model: f̂.
+        states, actions: raw training points ``(B, n)``, ``(B, m)``.
+        noise: the Gaussian's std in units of σ_s (states) and of 1 (actions); 0 measures on the points.
+        generator: the source of the noise and of u (kept apart from the training's other randomness).
+    """
+    s, a = states, actions
+    if noise > 0:
+        s = s + noise * model.s_std * torch.randn(s.shape, generator=generator, dtype=s.dtype)
+        a = a + noise * torch.randn(a.shape, generator=generator, dtype=a.dtype)
+    s = s.detach().requires_grad_(True)
+    a = a.detach().requires_grad_(True)
+    out = model.residual(s, a)
+    u = torch.randint(0, 2, out.shape, generator=generator, dtype=out.dtype) * 2 - 1
+    g_s, g_a = torch.autograd.grad((out * u).sum(), (s, a), create_graph=True)
+    return (g_s.pow(2).sum(1) + g_a.pow(2).sum(1)).mean()
+
+
 def _split_episodes(n_episodes: int, fraction: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     order = rng.permutation(n_episodes)
     n_val = max(1, int(round(fraction * n_episodes))) if n_episodes > 1 else 0
@@ -149,6 +220,9 @@ def fit_dynamics(
 ) -> tuple[DynamicsModel, dict[str, float]]:
     """Fit f̂ to transitions by minimising the MSE of the normalised state change (early-stopped).
 
+    With ``config.jacobian_penalty`` μ > 0 the loss of each minibatch is MSE + μ·:func:`jacobian_penalty`;
+    early stopping and the model kept still follow the validation MSE alone.
+
     Args:
         states, actions, next_states: Transition arrays ``(N, n)``, ``(N, m)``, ``(N, n)``.
         episode: Episode index of each transition ``(N,)``; the validation split holds out whole episodes.
@@ -156,7 +230,8 @@ def fit_dynamics(
         log: Optional callable receiving one dict per epoch.
 
     Returns:
-        The model with the best validation loss, and its training summary (epochs, train/val MSE).
+        The model with the best validation loss, and its training summary (epochs, train/val MSE and, with
+        a penalty, the validation points' mean ‖∂R/∂(s, a)‖_F²).
     """
     if not (len(states) == len(actions) == len(next_states) == len(episode)):
         raise ValueError("states, actions, next_states and episode must have the same length")
@@ -172,9 +247,11 @@ def fit_dynamics(
     a = torch.as_tensor(actions, dtype=torch.float32)
     s2 = torch.as_tensor(next_states, dtype=torch.float32)
     model = DynamicsModel(states.shape[1], actions.shape[1], config.hidden)
-    model.set_normalization(states[train_mask], (next_states - states)[train_mask])
+    model.set_normalization(states[train_mask], (next_states - states)[train_mask], config.min_state_std)
     target = (s2 - s - model.d_mean) / model.d_std
     opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    penalised = config.jacobian_penalty > 0
+    noise_gen = torch.Generator().manual_seed(config.seed) if penalised else None
     tr = np.flatnonzero(train_mask)
     va = torch.as_tensor(np.flatnonzero(val_mask))
     best, best_state, stale, epoch = math.inf, None, 0, 0
@@ -184,6 +261,9 @@ def fit_dynamics(
         for start in range(0, len(perm), config.batch_size):
             idx = perm[start : start + config.batch_size]
             loss = ((model.normalized_delta(s[idx], a[idx]) - target[idx]) ** 2).mean()
+            if penalised:
+                loss = loss + config.jacobian_penalty * jacobian_penalty(
+                    model, s[idx], a[idx], config.jacobian_noise, noise_gen)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -205,7 +285,11 @@ def fit_dynamics(
     model.eval()
     with torch.no_grad():
         raw_val = float(((model(s[va], a[va]) - s2[va]) ** 2).mean())
-    return model, {"epochs": epoch, "val_normalized_mse": best, "val_mse": raw_val}
+    summary = {"epochs": epoch, "val_normalized_mse": best, "val_mse": raw_val}
+    if penalised:
+        jac = residual_jacobian(model, s[va], a[va])
+        summary["val_jacobian_frobenius_sq"] = float(jac.pow(2).sum((1, 2)).mean())
+    return model, summary
 
 
 @torch.no_grad()

@@ -1,0 +1,127 @@
+"""Certificates of candidate dynamics models f̂ against the shipped one: accuracy, smoothness, tightness.
+
+Usage: ``python bench/certifiable.py --env ball_circle --candidate shipped=- --candidate mu1=runs/bc_mu1
+[--eps 1e-3 2e-3 5e-3] [--horizons 5 20] [--states 4] [--heldout runs/ball_circle] [--json PATH]``
+
+Each ``--candidate NAME=DIR`` names a folder holding ``dynamics.safetensors`` (``-``: the shipped model).  The
+closed loop uses the *shipped* expert and constraint with the candidate's f̂ (:class:`ClosedLoop`).  For each
+candidate it prints:
+
+* the held-out 1-step and 10-step MSE (:func:`icrl.dynamics.rollout_error` on ``<heldout>/demos_heldout.npz``,
+  the metric of the shipped model's card) and their ratio to the first candidate's;
+* the median and maximum of ‖∂f̂/∂s‖₂ on (about 5000 of) the held-out transitions, and the spectral norm of the folded
+  first layer;
+* per (T, ε), summed over the initial states ``reset(seed=0..k−1)``: the certified rise (backward CROWN on
+  the unrolled loop, every intermediate bound from its own pass, minus the nominal Σψ; not capped), the
+  rise the sequence attack finds, their ratio, and the trivial cap.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+import envs  # noqa: E402
+from certify import store  # noqa: E402
+from certify.closed_loop import ClosedLoop  # noqa: E402
+from certify.pipeline import load_demonstrations  # noqa: E402
+from certify.propagation.crown import crown_bounds, upper_bound  # noqa: E402
+from certify.propagation.loop import unrolled_graph  # noqa: E402
+from certify.sequence_attack import sequence_attack  # noqa: E402
+from icrl.dynamics import residual_jacobian, rollout_error  # noqa: E402
+
+
+def initial_states(env: str, count: int) -> torch.Tensor:
+    """``reset(seed=i)`` for i < count, float64 ``(count, n)``."""
+    probe = envs.make(env)
+    try:
+        return torch.as_tensor(np.stack([probe.reset(seed=i)[0] for i in range(count)]), dtype=torch.float64)
+    finally:
+        probe.close()
+
+
+def certify_rise(loop: ClosedLoop, s0: torch.Tensor, eps: float, horizon: int) -> torch.Tensor:
+    """CROWN's certified rise Σψ − Σψ^nom per initial state (no cap)."""
+    graph, objective, states = unrolled_graph(loop, s0, eps, horizon)
+    ub, _ = upper_bound(graph, objective, crown_bounds(graph, cuts=tuple(states)))
+    return ub - loop.nominal(s0, horizon)[1].sum(1)
+
+
+def measure(env: str, name: str, root: Path | None, s0: torch.Tensor, held: object, eps_grid: list[float],
+            horizons: list[int]) -> dict[str, object]:
+    """Every figure of one candidate (see the module docstring)."""
+    dyn = store.load_role(env, "dynamics", root)
+    policy = store.load_role(env, "expert")
+    constraint = store.load_role(env, "constraint")
+    loop = ClosedLoop.from_models(policy, dyn, constraint)
+    errors = rollout_error(dyn, held.obs, held.actions, held.next_obs, held.episode, (1, 10))
+    every = slice(None, None, max(1, len(held.obs) // 5000))  # ~5000 held-out points are plenty
+    jac = residual_jacobian(dyn.double(), torch.as_tensor(held.obs[every], dtype=torch.float64),
+                            torch.as_tensor(held.actions[every], dtype=torch.float64))
+    n = dyn.obs_dim
+    jac_s = jac[:, :, :n] + torch.eye(n, dtype=torch.float64)
+    spec = torch.linalg.matrix_norm(jac_s.detach(), ord=2)
+    first = loop.dynamics_residual[0].weight
+    rows = []
+    for T in horizons:
+        for eps in eps_grid:
+            start = time.perf_counter()
+            cert = certify_rise(loop, s0, eps, T)
+            found = sequence_attack(loop, s0, eps, T).rise
+            cap = loop.trivial_cap(s0, T)
+            rows.append({"horizon": T, "eps": eps, "certified": float(cert.sum()), "found": float(found.sum()),
+                         "cap": float(cap.sum()), "ratio": float(cert.sum() / found.sum()),
+                         "certified_per_state": cert.tolist(), "found_per_state": found.tolist(),
+                         "time_s": time.perf_counter() - start})
+            print(f"  {name} T={T} eps={eps:g}: certified {rows[-1]['certified']:.4g} found {rows[-1]['found']:.4g} "
+                  f"ratio {rows[-1]['ratio']:.3g} cap {rows[-1]['cap']:.3g}", flush=True)
+    return {"name": name, "models": str(root) if root else "shipped", **errors,
+            "jacobian_s_spectral_median": float(spec.median()), "jacobian_s_spectral_max": float(spec.max()),
+            "first_layer_spectral": float(torch.linalg.matrix_norm(first, ord=2)), "rows": rows}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", required=True)
+    parser.add_argument("--candidate", action="append", required=True, help="NAME=DIR ('-': shipped)")
+    parser.add_argument("--eps", type=float, nargs="+", default=[1e-3, 2e-3, 5e-3])
+    parser.add_argument("--horizons", type=int, nargs="+", default=[5, 20])
+    parser.add_argument("--states", type=int, default=4)
+    parser.add_argument("--heldout", required=True, help="folder with demos_heldout.npz")
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    env = envs.get_spec(args.env).name
+    held = load_demonstrations(env, args.heldout, heldout=True)
+    s0 = initial_states(env, args.states)
+    results = []
+    for item in args.candidate:
+        name, _, folder = item.partition("=")
+        root = None if folder in ("", "-") else Path(folder)
+        results.append(measure(env, name, root, s0, held, args.eps, args.horizons))
+    base = results[0]
+    print("| candidate | MSE 1-step (× base) | MSE 10-step (× base) | ‖∂f̂/∂s‖₂ median / max | first layer ‖W‖₂ | "
+          "T | ε | certified | found | ratio | cap |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in results:
+        for row in r["rows"]:
+            print(f"| {r['name']} | {r['mse_1']:.3g} ({r['mse_1'] / base['mse_1']:.2f}×) | "
+                  f"{r['mse_10']:.3g} ({r['mse_10'] / base['mse_10']:.2f}×) | "
+                  f"{r['jacobian_s_spectral_median']:.3g} / {r['jacobian_s_spectral_max']:.3g} | "
+                  f"{r['first_layer_spectral']:.3g} | {row['horizon']} | {row['eps']:g} | {row['certified']:.4g} | "
+                  f"{row['found']:.4g} | {row['ratio']:.3g} | {row['cap']:.3g} |")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({"env": env, "states": args.states, "results": results}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
