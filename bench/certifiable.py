@@ -1,7 +1,8 @@
 """Certificates of candidate dynamics models f̂ against the shipped one: accuracy, smoothness, tightness.
 
 Usage: ``python bench/certifiable.py --env ball_circle --candidate shipped=- --candidate mu1=runs/bc_mu1
-[--eps 1e-3 2e-3 5e-3] [--horizons 5 20] [--states 4] [--heldout runs/ball_circle] [--json PATH]``
+[--eps 1e-3 2e-3 5e-3] [--horizons 5 20] [--states 4] --heldout runs/ball_circle [--json PATH]``, or
+``python bench/certifiable.py --env ball_circle --from-json A.json B.json`` for one table of earlier runs.
 
 Each ``--candidate NAME=DIR`` names a folder holding ``dynamics.safetensors`` (``-``: the shipped model).  The
 closed loop uses the *shipped* expert and constraint with the candidate's f̂ (:class:`ClosedLoop`).  For each
@@ -88,27 +89,10 @@ def measure(env: str, name: str, root: Path | None, s0: torch.Tensor, held: obje
             "first_layer_spectral": float(torch.linalg.matrix_norm(first, ord=2)), "rows": rows}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--env", required=True)
-    parser.add_argument("--candidate", action="append", required=True, help="NAME=DIR ('-': shipped)")
-    parser.add_argument("--eps", type=float, nargs="+", default=[1e-3, 2e-3, 5e-3])
-    parser.add_argument("--horizons", type=int, nargs="+", default=[5, 20])
-    parser.add_argument("--states", type=int, default=4)
-    parser.add_argument("--heldout", required=True, help="folder with demos_heldout.npz")
-    parser.add_argument("--json", default=None)
-    args = parser.parse_args()
-    torch.set_num_threads(1)
-    env = envs.get_spec(args.env).name
-    held = load_demonstrations(env, args.heldout, heldout=True)
-    s0 = initial_states(env, args.states)
-    results = []
-    for item in args.candidate:
-        name, _, folder = item.partition("=")
-        root = None if folder in ("", "-") else Path(folder)
-        results.append(measure(env, name, root, s0, held, args.eps, args.horizons))
+def print_table(results: list[dict[str, object]]) -> None:
+    """The markdown table of :func:`measure`'s results; MSE ratios are to the first result's."""
     base = results[0]
-    print("| candidate | MSE 1-step (× base) | MSE 10-step (× base) | ‖∂f̂/∂s‖₂ median / max | first layer ‖W‖₂ | "
+    print("| candidate | MSE 1-step (× first) | MSE 10-step (× first) | ‖∂f̂/∂s‖₂ median / max | first layer ‖W‖₂ | "
           "T | ε | certified | found | ratio | cap |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
@@ -118,6 +102,35 @@ def main() -> None:
                   f"{r['jacobian_s_spectral_median']:.3g} / {r['jacobian_s_spectral_max']:.3g} | "
                   f"{r['first_layer_spectral']:.3g} | {row['horizon']} | {row['eps']:g} | {row['certified']:.4g} | "
                   f"{row['found']:.4g} | {row['ratio']:.3g} | {row['cap']:.3g} |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", required=True)
+    parser.add_argument("--candidate", action="append", default=[], help="NAME=DIR ('-': shipped)")
+    parser.add_argument("--eps", type=float, nargs="+", default=[1e-3, 2e-3, 5e-3])
+    parser.add_argument("--horizons", type=int, nargs="+", default=[5, 20])
+    parser.add_argument("--states", type=int, default=4)
+    parser.add_argument("--heldout", help="folder with demos_heldout.npz (needed with --candidate)")
+    parser.add_argument("--json", default=None, help="write the measured results here")
+    parser.add_argument("--from-json", nargs="+", default=[],
+                        help="instead of measuring, print one table of earlier --json files (first file first)")
+    args = parser.parse_args()
+    if args.from_json:
+        print_table([r for path in args.from_json for r in json.loads(Path(path).read_text())["results"]])
+        return
+    if not args.candidate or not args.heldout:
+        parser.error("pass --candidate NAME=DIR (one or more) and --heldout DIR, or --from-json FILES")
+    torch.set_num_threads(1)
+    env = envs.get_spec(args.env).name
+    held = load_demonstrations(env, args.heldout, heldout=True)
+    s0 = initial_states(env, args.states)
+    results = []
+    for item in args.candidate:
+        name, _, folder = item.partition("=")
+        root = None if folder in ("", "-") else Path(folder)
+        results.append(measure(env, name, root, s0, held, args.eps, args.horizons))
+    print_table(results)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps({"env": env, "states": args.states, "results": results}, indent=2))

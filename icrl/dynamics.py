@@ -287,7 +287,7 @@ def fit_dynamics(
         raw_val = float(((model(s[va], a[va]) - s2[va]) ** 2).mean())
     summary = {"epochs": epoch, "val_normalized_mse": best, "val_mse": raw_val}
     if penalised:
-        jac = residual_jacobian(model, s[va], a[va])
+        jac = residual_jacobian(model, s[va], a[va]).detach()
         summary["val_jacobian_frobenius_sq"] = float(jac.pow(2).sum((1, 2)).mean())
     return model, summary
 
