@@ -169,6 +169,10 @@ def residual_jacobian(model: DynamicsModel, states: Tensor, actions: Tensor) -> 
     """The exact Jacobian ∂R/∂(s, a) of f̂'s residual at each point, raw units, shape ``(B, n, n + m)``.
 
     The state block plus the identity is ∂f̂/∂s; the last ``m`` columns are ∂f̂/∂a.
+
+    Args:
+        model: f̂.
+        states, actions: raw points ``(B, n)``, ``(B, m)`` (cast to the model's dtype).
     """
     n = model.obs_dim
 
