@@ -590,16 +590,6 @@ def _yes(x: bool | None) -> str:
     return "-" if x is None else ("yes" if x else "NO")
 
 
-def _parse_horizons(ctx: click.Context, param: click.Parameter, value: str) -> tuple[int, ...]:
-    try:
-        values = tuple(int(v) for v in value.split(",") if v.strip())
-    except ValueError:
-        raise click.BadParameter(f"takes comma-separated integers, got {value!r}; e.g. --horizon 5,10,20") from None
-    if not values or any(v < 1 for v in values):
-        raise click.BadParameter(f"takes integers >= 1, got {value!r}; e.g. --horizon 5,10,20")
-    return values
-
-
 def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
     func = click.option("--alpha-steps", type=click.IntRange(min=0), default=10, show_default=True,
                         help="Optimisation steps of the propagation's relaxation slopes (α-CROWN); 0: CROWN.")(func)
@@ -610,7 +600,7 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
 @_env_option
 @click.option("--eps", "eps_list", default=None, callback=validate.eps_list,
               help="Comma-separated budgets (default: the env's grid).")
-@click.option("--horizon", "horizons", default="20", show_default=True, callback=_parse_horizons,
+@click.option("--horizon", "horizons", default="20", show_default=True, callback=validate.horizon_list,
               help="Comma-separated episode lengths T of the certificates, e.g. 5,10,20,50.")
 @click.option("--episodes", type=int, default=8, show_default=True, callback=validate.positive_int,
               help="Initial states reset(seed=seed+i) certified and attacked.")

@@ -145,6 +145,18 @@ def eps_list(_ctx: click.Context | None, param: click.Parameter | None, value: s
     return None if value is None else parse_eps_list(value, param)
 
 
+def horizon_list(_ctx: click.Context | None, param: click.Parameter | None, value: str) -> tuple[int, ...]:
+    """A comma-separated list of horizons T, each an integer >= 1 (at least one)."""
+    try:
+        values = tuple(int(v) for v in str(value).split(",") if v.strip())
+    except ValueError:
+        values = ()
+    if not values or any(v < 1 for v in values):
+        raise _bad(f"must be an integer >= 1 (or a comma-separated list of them), got {value!r}; "
+                   "e.g. --horizon 5,10,20", param)
+    return values
+
+
 def models_folder(_ctx: click.Context | None, param: click.Parameter | None, value: str | None) -> str | None:
     """``--models DIR``: an existing folder (its files are checked by :func:`preload_roles`)."""
     if value is None:

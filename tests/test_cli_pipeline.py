@@ -57,24 +57,28 @@ def test_bound_sound_forms_hold_on_the_model(models) -> None:
     for name, c in consts.items():
         if c["lower"] is not None:
             assert c["lower"] <= c["upper"] * (1 + 1e-9), name
-    for row in r["rows"]:
-        assert 0 <= row["eps"]
-        for key in ("lemma2_sound", "lemma2_sound_incurred", "lemma3_sound"):
-            assert row["bounds"][key]["held_model"], (row["eps"], key)  # theorems about f̂: must hold
-        # the sound episodic bound is at least the paper's wherever both are finite
-        sound, paper = row["bounds"]["lemma3_sound"]["increase"], row["bounds"]["lemma3_paper"]["increase"]
-        assert math.isinf(sound) or sound >= 0 and paper >= 0
+    sound = {"lemma2_sound", "lemma2_sound_incurred", "lemma3_sound", "propagation", "trivial"}
+    for c in r["certificates"]:
+        assert 0 <= c["eps"]
+        if c["method"] in sound:
+            assert c["held_model"], (c["eps"], c["horizon"], c["method"])  # theorems about f̂: must hold
+        assert c["certified_rise"] is None or c["certified_rise"] >= 0
+    by = {(c["method"], c["eps"], c["horizon"]): c["certified_rise"] for c in r["certificates"]}
+    for e in (0.05, 0.2):  # the certificate is never above the cap
+        assert by[("propagation", e, 5)] <= by[("trivial", e, 5)] + 1e-12
 
 
 def test_budget_inverts_and_verifies(models) -> None:
     r = _json("budget", "--env", ENV, "--models", str(models), "--target-cost", "2", "--horizon", "5",
               "--verify", "--episodes", "2")
-    for key, e_star in r["eps_star"].items():
-        assert e_star >= 0
-        assert e_star * r["slopes"][key] == pytest.approx(2.0, rel=1e-9)  # B(ε*) = B0 + C
-        if key == "lemma3_sound" and isinstance(r["verify"][key], list):
-            # below the sound ε* the model's rise must stay under C (the bound is a theorem about f̂)
-            assert all(v["under_target_model"] for v in r["verify"][key] if v["eps"] <= e_star)
+    for key, slope in r["slopes"].items():  # the Lipschitz forms invert in closed form: B(ε*) = B0 + C
+        assert r["eps_star"][key] * slope == pytest.approx(2.0, rel=1e-9)
+    star = r["eps_star"]["propagation"]
+    assert star is None or star >= 0
+    for key in ("lemma3_sound", "propagation"):
+        if isinstance(r["verify"].get(key), list):
+            # below a sound ε* the model's rise must stay under C (the certificates are theorems about f̂)
+            assert all(v["under_target_model"] for v in r["verify"][key] if v["eps"] <= r["eps_star"][key])
 
 
 def test_check_reports_every_condition(models) -> None:
