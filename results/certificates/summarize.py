@@ -1,6 +1,7 @@
 """Tables of results/certificates/*.json (written by results/certificates/run.sh), as markdown.
 
-Usage: ``python results/certificates/summarize.py`` (prints the tables that README.md in this folder holds).
+Usage: ``python results/certificates/summarize.py [--write]`` (prints the tables that README.md in this folder
+holds; ``--write`` puts them there, between its ``<!-- tightness -->`` and ``<!-- budgets -->`` markers).
 
 * Tightness: per env, horizon and ε, the certified rise (max over the 8 initial states of min(propagation,
   cap)), the worst found on f̂, the cap, the worst per-state certified ÷ found, how many states the
@@ -64,7 +65,23 @@ def budgets() -> list[str]:
     return out
 
 
+def write_readme() -> None:
+    import re
+
+    path = HERE / "README.md"
+    text = path.read_text()
+    for name, table in (("tightness", tightness()), ("budgets", budgets())):
+        block = f"<!-- {name} -->\n" + "\n".join(table) + f"\n<!-- /{name} -->"
+        text = re.sub(rf"<!-- {name} -->.*?<!-- /{name} -->", lambda _m: block, text, flags=re.S)
+    path.write_text(text)
+
+
 if __name__ == "__main__":
-    print("\n".join(tightness()))
-    print()
-    print("\n".join(budgets()))
+    import sys
+
+    if "--write" in sys.argv[1:]:
+        write_readme()
+    else:
+        print("\n".join(tightness()))
+        print()
+        print("\n".join(budgets()))
