@@ -31,12 +31,17 @@ def test_shipped_models_load_and_have_cards(env: str) -> None:
 
 
 def test_main_job_runs_on_the_shipped_models() -> None:
-    """`certify bound --env ant_velocity` on a tiny budget: the sound bounds must hold on f̂ (they are theorems)."""
-    result = CliRunner().invoke(cli, ["bound", "--env", "ant_velocity", "--eps", "0.05", "--horizon", "3",
+    """`certify bound --env ant_velocity` on a tiny budget: every sound certificate holds on f̂ (they are
+    theorems), and the propagation certificate is far below the Lipschitz forms and close to the worst found."""
+    result = CliRunner().invoke(cli, ["bound", "--env", "ant_velocity", "--eps", "0.001", "--horizon", "3",
                                       "--episodes", "2", "--json"])
     assert result.exit_code == 0, result.stderr
     r = json.loads(result.stdout)
     assert r["constant_violations"] == []
-    row = r["rows"][0]
-    for key in ("lemma2_sound", "lemma2_sound_incurred", "lemma3_sound"):
-        assert row["bounds"][key]["held_model"], key
+    by = {c["method"]: c for c in r["certificates"] if c["horizon"] in (1, 3)}
+    for key in ("lemma2_sound", "lemma2_sound_incurred", "lemma3_sound", "propagation", "trivial"):
+        assert by[key]["held_model"], key
+    prop = by["propagation"]
+    assert prop["held_per_state"]
+    assert prop["certified_rise"] < 1e-6 * by["lemma3_sound"]["certified_rise"]
+    assert prop["certified_rise"] <= 2.0 * prop["observed_rise_model"]  # measured 1.1-1.2x at T <= 5, ε = 1e-3
