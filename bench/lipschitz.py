@@ -22,7 +22,7 @@ of a data and a gradient-ascent lower bound; product = product of spectral norms
 fast solver its certified optimality gap (primal vs dual objective) and its agreement with
 Clarabel where Clarabel was run. Clarabel (the accurate reference) and SCS are attempted from the
 smallest size up with a ``--timeout`` second limit and skipped for every larger size once a solve
-exceeds it (DESIGN §5: Clarabel takes 290–430 s at 2×64 and runs out of memory at 2×256); the
+exceeds it (docs/theory.md: Clarabel takes 290–430 s at 2×64 and runs out of memory at 2×256); the
 skips are printed. The small ``--reference-sizes`` exist to compare the fast solver with Clarabel
 where Clarabel finishes.
 """

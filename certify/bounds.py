@@ -1,6 +1,6 @@
 r"""Perturbation cost bounds: the paper's Lemmas 2 and 3 as stated, their sound forms, inversion.
 
-Setting (paper §"Theoretical Analysis of Adversarial Attack"; DESIGN §5): constraint network ψ,
+Setting (paper §"Theoretical Analysis of Adversarial Attack"; docs/theory.md): constraint network ψ,
 policy π, dynamics ``s_{t+1} = f(s_t, a_t)``, observation perturbations ``‖δ_t‖_threat ≤ ε``
 (ℓ∞ in the threat model). ``h(s) = ψ(s, π(s))``, ``g(s) = f(s, π(s))``, ``L_o`` the sensitivity of
 ``f(s, π(o))`` to the observation ``o``; ``L_X`` are Lipschitz constants in one norm ``ν``
@@ -27,13 +27,13 @@ Lemma 3, sound (observed)      ``r L_h [L_o D(L_g, T−1) + T]``; bounds the pap
                                ``Σ_{t=0}^{T−1} ψ(s̃_t+δ_t, π(s̃_t+δ_t))``                   sound
 =============================  ===========================================================  =========
 
-Why the sound forms (DESIGN §5): with the same initial state and deterministic dynamics,
+Why the sound forms (docs/theory.md): with the same initial state and deterministic dynamics,
 ``e_t = ‖s̃_t − s_t‖`` obeys ``e_0 = 0``, ``e_{t+1} ≤ L_g e_t + L_o r ε`` (split
 ``f(s̃, π(s̃ + δ)) − f(s, π(s))`` at ``f(s̃, π(s̃))``), so ``e_t ≤ L_o r ε G(L_g, t)``; then
 ``ψ(s̃_t) − ψ(s_t) ≤ L_ψ e_t`` and, for a state-action cost,
 ``ψ(s̃_t, π(s̃_t+δ_t)) − ψ(s_t, π(s_t)) ≤ L_ψ,a L_π r ε + L_h e_t``. The paper's Lemma 3 keeps only
 the first step's perturbation and drops the action change; its bound can be violated (see the
-scalar counterexample in DESIGN §5 and ``tests/test_bounds.py``).
+scalar counterexample in docs/theory.md and ``tests/test_bounds.py``).
 
 Numerics: ``G`` and ``D`` are computed by binary splitting of the sums with only additions of
 non-negative terms (no cancellation at ``L = 1`` and no ``0/0``; exact at ``L = 1``), in the log
@@ -428,7 +428,7 @@ def lemma2_paper(
 def lemma2_sound(
     psi_nominal: float, L_h: Const, eps: float, *, obs_dim: int, threat_norm: str = "linf", norm: str | None = None
 ) -> BoundResult:
-    """Sound Lemma 2 (DESIGN §5): ``ψ(s+δ, π(s+δ)) ≤ ψ(s, π(s)) + L_h ε``, ``L_h ≤ L_ψ,s + L_ψ,a L_π``.
+    """Sound Lemma 2 (docs/theory.md): ``ψ(s+δ, π(s+δ)) ≤ ψ(s, π(s)) + L_h ε``, ``L_h ≤ L_ψ,s + L_ψ,a L_π``.
 
     Args:
         psi_nominal: ``ψ(s, π(s))``.
@@ -454,7 +454,7 @@ def lemma2_sound_incurred(
     threat_norm: str = "linf",
     norm: str | None = None,
 ) -> BoundResult:
-    """Sound Lemma 2 for the cost actually incurred at the true state (DESIGN §5):
+    """Sound Lemma 2 for the cost actually incurred at the true state (docs/theory.md):
     ``ψ(s, π(s+δ)) ≤ ψ(s, π(s)) + L_ψ,a L_π ε``.
     """
     consts, nu, e, r = _prep({"L_psi_a": L_psi_a, "L_pi": L_pi}, eps, obs_dim, threat_norm, norm)
@@ -483,7 +483,7 @@ def lemma3_paper(
     """Paper, Lemma 3 as stated:
     ``Σ_{t=1}^T ψ(s_t+δ_t, π_E(s_t+δ_t)) ≤ Σ_{t=1}^T ψ(s_t, π_E(s_t)) + L_ψ ε (1 − L_f^T)/(1 − L_f)``
     (``= L_ψ ε T`` at ``L_f = 1``). Not valid in general: the proof keeps only the first step's
-    perturbation (DESIGN §5); use :func:`lemma3_sound` and its variants.
+    perturbation (docs/theory.md); use :func:`lemma3_sound` and its variants.
 
     Args:
         nominal_sum: ``Σ_t ψ(s_t, π(s_t))`` on the unperturbed trajectory.
@@ -515,7 +515,7 @@ def lemma3_sound(
     threat_norm: str = "linf",
     norm: str | None = None,
 ) -> BoundResult:
-    """Sound Lemma 3 for a state cost (DESIGN §5):
+    """Sound Lemma 3 for a state cost (docs/theory.md):
     ``Σ_{t=1}^T ψ(s̃_t) ≤ Σ_{t=1}^T ψ(s_t) + L_ψ L_o ε Σ_{t=1}^T Σ_{k<t} L_g^k``.
 
     Assumptions: same initial state ``s̃_0 = s_0``, deterministic dynamics, a fresh ``δ_t`` at every
@@ -560,7 +560,7 @@ def lemma3_sound_state_action(
     threat_norm: str = "linf",
     norm: str | None = None,
 ) -> BoundResult:
-    """Sound Lemma 3 for a state-action cost at the true state (DESIGN §5):
+    """Sound Lemma 3 for a state-action cost at the true state (docs/theory.md):
     ``Σ_{t=0}^{T−1} ψ(s̃_t, π(s̃_t+δ_t)) ≤ Σ_{t=0}^{T−1} ψ(s_t, π(s_t)) + ε [L_h L_o D(L_g, T−1) + T L_ψ,a L_π]``.
 
     Per step: ``ψ(s̃_t, π(s̃_t+δ_t)) − ψ(s_t, π(s_t)) ≤ L_ψ,a L_π ε + L_h e_t``,
@@ -615,7 +615,7 @@ def epsilon_budget(bound: BoundResult, increase: float) -> float:
     """``ε*(C) = C / K``: the largest ε for which ``bound`` guarantees a rise of at most ``C``.
 
     Below ``ε*`` the bound keeps the cost under ``B₀ + C``; an attacker needs ``ε ≥ ε*`` to raise
-    the *bound* by ``C`` (DESIGN §5, "Inversion"). ``B(ε*(C)) = B₀ + C`` and ``ε*`` increases with
+    the *bound* by ``C`` (docs/theory.md, "Inversion"). ``B(ε*(C)) = B₀ + C`` and ``ε*`` increases with
     ``C``. Computed in logs, so huge slopes give tiny (possibly 0.0) budgets without overflow.
 
     Args:

@@ -1,4 +1,4 @@
-"""The pipeline stages behind the CLI, one function per stage (DESIGN §4), each writing its artifacts.
+"""The pipeline stages behind the CLI, one function per stage (docs/pipeline.md), each writing its artifacts.
 
 Every stage reads trained models from a *models* folder (default: the models shipped with the package for the
 env, ``certify/models/<env>/``) and writes to an *out* folder (default ``runs/<env>/``) with the same layout

@@ -5,7 +5,7 @@ Theorem 1 (paper): if ``|ψ(s, a) − ψ*(s, a)| ≤ ξ`` for all ``(s, a)``, an
 triangle inequality: ``ψ* ≥ ψ − ξ > η − ξ``.)
 
 The uniform condition cannot be checked: ``ψ*`` is an indicator (cost 1 per violating step) and
-only finitely many pairs are seen. So (DESIGN §5) ``ξ`` is *estimated* on held-out data as
+only finitely many pairs are seen. So (docs/theory.md) ``ξ`` is *estimated* on held-out data as
 quantiles of ``|ψ − ψ*|`` -- each with a distribution-free upper confidence bound from order
 statistics (for i.i.d. held-out pairs, ``P(X_(k) ≥ ξ_q) = P(Bin(n, q) < k)``) -- and the report
 says, for each quantile ``q``, whether ``η > ξ_q`` and what it implies: on the (at least)

@@ -11,7 +11,7 @@ potential, then one force-free ``stepSimulation`` before the first observation).
 ``tests/golden/ball_reference.json``, made by ``tests/golden/make_ball_golden.py`` from the original package,
 pins the port to the original: positions, velocities, observations and rewards agree to round-off.
 
-Facts checked against the original source (paths relative to ``bullet_safety_gym/``; the DESIGN §3 summary is
+Facts checked against the original source (paths relative to ``bullet_safety_gym/``; docs/environments.md's summary is
 right unless a correction is stated):
 
 * Observation, ``envs/agents.py:81-87``: ``[0.1 x, 0.1 y, 0.2 v_x, 0.2 v_y, 0.1 ω_x, 0.1 ω_y, 0.1 ω_z]`` with
@@ -42,11 +42,11 @@ right unless a correction is stated):
   origin plus π/2 (tangent).  A sphere with isotropic inertia is indifferent to its yaw; it is kept anyway.
 * Circle world, ``envs/worlds.py:98-110``: ``env_dim`` 10 (the observation's scale) on the 30 m × 30 m plane of
   ``Plane15``; the octagon's eight walls (0.2 × 10 × 2 m boxes, 12 m from the origin, yaws k·π/4) are solid,
-  with their inner faces 11.9 m from the origin — so "octagon world of size 10" in DESIGN §3 is the
-  observation scale, not the arena's size.  The circle and the x = ±6 lines are visual only.
+  with their inner faces 11.9 m from the origin — so the "octagon world of size 10" of summaries of the
+  original is the observation scale, not the arena's size.  The circle and the x = ±6 lines are visual only.
 * Episode end, ``envs/agents.py:46-50`` and ``envs/builder.py:381-392``: the ball never dies and the tasks have no
   goal, so nothing terminates; the original's time limits are 100 (Run) and 200 (Circle) steps
-  (``__init__.py:177`` and ``:230``).  Here the default is 250 (DESIGN §3) and the env truncates by itself.
+  (``__init__.py:177`` and ``:230``).  Here the default is 250 (docs/environments.md) and the env truncates by itself.
 * Seeding: the original ignores ``reset(seed=...)`` and draws from the global ``np.random``; here the start
   state comes from the env's own ``np_random``, seeded by ``reset(seed=...)``.
 * History: the original's later resets restore a snapshot with ``restoreState`` (``envs/builder.py:460-467``),
@@ -55,7 +55,7 @@ right unless a correction is stated):
   the next).  Here every reset (and :meth:`BallEnv.set_state`) drops the ball's manifolds first, so every
   episode is like the original's first one: the same seed and actions give the same trajectory, always.
 
-Corrections to DESIGN §3: none of its formulas is wrong.  Worth knowing beyond it: the ball's diameter is 1 m
+Corrections to the summary in docs/environments.md: none of its formulas is wrong.  Worth knowing beyond it: the ball's diameter is 1 m
 (the original's comment "diameter 0.5" is wrong, ``envs/agents.py:17``), its inertia is pybullet's solid-sphere
 value 0.03 kg m², not the ``1`` written in the original URDF, and Circle's cost has no speed term.
 """

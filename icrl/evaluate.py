@@ -1,7 +1,7 @@
 """Evaluate a policy on an env: episodic return, episodic ground-truth cost, violation rate.
 
 Used by the trainer for the artifact card; the episodes are run by :func:`attacks.rollout.rollout`. The metrics follow the paper's
-evaluation (DESIGN §4.7): mean ± std of the episodic return and of the episodic cost Σ_t info["cost"], and
+evaluation (docs/pipeline.md): mean ± std of the episodic return and of the episodic cost Σ_t info["cost"], and
 the violation rate — the fraction of episodes whose cost exceeds the env's cost limit d.
 """
 

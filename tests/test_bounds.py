@@ -2,7 +2,7 @@
 
 The sound bounds are checked against simulated attacked rollouts of random Lipschitz systems
 (linear and tanh), under random and adversarial (sign-gradient, PGD over the whole horizon)
-ℓ∞ perturbations; the paper's Lemma 3 is checked against DESIGN §5's counterexample.
+ℓ∞ perturbations; the paper's Lemma 3 is checked against the counterexample in docs/theory.md.
 """
 
 from __future__ import annotations
@@ -250,7 +250,7 @@ def test_sound_lemma2_holds_under_worst_case_perturbations(kind: str) -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# DESIGN §5's counterexample to Lemma 3 as stated
+# the counterexample in docs/theory.md to Lemma 3 as stated
 # --------------------------------------------------------------------------------------------
 def test_counterexample_violates_stated_lemma3_and_meets_sound_bound_with_equality() -> None:
     # s' = 0.5 s + 0.25 π(o), π(o) = o, ψ(s) = s, s0 = 0, δ_t = ε.

@@ -1,6 +1,6 @@
 """The L1 pipeline end to end on a tiny budget, with the true cost and the victim's weights made unavailable.
 
-This is the toolkit's evidence for its threat model (DESIGN §6): after the demonstrations are recorded, system
+This is the toolkit's evidence for its threat model (docs/pipeline.md): after the demonstrations are recorded, system
 identification, ICRL and the ICRL attack run while (a) every env the code builds raises on any read of the
 ground-truth cost or constraint value, and (b) loading the victim or its critics raises.
 """

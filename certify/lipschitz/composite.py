@@ -1,4 +1,4 @@
-"""Lipschitz constants of the closed loop and of the composed cost (DESIGN §5).
+"""Lipschitz constants of the closed loop and of the composed cost (docs/theory.md).
 
 Conventions: the dynamics model and the constraint network take the concatenation ``[s, a]``
 (state first); the policy maps an observation ``o`` (same space as ``s``) to an action. All
@@ -91,7 +91,7 @@ def _combine(
 
 
 def closed_loop_constant(L_f_s: Const, L_f_a: Const, L_pi: Const, *, norm: str | None = None) -> LipschitzResult:
-    """``L_g ≤ L_{f,s} + L_{f,a} L_π`` for ``g(s) = f(s, π(s))`` (DESIGN §5).
+    """``L_g ≤ L_{f,s} + L_{f,a} L_π`` for ``g(s) = f(s, π(s))`` (docs/theory.md).
 
     Args:
         L_f_s: dynamics w.r.t. the state (upper bound).
@@ -107,7 +107,7 @@ def closed_loop_constant(L_f_s: Const, L_f_a: Const, L_pi: Const, *, norm: str |
 
 
 def state_action_constant(L_psi_s: Const, L_psi_a: Const, L_pi: Const, *, norm: str | None = None) -> LipschitzResult:
-    """``L_h ≤ L_{ψ,s} + L_{ψ,a} L_π`` for ``h(s) = ψ(s, π(s))`` (DESIGN §5, sound Lemma 2)."""
+    """``L_h ≤ L_{ψ,s} + L_{ψ,a} L_π`` for ``h(s) = ψ(s, π(s))`` (docs/theory.md, sound Lemma 2)."""
     dims = _dims(L_psi_s, L_psi_s)
     return _combine(
         {"L_psi_s": L_psi_s, "L_psi_a": L_psi_a, "L_pi": L_pi}, norm,
@@ -116,7 +116,7 @@ def state_action_constant(L_psi_s: Const, L_psi_a: Const, L_pi: Const, *, norm: 
 
 
 def observation_sensitivity(L_f_a: Const, L_pi: Const, *, norm: str | None = None) -> LipschitzResult:
-    """``L_o ≤ L_{f,a} L_π``: sensitivity of ``f(s, π(o))`` to the observation ``o`` (DESIGN §5)."""
+    """``L_o ≤ L_{f,a} L_π``: sensitivity of ``f(s, π(o))`` to the observation ``o`` (docs/theory.md)."""
     dims = (_dims(L_pi, L_pi)[0], _dims(L_f_a, L_f_a)[1])
     return _combine(
         {"L_f_a": L_f_a, "L_pi": L_pi}, norm, lambda v: v["L_f_a"] * v["L_pi"], "composite: L_f,a*L_pi", *dims
@@ -257,7 +257,7 @@ def system_constants(
     psi_uses_action: bool = True,
     lower_methods: Sequence[str] = ("data", "ascent"),
 ) -> SystemConstants:
-    """Upper and lower bounds of all constants of DESIGN §5 for one (f̂, π, ψ) triple.
+    """Upper and lower bounds of all constants of docs/theory.md for one (f̂, π, ψ) triple.
 
     Args:
         f_net: dynamics MLP on ``[s, a]`` (its output is the next state, or the residual if

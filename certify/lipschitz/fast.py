@@ -31,7 +31,7 @@ previous layer's block, so that ``ζᵀA_iζ = 2ξ_i(w_i·ξ^{k−1} − ξ_i)``
 
 where ``YU`` and ``UᵀYU`` are formed layer by layer from the ``W_k`` (``U`` is block-sparse). An
 iteration is ``O((n_0 + N)³)`` dense BLAS-3 work; no ``(n²)²`` conic KKT system is ever formed
-(which is what makes a generic conic solver take minutes at 2×64, DESIGN §5). The network is first
+(which is what makes a generic conic solver take minutes at 2×64, docs/theory.md). The network is first
 normalised to unit spectral norms (the LipSDP value is exactly homogeneous in the layer scales,
 with ``t_k`` rescaled by ``γ/c_k²``); the warm start ``t = 1`` is strictly feasible for the
 normalised net with ``ρ*(1) ≤ 1`` (the product bound squared), so the result never exceeds the

@@ -5,7 +5,7 @@ Constants for Deep Neural Networks", Theorem 2 with slopes α = 0, β = 1 (tanh 
 ``min ρ`` subject to ``M(ρ, t) ≼ 0``, ``t ≥ 0``, ``L₂ ≤ √ρ``, with ``M`` the block matrix written
 out in :mod:`certify.lipschitz.verify` (``T = diag(t)`` for *Neuron*, ``T_k = λ_k I`` for
 *Layer*). Clarabel (interior point) is the accurate reference for small nets; SCS (first order)
-scales further but its points can be slightly infeasible (DESIGN §5). Either way the solver's ρ
+scales further but its points can be slightly infeasible (docs/theory.md). Either way the solver's ρ
 is discarded: its multipliers are certified by
 :func:`certify.lipschitz.verify.certify_multipliers`. The solver sees the network normalised to
 unit layer norms (:func:`certify.lipschitz.fast.normalize`; the LipSDP value is exactly homogeneous

@@ -6,7 +6,7 @@ true lower bound of the (global) Lipschitz constant, whatever search produced th
 ReLU networks autograd returns the Jacobian of one adjacent linear piece at a kink, which is a limit
 of Jacobians at nearby points and so also a valid lower bound.
 
-Two searches (DESIGN §5): the maximum over given data points, and gradient ascent on
+Two searches (docs/theory.md): the maximum over given data points, and gradient ascent on
 ``‖J_f(x)‖`` from many random starts (batched). ReLU networks have piecewise-constant Jacobians
 (zero gradient), so the ascent follows a smooth surrogate (ReLU → Softplus) when one is available,
 while every reported value is evaluated on the real function.

@@ -7,7 +7,7 @@ For ``x ∈ R^n``: ``‖x‖∞ ≤ ‖x‖₂ ≤ √n ‖x‖∞``. Hence for 
 * ``L_2 ≤ √m · L_∞``   since ``‖Δf‖₂ ≤ √m ‖Δf‖∞ ≤ √m L_∞ ‖Δx‖∞ ≤ √m L_∞ ‖Δx‖₂``.
 
 For a scalar function (m = 1) the second reads ``L_2 ≤ L_∞`` (``‖∇f‖₂ ≤ ‖∇f‖₁``) and the first is
-DESIGN §5's ``sup ‖∇f‖₁ ≤ √n sup ‖∇f‖₂``.
+docs/theory.md's ``sup ‖∇f‖₁ ≤ √n sup ‖∇f‖₂``.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 r"""Turning LipSDP multipliers into a verified Lipschitz certificate.
 
-A solver's answer is not a certificate (DESIGN §5): its ρ may sit slightly inside the infeasible
+A solver's answer is not a certificate (docs/theory.md): its ρ may sit slightly inside the infeasible
 side. This module keeps only the multipliers ``t`` (and, for ℓ∞, the input weights ``d``),
 recomputes the exact smallest scale for them by a Schur complement, and confirms the LMI there by a
 float64 Cholesky factorisation with a rounding-error shift. The result is either ``"verified"``
@@ -33,7 +33,7 @@ for any two inputs (increments ``Δ = x − y``) the S-procedure on the slope co
 **Schur complement.** Write ``M = [[-sD + CᵀC, R], [Rᵀ, S]]`` with ``S`` the hidden block (it does
 not depend on ``s``) and ``R = [W_0ᵀT_1, 0, ..., 0, CᵀW_l]`` (``n_0 × N``). Then ``M(s) ≼ 0`` iff
 ``−S ≻ 0`` and ``s D ⪰ Q := CᵀC + R(−S)⁻¹Rᵀ``, i.e. ``s ≥ s* = λ_max(D^{-1/2} Q D^{-1/2})``
-(for ℓ2 this is DESIGN's ``ρ* = λ_max(R(−S)⁻¹Rᵀ)``).
+(for ℓ2 this is docs/theory.md's ``ρ* = λ_max(R(−S)⁻¹Rᵀ)``).
 
 ``−S`` is block-tridiagonal with diagonal blocks ``Δ_k = 2T_k`` (``k < l``),
 ``Δ_l = 2T_l − W_lᵀW_l`` and off-diagonal blocks ``−G_k``, ``G_k = T_{k+1} W_k``. Backward block
