@@ -148,46 +148,32 @@ def constants_for(env: str, models: str | Path | None = None, n_states: int = 25
     return consts, x
 
 
-def _model_rollouts(dyn: torch.nn.Module, policy: torch.nn.Module, psi: torch.nn.Module, attack: ICRLAttack | None,
-                    s0: torch.Tensor, horizon: int, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
-    """Σ_{t=1..T} ψ(s_t) along closed-loop rollouts of f̂ under π_E (attacked when ``attack`` is given)."""
-    s = s0.clone()
-    total = torch.zeros(len(s0))
-    for _ in range(horizon):
-        seen = s if attack is None else attack(s)
-        with torch.no_grad():
-            a = torch.clamp(policy.mean_action(seen), low, high)
-            s = dyn(s, a)
-            total += psi(s)
-    return total
-
-
 def observe(env: str, eps: tuple[float, ...], horizon: int, episodes: int, seed: int,
-            models: str | Path | None = None, steps: int = 10, kappa: float = 0.25) -> list[dict[str, float]]:
+            models: str | Path | None = None, steps: int = 10, kappa: float = 0.25) -> list[dict[str, Any]]:
     """The largest rise of Σψ over ``horizon`` steps under the ICRL attack, per ε, on f̂ and in the env.
 
     Clean and attacked runs share their initial states (``reset(seed=seed + i)``, ``episodes`` of them).  The
     attack is Algorithm 1 on (ψ, f̂) with the victim itself as the learner: the defender's worst case.
     Returns, per ε: ``observed_rise_model_psi``, ``observed_rise_env_psi``, ``observed_rise_env_true_cost``
-    and ``clean_psi_sum_env``.
+    and ``clean_psi_sum_env`` (floats), and ``greedy_deltas``, the model's Algorithm 1 sequences ``(B, T, n)``.
     """
     name = envs.get_spec(env).name
     expert, dyn, psi = _load(name, models)
     victim = _mean(expert)
+    loop = ClosedLoop.from_models(expert, dyn, psi)
     env_kwargs = {"max_episode_steps": int(horizon)}
     clean = rollout(name, victim, episodes, seed, constraint=psi, env_kwargs=env_kwargs)
-    probe = envs.make(name)
-    s0 = torch.as_tensor(np.stack([probe.reset(seed=seed + i)[0] for i in range(episodes)]), dtype=torch.float32)
-    low, high = torch.as_tensor(probe.action_space.low), torch.as_tensor(probe.action_space.high)
-    probe.close()
-    model_clean = _model_rollouts(dyn, expert, psi, None, s0, horizon, low, high)
+    s0 = initial_states(name, range(seed, seed + episodes))
     out = []
     for e in eps:
         attack = ICRLAttack(psi, dyn, victim, eps=e, steps=steps, kappa=kappa, seed=seed)
         attacked = rollout(name, victim, episodes, seed, attack=attack, constraint=psi, env_kwargs=env_kwargs)
+        greedy = greedy_perturbations(loop, s0, e, horizon, steps, kappa)
+        with torch.no_grad():
+            model_rise = loop.rise(s0, greedy)
         out.append({
-            "observed_rise_model_psi": float((_model_rollouts(dyn, expert, psi, attack, s0, horizon, low, high)
-                                              - model_clean).max()),
+            "greedy_deltas": greedy,
+            "observed_rise_model_psi": float(model_rise.max()),
             "observed_rise_env_psi": max(a.psi_sum - c.psi_sum for a, c in zip(attacked, clean)),
             "observed_rise_env_true_cost": max(a.cost - c.cost for a, c in zip(attacked, clean)),
             "clean_psi_sum_env": float(np.mean([c.psi_sum for c in clean])),
@@ -295,7 +281,7 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
             found = cert.found
             model_seen = max(float(found.max()), o["observed_rise_model_psi"])
             seeds = list(range(seed, seed + episodes))
-            attacked = {"sequence": cert.found_deltas, "greedy": greedy_perturbations(loop, s0, e, T)}
+            attacked = {"sequence": cert.found_deltas, "greedy": o["greedy_deltas"]}
             in_env = measure_bridge(name, loop, radius if radius is not None else torch.full((n,), math.inf),
                                     seeds, attacked)
             env_seen = max(o["observed_rise_env_psi"], *(float(v.real_rise.max()) for v in in_env.values()))

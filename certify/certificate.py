@@ -145,9 +145,7 @@ def propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, dis
         nominal = loop.nominal(s0, horizon)[1].sum(1)
         bounds = crown_bounds(graph, ibp_bounds(graph), cuts=tuple(states))
     with _Threads(config.threads):
-        best, info = upper_bound(graph, objective, bounds, alpha_steps=config.alpha_steps)
-        with torch.no_grad():
-            crown = upper_bound(graph, objective, bounds, alpha_steps=0)[0]
+        best, crown = upper_bound(graph, objective, bounds, alpha_steps=config.alpha_steps)
     return best.detach() - nominal, crown - nominal, time.perf_counter() - t0
 
 

@@ -20,7 +20,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -114,12 +113,16 @@ class ClosedLoop:
         return int(self.action_low.shape[0])
 
     # -- the loop's pieces ---------------------------------------------------------------------------------
-    def action(self, obs: Tensor) -> Tensor:
-        """clamp(π(o)): the deployed action for raw observations ``(B, n)``."""
+    def mean_action(self, obs: Tensor) -> Tensor:
+        """π(o) before the action clamp (what gradient-based attacks differentiate, as in :mod:`attacks`)."""
         z = (obs - self.obs_mean) / self.obs_std
         if not math.isinf(self.obs_clip):
             z = z.clamp(-self.obs_clip, self.obs_clip)
-        return torch.maximum(torch.minimum(self.policy_net(z), self.action_high), self.action_low)
+        return self.policy_net(z)
+
+    def action(self, obs: Tensor) -> Tensor:
+        """clamp(π(o)): the deployed action for raw observations ``(B, n)``."""
+        return torch.maximum(torch.minimum(self.mean_action(obs), self.action_high), self.action_low)
 
     def step(self, state: Tensor, action: Tensor) -> Tensor:
         """f̂(s, a) = s + R([s, a])."""
@@ -191,7 +194,3 @@ class ClosedLoop:
         _, nominal = self.nominal(s0, horizon)
         return (self.cost_sup() - nominal).sum(1)
 
-
-def as_tensor64(x: np.ndarray | Tensor) -> Tensor:
-    """``x`` as a float64 tensor (no copy when it already is one)."""
-    return torch.as_tensor(np.asarray(x) if not isinstance(x, Tensor) else x, dtype=torch.float64)

@@ -8,7 +8,7 @@ projected after every step, from several starts run as one batch:
 
 * ``zero``: δ = 0;
 * ``greedy``: Algorithm 1's one-step perturbations along the attacked rollout (at each step the sign
-  ascent on ψ(f̂(s_t, clamp(π(s_t + δ)))), the paper's attack with the victim itself as the learner);
+  ascent on ψ(f̂(s_t, π(s_t + δ))), the paper's attack with the victim itself as the learner);
 * ``corner``: a random corner of the box (every coordinate ±ε);
 * ``uniform``: a uniform random point of the box.
 
@@ -24,6 +24,8 @@ import dataclasses
 import torch
 from torch import Tensor
 
+from attacks.base import project_linf
+from attacks.methods import ICRLAttack
 from certify.closed_loop import ClosedLoop
 
 __all__ = ["SequenceAttackResult", "sequence_attack", "greedy_perturbations", "project"]
@@ -47,27 +49,26 @@ class SequenceAttackResult:
 
 
 def project(deltas: Tensor, eps: float) -> Tensor:
-    """The ℓ∞ projection: every coordinate clipped to ``[−ε, ε]`` (the one projection of this module)."""
-    return deltas.clamp(-eps, eps)
+    """The ℓ∞ projection of perturbations, through the attacks' one projection :func:`attacks.base.project_linf`."""
+    return project_linf(deltas, torch.zeros_like(deltas), eps)
 
 
 def greedy_perturbations(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, steps: int = 10,
                          kappa: float = 0.25) -> Tensor:
-    """Algorithm 1 along the attacked rollout: δ_t maximises ψ(f̂(s_t, clamp(π(s_t + δ)))) by ``steps`` sign steps.
+    """Algorithm 1 along the attacked rollout of the loop, with the victim as the learner.
+
+    At each step the paper's attack (:class:`attacks.methods.ICRLAttack` on ψ, f̂ and the victim's pre-clamp
+    action) picks δ_t for the current state; the loop then steps with the clamped action.
 
     Returns:
-        ``(B, T, n)`` perturbations (the sequence the one-step attack would apply).
+        ``(B, T, n)`` perturbations (the sequence the one-step attack applies).
     """
+    attack = ICRLAttack(loop.cost, loop.step, loop.mean_action, eps=eps, steps=steps, kappa=kappa)
     s = torch.as_tensor(s0, dtype=torch.float64)
     out = []
     for _ in range(int(horizon)):
-        d = torch.zeros_like(s)
-        for _ in range(int(steps)):
-            d.requires_grad_(True)
-            obj = loop.cost(loop.step(s, loop.action(s + d))).sum()
-            (grad,) = torch.autograd.grad(obj, d)
-            d = project(d.detach() + kappa * eps * grad.sign(), eps)
-        out.append(d.detach())
+        d = attack(s) - s
+        out.append(d)
         with torch.no_grad():
             s = loop.step(s, loop.action(s + d))
     return torch.stack(out, 1)

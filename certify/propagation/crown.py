@@ -23,7 +23,7 @@ import torch
 from torch import Tensor
 
 from certify.propagation.graph import Graph, activate
-from certify.propagation.relax import default_slopes, intercepts, slope_range
+from certify.propagation.relax import default_slopes, relax, slope_range
 
 __all__ = ["Bounds", "ibp_bounds", "crown_bounds", "backward", "upper_bound"]
 
@@ -80,12 +80,8 @@ def _slopes_for(graph: Graph, j: int, bounds: Bounds, slopes: dict[int, tuple[Te
         if cached is not None:
             return cached
     l, u = bounds.pre(graph, j)
-    if slopes is not None and j in slopes:
-        k_l, k_u = slopes[j]
-    else:
-        k_l, k_u = default_slopes(node.act, l, u, node.lo, node.hi)
-    b_l, _ = intercepts(node.act, k_l, l, u, node.lo, node.hi)
-    _, b_u = intercepts(node.act, k_u, l, u, node.lo, node.hi)
+    k_l, k_u = slopes[j] if slopes is not None and j in slopes else (None, None)
+    k_l, b_l, k_u, b_u = relax(node.act, l, u, node.lo, node.hi, k_l, k_u)
     if slopes is None or j not in slopes:
         bounds.relaxations[j] = (k_l, b_l, k_u, b_u)  # an act node's interval is final once a pass has used it
     return k_l, b_l, k_u, b_u
@@ -229,7 +225,7 @@ def crown_bounds(graph: Graph, ibp: Bounds | None = None, cuts: tuple[int, ...] 
 
 
 def upper_bound(graph: Graph, objective: int, bounds: Bounds | None = None, alpha_steps: int = 0,
-                alpha_lr: float = 0.2) -> tuple[Tensor, dict[str, float]]:
+                alpha_lr: float = 0.2) -> tuple[Tensor, Tensor]:
     """A sound upper bound of the scalar node ``objective`` for each batch element.
 
     Args:
@@ -240,7 +236,8 @@ def upper_bound(graph: Graph, objective: int, bounds: Bounds | None = None, alph
         alpha_lr: their step size, in units of the slope range.
 
     Returns:
-        ``(ub, info)``: ``ub`` of shape ``(B,)``; ``info`` the CROWN bound's and the best bound's means.
+        ``(best, crown)``, each ``(B,)``: the best bound found, and CROWN's with its default slopes (both
+        capped by the objective's interval in ``bounds``), so that a caller sees what the optimisation paid.
     """
     if graph.nodes[objective].dim != 1:
         raise ValueError(f"the objective must be a scalar node, node {objective} has dimension {graph.nodes[objective].dim}")
@@ -249,8 +246,9 @@ def upper_bound(graph: Graph, objective: int, bounds: Bounds | None = None, alph
     ones = torch.ones(B, 1, 1, dtype=torch.float64)
     with torch.no_grad():
         crown = backward(graph, objective, ones, bounds)[:, 0]
+    if objective in bounds.upper:  # never looser than the interval the bounds already hold (IBP's, at least)
+        crown = torch.minimum(crown, bounds.upper[objective][:, 0])
     best = crown.clone()
-    info = {"crown": float(crown.mean()), "alpha_steps": int(alpha_steps)}
     if alpha_steps > 0:
         acts = [j for j in range(objective + 1) if graph.nodes[j].kind == "act"]
         params: dict[int, tuple[Tensor, Tensor]] = {}
@@ -277,9 +275,6 @@ def upper_bound(graph: Graph, objective: int, bounds: Bounds | None = None, alph
                     k_u.clamp_(lo_k, hi_k)
         with torch.no_grad():
             best = torch.minimum(best, backward(graph, objective, ones, bounds, params)[:, 0])
-    if objective in bounds.upper:  # never looser than the interval the bounds already hold (IBP's, at least)
-        best = torch.minimum(best, bounds.upper[objective][:, 0])
-    info["best"] = float(best.mean())
     if not bool(torch.isfinite(best).all()):
         best = torch.where(torch.isfinite(best), best, torch.full_like(best, math.inf))
-    return best, info
+    return best, crown

@@ -129,9 +129,10 @@ def relax(kind: str, l: Tensor, u: Tensor, lo: Tensor | None = None, hi: Tensor 
     """
     if kind == "clamp" and (lo is None or hi is None):
         raise ValueError("clamp needs lo and hi")
-    d_l, d_u = default_slopes(kind, l, u, lo, hi)
-    k_l = d_l if k_l is None else k_l
-    k_u = d_u if k_u is None else k_u
+    if k_l is None or k_u is None:
+        d_l, d_u = default_slopes(kind, l, u, lo, hi)
+        k_l = d_l if k_l is None else k_l
+        k_u = d_u if k_u is None else k_u
     b_l, _ = intercepts(kind, k_l, l, u, lo, hi)
     _, b_u = intercepts(kind, k_u, l, u, lo, hi)
     return k_l, b_l, k_u, b_u
