@@ -52,7 +52,7 @@ class CertificateConfig:
     alpha_steps: int = 10
     attack_iterations: int = 60
     attack_restarts: int = 6
-    threads: int = 1
+    threads: int = 2
     seed: int = 0
     rel_tol: float = 0.25
 
