@@ -123,11 +123,14 @@ def _require_verified(consts: SystemConstants, method: str) -> None:
 
 
 def constants_for(env: str, models: str | Path | None = None, n_states: int = 256, seed: int = 0,
-                  method: str = "fast", strict: bool = False) -> tuple[SystemConstants, np.ndarray]:
+                  method: str = "fast", strict: bool = False,
+                  lower_methods: tuple[str, ...] = ("data", "ascent")) -> tuple[SystemConstants, np.ndarray]:
     """The system constants (ℓ2) of (f̂, π_E, ψ) of ``env`` and the states used for their lower bounds.
 
     Each network's upper bound is the best of ``method`` and the product bound; a ``method`` certificate that
-    cannot be verified is dropped for the product bound, unless ``strict``.
+    cannot be verified is dropped for the product bound, unless ``strict``.  ``lower_methods``: how the lower
+    bounds are found (``data``: the largest Jacobian norm at the data states; ``ascent`` adds gradient ascent
+    from them, which costs most of the time on the Ant envs).
 
     Raises:
         SDPFailure: with ``strict``, if any ``method`` certificate is not verified.
@@ -142,7 +145,8 @@ def constants_for(env: str, models: str | Path | None = None, n_states: int = 25
     n_s = x.shape[1]
     consts = system_constants(dyn.as_sequential(), expert.as_sequential(torch.float64), psi.as_sequential(),
                               state_dim=n_s, states=x, norm="l2", method=method,
-                              f_skip=residual_skip(n_s, n_s + envs.get_spec(name).act_dim), psi_uses_action=False)
+                              f_skip=residual_skip(n_s, n_s + envs.get_spec(name).act_dim), psi_uses_action=False,
+                              lower_methods=lower_methods)
     if strict and method != "product":
         _require_verified(consts, method)
     return consts, x
@@ -249,7 +253,7 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
         raise ValueError("no budget given; pass --eps with at least one value, e.g. --eps 0.01,0.05")
     t0 = time.perf_counter()
     consts, x = constants if constants is not None else constants_for(name, models, seed=seed, method=sdp,
-                                                                      strict=strict_sdp)
+                                                                      strict=strict_sdp, lower_methods=("data",))
     t_consts = time.perf_counter() - t0
     expert, dyn, psi = _load(name, models)
     loop = ClosedLoop.from_models(expert, dyn, psi)
@@ -296,12 +300,13 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
                     propagation_only=float(prop.max()), crown_only=float(cert.crown_only.max()),
                     tighter_than_trivial=sum(t == "propagation" for t in cert.tighter), states=len(cert.tighter),
                     held_per_state=per_state_ok, time_s=cert.time_s, per_state=cert.to_dict()["per_state"]))
-                if bool((prop >= cert.trivial).all()):
+                if bool((prop >= config.cap_fraction * cert.trivial).all()):
                     vacuous_at = e
             else:
                 certificates.append(_row("propagation", e, T, cap, model_seen, cap, env_seen,
                                          status=f"not propagated: at ε = {vacuous_at:g} it was already at or above "
-                                                "the cap for every state, so the cap is the certificate",
+                                                f"{config.cap_fraction:.0%} of the cap for every state, so the cap "
+                                                "is the certificate",
                                          held_per_state=per_state_ok, per_state=cert.to_dict()["per_state"]))
             certificates.append(_row("trivial", e, T, cap, model_seen, cap, env_seen))
             if radius is not None:

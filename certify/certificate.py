@@ -42,19 +42,25 @@ class CertificateConfig:
 
     Attributes:
         alpha_steps: projected gradient steps on the objective's relaxation slopes (α-CROWN); 0: CROWN only.
+            Measured to pay nil to a few percent on the shipped models (``docs/certificates.md``), so off by
+            default.
         attack_iterations: sign-gradient steps of the sequence attack per start.
         attack_restarts: its starts (zero, Algorithm 1's greedy sequence, random corners, uniform points).
         threads: torch threads for the propagation (restored afterwards).
         seed: the one seed (random starts of the attack).
         rel_tol: relative precision of the bisections for ε* and ε_found.
+        cap_fraction: in a grid of ε (``certify bound``), once the propagation is at or above this fraction of
+            the cap for every state at some ε, larger ε of that horizon are not propagated and their
+            certificate is the cap (sound either way; 1.0: propagate until the propagation reaches the cap).
     """
 
-    alpha_steps: int = 10
+    alpha_steps: int = 0
     attack_iterations: int = 60
     attack_restarts: int = 6
     threads: int = 2
     seed: int = 0
     rel_tol: float = 0.25
+    cap_fraction: float = 0.9
 
     def __post_init__(self) -> None:
         for name in ("alpha_steps", "seed"):
@@ -65,6 +71,8 @@ class CertificateConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not (0 < self.rel_tol < 1):
             raise ValueError(f"rel_tol must be in (0, 1), got {self.rel_tol}")
+        if not (0 < self.cap_fraction <= 1):
+            raise ValueError(f"cap_fraction must be in (0, 1], got {self.cap_fraction}")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

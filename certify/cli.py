@@ -591,8 +591,9 @@ def _yes(x: bool | None) -> str:
 
 
 def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
-    func = click.option("--alpha-steps", type=click.IntRange(min=0), default=10, show_default=True,
-                        help="Optimisation steps of the propagation's relaxation slopes (α-CROWN); 0: CROWN.")(func)
+    func = click.option("--alpha-steps", type=click.IntRange(min=0), default=0, show_default=True,
+                        help="Optimisation steps of the objective's relaxation slopes (α-CROWN; measured to pay "
+                             "nil to a few percent here); 0: CROWN.")(func)
     return func
 
 
@@ -609,12 +610,17 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
 @click.option("--bridge-alpha", type=float, default=None,
               help="Also certify the real env: the conformal model-error radius at this miscoverage α ∈ (0, 1) "
                    "(e.g. 0.05), from held-out clean episodes (costs two more propagations per ε and T).")
+@click.option("--cap-fraction", type=float, default=0.9, show_default=True,
+              callback=validate.finite_float(0.0, 1.0, low_open=True, example="0.9"),
+              help="Once the propagation is at or above this fraction of the trivial cap for every state, larger "
+                   "ε of that horizon are not propagated (their certificate is the cap); 1: propagate until it "
+                   "reaches the cap.")
 @_certificate_options
 @_sdp_options
 @_common
 def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[int, ...], episodes: int,
-                  plot_path: str | None, bridge_alpha: float | None, alpha_steps: int, sdp: str, strict_sdp: bool,
-                  seed: int,
+                  plot_path: str | None, bridge_alpha: float | None, cap_fraction: float, alpha_steps: int, sdp: str,
+                  strict_sdp: bool, seed: int,
                   models: str | None, as_json: bool) -> None:
     """Certificates of the episodic cost rise, per ε and T, beside the worst rise found (on f̂ and in the env)."""
     from certify.analysis import bound_report
@@ -627,7 +633,7 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
     if bridge_alpha is not None and not (0 < bridge_alpha < 1):
         raise ValueError(f"--bridge-alpha must be in (0, 1), got {bridge_alpha}; e.g. --bridge-alpha 0.05")
     _preload(env, models, _CERTIFIED_ROLES)
-    config = CertificateConfig(alpha_steps=alpha_steps, seed=seed)
+    config = CertificateConfig(alpha_steps=alpha_steps, seed=seed, cap_fraction=cap_fraction)
     r = bound_report(env, eps_list, horizons, episodes, seed, models, sdp=sdp, strict_sdp=strict_sdp, config=config,
                      bridge_alpha=bridge_alpha)
     if plot_path is not None:

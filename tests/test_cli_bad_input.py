@@ -130,6 +130,8 @@ CASES: list[tuple[str, str]] = [
     (f"bound --env {ENV} --eps abc", "'--eps'"),
     (f"bound --env {ENV} --eps 0.1,inf", "'--eps'"),
     (f"bound --env {ENV} --horizon 0", "'--horizon'"),
+    (f"bound --env {ENV} --cap-fraction 0", "'--cap-fraction'"),
+    (f"bound --env {ENV} --cap-fraction 1.5", "'--cap-fraction'"),
     (f"bound --env {ENV} --seed -1", "'--seed'"),
     (f"bound --env {ENV} --models {{flipped_psi}}", "constraint.safetensors"),
     (f"bound --env {ENV} --sdp magic", "'--sdp'"),
