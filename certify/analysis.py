@@ -268,8 +268,12 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
         cal = collect_calibration(name, loop, episodes=calibration_episodes)
         radius = calibrate(one_step_errors(loop, cal.obs, cal.actions, cal.next_obs), bridge_alpha,
                            horizon=max(horizons))
+    timings = {"constants": t_consts, "one_step_attack": 0.0, "algorithm1": 0.0, "propagation": 0.0,
+               "sequence_attack": 0.0, "env_replay": 0.0, "bridge": 0.0}
     for e in eps:  # one step: Lemma 2 against the one-step ICRL attack at demonstration states (cap 1: ψ < 1)
+        t0 = time.perf_counter()
         seen = _one_step(expert, dyn, psi, xs, e, steps, kappa, seed)
+        timings["one_step_attack"] += time.perf_counter() - t0
         for key, res, obs in (
                 ("lemma2_paper", bounds.lemma2_paper(0.0, L_c_s, e, obs_dim=n, norm="l2"), seen[True]),
                 ("lemma2_sound", bounds.lemma2_sound(0.0, L_psi.value * L_g.value, e, obs_dim=n, norm="l2"), seen[True]),
@@ -277,17 +281,24 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
                                                                       norm="l2"), seen[False])):
             certificates.append(_row(key, e, 1, res.increase(), obs, 1.0, equation=res.equation))
     for T in horizons:
+        t0 = time.perf_counter()
         observed = observe(name, eps, T, episodes, seed, models, steps, kappa)
+        timings["algorithm1"] += time.perf_counter() - t0
         vacuous_at: float | None = None
         for e, o in zip(eps, observed):
+            t0 = time.perf_counter()
             cert = certify_loop(loop, s0, e, T, config, propagate=vacuous_at is None)
+            timings["propagation"] += cert.time_s
+            timings["sequence_attack"] += time.perf_counter() - t0 - cert.time_s
             cap = float(cert.trivial.max())
             found = cert.found
             model_seen = max(float(found.max()), o["observed_rise_model_psi"])
             seeds = list(range(seed, seed + episodes))
             attacked = {"sequence": cert.found_deltas, "greedy": o["greedy_deltas"]}
+            t0 = time.perf_counter()
             in_env = measure_bridge(name, loop, radius if radius is not None else torch.full((n,), math.inf),
                                     seeds, attacked)
+            timings["env_replay"] += time.perf_counter() - t0
             env_seen = max(o["observed_rise_env_psi"], *(float(v.real_rise.max()) for v in in_env.values()))
             for key, res in (("lemma3_paper", bounds.lemma3_paper(0.0, L_psi, L_g, e, T, obs_dim=n)),
                              ("lemma3_sound", bounds.lemma3_sound(0.0, L_psi, L_g, L_o, e, T, obs_dim=n))):
@@ -316,7 +327,9 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
                                                     "or above the cap, and the bridged one is larger still",
                                              radius=radius.to_dict()))
                     continue
+                t0 = time.perf_counter()
                 br = bridged_certificate(loop, s0, e, T, radius, alpha_steps=0, model_certificate=False)
+                timings["bridge"] += time.perf_counter() - t0
                 real = {k: v.real_rise for k, v in in_env.items()}
                 within = {k: float((real[k] <= br.certified_rise + 1e-9).double().mean()) for k in real}
                 certificates.append(_row(
@@ -331,7 +344,8 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
     return {
         "env": name, "horizons": list(horizons), "eps": list(eps), "episodes": episodes, "seed": seed,
         "threat": "linf", "constants_norm": "l2", "radius_factor": math.sqrt(n), "constants": consts.to_dict(),
-        "constants_time_s": t_consts, "constant_violations": consts.violations(), "config": config.to_dict(),
+        "constants_time_s": t_consts, "timings_s": timings, "constant_violations": consts.violations(),
+        "config": config.to_dict(),
         "bridge": None if radius is None else radius.to_dict(), "certificates": certificates,
     }
 
