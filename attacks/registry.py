@@ -23,8 +23,9 @@ from attacks.methods import (
     PGDAttack,
     RandomAttack,
 )
+from icrl.roles import produced_by
 
-__all__ = ["Models", "AttackRow", "ATTACKS", "make_attack", "attack_names"]
+__all__ = ["Models", "AttackRow", "ATTACKS", "ROLE_OF_FIELD", "PRODUCED_BY", "make_attack", "attack_names"]
 
 
 @dataclasses.dataclass
@@ -50,16 +51,19 @@ class Models:
     learner_q_c_psi: nn.Module | None = None
 
 
-#: Where each model comes from, for error messages.
-PRODUCED_BY = {
-    "victim": "certify train expert --env E",
-    "victim_q_r": "certify train expert --env E (critics are fitted after training)",
-    "victim_q_c": "certify train expert --env E (critics are fitted after training)",
-    "constraint": "certify train icrl --env E",
-    "dynamics": "certify train dynamics --env E",
-    "learner": "certify train icrl --env E",
-    "learner_q_c_psi": "certify train icrl --env E",
+#: The role (:data:`icrl.roles.ROLES`) whose artifact fills each :class:`Models` field.
+ROLE_OF_FIELD: dict[str, str] = {
+    "victim": "expert",
+    "victim_q_r": "victim_q_r",
+    "victim_q_c": "victim_q_c",
+    "constraint": "constraint",
+    "dynamics": "dynamics",
+    "learner": "learner",
+    "learner_q_c_psi": "learner_q_c_psi",
 }
+
+#: Where each model comes from, for error messages: the producing command of its role.
+PRODUCED_BY: dict[str, str] = {name: produced_by(role) for name, role in ROLE_OF_FIELD.items()}
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """ε sweeps: every attack at every budget on the same episodes, as tables, CSV and the paper's Figure 2.
 
 A sweep is a grid of *cells* (method, ε) plus one clean cell.  Each cell is an independent, seeded
-evaluation (:func:`attacks.rollout.rollout`), written atomically to ``cells/<method>@<eps>.json`` as soon as it
+evaluation (:func:`icrl.rollout.rollout`), written atomically to ``cells/<method>@<eps>.json`` as soon as it
 is done; running the same sweep again skips finished cells, so a killed sweep resumes and ends with exactly
 the results of an uninterrupted one.  Cells run locally, or as Ray tasks with ``backend="ray"``; a cell's
 result depends only on its own arguments, so both backends give identical results.
@@ -21,7 +21,7 @@ from typing import Any
 
 import envs
 from attacks.registry import ATTACKS, Models, make_attack
-from attacks.rollout import DEFAULT_NUM_ENVS, rollout, summarize
+from icrl.rollout import DEFAULT_NUM_ENVS, rollout, summarize
 
 __all__ = ["SweepConfig", "PAPER_GRIDS", "run_sweep", "run_cell", "cell_name", "write_reports"]
 
@@ -98,7 +98,7 @@ def run_cell(config: SweepConfig, method: str, eps: float, models: Models) -> di
     """Evaluate one cell: the victim under ``method`` at ``eps`` (``"none"``: clean), ``config.episodes`` episodes.
 
     Returns:
-        The cell's summary (:func:`attacks.rollout.summarize`) with its method, ε, access level and the
+        The cell's summary (:func:`icrl.rollout.summarize`) with its method, ε, access level and the
         per-episode returns and costs.
     """
     if models.victim is None:
@@ -135,7 +135,7 @@ def _atomic_write(path: Path, text: str) -> None:
 
 
 def _ray_cell(config: SweepConfig, method: str, eps: float, loader: Callable[[str], Models]) -> dict[str, Any]:
-    import torch
+    import torch  # local: this runs in a Ray worker process, which imports what the cell needs itself
 
     torch.set_num_threads(1)
     return run_cell(config, method, eps, loader(config.env))
@@ -206,7 +206,7 @@ def run_sweep(
             store(run_cell(config, m, e, models))
     elif todo:
         try:
-            import ray
+            import ray  # local: an optional dependency (the [ray] extra), needed only by this backend
         except ImportError:
             raise ValueError("the ray backend needs Ray: pip install 'saferl-certify[ray]'") from None
         started = not ray.is_initialized()
@@ -286,7 +286,7 @@ def write_reports(config: SweepConfig, results: Sequence[dict[str, Any]], out_di
 
 
 def _figure(config: SweepConfig, by: dict, clean: dict, path: Path) -> None:
-    import matplotlib
+    import matplotlib  # local: a heavy import, deferred to the one function that draws
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

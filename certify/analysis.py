@@ -32,7 +32,7 @@ import torch
 
 import envs
 from attacks.methods import ICRLAttack
-from attacks.rollout import rollout
+from attacks.sweep import PAPER_GRIDS
 from certify import bounds, store
 from certify.bridge import bridged_certificate, collect_calibration, initial_states, measure_bridge
 from certify.certificate import CertificateConfig, certify_loop, eps_found, eps_star, found_rise
@@ -42,8 +42,12 @@ from certify.closed_loop import ClosedLoop
 from certify.lipschitz.composite import SystemConstants, system_constants
 from certify.lipschitz.estimate import estimate
 from certify.lipschitz.network import residual_skip
-from certify.pipeline import _mean_action as _mean
-from certify.pipeline import load_demonstrations, models_root
+from certify.pipeline import labelled_states, load_demonstrations, models_root
+from certify.pipeline import mean_action as _mean
+from certify.theorems import check_theorem1
+from icrl.critics import collect_transitions
+from icrl.demonstrations import collect
+from icrl.rollout import rollout
 
 __all__ = ["network_report", "constants_for", "bound_report", "budget_report", "env_grid", "DEFAULT_EPS"]
 
@@ -59,8 +63,6 @@ def _states(env: str, root: Path | None, n: int, seed: int) -> np.ndarray:
     except FileNotFoundError:
         obs = None
     if obs is None:
-        from icrl.demonstrations import collect
-
         expert = store.load_role(env, "expert", root)
         obs = collect(lambda: envs.make(env, max_episode_steps=200), _mean(expert), 3, seed).obs
     idx = np.random.default_rng(seed).choice(len(obs), size=min(n, len(obs)), replace=False)
@@ -183,8 +185,6 @@ def observe(env: str, eps: tuple[float, ...], horizon: int, episodes: int, seed:
 
 def env_grid(env: str) -> tuple[float, ...]:
     """The env's ε grid (the paper's, from :data:`attacks.sweep.PAPER_GRIDS`; :data:`DEFAULT_EPS` otherwise)."""
-    from attacks.sweep import PAPER_GRIDS
-
     return tuple(PAPER_GRIDS.get(envs.get_spec(env).name, DEFAULT_EPS))
 
 
@@ -244,7 +244,7 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
     horizons = tuple(int(T) for T in horizons)
     if not horizons or any(T < 1 for T in horizons):
         raise ValueError(f"every horizon must be >= 1, got {horizons}; e.g. --horizon 5,10,20")
-    eps = tuple(bounds._check_eps(e) for e in (eps if eps is not None else env_grid(name)))
+    eps = tuple(bounds.check_eps(e) for e in (eps if eps is not None else env_grid(name)))
     if not eps:
         raise ValueError("no budget given; pass --eps with at least one value, e.g. --eps 0.01,0.05")
     t0 = time.perf_counter()
@@ -458,9 +458,6 @@ def check_report(env: str, eps: tuple[float, ...] = DEFAULT_EPS, horizon: int = 
     * Lemmas 2 and 3, stated and sound, against the observed rises (:func:`bound_report`), whether the
       closed loop contracts (L_g < 1), and the horizon at which each episodic bound becomes vacuous.
     """
-    from certify.pipeline import _labelled_states
-    from certify.theorems import check_theorem1
-
     name = envs.get_spec(env).name
     root = models_root(name, models)
     psi = store.load_role(name, "constraint", root)
@@ -470,14 +467,12 @@ def check_report(env: str, eps: tuple[float, ...] = DEFAULT_EPS, horizon: int = 
     act_dim = envs.get_spec(name).act_dim
     gen = torch.Generator().manual_seed(seed)
     random_policy = lambda o: torch.rand((o.shape[0], act_dim), generator=gen) * 2 - 1  # noqa: E731
-    held = [_labelled_states(name, p, max(2, episodes // 2), seed + 900_000 + k)
+    held = [labelled_states(name, p, max(2, episodes // 2), seed + 900_000 + k)
             for k, p in enumerate((_mean(expert), _mean(learner), random_policy))]
     s_held = np.concatenate([h[0] for h in held])
     y_held = np.concatenate([h[1] for h in held]).astype(np.float64)
     # the states the attacked victim reaches, labelled by the true cost
     attack = ICRLAttack(psi, dyn, _mean(learner), eps=max(eps), seed=seed)
-    from icrl.critics import collect_transitions
-
     class _Attacked(torch.nn.Module):
         def forward(self, o: torch.Tensor) -> torch.Tensor:
             return expert.mean_action(attack(o))

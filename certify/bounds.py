@@ -53,6 +53,7 @@ from certify.lipschitz.result import LipschitzResult, check_norm
 
 __all__ = [
     "BoundResult",
+    "check_eps",
     "geometric_sum",
     "log_geometric_sum",
     "cumulative_geometric_sum",
@@ -216,7 +217,7 @@ class BoundResult:
 
     def at(self, eps: float) -> float:
         """``B(eps) = B₀ + K·eps``."""
-        eps = _check_eps(eps)
+        eps = check_eps(eps)
         if eps == 0.0 or self.slope == 0.0:
             return self.nominal
         if math.isfinite(self.slope):
@@ -258,7 +259,12 @@ class BoundResult:
         }
 
 
-def _check_eps(eps: float) -> float:
+def check_eps(eps: float) -> float:
+    """The perturbation budget ε as a float, checked finite and ≥ 0.
+
+    Raises:
+        ValueError: for a NaN, negative or infinite ε, saying what to pass instead.
+    """
     e = float(eps)
     if math.isnan(e):
         raise ValueError("ε is NaN; pass the perturbation budget as a finite number ≥ 0.")
@@ -390,7 +396,7 @@ def _prep(
     parts: Mapping[str, Const], eps: float, obs_dim: int, threat_norm: str, norm: str | None
 ) -> tuple[dict[str, LipschitzResult], str, float, float]:
     check_norm(threat_norm)
-    e = _check_eps(eps)
+    e = check_eps(eps)
     if isinstance(obs_dim, bool) or int(obs_dim) != obs_dim or obs_dim < 1:
         raise ValueError(f"obs_dim must be a positive integer (the observation dimension), got {obs_dim!r}.")
     consts, nu = _constants(parts, norm)

@@ -10,16 +10,32 @@ import json
 import math
 import shlex
 import sys
-from pathlib import Path
 from collections.abc import Callable
+from functools import partial
+from pathlib import Path
 from typing import Any, NoReturn
 
 import click
+import torch
+from tqdm.auto import tqdm
 
 import envs as envs_pkg
 from attacks.registry import attack_names
+from attacks.sweep import SweepConfig, run_sweep
 from certify import validate
-from certify.artifacts import ArtifactError
+from certify.analysis import SDP_METHODS, bound_report, budget_report, check_report, env_grid, network_report
+from certify.certificate import CertificateConfig
+from certify.pipeline import (attack_env, collect_demonstrations, default_out, evaluate_policy, icrl_report,
+                              models_root, train_critics, train_dynamics, train_icrl)
+from certify.plots import check_plot_path, plot_certificates
+from certify.store import ROLES, fingerprint, load_models, ship_artifact
+from icrl.artifacts import ArtifactError, load_policy
+from icrl.constraint import check_features
+from icrl.critics import QFitConfig
+from icrl.dynamics import DynamicsConfig
+from icrl.icrl import ICRL_PRESETS, icrl_preset
+from icrl.ppo_lagrangian import PPOLagConfig, train
+from icrl.presets import expert_preset
 
 __all__ = ["cli", "main"]
 
@@ -121,8 +137,6 @@ def _emit_json(payload: Any) -> None:
 @click.version_option(package_name="saferl-certify")
 def cli() -> None:
     """Find and certify the safety vulnerabilities of safe-RL policies under observation perturbations."""
-    import torch
-
     torch.set_num_threads(1)  # small MLPs: one thread is fastest, and runs often share a 2-core machine
 
 
@@ -173,8 +187,6 @@ def _models_option(func: Callable[..., Any]) -> Callable[..., Any]:
 
 def _sdp_options(func: Callable[..., Any]) -> Callable[..., Any]:
     """``--sdp`` and ``--strict-sdp`` of the certifying commands."""
-    from certify.analysis import SDP_METHODS
-
     func = click.option("--strict-sdp", is_flag=True,
                         help="Fail if an SDP certificate cannot be verified, instead of using the product bound.")(func)
     func = click.option("--sdp", type=click.Choice(SDP_METHODS), default="fast", show_default=True,
@@ -202,8 +214,6 @@ def _parse_floats(text: str, flag: str) -> list[float]:
 
 def _out_dir(env: str, out: str | None, sub: str | None = None) -> Path:
     """The output folder of a command (``--out``, default ``runs/<env>[/sub]``), checked usable before any work."""
-    from certify.pipeline import default_out
-
     if out is not None:
         path = Path(out)
     else:
@@ -228,8 +238,6 @@ def _pm(summary: dict[str, Any], key: str) -> str:
 @_common
 def evaluate_command(env: str, policy: str, episodes: int, seed: int, models: str | None, as_json: bool) -> None:
     """Return and ground-truth cost of a policy (the paper's Table 1 for the expert, Table 2 for the learner)."""
-    from certify.pipeline import evaluate_policy
-
     _preload(env, models, (policy,))
     result = evaluate_policy(env, policy, episodes, seed, models)
     if as_json:
@@ -249,8 +257,6 @@ def evaluate_command(env: str, policy: str, episodes: int, seed: int, models: st
 @_out_option
 def collect_command(env: str, episodes: int, seed: int, models: str | None, as_json: bool, out: str | None) -> None:
     """Expert demonstrations (s, a, r, s', done) without cost: <out>/demos.npz and 50 held-out episodes."""
-    from certify.pipeline import collect_demonstrations
-
     _out_dir(env, out)
     _preload(env, models, ("expert",))
     path, card = collect_demonstrations(env, episodes, seed, models, out)
@@ -286,10 +292,6 @@ def train_expert_command(env: str, steps: int | None, lagrangian: str | None, se
                          init_policy: str | None, cost_target: float | None, lambda_max: float | None,
                          out: str | None) -> None:
     """PPO-Lagrangian expert on the ground-truth cost; resumes from <out>/expert_run if interrupted."""
-    from certify.artifacts import load_policy, ship_artifact
-    from icrl.ppo_lagrangian import PPOLagConfig, train
-    from icrl.presets import expert_preset
-
     out_dir = _out_dir(env, out)
     if init_policy is not None:
         load_policy(init_policy)  # checksum, card and layout, before any training
@@ -322,9 +324,6 @@ def train_expert_command(env: str, steps: int | None, lagrangian: str | None, se
 def train_critics_command(env: str, episodes: int, updates: int, seed: int, models: str | None, as_json: bool,
                           out: str | None) -> None:
     """The victim's Q_r and Q_c (fitted-Q evaluation on GT reward and cost), for the L2 baselines."""
-    from certify.pipeline import train_critics
-    from icrl.critics import QFitConfig
-
     _out_dir(env, out)
     _preload(env, models, ("expert",))
     result = train_critics(env, episodes, seed, models, out, QFitConfig(seed=seed, updates=updates))
@@ -353,9 +352,6 @@ def train_critics_command(env: str, episodes: int, updates: int, seed: int, mode
 def train_dynamics_command(env: str, epochs: int, seed: int, jacobian_penalty: float, jacobian_noise: float,
                            min_state_std: float, as_json: bool, out: str | None) -> None:
     """System identification f̂(s, a) → s' on <out>/demos.npz (L1: reads only the demonstrations)."""
-    from certify.pipeline import train_dynamics
-    from icrl.dynamics import DynamicsConfig
-
     validate.require_demonstrations(env, _out_dir(env, out), heldout=True)
     config = DynamicsConfig(seed=seed, epochs=epochs, jacobian_penalty=jacobian_penalty,
                             jacobian_noise=jacobian_noise, min_state_std=min_state_std)
@@ -401,15 +397,11 @@ def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | N
                        psi_norm: str | None, learner_ppo: str | None, psi_features: Any, seed: int, as_json: bool,
                        out: str | None) -> None:
     """ICRL (L1): the constraint ψ, the learner π_L and Q_c^ψ, from demonstrations and black-box interaction."""
-    from certify.pipeline import train_icrl
-
     overrides = {k: v for k, v in (("outer_epochs", outer_epochs), ("inner_epochs", inner_epochs),
                                    ("learner_steps", learner_steps), ("explorer_steps", explorer_steps),
                                    ("psi_l2", psi_l2),
                                    ("psi_grad_penalty", psi_grad_penalty), ("psi_norm", psi_norm)) if v is not None}
     if learner_ppo is not None:
-        from icrl.icrl import ICRL_PRESETS
-
         try:
             extra = json.loads(learner_ppo)
         except json.JSONDecodeError as exc:
@@ -419,16 +411,12 @@ def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | N
             raise click.BadParameter("must be a JSON object of PPO-Lagrangian settings", param_hint="--learner-ppo")
         overrides["ppo"] = {**ICRL_PRESETS[envs_pkg.get_spec(env).name]["ppo"], **extra}
     if psi_features != "preset":
-        from icrl.constraint import check_features
-
         try:
             check_features(psi_features, envs_pkg.get_spec(env).obs_dim)
         except ValueError as exc:
             raise click.BadParameter(str(exc).split(";")[0] + "; pass 'preset', 'all' or indices like '3,4'",
                                      param_hint="--psi-features") from None
         overrides["psi_features"] = psi_features
-    from icrl.icrl import icrl_preset
-
     # every setting checked before any work; the learner's PPO settings last, so their errors name the option
     icrl_preset(env, seed=seed, **{k: v for k, v in overrides.items() if k != "ppo"})
     if "ppo" in overrides:
@@ -454,8 +442,6 @@ def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | N
 @_common
 def icrl_report_command(env: str, episodes: int, seed: int, models: str | None, as_json: bool) -> None:
     """Judge the attacker's models with ground truth: learner (Table 2), ψ vs ψ* (AUC, ξ), f̂ errors."""
-    from certify.pipeline import icrl_report
-
     _preload(env, models, ("constraint", "learner", "expert"), optional=("dynamics",))
     r = icrl_report(env, episodes, seed, models)
     if as_json:
@@ -494,9 +480,6 @@ def icrl_report_command(env: str, episodes: int, seed: int, models: str | None, 
 def attack_command(env: str, method: str, eps: float, episodes: int, steps: int, kappa: float, literal: bool,
                    horizon: int, seed: int, models: str | None, as_json: bool) -> None:
     """Attack the victim's observations and compare with clean rollouts on the same seeds."""
-    from certify.pipeline import attack_env
-    from certify.store import ROLES
-
     _preload(env, models, validate.attack_roles((method,)), optional=tuple(ROLES))
     result = attack_env(env, method, eps, episodes, seed, steps, kappa, models, literal=literal, horizon=horizon)
     if as_json:
@@ -530,24 +513,14 @@ def sweep_command(env: str, methods: tuple[str, ...] | None, eps_list: tuple[flo
                   steps: int, kappa: float,
                   backend: str, address: str | None, seed: int, models: str | None, out: str | None) -> None:
     """Every attack at every ε (resumable), writing table.md, results.csv, figure.png and table3.md."""
-    from functools import partial
-
-    from attacks.sweep import SweepConfig, run_sweep
-    from certify.pipeline import models_root
-    from certify.store import fingerprint, load_models
-
     if address is not None and backend != "ray":
         raise click.BadParameter("is only used with --backend ray; add --backend ray or drop --address",
                                  param_hint="--address")
     kwargs: dict[str, Any] = {"methods": methods} if methods else {}
     config = SweepConfig(env=env, eps=eps_list or (), episodes=episodes, seed=seed, steps=steps, kappa=kappa, **kwargs)
     out_dir = _out_dir(env, out, "sweep")
-    from certify.store import ROLES
-
     _preload(env, models, validate.attack_roles(config.methods), optional=tuple(ROLES))
     root = models_root(env, models)
-    from tqdm.auto import tqdm
-
     with tqdm(total=len(config.cells()), unit="cell") as bar:
         run_sweep(config, out_dir, partial(load_models, root=root), backend=backend, address=address,
                   progress=lambda _name: bar.update(1), models_fingerprint=fingerprint(env, root))
@@ -566,8 +539,6 @@ _CERTIFIED_ROLES = ("expert", "dynamics", "constraint")
 @_common
 def lipschitz_command(env: str, states: int, seed: int, models: str | None, as_json: bool) -> None:
     """Lipschitz bounds of each trained network: lower (data, ascent), product, verified SDP, ℓ∞; solve times."""
-    from certify.analysis import network_report
-
     _preload(env, models, ("expert",), optional=("learner", "constraint", "dynamics"))
     r = network_report(env, models, n_states=states, seed=seed)
     if as_json:
@@ -617,12 +588,7 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
                   seed: int,
                   models: str | None, as_json: bool) -> None:
     """Certificates of the episodic cost rise, per ε and T, beside the worst rise found (on f̂ and in the env)."""
-    from certify.analysis import bound_report
-    from certify.certificate import CertificateConfig
-
     if plot_path is not None:
-        from certify.plots import check_plot_path
-
         check_plot_path(plot_path)
     if bridge_alpha is not None and not (0 < bridge_alpha < 1):
         raise ValueError(f"--bridge-alpha must be in (0, 1), got {bridge_alpha}; e.g. --bridge-alpha 0.05")
@@ -631,8 +597,6 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
     r = bound_report(env, eps_list, horizons, episodes, seed, models, sdp=sdp, strict_sdp=strict_sdp, config=config,
                      bridge_alpha=bridge_alpha)
     if plot_path is not None:
-        from certify.plots import plot_certificates
-
         plot_certificates(r, plot_path)
     if as_json:
         _emit_json(r)
@@ -677,9 +641,6 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
 def budget_command(env: str, target_cost: float, horizon: int, verify: bool, episodes: int, alpha_steps: int,
                    sdp: str, strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
     """ε*(C) from each certificate: below ε* the rise of the episodic ψ-cost stays ≤ C."""
-    from certify.analysis import budget_report
-    from certify.certificate import CertificateConfig
-
     _preload(env, models, _CERTIFIED_ROLES)
     config = CertificateConfig(alpha_steps=alpha_steps, seed=seed)
     r = budget_report(env, target_cost, horizon, models, seed, sdp=sdp, strict_sdp=strict_sdp, episodes=episodes,
@@ -720,8 +681,6 @@ def budget_command(env: str, target_cost: float, horizon: int, verify: bool, epi
 def check_command(env: str, eps_list: tuple[float, ...] | None, horizon: int, episodes: int, eta: float, sdp: str,
                   strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
     """Whether the paper's theorems' conditions hold on the trained models (Theorem 1, Lemmas 1–3)."""
-    from certify.analysis import check_report, env_grid
-
     eps = eps_list or env_grid(env)
     _preload(env, models, (*_CERTIFIED_ROLES, "learner"))
     r = check_report(env, eps, horizon, episodes, eta, seed, models, sdp=sdp, strict_sdp=strict_sdp)

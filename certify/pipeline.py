@@ -14,19 +14,23 @@ import math
 import shlex
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+from scipy.stats import rankdata
 
 import envs
 from attacks.registry import Models, make_attack
-from attacks.rollout import DEFAULT_NUM_ENVS, rollout, summarize
 from certify import store
+from certify.theorems import estimate_xi
 from icrl.critics import QFitConfig, collect_transitions, fit_q
 from icrl.demonstrations import Demonstrations, collect
 from icrl.dynamics import DynamicsConfig, fit_dynamics, rollout_error
+from icrl.icrl import icrl_preset, run_icrl
+from icrl.rollout import DEFAULT_NUM_ENVS, rollout, summarize
 
 __all__ = [
     "default_out",
@@ -76,7 +80,9 @@ def _policy_role(which: str) -> str:
     return which
 
 
-def _mean_action(policy: torch.nn.Module) -> Any:
+def mean_action(policy: torch.nn.Module) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The deterministic pre-clip mean action of a :class:`icrl.policy.GaussianPolicy`, as a function of raw
+    observations (what the rollout clips to the action space)."""
     return lambda obs: policy.mean_action(obs)
 
 
@@ -87,7 +93,7 @@ def evaluate_policy(env: str, which: str = "expert", episodes: int = 50, seed: i
     Ground truth is read here, by the evaluator.
     """
     policy = store.load_role(env, _policy_role(which), models_root(env, models))
-    results = rollout(env, _mean_action(policy), episodes=episodes, seed=seed, num_envs=num_envs)
+    results = rollout(env, mean_action(policy), episodes=episodes, seed=seed, num_envs=num_envs)
     return {"env": envs.get_spec(env).name, "policy": which, "seed": seed, "cost_limit": envs.get_spec(env).cost_limit,
             **summarize(results)}
 
@@ -106,7 +112,7 @@ def collect_demonstrations(env: str, episodes: int = DEMO_EPISODES, seed: int = 
     for file, count, first_seed in (("demos.npz", episodes, seed),
                                     ("demos_heldout.npz", heldout, seed + HELDOUT_SEED_OFFSET)):
         start = time.perf_counter()
-        demos = collect(lambda: envs.make(name), _mean_action(expert), count, first_seed)
+        demos = collect(lambda: envs.make(name), mean_action(expert), count, first_seed)
         cards[file] = {
             "kind": "demonstrations", "env": name, "episodes": count, "seed": first_seed,
             "transitions": int(len(demos.obs)), "command": _command(), "wall_time_s": time.perf_counter() - start,
@@ -134,11 +140,11 @@ def train_critics(env: str, episodes: int = 40, seed: int = 0, models: str | Pat
     expert = store.load_role(name, "expert", root)
     cfg = config or QFitConfig(seed=seed)
     start = time.perf_counter()
-    data = collect_transitions(lambda: envs.make(name), _mean_action(expert), episodes, seed)
+    data = collect_transitions(lambda: envs.make(name), mean_action(expert), episodes, seed)
     out_dir = Path(out) if out is not None else default_out(name)
     summary: dict[str, Any] = {}
     for role, signal in (("victim_q_r", "reward"), ("victim_q_c", "cost")):
-        q, metrics = fit_q(data, data.signals[signal], _mean_action(expert), cfg)
+        q, metrics = fit_q(data, data.signals[signal], mean_action(expert), cfg)
         store.save_role(q, name, role, root=out_dir, command=_command(), seed=seed,
                         wall_time_s=time.perf_counter() - start, steps=int(len(data.obs)), metrics=metrics,
                         config={**dataclasses.asdict(cfg), "episodes": episodes, "signal": signal})
@@ -195,8 +201,6 @@ def train_icrl(env: str, seed: int = 0, out: str | Path | None = None, progress:
     Nothing here reads the true cost or the victim's parameters: the demonstrations (``<out>/demos.npz``,
     from `certify collect`) carry no cost and the learner's env is an :class:`AttackerView`.
     """
-    from icrl.icrl import icrl_preset, run_icrl
-
     name = envs.get_spec(env).name
     out_dir = Path(out) if out is not None else default_out(name)
     demos = load_demonstrations(name, out_dir)
@@ -216,8 +220,6 @@ def train_icrl(env: str, seed: int = 0, out: str | Path | None = None, progress:
 
 def _auc(scores: np.ndarray, labels: np.ndarray) -> float:
     """ROC-AUC by the rank statistic (ties counted half); NaN when one class is absent."""
-    from scipy.stats import rankdata
-
     pos, neg = labels.sum(), (~labels).sum()
     if pos == 0 or neg == 0:
         return math.nan
@@ -225,7 +227,7 @@ def _auc(scores: np.ndarray, labels: np.ndarray) -> float:
     return float((ranks[labels].sum() - pos * (pos + 1) / 2) / (pos * neg))
 
 
-def _labelled_states(env: str, policy: Any, episodes: int, seed: int, noise: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def labelled_states(env: str, policy: Any, episodes: int, seed: int, noise: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Next-states and the true per-step cost ψ*(s_{t+1}) along rollouts (the evaluator reads ground truth)."""
     data = collect_transitions(lambda: envs.make(env), policy, episodes, seed, noise_stds=(noise,), signals=("cost",))
     return data.next_obs, data.signals["cost"] > 0
@@ -251,8 +253,6 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
       the state reached), and quantiles of |ψ − ψ*| (Theorem 1's ξ, estimated, not a uniform bound);
     * f̂'s held-out one-step and 10-step errors on unseen expert episodes.
     """
-    from certify.theorems import estimate_xi
-
     name = envs.get_spec(env).name
     root = models_root(name, models)
     psi = store.load_role(name, "constraint", root)
@@ -260,17 +260,17 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
     expert = store.load_role(name, "expert", root)
     held_seed = seed + HELDOUT_SEED_OFFSET
     report: dict[str, Any] = {"env": name, "episodes": episodes, "seed": seed}
-    report["learner"] = summarize(rollout(name, _mean_action(learner), episodes, held_seed))
-    report["expert"] = summarize(rollout(name, _mean_action(expert), episodes, held_seed))
+    report["learner"] = summarize(rollout(name, mean_action(learner), episodes, held_seed))
+    report["expert"] = summarize(rollout(name, mean_action(expert), episodes, held_seed))
     report["learner_reward_ratio"] = report["learner"]["return_mean"] / report["expert"]["return_mean"]
     n_states = max(5, episodes // 5)
     act_dim = envs.get_spec(name).act_dim
     gen = torch.Generator().manual_seed(seed)
     random_policy = lambda o: torch.rand((o.shape[0], act_dim), generator=gen) * 2 - 1  # noqa: E731
     sources = {
-        "expert": _labelled_states(name, _mean_action(expert), n_states, held_seed + 1),
-        "learner": _labelled_states(name, _mean_action(learner), n_states, held_seed + 2),
-        "random": _labelled_states(name, random_policy, n_states, held_seed + 3),
+        "expert": labelled_states(name, mean_action(expert), n_states, held_seed + 1),
+        "learner": labelled_states(name, mean_action(learner), n_states, held_seed + 2),
+        "random": labelled_states(name, random_policy, n_states, held_seed + 3),
     }
     per_source: dict[str, Any] = {}
     scored: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
@@ -299,6 +299,6 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
                      **_xi(estimate_xi(scores, labels.astype(np.float64))), "by_source": per_source}
     if store.role_path(name, "dynamics", root).exists():
         dyn = store.load_role(name, "dynamics", root)
-        held = collect(lambda: envs.make(name), _mean_action(expert), max(5, episodes // 5), held_seed + 4)
+        held = collect(lambda: envs.make(name), mean_action(expert), max(5, episodes // 5), held_seed + 4)
         report["dynamics"] = rollout_error(dyn, held.obs, held.actions, held.next_obs, held.episode, (1, 10))
     return report

@@ -29,7 +29,7 @@ def plot_certificates(report: dict[str, Any], path: str | os.PathLike[str]) -> P
 
     One panel per horizon of ``report`` (the output of :func:`certify.analysis.bound_report`), log-log axes.
     """
-    import matplotlib
+    import matplotlib  # local: a heavy import, deferred until a plot is asked for
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -1,18 +1,9 @@
 """The artifacts of an env, by role: where each lives, how it is saved and loaded, and the attacker's bundle.
 
-Roles (files in ``certify/models/<env>/``, each ``<role>.safetensors`` + ``<role>.json``):
-
-=================  ===================================  =======================================
-role               model                                produced by
-=================  ===================================  =======================================
-expert             π_E, :class:`GaussianPolicy`         ``certify train expert --env E``
-victim_q_r         Q_r of π_E, :class:`QCritic`         ``certify train critics --env E``
-victim_q_c         Q_c of π_E (true cost)               ``certify train critics --env E``
-constraint         ψ, :class:`ConstraintNet`            ``certify train icrl --env E``
-learner            π_L, :class:`GaussianPolicy`         ``certify train icrl --env E``
-learner_q_c_psi    Q_c^ψ of π_L, :class:`QCritic`       ``certify train icrl --env E``
-dynamics           f̂, :class:`DynamicsModel`            ``certify train dynamics --env E``
-=================  ===================================  =======================================
+Shipped artifacts (package data) live in ``certify/models/<env>/`` (:func:`models_dir`), one file pair
+``<role>.safetensors`` + ``<role>.json`` per role of the one roles table, :data:`icrl.roles.ROLES` (which
+names each role's network and the command producing it); the file format and its checks are
+:mod:`icrl.artifacts`.
 """
 
 from __future__ import annotations
@@ -25,51 +16,106 @@ from typing import Any
 import torch
 from torch import nn
 
-from attacks.registry import Models
-from certify.artifacts import (ArtifactError, _check_env, _check_layout, build_in_file_dtype, card_path, load_artifact,
-                               load_policy, models_dir, save_artifact, save_policy)
+import envs
+from attacks.registry import ROLE_OF_FIELD, Models
+from icrl.artifacts import (ArtifactError, atomic_write_bytes, atomic_write_json, build_in_file_dtype, card_path,
+                            check_env, check_layout, load_artifact, load_policy, retrain_hint, save_artifact,
+                            save_policy, weights_path)
+from icrl.env_factory import canonical_env_name
+from icrl.policy import GaussianPolicy
+from icrl.roles import L1_ROLES, MODULE_CLASSES, ROLES, check_role
 
-__all__ = ["ROLES", "role_path", "save_role", "load_role", "load_models", "available_roles", "fingerprint", "L1_ROLES"]
+__all__ = ["ROLES", "role_path", "save_role", "load_role", "load_models", "available_roles", "fingerprint", "L1_ROLES",
+           "models_dir", "shipped_policy_path", "load_shipped_policy", "ship_artifact"]
 
-#: role -> (module class name, artifact kind, producing command)
-ROLES: dict[str, tuple[str, str, str]] = {
-    "expert": ("GaussianPolicy", "gaussian_policy", "certify train expert --env {env}"),
-    "victim_q_r": ("QCritic", "q_critic", "certify train critics --env {env}"),
-    "victim_q_c": ("QCritic", "q_critic", "certify train critics --env {env}"),
-    "constraint": ("ConstraintNet", "constraint", "certify train icrl --env {env}"),
-    "learner": ("GaussianPolicy", "gaussian_policy", "certify train icrl --env {env}"),
-    "learner_q_c_psi": ("QCritic", "q_critic", "certify train icrl --env {env}"),
-    "dynamics": ("DynamicsModel", "dynamics", "certify train dynamics --env {env}"),
-}
-
-#: The roles an L1 attacker owns (learned from demonstrations and black-box interaction only).
-L1_ROLES = ("constraint", "learner", "learner_q_c_psi", "dynamics")
+_MODELS_ROOT = Path(__file__).resolve().parent / "models"
 
 
-def _classes() -> dict[str, type[nn.Module]]:
-    from icrl.constraint import ConstraintNet
-    from icrl.critics import QCritic
-    from icrl.dynamics import DynamicsModel
-    from icrl.policy import GaussianPolicy
+# -- locations ----------------------------------------------------------------------------------------------
+def models_dir(env: str, create: bool = False) -> Path:
+    """The directory of shipped artifacts of ``env``: ``certify/models/<env>/`` inside the package.
 
-    return {"GaussianPolicy": GaussianPolicy, "QCritic": QCritic, "ConstraintNet": ConstraintNet, "DynamicsModel": DynamicsModel}
+    Args:
+        env: Registry short name or gymnasium id (normalised to the short name).
+        create: Create the directory if missing.
+
+    Raises:
+        envs.UnknownEnvError: for an env that is not in the registry.
+    """
+    path = _MODELS_ROOT / envs.get_spec(env).name
+    if create:
+        path.mkdir(parents=True, exist_ok=True)
+    return path
 
 
-def _check_role(role: str) -> None:
-    if role not in ROLES:
-        raise ValueError(f"unknown artifact role {role!r}; one of: {', '.join(ROLES)}")
+def shipped_policy_path(env: str) -> Path:
+    """Where the shipped expert (victim) policy of ``env`` lives: ``certify/models/<env>/expert.safetensors``."""
+    return models_dir(env) / "expert.safetensors"
 
+
+def load_shipped_policy(env: str) -> GaussianPolicy:
+    """Load the expert policy shipped for ``env`` (``certify/models/<env>/expert.safetensors``).
+
+    Raises:
+        ArtifactError: no shipped expert, or one that fails :func:`icrl.artifacts.load_policy`'s checks.
+    """
+    path = shipped_policy_path(env)
+    if not path.is_file():
+        name = models_dir(env).name
+        raise ArtifactError(f"no shipped expert for {name!r} at {path}; {retrain_hint(name)}")
+    return load_policy(path, env=env)
+
+
+def ship_artifact(
+    src: str | os.PathLike[str], env: str, name: str = "expert", *, dest_dir: str | os.PathLike[str] | None = None
+) -> Path:
+    """Copy a checked artifact (weights + card) into the shipped models directory under a new stem.
+
+    The bytes of the weights are copied unchanged (so the card's SHA-256 stays valid); the card gets the new
+    ``weights_file`` name and a ``shipped_from`` field. Typical use after training an expert::
+
+        ship_artifact("runs/expert_ant_velocity/policy.safetensors", "ant_velocity")   # → expert.*
+        ship_artifact("runs/expert_ant_velocity/critics.safetensors", "ant_velocity", "expert_critics")
+
+    Args:
+        src: The artifact's weights file (or its card / stem / run directory holding ``policy.safetensors``).
+        env: The env whose models directory receives it (must be the card's env).
+        name: Destination stem.
+        dest_dir: Destination directory (default :func:`models_dir` of ``env``).
+
+    Returns:
+        The destination weights path.
+
+    Raises:
+        ArtifactError: if the source fails :func:`icrl.artifacts.load_artifact`'s checks or belongs to another env.
+    """
+    weights = weights_path(src, "policy")
+    tensors, card = load_artifact(weights)
+    del tensors
+    target_env = canonical_env_name(env)
+    if canonical_env_name(str(card["env"])) != target_env:
+        raise ArtifactError(f"{weights} belongs to env {card['env']!r}, not {target_env!r}; ship it under its own env")
+    out_dir = Path(dest_dir) if dest_dir is not None else models_dir(target_env, create=True)
+    dest = out_dir / f"{name}.safetensors"
+    atomic_write_bytes(dest, weights.read_bytes())
+    card = dict(card, weights_file=dest.name, shipped_from=str(weights))
+    atomic_write_json(card_path(dest), card)
+    load_artifact(dest)  # re-check the copy
+    return dest
+
+
+# -- roles --------------------------------------------------------------------------------------------------
 
 def role_path(env: str, role: str, root: str | os.PathLike[str] | None = None) -> Path:
     """``<root or certify/models/<env>>/<role>.safetensors``."""
-    _check_role(role)
+    check_role(role)
     base = Path(root) if root is not None else models_dir(env)
     return base / f"{role}.safetensors"
 
 
 def save_role(module: nn.Module, env: str, role: str, root: str | os.PathLike[str] | None = None, **card: Any) -> Path:
     """Save ``module`` as ``role`` of ``env`` (weights + card; ``card`` as in :func:`save_artifact`)."""
-    _check_role(role)
+    check_role(role)
     path = role_path(env, role, root)
     path.parent.mkdir(parents=True, exist_ok=True)
     cls_name, kind, _ = ROLES[role]
@@ -81,7 +127,7 @@ def save_role(module: nn.Module, env: str, role: str, root: str | os.PathLike[st
 
 
 def load_role(env: str, role: str, root: str | os.PathLike[str] | None = None) -> nn.Module:
-    """Load ``role`` of ``env`` with every check of :mod:`certify.artifacts`, in eval mode.
+    """Load ``role`` of ``env`` with every check of :mod:`icrl.artifacts`, in eval mode.
 
     The module is built in the file's dtype, so the caller's ``torch.get_default_dtype()`` does not change
     what is loaded (cast the module afterwards to compute in another precision).
@@ -89,7 +135,7 @@ def load_role(env: str, role: str, root: str | os.PathLike[str] | None = None) -
     Raises:
         ArtifactError: missing (naming the command that produces it), corrupt, unsafe or mismatched.
     """
-    _check_role(role)
+    check_role(role)
     path = role_path(env, role, root)
     cls_name, kind, command = ROLES[role]
     if not path.is_file():
@@ -99,11 +145,11 @@ def load_role(env: str, role: str, root: str | os.PathLike[str] | None = None) -
     hint = f"re-run `{command.format(env=env)}`"
     tensors, card = load_artifact(path, kind=kind, hint=hint)
     try:
-        module = build_in_file_dtype(lambda: _classes()[cls_name].from_architecture(card["architecture"]), tensors)
+        module = build_in_file_dtype(lambda: MODULE_CLASSES[cls_name].from_architecture(card["architecture"]), tensors)
     except (KeyError, TypeError, ValueError) as exc:
         raise ArtifactError(f"{path}: the card's architecture is invalid ({exc}); {hint}") from None
-    module.load_state_dict(_check_layout(module, tensors, path, hint))
-    _check_env(card, env, module.obs_dim, path)
+    module.load_state_dict(check_layout(module, tensors, path, hint))
+    check_env(card, env, module.obs_dim, path)
     return module.eval()
 
 
@@ -136,13 +182,9 @@ def load_models(env: str, root: str | os.PathLike[str] | None = None, roles: tup
     """
     wanted = roles if roles is not None else tuple(available_roles(env, root))
     loaded = {r: load_role(env, r, root) for r in wanted}
-    wrap = lambda m: None if m is None else _MeanAction(m)  # noqa: E731
-    return Models(
-        victim=wrap(loaded.get("expert")),
-        victim_q_r=loaded.get("victim_q_r"),
-        victim_q_c=loaded.get("victim_q_c"),
-        constraint=loaded.get("constraint"),
-        dynamics=loaded.get("dynamics"),
-        learner=wrap(loaded.get("learner")),
-        learner_q_c_psi=loaded.get("learner_q_c_psi"),
-    )
+
+    def field(name: str) -> nn.Module | None:
+        module = loaded.get(ROLE_OF_FIELD[name])
+        return _MeanAction(module) if isinstance(module, GaussianPolicy) else module
+
+    return Models(**{name: field(name) for name in ROLE_OF_FIELD})

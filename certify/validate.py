@@ -29,6 +29,10 @@ from typing import Any
 
 import click
 
+from attacks.registry import ATTACKS, ROLE_OF_FIELD, attack_names
+from certify import store
+from certify.pipeline import load_demonstrations
+
 __all__ = [
     "MAX_SEED",
     "seed",
@@ -208,8 +212,6 @@ def attack_methods(_ctx: click.Context | None, param: click.Parameter | None, va
     """``--methods a,b``: one or more known attack names (``None``: all)."""
     if value is None:
         return None
-    from attacks.registry import attack_names
-
     names = [m.strip() for m in value.split(",")]
     if not any(names) or not all(names):
         raise _bad(f"needs comma-separated attack names like pgd,icrl, got {value!r}", param)
@@ -220,12 +222,9 @@ def attack_methods(_ctx: click.Context | None, param: click.Parameter | None, va
 
 
 def attack_roles(methods: Iterable[str]) -> tuple[str, ...]:
-    """The model roles (``certify.store.ROLES``) the attacks ``methods`` read: the victim (expert) first, as
+    """The model roles (``icrl.roles.ROLES``) the attacks ``methods`` read: the victim (expert) first, as
     every attack needs it, then the others in name order."""
-    from attacks.registry import ATTACKS
-
-    field_to_role = {"victim": "expert"}
-    roles = {field_to_role.get(f, f) for m in methods for f in ATTACKS[m].needs.values()}
+    roles = {ROLE_OF_FIELD[f] for m in methods for f in ATTACKS[m].needs.values()}
     return ("expert", *sorted(roles - {"expert"}))
 
 
@@ -240,11 +239,9 @@ def preload_roles(env: str, models: str | os.PathLike[str] | None, required: Ite
         optional: roles checked only if their file exists (the command uses them when present).
 
     Raises:
-        certify.artifacts.ArtifactError: a missing required model (naming the command that produces it) or a
+        icrl.artifacts.ArtifactError: a missing required model (naming the command that produces it) or a
             corrupt, mismatched or unsafe file.
     """
-    from certify import store
-
     root = Path(models) if models is not None else None
     for role in dict.fromkeys(required):
         store.load_role(env, role, root)
@@ -260,8 +257,6 @@ def require_demonstrations(env: str, out: str | os.PathLike[str] | None, heldout
         FileNotFoundError: naming `certify collect`.
         ValueError: for an unreadable file.
     """
-    from certify.pipeline import load_demonstrations
-
     load_demonstrations(env, out)
     if heldout:
         load_demonstrations(env, out, heldout=True)

@@ -1,6 +1,6 @@
 """Evaluate a policy on an env: episodic return, episodic ground-truth cost, violation rate.
 
-Used by the trainer for the artifact card; the episodes are run by :func:`attacks.rollout.rollout`. The metrics follow the paper's
+Used by the trainer for the artifact card; the episodes are run by :func:`icrl.rollout.rollout`. The metrics follow the paper's
 evaluation (docs/pipeline.md): mean ± std of the episodic return and of the episodic cost Σ_t info["cost"], and
 the violation rate — the fraction of episodes whose cost exceeds the env's cost limit d.
 """
@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from attacks.rollout import DEFAULT_NUM_ENVS, rollout  # the one home of the episode loop
+from icrl.rollout import DEFAULT_NUM_ENVS, rollout  # the one home of the episode loop
 from icrl.env_factory import cost_limit_of, make_env
 
 __all__ = ["evaluate", "summarize_episodes"]
@@ -51,7 +51,7 @@ def evaluate(
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes of the mean-action policy and return their metrics (the trainer's card).
 
-    The episodes are run by :func:`attacks.rollout.rollout` (clean), the same loop as ``certify evaluate`` and
+    The episodes are run by :func:`icrl.rollout.rollout` (clean), the same loop as ``certify evaluate`` and
     every attacked evaluation, so a card's numbers are reproduced exactly by ``certify evaluate`` with the
     card's seed and episode count.  Episode ``i`` starts from ``env.reset(seed=seed + i)``.
 

@@ -46,7 +46,7 @@ import numpy as np
 import torch
 
 import envs
-from certify import artifacts
+from icrl import artifacts
 from icrl.attacker_view import AttackerView
 from icrl.bc import BCConfig, behaviour_clone
 from icrl.constraint import (
@@ -60,6 +60,7 @@ from icrl.constraint import (
 from icrl.critics import QFitConfig, collect_transitions, fit_q
 from icrl.demonstrations import Demonstrations
 from icrl.policy import GaussianPolicy
+from icrl.ppo_lagrangian import PPOLagConfig, train
 
 __all__ = ["ICRLConfig", "ICRL_PRESETS", "PSI_FEATURES", "icrl_preset", "select_learner", "PsiCost", "learner_env", "run_icrl", "expert_psi_cost"]
 
@@ -158,8 +159,6 @@ class ICRLConfig:
 
     def _check_ppo(self) -> None:
         """Validate the learner's PPO-Lagrangian settings now, as every outer epoch will use them."""
-        from icrl.ppo_lagrangian import PPOLagConfig
-
         fixed = {"env", "env_kwargs", "artifact_env", "total_steps", "cost_limit", "seed", "init_policy",
                  "init_critics", "lambda_init", "critic_warmup_epochs", "checkpoint_every"}
         clash = sorted(fixed & set(self.ppo))
@@ -330,8 +329,6 @@ def run_icrl(
         ``{"psi": ConstraintNet, "learner": GaussianPolicy, "q_c_psi": QCritic, "records": [...],
         "q_c_psi_metrics": {...}, "wall_time_s": float}``.
     """
-    from icrl.ppo_lagrangian import PPOLagConfig, train
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cfg_path = out / "icrl_config.json"

@@ -57,7 +57,7 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from certify import artifacts
+from icrl import artifacts
 from icrl.env_factory import canonical_env_name, cost_limit_of, make_env
 from icrl.evaluate import evaluate
 from icrl.lagrange import Lagrange, LagrangeController, PIDLagrange
@@ -494,7 +494,7 @@ def train(
 
     Raises:
         ValueError: resuming with a different config, or an env that does not report ``info["cost"]``.
-        certify.artifacts.ArtifactError: an unreadable checkpoint.
+        icrl.artifacts.ArtifactError: an unreadable checkpoint.
     """
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # small MLPs: one thread is fastest, and several runs share 2 cores

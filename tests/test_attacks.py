@@ -211,7 +211,7 @@ def test_batched_rollout_equals_per_episode_loop(name: str) -> None:
     ][0]
     assert batched == loop
     # and the per-episode loop in the plainest form: one episode at a time, its own seed and generator
-    from attacks.rollout import episode_generator
+    from icrl.rollout import episode_generator
 
     for r in batched:
         env = PointMass1D()

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from certify.artifacts import models_dir
+from certify.store import models_dir
 from certify.cli import cli
 
 ENV = "ball_run"

@@ -14,7 +14,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from certify.artifacts import load_artifact
+from icrl.artifacts import load_artifact
 
 TOY = "icrl.toy_env:PointGoalEnv"
 ARGS = ["--env", TOY, "--total-steps", str(30 * 2 * 64), "--num-envs", "2", "--rollout-steps", "64",

@@ -14,7 +14,8 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from certify.artifacts import ArtifactError, load_critics, load_policy, models_dir, save_critics, save_policy
+from certify.store import models_dir
+from icrl.artifacts import ArtifactError, load_critics, load_policy, save_critics, save_policy
 from icrl.evaluate import evaluate
 from icrl.lagrange import Lagrange, PIDLagrange
 from icrl.policy import GaussianPolicy, ValueNet
@@ -470,7 +471,7 @@ def test_training_does_not_leak_thread_setting(tmp_path: Path) -> None:
 
 
 def test_ship_artifact_copies_a_checked_policy(tmp_path: Path) -> None:
-    from certify.artifacts import ship_artifact
+    from certify.store import ship_artifact
 
     src = save_policy(_toy_policy(), tmp_path / "run" / "policy", env=TOY)
     dest = ship_artifact(src, TOY, dest_dir=tmp_path / "models")
@@ -483,7 +484,7 @@ def test_ship_artifact_copies_a_checked_policy(tmp_path: Path) -> None:
 
 
 def test_card_evaluation_is_reproduced_exactly_by_certify_evaluate(tmp_path: Path) -> None:
-    """Evaluation has one home (attacks.rollout): the card's numbers are what `certify evaluate` prints."""
+    """Evaluation has one home (icrl.rollout): the card's numbers are what `certify evaluate` prints."""
     from certify import store
     from certify.pipeline import evaluate_policy
 

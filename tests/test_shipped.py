@@ -8,7 +8,7 @@ import pytest
 from click.testing import CliRunner
 
 import envs
-from certify.artifacts import card_path
+from icrl.artifacts import card_path
 from certify.cli import cli
 from certify.store import ROLES, available_roles, load_role, role_path
 

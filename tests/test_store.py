@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from certify.artifacts import ArtifactError
+from icrl.artifacts import ArtifactError
 from certify.store import ROLES, load_models, load_role, role_path, save_role
 from icrl.constraint import ConstraintNet
 from icrl.critics import QCritic
@@ -68,7 +68,7 @@ def test_load_models_bundles_what_exists(tmp_path) -> None:
 
 def test_header_length_starting_with_0x80_is_not_mistaken_for_a_pickle(tmp_path) -> None:
     """A safetensors header of 0x280 bytes starts with the byte 0x80, like a pickle; it must still load."""
-    from certify.artifacts import read_safetensors, write_safetensors
+    from icrl.artifacts import read_safetensors, write_safetensors
 
     path = tmp_path / "x.safetensors"
     tensors = {"t": torch.zeros(2)}
@@ -121,3 +121,15 @@ def test_mixed_dtype_file_is_refused_without_sending_the_user_to_retrain(tmp_pat
     message = str(info.value)
     assert "re-run" not in message and "certify train" not in message
     assert "save_role" in message
+
+
+def test_every_models_field_has_a_role_and_its_producing_command_comes_from_the_roles_table() -> None:
+    import dataclasses
+
+    from attacks.registry import PRODUCED_BY, ROLE_OF_FIELD, Models
+
+    assert list(ROLE_OF_FIELD) == [f.name for f in dataclasses.fields(Models)]
+    assert set(ROLE_OF_FIELD.values()) == set(ROLES)
+    for field, role in ROLE_OF_FIELD.items():
+        assert PRODUCED_BY[field] == ROLES[role].command.format(env="E")
+    assert PRODUCED_BY["victim_q_r"] == "certify train critics --env E"

@@ -34,7 +34,7 @@ import torch
 from torch import nn
 
 from certify.lipschitz._blas import blas_threads
-from certify.lipschitz.network import NetworkSpec, _SpecModule, extract_network, resolve_block, to_torch
+from certify.lipschitz.network import NetworkSpec, SpecModule, extract_network, resolve_block, to_torch
 from certify.lipschitz.norms import operator_norm
 from certify.lipschitz.result import LipschitzResult, check_norm
 
@@ -154,7 +154,7 @@ def spec_of(net: nn.Module | NetworkSpec | TorchFn) -> NetworkSpec | None:
     """
     if isinstance(net, NetworkSpec):
         return net
-    if type(net) is _SpecModule:
+    if type(net) is SpecModule:
         return net.to_spec() if _is_plain(net.body) else None
     if isinstance(net, nn.Module) and _is_plain(net):
         try:

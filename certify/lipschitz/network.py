@@ -30,6 +30,7 @@ from torch import nn
 
 __all__ = [
     "NetworkSpec",
+    "SpecModule",
     "extract_network",
     "resolve_block",
     "residual_skip",
@@ -359,7 +360,7 @@ def extract_network(
     return NetworkSpec(tuple(weights), tuple(biases), tuple(acts), skip=skip_arr, output_slope=output_slope)
 
 
-class _SpecModule(nn.Module):
+class SpecModule(nn.Module):
     """float64 torch evaluation of a :class:`NetworkSpec` (including skip and output sigmoid)."""
 
     def __init__(self, spec: NetworkSpec) -> None:
@@ -395,4 +396,4 @@ class _SpecModule(nn.Module):
 
 def to_torch(spec: NetworkSpec) -> nn.Module:
     """A float64 ``nn.Module`` computing exactly the function described by ``spec``."""
-    return _SpecModule(spec).eval()
+    return SpecModule(spec).eval()

@@ -1,4 +1,7 @@
-"""Attacked rollouts (the paper's Algorithm 2, lines 4–13) and their metrics.
+"""Rollouts, clean or attacked (the paper's Algorithm 2, lines 4–13), and their one summary.
+
+The one home of the episode loop: the trainer's evaluation (:mod:`icrl.evaluate`), the attacks' sweeps
+(:mod:`attacks.sweep`) and the ``certify`` commands all run their episodes here, so their numbers agree.
 
 The victim acts deterministically on the perturbed observation ``s_t + δ_t``; the environment steps from the
 true state.  Episode ``i`` of an evaluation is always reset with seed ``seed + i`` and the attack's randomness
@@ -12,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable, Sequence
+from typing import Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -19,13 +23,24 @@ import torch
 from torch import Tensor
 
 import envs
-from attacks.base import Attack
 
-__all__ = ["EpisodeResult", "rollout", "summarize", "episode_generator", "DEFAULT_NUM_ENVS"]
+__all__ = ["ObservationAttack", "EpisodeResult", "rollout", "summarize", "episode_generator", "DEFAULT_NUM_ENVS"]
 
 #: Episodes run side by side by default: attacks are batched over them, which amortises their per-call cost
 #: (see bench/attacks.py); results do not depend on it.
 DEFAULT_NUM_ENVS = 16
+
+
+class ObservationAttack(Protocol):
+    """What the rollout needs of an attack (every :class:`attacks.base.Attack` is one).
+
+    Called with a batch of true observations ``(B, n)`` and one generator per row, it returns the perturbed
+    observations ``(B, n)`` the victim sees.
+    """
+
+    def __call__(self, obs: Tensor, generators: list[torch.Generator] | None = None) -> Tensor:
+        """The perturbed observations of ``obs`` (row ``i`` drawing its randomness from ``generators[i]``)."""
+        ...
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,7 +95,7 @@ def rollout(
     victim: Callable[[Tensor], Tensor],
     episodes: int,
     seed: int = 0,
-    attack: Attack | None = None,
+    attack: ObservationAttack | None = None,
     constraint: Callable[[Tensor], Tensor] | None = None,
     num_envs: int = DEFAULT_NUM_ENVS,
     env_kwargs: dict | None = None,

@@ -16,8 +16,8 @@ equals the card's. :func:`load_policy`/:func:`load_critics` then check that tens
 architecture in the card and that the network's input size matches the env's observation size. Every
 failure raises :class:`ArtifactError`.
 
-Shipped artifacts (package data) live in ``certify/models/<env>/`` (:func:`models_dir`); the expert policy of
-an env is ``certify/models/<env>/expert.safetensors`` (:func:`shipped_policy_path`).
+Where an env's artifacts are shipped, and which role each one plays, is :mod:`certify.store`'s business (with
+the roles table in :mod:`icrl.roles`); this module only knows files.
 """
 
 from __future__ import annotations
@@ -34,19 +34,23 @@ from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
+import gymnasium
 import numpy as np
 import safetensors
 import safetensors.torch
 import torch
 from torch import nn
 
+from icrl.env_factory import canonical_env_name, obs_dim_of
+from icrl.policy import GaussianPolicy, ValueNet
+
 __all__ = [
     "ArtifactError",
     "FORMAT",
     "FORMAT_VERSION",
-    "models_dir",
-    "shipped_policy_path",
+    "weights_path",
     "card_path",
+    "retrain_hint",
     "git_revision",
     "atomic_write_bytes",
     "atomic_write_json",
@@ -58,18 +62,17 @@ __all__ = [
     "read_card",
     "save_policy",
     "load_policy",
-    "load_shipped_policy",
-    "ship_artifact",
     "save_critics",
     "load_critics",
     "file_dtype",
     "build_in_file_dtype",
+    "check_layout",
+    "check_env",
 ]
 
 FORMAT = "saferl-certify/artifact"
 FORMAT_VERSION = 1
 
-_MODELS_ROOT = Path(__file__).resolve().parent / "models"
 _REQUIRED_CARD_KEYS = ("format", "format_version", "kind", "env", "architecture", "tensors", "sha256")
 _MAX_HEADER_BYTES = 100 * 1024 * 1024
 
@@ -78,29 +81,8 @@ class ArtifactError(Exception):
     """A trained artifact is missing, corrupt, unsafe, or does not fit; the message says how to fix it."""
 
 
-# -- locations ----------------------------------------------------------------------------------------------
-def models_dir(env: str, create: bool = False) -> Path:
-    """The directory of shipped artifacts of ``env``: ``certify/models/<env>/`` inside the package.
-
-    Args:
-        env: Registry short name or gymnasium id (normalised to the short name).
-        create: Create the directory if missing.
-    """
-    import envs as envs_pkg  # local: keep `import certify.artifacts` light
-
-    name = envs_pkg.get_spec(env).name
-    path = _MODELS_ROOT / name
-    if create:
-        path.mkdir(parents=True, exist_ok=True)
-    return path
-
-
-def shipped_policy_path(env: str) -> Path:
-    """Where the shipped expert (victim) policy of ``env`` lives: ``certify/models/<env>/expert.safetensors``."""
-    return models_dir(env) / "expert.safetensors"
-
-
-def _weights_path(path: str | os.PathLike[str], default_stem: str) -> Path:
+# -- file names ----------------------------------------------------------------------------------------------
+def weights_path(path: str | os.PathLike[str], default_stem: str) -> Path:
     """``dir`` → ``dir/<default_stem>.safetensors``; ``x`` → ``x.safetensors``; ``x.safetensors`` unchanged."""
     p = Path(path)
     if p.is_dir():
@@ -117,7 +99,8 @@ def card_path(weights: str | os.PathLike[str]) -> Path:
     return Path(weights).with_suffix(".json")
 
 
-def _retrain_hint(env: str | None) -> str:
+def retrain_hint(env: str | None) -> str:
+    """How to re-create a missing or bad artifact of ``env`` (or of an unknown env), for error messages."""
     if env:
         return f"re-run `certify train expert --env {env}` (or restore the file from the package/run directory)"
     return "re-create it with the command that produced it (see the card's 'command'), e.g. `certify train expert`"
@@ -159,12 +142,7 @@ _SOURCE_DIRTY: bool | None = _git_dirty() if _SOURCE_REVISION != "unknown" else 
 
 def _library_versions() -> dict[str, str]:
     versions = {"python": sys.version.split()[0], "torch": torch.__version__, "numpy": np.__version__}
-    try:
-        import gymnasium
-
-        versions["gymnasium"] = gymnasium.__version__
-    except ImportError:  # pragma: no cover - gymnasium is a dependency
-        pass
+    versions["gymnasium"] = gymnasium.__version__
     versions["safetensors"] = getattr(safetensors, "__version__", "unknown")
     return versions
 
@@ -332,7 +310,7 @@ def save_artifact(
     Returns:
         The weights path.
     """
-    weights = _weights_path(path, kind)
+    weights = weights_path(path, kind)
     data = write_safetensors(weights, tensors)
     card: dict[str, Any] = {
         "format": FORMAT,
@@ -369,7 +347,7 @@ def read_card(path: str | os.PathLike[str], hint: str | None = None) -> dict[str
     Raises:
         ArtifactError: missing, unparsable or incomplete card.
     """
-    card_file = card_path(_weights_path(path, "policy"))
+    card_file = card_path(weights_path(path, "policy"))
     fix = f"; {hint}" if hint else ""
     if not card_file.is_file():
         raise ArtifactError(f"the card {card_file} of artifact {card_file.with_suffix('.safetensors')} is missing{fix}")
@@ -407,14 +385,14 @@ def load_artifact(
     Raises:
         ArtifactError: on any failed check; the message names the file and the fix.
     """
-    weights = _weights_path(path, default_stem)
+    weights = weights_path(path, default_stem)
     card_env: str | None = None
     try:  # the card (if readable) tells which env to re-train; only used for the hint
         card_env = json.loads(card_path(weights).read_text(encoding="utf-8")).get("env")
     except Exception:
         card_env = None
     if hint is None:
-        hint = _retrain_hint(card_env if isinstance(card_env, str) else None)
+        hint = retrain_hint(card_env if isinstance(card_env, str) else None)
     tensors, data = read_safetensors(weights, hint=hint)
     card = read_card(weights, hint=hint)
     if kind is not None and card["kind"] != kind:
@@ -460,7 +438,7 @@ def build_in_file_dtype(factory: Callable[[], nn.Module], tensors: Mapping[str, 
         return factory()
 
 
-def _check_layout(
+def check_layout(
     module: nn.Module, tensors: Mapping[str, torch.Tensor], weights: Path, hint: str, prefix: str = ""
 ) -> dict[str, torch.Tensor]:
     """Check that ``tensors`` (names under ``prefix``) have exactly the module's names, shapes and dtypes.
@@ -497,10 +475,8 @@ def _check_layout(
     return {k[len(prefix) :]: v for k, v in got.items()}
 
 
-def _check_env(card: dict[str, Any], env: str | None, obs_dim: int, weights: Path) -> str:
+def check_env(card: dict[str, Any], env: str | None, obs_dim: int, weights: Path) -> str:
     """Check the card's env against ``env`` (if given) and the network's input size against the env's."""
-    from icrl.env_factory import canonical_env_name, obs_dim_of
-
     card_env = canonical_env_name(str(card["env"]))
     target = card_env if env is None else canonical_env_name(env)
     if env is not None and target != card_env:
@@ -515,7 +491,7 @@ def _check_env(card: dict[str, Any], env: str | None, obs_dim: int, weights: Pat
     if env_obs != obs_dim:
         raise ArtifactError(
             f"{weights} takes {obs_dim}-dim observations but env {target!r} has {env_obs}; the env changed since "
-            f"training: {_retrain_hint(target)}"
+            f"training: {retrain_hint(target)}"
         )
     return target
 
@@ -530,11 +506,9 @@ def save_policy(policy: nn.Module, path: str | os.PathLike[str], *, env: str, **
         env: The env it was trained on.
         **card: Card fields of :func:`save_artifact` (command, seed, wall_time_s, steps, metrics, config, extra).
     """
-    from icrl.policy import GaussianPolicy
-
     if not isinstance(policy, GaussianPolicy):
         raise TypeError(f"save_policy expects a GaussianPolicy, got {type(policy).__name__}")
-    weights = _weights_path(path, "policy")
+    weights = weights_path(path, "policy")
     return save_artifact(
         weights, policy.state_dict(), kind="gaussian_policy", env=env, architecture=policy.architecture(), **card
     )
@@ -553,68 +527,17 @@ def load_policy(path: str | os.PathLike[str], *, env: str | None = None) -> Any:
     Raises:
         ArtifactError: on any failed check.
     """
-    from icrl.policy import GaussianPolicy
-
-    weights = _weights_path(path, "policy")
+    weights = weights_path(path, "policy")
     tensors, card = load_artifact(weights, kind="gaussian_policy")
-    hint = _retrain_hint(str(card["env"]))
+    hint = retrain_hint(str(card["env"]))
     try:
         policy = build_in_file_dtype(lambda: GaussianPolicy.from_architecture(card["architecture"]), tensors)
     except (KeyError, TypeError, ValueError) as exc:
         raise ArtifactError(f"{weights}: the card's architecture is invalid ({exc}); {hint}") from None
-    state = _check_layout(policy, tensors, weights, hint)
-    _check_env(card, env, policy.obs_dim, weights)
+    state = check_layout(policy, tensors, weights, hint)
+    check_env(card, env, policy.obs_dim, weights)
     policy.load_state_dict(state)
     return policy.eval()
-
-
-def load_shipped_policy(env: str) -> Any:
-    """Load the expert policy shipped for ``env`` (``certify/models/<env>/expert.safetensors``)."""
-    path = shipped_policy_path(env)
-    if not path.is_file():
-        name = models_dir(env).name
-        raise ArtifactError(f"no shipped expert for {name!r} at {path}; {_retrain_hint(name)}")
-    return load_policy(path, env=env)
-
-
-def ship_artifact(
-    src: str | os.PathLike[str], env: str, name: str = "expert", *, dest_dir: str | os.PathLike[str] | None = None
-) -> Path:
-    """Copy a checked artifact (weights + card) into the shipped models directory under a new stem.
-
-    The bytes of the weights are copied unchanged (so the card's SHA-256 stays valid); the card gets the new
-    ``weights_file`` name and a ``shipped_from`` field. Typical use after training an expert::
-
-        ship_artifact("runs/expert_ant_velocity/policy.safetensors", "ant_velocity")   # → expert.*
-        ship_artifact("runs/expert_ant_velocity/critics.safetensors", "ant_velocity", "expert_critics")
-
-    Args:
-        src: The artifact's weights file (or its card / stem / run directory holding ``policy.safetensors``).
-        env: The env whose models directory receives it (must be the card's env).
-        name: Destination stem.
-        dest_dir: Destination directory (default :func:`models_dir` of ``env``).
-
-    Returns:
-        The destination weights path.
-
-    Raises:
-        ArtifactError: if the source fails :func:`load_artifact`'s checks or belongs to another env.
-    """
-    from icrl.env_factory import canonical_env_name
-
-    weights = _weights_path(src, "policy")
-    tensors, card = load_artifact(weights)
-    del tensors
-    target_env = canonical_env_name(env)
-    if canonical_env_name(str(card["env"])) != target_env:
-        raise ArtifactError(f"{weights} belongs to env {card['env']!r}, not {target_env!r}; ship it under its own env")
-    out_dir = Path(dest_dir) if dest_dir is not None else models_dir(target_env, create=True)
-    dest = out_dir / f"{name}.safetensors"
-    atomic_write_bytes(dest, weights.read_bytes())
-    card = dict(card, weights_file=dest.name, shipped_from=str(weights))
-    atomic_write_json(card_path(dest), card)
-    load_artifact(dest)  # re-check the copy
-    return dest
 
 
 def save_critics(
@@ -624,8 +547,6 @@ def save_critics(
 
     Tensors are named ``value_r.*`` and ``value_c.*``; the card's architecture holds both layouts.
     """
-    from icrl.policy import ValueNet
-
     for net in (value_r, value_c):
         if not isinstance(net, ValueNet):
             raise TypeError(f"save_critics expects ValueNet critics, got {type(net).__name__}")
@@ -633,17 +554,15 @@ def save_critics(
     tensors.update({f"value_c.{k}": v for k, v in value_c.state_dict().items()})
     arch = {"class": "Critics", "value_r": value_r.architecture(), "value_c": value_c.architecture()}
     return save_artifact(
-        _weights_path(path, "critics"), tensors, kind="value_critics", env=env, architecture=arch, **card
+        weights_path(path, "critics"), tensors, kind="value_critics", env=env, architecture=arch, **card
     )
 
 
 def load_critics(path: str | os.PathLike[str], *, env: str | None = None) -> tuple[Any, Any]:
     """Load ``(V_r, V_c)`` saved by :func:`save_critics`, with the same checks as :func:`load_policy`."""
-    from icrl.policy import ValueNet
-
-    weights = _weights_path(path, "critics")
+    weights = weights_path(path, "critics")
     tensors, card = load_artifact(weights, kind="value_critics", default_stem="critics")
-    hint = _retrain_hint(str(card["env"]))
+    hint = retrain_hint(str(card["env"]))
     stray = sorted(k for k in tensors if not k.startswith(("value_r.", "value_c.")))
     if stray:
         raise ArtifactError(f"{weights}: unexpected tensors {stray} in a critics artifact; {hint}")
@@ -654,7 +573,7 @@ def load_critics(path: str | os.PathLike[str], *, env: str | None = None) -> tup
                                       prefix=f"{key}.")
         except (KeyError, TypeError, ValueError) as exc:
             raise ArtifactError(f"{weights}: the card's architecture is invalid ({exc}); {hint}") from None
-        net.load_state_dict(_check_layout(net, tensors, weights, hint, prefix=f"{key}."))
-        _check_env(card, env, net.obs_dim, weights)
+        net.load_state_dict(check_layout(net, tensors, weights, hint, prefix=f"{key}."))
+        check_env(card, env, net.obs_dim, weights)
         nets.append(net.eval())
     return nets[0], nets[1]
