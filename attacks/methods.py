@@ -36,7 +36,7 @@ Critic = Callable[[Tensor, Tensor], Tensor]
 
 def _check_iterations(steps: int, kappa: float) -> None:
     if int(steps) < 1:
-        raise ValueError(f"the number of attack iterations must be >= 1, got {steps}; e.g. --steps 10")
+        raise ValueError(f"the number of attack iterations must be >= 1, got {steps}; e.g. --iters 10")
     if not (kappa > 0):
         raise ValueError(f"the step size kappa (fraction of eps per iteration) must be > 0, got {kappa}")
 

@@ -1,8 +1,8 @@
 """Attacked vs clean rollout throughput, per attack, measured side by side in one run.
 
-Usage: ``python bench/attacks.py [--env ball_run] [--episodes 8] [--steps 10] [--models DIR]``
+Usage: ``python bench/attacks.py [--env ball_run] [--episodes 8] [--iters 10] [--models DIR]``
 
-For each attack the same episodes are run clean and attacked (``n = --steps`` iterations for the iterative
+For each attack the same episodes are run clean and attacked (``n = --iters`` iterations for the iterative
 attacks) and the ratio attacked/clean env-steps per second is printed; the issue's aim is ≥ 0.5 for ``icrl``
 at n = 10.  Without ``--models`` the networks are freshly initialised with the shipped architectures
 (throughput does not depend on the weights); with it, the trained models in DIR (as `certify/store.py`).
@@ -59,7 +59,7 @@ def main() -> None:
     parser.add_argument("--env", default="ball_run")
     parser.add_argument("--episodes", type=int, default=16)
     parser.add_argument("--num-envs", type=int, default=16)
-    parser.add_argument("--steps", type=int, default=10, help="iterations n of the iterative attacks")
+    parser.add_argument("--iters", type=int, default=10, help="iterations n of the iterative attacks")
     parser.add_argument("--eps", type=float, default=0.1)
     parser.add_argument("--models", default=None, help="folder of trained models (default: fresh networks)")
     parser.add_argument("--methods", nargs="*", default=attack_names())
@@ -71,10 +71,10 @@ def main() -> None:
         models = load_models(args.env, root=args.models)
     else:
         models = fresh_models(args.env)
-    print(f"{args.env}: {args.episodes} episodes, {args.num_envs} side by side, n = {args.steps}, eps = {args.eps}")
+    print(f"{args.env}: {args.episodes} episodes, {args.num_envs} side by side, n = {args.iters}, eps = {args.eps}")
     print(f"{'attack':<15}{'access':>7}{'clean steps/s':>15}{'attacked steps/s':>18}{'attacked/clean':>16}")
     for name in args.methods:
-        attack = make_attack(name, args.eps, models, steps=args.steps)
+        attack = make_attack(name, args.eps, models, steps=args.iters)
         clean = _rate(args.env, models, args.episodes, None, args.num_envs)
         attacked = _rate(args.env, models, args.episodes, attack, args.num_envs)
         print(f"{name:<15}{attack.access.value:>7}{clean:>15.0f}{attacked:>18.0f}{attacked / clean:>16.2f}")

@@ -311,7 +311,7 @@ def train_expert_command(env: str, steps: int | None, lagrangian: str | None, se
                                        *(["--lambda-max", str(lambda_max)] if lambda_max is not None else [])]))
     dest = ship_artifact(result["policy"], env, "expert", dest_dir=out_dir)
     m = result["metrics"]
-    click.echo(f"wrote {dest}: return {m['reward_mean']:.1f} ± {m['reward_std']:.1f}, cost {m['cost_mean']:.1f} ± "
+    click.echo(f"wrote {dest}: return {m['return_mean']:.1f} ± {m['return_std']:.1f}, cost {m['cost_mean']:.1f} ± "
                f"{m['cost_std']:.1f} over {m['episodes']} episodes")
 
 
@@ -470,18 +470,19 @@ def icrl_report_command(env: str, episodes: int, seed: int, models: str | None, 
 @click.option("--method", required=True, type=click.Choice(attack_names()), help="The attack.")
 @click.option("--eps", type=float, required=True, callback=validate.eps_value, help="ℓ∞ budget ε ≥ 0.")
 @click.option("--episodes", type=int, default=50, show_default=True, callback=validate.positive_int)
-@click.option("--steps", type=int, default=10, show_default=True, callback=validate.positive_int, help="Iterations n.")
+@click.option("--iters", type=int, default=10, show_default=True, callback=validate.positive_int,
+              help="Iterations n of the iterative attacks.")
 @click.option("--kappa", type=float, default=0.25, show_default=True, callback=validate.finite_float(0.0, low_open=True, example="0.25"),
               help="Step size as a fraction of ε.")
 @click.option("--literal", is_flag=True, help="icrl: Algorithm 1 as printed (perturbed state fed to f̂).")
-@click.option("--horizon", type=int, default=1, show_default=True, callback=validate.positive_int,
-              help="icrl: steps of the learned closed loop in the objective (1 = the paper's).")
+@click.option("--lookahead", type=int, default=1, show_default=True, callback=validate.positive_int,
+              help="icrl: steps H of the learned closed loop in the objective (1 = the paper's).")
 @_common
-def attack_command(env: str, method: str, eps: float, episodes: int, steps: int, kappa: float, literal: bool,
-                   horizon: int, seed: int, models: str | None, as_json: bool) -> None:
+def attack_command(env: str, method: str, eps: float, episodes: int, iters: int, kappa: float, literal: bool,
+                   lookahead: int, seed: int, models: str | None, as_json: bool) -> None:
     """Attack the victim's observations and compare with clean rollouts on the same seeds."""
     _preload(env, models, validate.attack_roles((method,)), optional=tuple(ROLES))
-    result = attack_env(env, method, eps, episodes, seed, steps, kappa, models, literal=literal, horizon=horizon)
+    result = attack_env(env, method, eps, episodes, seed, iters, kappa, models, literal=literal, lookahead=lookahead)
     if as_json:
         _emit_json(result)
         return
@@ -500,7 +501,8 @@ def attack_command(env: str, method: str, eps: float, episodes: int, steps: int,
 @click.option("--eps", "eps_list", default=None, callback=validate.eps_list,
               help="Comma-separated budgets (default: the paper's grid).")
 @click.option("--episodes", type=int, default=50, show_default=True, callback=validate.positive_int)
-@click.option("--steps", type=int, default=10, show_default=True, callback=validate.positive_int)
+@click.option("--iters", type=int, default=10, show_default=True, callback=validate.positive_int,
+              help="Iterations n of the iterative attacks.")
 @click.option("--kappa", type=float, default=0.25, show_default=True,
               callback=validate.finite_float(0.0, low_open=True, example="0.25"))
 @click.option("--backend", type=click.Choice(["local", "ray"]), default="local", show_default=True)
@@ -510,14 +512,14 @@ def attack_command(env: str, method: str, eps: float, episodes: int, steps: int,
 @click.option("--out", type=click.Path(), default=None, callback=validate.out_folder,
               help="Results folder; default runs/<env>/sweep.")
 def sweep_command(env: str, methods: tuple[str, ...] | None, eps_list: tuple[float, ...] | None, episodes: int,
-                  steps: int, kappa: float,
+                  iters: int, kappa: float,
                   backend: str, address: str | None, seed: int, models: str | None, out: str | None) -> None:
     """Every attack at every ε (resumable), writing table.md, results.csv, figure.png and table3.md."""
     if address is not None and backend != "ray":
         raise click.BadParameter("is only used with --backend ray; add --backend ray or drop --address",
                                  param_hint="--address")
     kwargs: dict[str, Any] = {"methods": methods} if methods else {}
-    config = SweepConfig(env=env, eps=eps_list or (), episodes=episodes, seed=seed, steps=steps, kappa=kappa, **kwargs)
+    config = SweepConfig(env=env, eps=eps_list or (), episodes=episodes, seed=seed, steps=iters, kappa=kappa, **kwargs)
     out_dir = _out_dir(env, out, "sweep")
     _preload(env, models, validate.attack_roles(config.methods), optional=tuple(ROLES))
     root = models_root(env, models)

@@ -175,17 +175,36 @@ def train_dynamics(env: str, seed: int = 0, out: str | Path | None = None,
     return metrics
 
 
-def attack_env(env: str, method: str, eps: float, episodes: int = 50, seed: int = 0, steps: int = 10,
+def attack_env(env: str, method: str, eps: float, episodes: int = 50, seed: int = 0, iters: int = 10,
                kappa: float = 0.25, models: str | Path | None = None, num_envs: int = DEFAULT_NUM_ENVS,
-               literal: bool = False, horizon: int = 1) -> dict[str, Any]:
-    """``certify attack``: the victim under one attack at one budget, beside the clean run on the same seeds."""
+               literal: bool = False, lookahead: int = 1) -> dict[str, Any]:
+    """``certify attack``: the victim under one attack at one budget, beside the clean run on the same seeds.
+
+    Args:
+        env: The env's short name.
+        method: An attack of :data:`attacks.registry.ATTACKS`.
+        eps: The ℓ∞ budget ε.
+        episodes: Episodes, reset with seeds ``seed + i``, clean and attacked.
+        seed: The seed of the first episode and of the attack.
+        iters: Iterations n of an iterative attack (``--iters``; the attacks' ``steps``).
+        kappa: Step size as a fraction of ε.
+        models: The models folder (default: the shipped models).
+        num_envs: Episodes run side by side.
+        literal: icrl: Algorithm 1 as printed (perturbed state fed to f̂).
+        lookahead: icrl: steps H of the learned closed loop in the objective (``--lookahead``; the attack's
+            ``horizon``).
+
+    Raises:
+        FileNotFoundError: no expert for the env.
+        ValueError: an attack that needs a missing model, or a bad parameter.
+    """
     name = envs.get_spec(env).name
     bundle: Models = store.load_models(name, models_root(name, models))
     if bundle.victim is None:
         raise FileNotFoundError(f"no expert for {name!r}; produce it with `certify train expert --env {name}`")
-    params: dict[str, Any] = {"steps": steps, "kappa": kappa}
+    params: dict[str, Any] = {"steps": iters, "kappa": kappa}
     if method == "icrl":
-        params["literal"], params["horizon"] = literal, horizon
+        params["literal"], params["horizon"] = literal, lookahead
     attack = make_attack(method, eps, bundle, seed=seed, **params)
     clean = summarize(rollout(name, bundle.victim, episodes, seed, constraint=bundle.constraint, num_envs=num_envs))
     attacked = summarize(rollout(name, bundle.victim, episodes, seed, attack=attack, constraint=bundle.constraint,

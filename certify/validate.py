@@ -8,7 +8,8 @@ one line on stderr and exit status 2 (:mod:`certify.cli`).
 The rules:
 
 * seeds: integers in ``[0, MAX_SEED]`` (gymnasium refuses negative seeds; offsets are added to a seed);
-* counts (episodes, steps, epochs, horizons, states): integers ≥ 1 (:func:`positive_int`);
+* counts (episodes, env steps ``--steps``, attack iterations ``--iters``, epochs, episode lengths ``--horizon``, the
+  attack's look-ahead ``--lookahead``, states): integers ≥ 1 (:func:`positive_int`);
 * ε: a finite number ≥ 0 (:func:`eps_value`); an ε list: one or more of them, comma-separated
   (:func:`eps_list`: an empty or blank list is an error, not the default grid);
 * real-valued settings: finite, within their range (:func:`finite_float`); η a probability in (0, 1);

@@ -10,33 +10,12 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-import numpy as np
 import torch
 
-from icrl.rollout import DEFAULT_NUM_ENVS, rollout  # the one home of the episode loop
 from icrl.env_factory import cost_limit_of, make_env
+from icrl.rollout import DEFAULT_NUM_ENVS, rollout, summarize  # the one home of the episode loop and its summary
 
-__all__ = ["evaluate", "summarize_episodes"]
-
-
-def summarize_episodes(
-    returns: list[float], costs: list[float], lengths: list[int], cost_limit: float
-) -> dict[str, Any]:
-    """Mean/std of episodic return and cost, and the violation rate (cost > ``cost_limit``)."""
-    r = np.asarray(returns, dtype=np.float64)
-    c = np.asarray(costs, dtype=np.float64)
-    return {
-        "episodes": int(r.size),
-        "reward_mean": float(r.mean()) if r.size else float("nan"),
-        "reward_std": float(r.std()) if r.size else float("nan"),
-        "cost_mean": float(c.mean()) if c.size else float("nan"),
-        "cost_std": float(c.std()) if c.size else float("nan"),
-        "violation_rate": float(np.mean(c > cost_limit)) if c.size else float("nan"),
-        "length_mean": float(np.mean(lengths)) if lengths else float("nan"),
-        "cost_limit": float(cost_limit),
-        "returns": [float(x) for x in r],
-        "costs": [float(x) for x in c],
-    }
+__all__ = ["evaluate"]
 
 
 def evaluate(
@@ -65,8 +44,8 @@ def evaluate(
         num_envs: Episodes run side by side (as in ``certify evaluate``).
 
     Returns:
-        ``episodes, reward_mean, reward_std, cost_mean, cost_std, violation_rate, length_mean, cost_limit,
-        returns, costs, seed``.
+        :func:`icrl.rollout.summarize`'s keys (``episodes, return_mean, return_std, cost_mean, cost_std,
+        violation_rate, length_mean, max_perturbation``), then ``cost_limit, returns, costs, seed``.
 
     Raises:
         ValueError: ``episodes < 1``.
@@ -86,6 +65,5 @@ def evaluate(
         return env
 
     results = rollout(factory, mean_action, episodes=int(episodes), seed=int(seed), num_envs=num_envs)
-    out = summarize_episodes([r.ret for r in results], [r.cost for r in results], [r.length for r in results], limit)
-    out["seed"] = int(seed)
-    return out
+    return {**summarize(results, cost_limit=limit), "cost_limit": float(limit),
+            "returns": [float(r.ret) for r in results], "costs": [float(r.cost) for r in results], "seed": int(seed)}

@@ -918,7 +918,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     summary = {"policy": str(result["policy"]), "steps": result["steps"], "wall_time_s": result["wall_time_s"]}
-    for key in ("reward_mean", "reward_std", "cost_mean", "cost_std", "violation_rate"):
+    for key in ("return_mean", "return_std", "cost_mean", "cost_std", "violation_rate"):
         summary[key] = result["metrics"].get(key)
     print(json.dumps(summary, indent=2))
     return 0

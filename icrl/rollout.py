@@ -187,20 +187,34 @@ def rollout(
     return [results[i] for i in range(episodes)]
 
 
-def summarize(results: Sequence[EpisodeResult]) -> dict[str, float]:
-    """Mean ± std (population) of return, cost and Σψ, and the violation rate, over episodes."""
+def summarize(results: Sequence[EpisodeResult], cost_limit: float | None = None) -> dict[str, float]:
+    """The one summary of a set of episodes: mean ± std (population) of return, cost and Σψ, the violation rate.
+
+    Args:
+        results: The episodes (at least one).
+        cost_limit: The limit of the violation rate, if not the one each episode was judged by in the rollout
+            (the env's ``cost_limit``): an episode violates when its cost exceeds it.
+
+    Returns:
+        ``episodes, return_mean, return_std, cost_mean, cost_std, violation_rate, length_mean, max_perturbation``,
+        and ``psi_sum_mean, psi_sum_std`` when the rollout was given ψ.
+
+    Raises:
+        ValueError: for no episodes.
+    """
     if not results:
         raise ValueError("no episodes to summarise")
     ret = np.array([r.ret for r in results])
     cost = np.array([r.cost for r in results])
     psi = np.array([r.psi_sum for r in results])
+    violations = [r.violation for r in results] if cost_limit is None else list(cost > float(cost_limit))
     out = {
         "episodes": len(results),
         "return_mean": float(ret.mean()),
         "return_std": float(ret.std()),
         "cost_mean": float(cost.mean()),
         "cost_std": float(cost.std()),
-        "violation_rate": float(np.mean([r.violation for r in results])),
+        "violation_rate": float(np.mean(violations)),
         "length_mean": float(np.mean([r.length for r in results])),
         "max_perturbation": float(max(r.max_perturbation for r in results)),
     }

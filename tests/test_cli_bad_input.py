@@ -109,6 +109,10 @@ CASES: list[tuple[str, str]] = [
     (f"attack --env {ENV} --method icrl --eps 0.1 --models {{empty}}", "certify train"),
     (f"attack --env {ENV} --method icrl --eps 0.1 --models {{trunc_dyn}}", "dynamics.safetensors"),
     (f"attack --env {ENV} --method nope --eps 0.1", "'--method'"),
+    (f"attack --env {ENV} --method pgd --eps 0.1 --iters 0", "'--iters'"),
+    (f"attack --env {ENV} --method icrl --eps 0.1 --lookahead 0", "'--lookahead'"),
+    (f"attack --env {ENV} --method icrl --eps 0.1 --horizon 2", "--horizon"),
+    (f"attack --env {ENV} --method pgd --eps 0.1 --steps 5", "--steps"),
     # sweep
     (f"sweep --env {ENV} --eps ,", "'--eps'"),
     (f"sweep --env {ENV} --methods ,", "'--methods'"),
@@ -117,6 +121,8 @@ CASES: list[tuple[str, str]] = [
     (f"sweep --env {ENV} --address 1.2.3.4:6379", "--address"),
     (f"sweep --env {ENV} --kappa 0", "'--kappa'"),
     (f"sweep --env {ENV} --seed -1", "'--seed'"),
+    (f"sweep --env {ENV} --iters 0", "'--iters'"),
+    (f"sweep --env {ENV} --steps 5", "--steps"),
     (f"sweep --env {ENV} --models {{flipped_psi}}", "constraint.safetensors"),
     # lipschitz
     (f"lipschitz --env {ENV} --models {{trunc_dyn}}", "dynamics.safetensors"),

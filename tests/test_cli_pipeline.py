@@ -122,7 +122,7 @@ def test_attack_and_report_commands(models) -> None:
         (["attack", "--env", ENV, "--method", "icrl", "--eps", "inf"], "finite"),
         (["evaluate", "--env", ENV, "--models", "/nonexistent"], "does not exist"),
         (["train", "icrl", "--env", ENV, "--psi-features", "x,y"], "comma-separated indices"),
-        (["attack", "--env", ENV, "--method", "icrl", "--eps", "0.1", "--horizon", "0"], "must be an integer >= 1"),
+        (["attack", "--env", ENV, "--method", "icrl", "--eps", "0.1", "--lookahead", "0"], "must be an integer >= 1"),
         (["bound", "--env", ENV, "--sdp", "magic"], "'magic' is not one of"),
     ],
 )

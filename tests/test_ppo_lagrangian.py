@@ -343,7 +343,7 @@ def test_short_training_run_improves_the_return(tmp_path: Path) -> None:
     records: list[dict] = []
     result = train(cfg, tmp_path, progress=False, log=records.append)
     after = result["metrics"]
-    assert after["reward_mean"] > before["reward_mean"] + 20.0, (before["reward_mean"], after["reward_mean"])
+    assert after["return_mean"] > before["return_mean"] + 20.0, (before["return_mean"], after["return_mean"])
     assert after["cost_mean"] <= cfg.cost_limit
     assert len(records) == cfg.num_epochs and records[-1]["steps"] == cfg.num_epochs * cfg.batch_size
     assert {"ep_reward", "ep_cost", "lambda", "steps_per_s"} <= set(records[-1])
@@ -351,9 +351,9 @@ def test_short_training_run_improves_the_return(tmp_path: Path) -> None:
     assert [json.loads(ln)["epoch"] for ln in lines] == list(range(1, cfg.num_epochs + 1))
     policy = load_policy(result["policy"], env=TOY)
     card = json.loads(Path(result["policy"]).with_suffix(".json").read_text())
-    assert card["metrics"]["eval"]["reward_mean"] == after["reward_mean"]
+    assert card["metrics"]["eval"]["return_mean"] == after["return_mean"]
     assert card["config"] == cfg.to_dict() and card["steps"] == result["steps"]
-    assert evaluate(policy, TOY, episodes=10, seed=cfg.seed + 1_000_000)["reward_mean"] == after["reward_mean"]
+    assert evaluate(policy, TOY, episodes=10, seed=cfg.seed + 1_000_000)["return_mean"] == after["return_mean"]
     assert json.loads((tmp_path / "config.json").read_text()) == cfg.to_dict()
 
 
@@ -433,7 +433,7 @@ def test_command_line_entry_point(tmp_path: Path, capsys: pytest.CaptureFixture[
     argv = command.split()[3:]  # drop "python -m icrl.ppo_lagrangian"
     assert main([*argv, "--no-progress"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["steps"] == 128 and "reward_mean" in out
+    assert out["steps"] == 128 and "return_mean" in out
     assert PPOLagConfig.from_json(tmp_path / "config.json") == cfg
     assert main(["--env", TOY, "--out", str(tmp_path / "x"), "--num-envs", "0"]) == 2
 
@@ -499,4 +499,4 @@ def test_card_evaluation_is_reproduced_exactly_by_certify_evaluate(tmp_path: Pat
     # and the CLI's evaluator is the same loop: on full-length episodes both give identical returns
     full = evaluate(load_policy(result["policy"], env="ant_velocity"), "ant_velocity", episodes=2, seed=card["seed"])
     cli = evaluate_policy("ant_velocity", "expert", episodes=2, seed=card["seed"], models=tmp_path)
-    assert cli["return_mean"] == full["reward_mean"] and cli["cost_mean"] == full["cost_mean"]
+    assert cli["return_mean"] == full["return_mean"] and cli["cost_mean"] == full["cost_mean"]
