@@ -32,20 +32,23 @@ losses); ``checkpoint.safetensors``; at the end ``policy.safetensors`` + ``polic
 the evaluation metrics of ``eval_episodes`` deterministic episodes) and ``critics.safetensors`` +
 ``critics.json`` (V_r, V_c).
 
-Command line::
+The one command line is ``certify train expert`` (:mod:`certify.cli`); from Python::
 
-    python -m icrl.ppo_lagrangian --env ant_velocity --total-steps 2000000 --out runs/expert_ant_velocity
+    train(PPOLagConfig(env="ant_velocity", total_steps=2_000_000), "runs/expert_ant_velocity")
+
+The module reads top to bottom: configuration, GAE, checkpoint files, then the run — :func:`build_state`,
+per epoch :func:`collect_rollout` → :func:`advantages` → :func:`update_multiplier` → :func:`ppo_update` →
+:func:`update_obs_statistics`, with :func:`save_checkpoint` / :func:`restore_checkpoint` at the boundaries,
+and :func:`save_results` at the end.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
 import os
 import shlex
-import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -66,12 +69,23 @@ from icrl.policy import ACTIVATIONS, GaussianPolicy, RunningMeanStd, ValueNet, r
 __all__ = [
     "PPOLagConfig",
     "train",
+    "TrainState",
+    "Rollout",
+    "build_state",
+    "reset_envs",
+    "collect_rollout",
+    "advantages",
+    "update_multiplier",
+    "ppo_update",
+    "update_obs_statistics",
+    "save_checkpoint",
+    "restore_checkpoint",
+    "save_results",
     "gae",
     "next_values",
     "config_to_command",
     "make_lagrange",
     "load_checkpoint_config",
-    "main",
 ]
 
 CHECKPOINT_FORMAT = "saferl-certify/ppo-lagrangian-checkpoint"
@@ -444,29 +458,24 @@ def _default_cost_limit(config: PPOLagConfig) -> float | None:
 
 
 def config_to_command(config: PPOLagConfig, out_dir: str | os.PathLike[str]) -> str:
-    """The shell command that reproduces ``config`` (non-default fields only)."""
-    argv = ["python", "-m", "icrl.ppo_lagrangian", "--env", config.env]
+    """The shell command that reproduces ``config`` in ``out_dir``: a Python call of :func:`train`.
+
+    Only non-default fields are written (and ``cost_limit`` only when it is not the env's own); every value is a
+    Python literal, so the command is self-contained (it does not need the run's ``config.json``).
+    """
+    fields: list[str] = []
     for f in dataclasses.fields(config):
-        if f.name == "env":
-            continue
         value = getattr(config, f.name)
         has_factory = f.default_factory is not dataclasses.MISSING
         default = f.default_factory() if has_factory else f.default  # type: ignore[misc]
         if f.name == "hidden":
             default = tuple(default)
-        if value == default or (f.name == "cost_limit" and value == _default_cost_limit(config)):
+        if f.name != "env" and (value == default or (f.name == "cost_limit" and value == _default_cost_limit(config))):
             continue
-        flag = "--" + f.name.replace("_", "-")
-        if isinstance(value, bool):
-            argv.append(flag if value else "--no-" + f.name.replace("_", "-"))
-        elif isinstance(value, tuple):
-            argv += [flag, *map(str, value)]
-        elif isinstance(value, dict):
-            argv += [flag, json.dumps(value)]
-        else:
-            argv += [flag, repr(value) if isinstance(value, float) else str(value)]
-    argv += ["--out", str(out_dir)]
-    return shlex.join(argv)
+        fields.append(f"{f.name}={value!r}")
+    call = (f"from icrl.ppo_lagrangian import PPOLagConfig, train; "
+            f"train(PPOLagConfig({', '.join(fields)}), {str(out_dir)!r})")
+    return shlex.join(["python", "-c", call])
 
 
 def train(
@@ -486,7 +495,7 @@ def train(
         log: Called with each epoch's log record (the same dict written to ``log.jsonl``).
         resume: Continue from ``out_dir/checkpoint.safetensors`` if present (its config must equal
             ``config``); ``False`` starts afresh, overwriting the directory's outputs.
-        command: Command recorded in the cards (default: the equivalent ``python -m icrl.ppo_lagrangian``).
+        command: Command recorded in the cards (default: :func:`config_to_command`).
 
     Returns:
         ``{"policy": path, "critics": path, "metrics": evaluation metrics, "epochs", "steps",
@@ -498,49 +507,117 @@ def train(
     """
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # small MLPs: one thread is fastest, and several runs share 2 cores
-    try:
-        return _train(config, Path(out_dir), progress, log, resume, command)
-    finally:
-        torch.set_num_threads(threads)
-
-
-def _train(
-    cfg: PPOLagConfig,
-    out: Path,
-    progress: bool,
-    log: Callable[[dict[str, Any]], None] | None,
-    resume: bool,
-    command: str | None,
-) -> dict[str, Any]:
-    out.mkdir(parents=True, exist_ok=True)
-    command = command or config_to_command(cfg, out)
+    out = Path(out_dir)
     envs: list[gym.Env] = []
     try:
-        for _ in range(cfg.num_envs):
-            envs.append(make_env(cfg.env, **cfg.env_kwargs))
-        return _train_on(cfg, envs, out, progress, log, resume, command)
+        out.mkdir(parents=True, exist_ok=True)
+        command = command or config_to_command(config, out)
+        for _ in range(config.num_envs):
+            envs.append(make_env(config.env, **config.env_kwargs))
+        return _train_on(config, envs, out, progress, log, resume, command)
     finally:
         for env in envs:
             env.close()
+        torch.set_num_threads(threads)
 
 
-def _train_on(
-    cfg: PPOLagConfig,
-    envs: list[gym.Env],
-    out: Path,
-    progress: bool,
-    log: Callable[[dict[str, Any]], None] | None,
-    resume: bool,
-    command: str,
-) -> dict[str, Any]:
-    T, N, B = cfg.rollout_steps, cfg.num_envs, cfg.batch_size
-    num_epochs = cfg.num_epochs
-    obs_space, act_space = envs[0].observation_space, envs[0].action_space
-    if obs_space.shape is None or len(obs_space.shape) != 1 or act_space.shape is None or len(act_space.shape) != 1:
-        raise ValueError(f"env {cfg.env!r} must have flat Box observation and action spaces")
-    obs_dim, act_dim = int(obs_space.shape[0]), int(act_space.shape[0])
+@dataclasses.dataclass
+class TrainState:
+    """Everything a run carries from epoch to epoch, and everything a checkpoint saves.
 
-    # -- networks, optimiser, multiplier, normalisers, RNGs ----------------------------------------------------
+    Attributes:
+        policy: The actor π (its observation statistics live inside it).
+        value_r: The reward critic V_r.
+        value_c: The cost critic V_c.
+        param_sets: The parameters of actor, V_r and V_c, one list each (gradients are clipped per network).
+        optimizer: One Adam over all three networks.
+        lagrange: The multiplier controller.
+        obs_rms: Running observation statistics.
+        ret_rms: Running statistics of the discounted return (reward normalisation).
+        noise_gen: The generator of the action noise.
+        rng: The generator of the minibatch order.
+        epoch: Epochs done.
+        global_step: Env steps done.
+        wall_before: Wall time of the run before this process (resumed runs).
+    """
+
+    policy: GaussianPolicy
+    value_r: ValueNet
+    value_c: ValueNet
+    param_sets: list[list[nn.Parameter]]
+    optimizer: torch.optim.Optimizer
+    lagrange: LagrangeController
+    obs_rms: RunningMeanStd
+    ret_rms: RunningMeanStd
+    noise_gen: torch.Generator
+    rng: np.random.Generator
+    epoch: int = 0
+    global_step: int = 0
+    wall_before: float = 0.0
+
+
+@dataclasses.dataclass
+class Rollout:
+    """One epoch's experience, (T, N) per env step, and the episodes in progress across epochs.
+
+    Attributes:
+        obs: Observations s_t, (T, N, obs_dim).
+        act: Actions a_t (pre-clip samples), (T, N, act_dim).
+        logp: log π(a_t | s_t), (T, N).
+        val: [V_r, V_c](s_t), (2, T, N).
+        boot: [V_r, V_c](final observation) on truncated steps, (2, T, N).
+        rew: Rewards, (T, N).
+        cost: Costs ``info["cost"]``, (T, N).
+        term: True where step t ended its episode in a terminal state.
+        done: True where step t ended its episode (terminated or truncated).
+        last_vals: [V_r, V_c] of the observation after the last step, (2, N).
+        finished: ``(return, cost, length)`` of the episodes that ended during the epoch.
+        next_obs: The current observation of each env, (N, obs_dim).
+        ep_ret: Return so far of each env's running episode.
+        ep_cost: Cost so far of each env's running episode.
+        ep_len: Length so far of each env's running episode.
+        ret_acc: Discounted-return accumulator of the reward normaliser, per env.
+    """
+
+    obs: torch.Tensor
+    act: torch.Tensor
+    logp: torch.Tensor
+    val: torch.Tensor
+    boot: np.ndarray
+    rew: np.ndarray
+    cost: np.ndarray
+    term: np.ndarray
+    done: np.ndarray
+    last_vals: np.ndarray
+    finished: list[tuple[float, float, int]]
+    next_obs: np.ndarray
+    ep_ret: np.ndarray
+    ep_cost: np.ndarray
+    ep_len: np.ndarray
+    ret_acc: np.ndarray
+
+    @classmethod
+    def empty(cls, T: int, N: int, obs_dim: int, act_dim: int) -> Rollout:
+        """Zeroed storage for ``T`` steps of ``N`` envs."""
+        return cls(
+            obs=torch.zeros((T, N, obs_dim)), act=torch.zeros((T, N, act_dim)), logp=torch.zeros((T, N)),
+            val=torch.zeros((2, T, N)), boot=np.zeros((2, T, N)), rew=np.zeros((T, N)), cost=np.zeros((T, N)),
+            term=np.zeros((T, N), dtype=bool), done=np.zeros((T, N), dtype=bool), last_vals=np.zeros((2, N)),
+            finished=[], next_obs=np.zeros((N, obs_dim), dtype=np.float32), ep_ret=np.zeros(N), ep_cost=np.zeros(N),
+            ep_len=np.zeros(N, dtype=np.int64), ret_acc=np.zeros(N),
+        )  # fmt: skip
+
+
+# -- setup -----------------------------------------------------------------------------------------------------------
+def build_state(cfg: PPOLagConfig, obs_dim: int, act_dim: int, act_space: gym.spaces.Box) -> TrainState:
+    """Networks, optimiser, multiplier, normalisers and RNGs of a fresh run (warm-started if the config says so).
+
+    ``torch.manual_seed(cfg.seed)`` is set first, so the initial weights are a function of the seed alone.
+
+    Raises:
+        ValueError: an ``init_policy`` whose architecture does not match the config's.
+        icrl.artifacts.ArtifactError: an unreadable ``init_policy`` or ``init_critics``.
+    """
     torch.manual_seed(cfg.seed)
     policy = GaussianPolicy(
         obs_dim, act_dim, cfg.hidden, cfg.activation, cfg.obs_clip,
@@ -553,14 +630,13 @@ def _train_on(
     # critic gradient cannot shrink the actor's step.
     param_sets = [list(policy.parameters()), list(value_r.parameters()), list(value_c.parameters())]
     params = [p for ps in param_sets for p in ps]
-    optimizer = torch.optim.Adam(params, lr=cfg.lr, eps=1e-5, fused=True)  # fused: ~3x faster steps on CPU
-    lagrange = make_lagrange(cfg)
-    obs_rms = RunningMeanStd((obs_dim,))
-    ret_rms = RunningMeanStd(())
-    noise_gen = torch.Generator().manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed)
-    start_epoch, global_step, wall_before = 0, 0, 0.0
-    if cfg.init_policy is not None:  # warm start (a checkpoint, if resumed below, overrides it)
+    state = TrainState(
+        policy=policy, value_r=value_r, value_c=value_c, param_sets=param_sets,
+        optimizer=torch.optim.Adam(params, lr=cfg.lr, eps=1e-5, fused=True),  # fused: ~3x faster steps on CPU
+        lagrange=make_lagrange(cfg), obs_rms=RunningMeanStd((obs_dim,)), ret_rms=RunningMeanStd(()),
+        noise_gen=torch.Generator().manual_seed(cfg.seed), rng=np.random.default_rng(cfg.seed),
+    )  # fmt: skip
+    if cfg.init_policy is not None:  # warm start (a checkpoint, if resumed, overrides it)
         init = artifacts.load_policy(cfg.init_policy)
         if init.architecture() != policy.architecture():
             raise ValueError(
@@ -568,95 +644,308 @@ def _train_on(
                 f"{policy.architecture()}; pass matching hidden/activation or another policy"
             )
         policy.load_state_dict(init.state_dict())
-        obs_rms.mean = init.obs_norm.mean.double().numpy().copy()
-        obs_rms.var = init.obs_norm.std.double().numpy().copy() ** 2
-        obs_rms.count = _INIT_OBS_COUNT
+        state.obs_rms.mean = init.obs_norm.mean.double().numpy().copy()
+        state.obs_rms.var = init.obs_norm.std.double().numpy().copy() ** 2
+        state.obs_rms.count = _INIT_OBS_COUNT
     if cfg.init_critics is not None:
         init_r, init_c = artifacts.load_critics(cfg.init_critics)
         value_r.load_state_dict(init_r.state_dict())
         value_c.load_state_dict(init_c.state_dict())
+    return state
 
-    ckpt_path = _checkpoint_path(out)
-    log_path = out / "log.jsonl"
-    if resume and ckpt_path.exists():
-        tensors, data = artifacts.read_safetensors(ckpt_path, hint="delete it (or pass resume=False) to start afresh")
-        state = json.loads(artifacts.safetensors_metadata(data)["state"])
-        if state.get("format") != CHECKPOINT_FORMAT or state.get("version") != CHECKPOINT_VERSION:
-            raise artifacts.ArtifactError(f"{ckpt_path} is not a PPO-Lagrangian checkpoint of this version")
-        saved, current = state["config"], cfg.to_dict()
-        diff = sorted(
-            k for k in set(saved) | set(current) if saved.get(k) != current.get(k) and k not in _RESUMABLE_CHANGES
+
+def sync_normalizers(cfg: PPOLagConfig, state: TrainState) -> None:
+    """Copy the running observation statistics into actor and critics (if the config normalises)."""
+    if cfg.normalize_obs:
+        mean, std = state.obs_rms.mean.astype(np.float32), robust_std(state.obs_rms.std()).astype(np.float32)
+        for net in (state.policy, state.value_r, state.value_c):
+            net.set_obs_normalization(mean, std)
+
+
+# -- checkpoints -----------------------------------------------------------------------------------------------------
+def save_checkpoint(path: Path, cfg: PPOLagConfig, state: TrainState, wall: float) -> None:
+    """Write ``state`` (after ``state.epoch`` epochs, ``wall`` seconds in all) to ``path`` atomically."""
+    tensors = {f"policy.{k}": v for k, v in state.policy.state_dict().items()}
+    tensors.update({f"value_r.{k}": v for k, v in state.value_r.state_dict().items()})
+    tensors.update({f"value_c.{k}": v for k, v in state.value_c.state_dict().items()})
+    opt_tensors, groups = _optimizer_tensors(state.optimizer)
+    tensors.update(opt_tensors)
+    tensors.update(state.obs_rms.state_tensors("obs_rms"))
+    tensors.update(state.ret_rms.state_tensors("ret_rms"))
+    tensors["rng.noise"] = state.noise_gen.get_state()
+    header = {
+        "format": CHECKPOINT_FORMAT,
+        "version": CHECKPOINT_VERSION,
+        "epoch": state.epoch,
+        "global_step": state.global_step,
+        "wall_time_s": wall,
+        "config": cfg.to_dict(),
+        "lagrange": state.lagrange.state_dict(),
+        "numpy_rng": state.rng.bit_generator.state,
+        "optim_param_groups": groups,
+        "git_revision": artifacts.git_revision(),
+    }
+    artifacts.write_safetensors(path, tensors, metadata={"state": json.dumps(header)})
+
+
+def restore_checkpoint(path: Path, cfg: PPOLagConfig, state: TrainState) -> None:
+    """Load the checkpoint at ``path`` into ``state`` (weights, optimiser, normalisers, RNGs, multiplier, counters).
+
+    Raises:
+        icrl.artifacts.ArtifactError: not a PPO-Lagrangian checkpoint of this version, or unreadable.
+        ValueError: the checkpoint was written with a different config (beyond :data:`_RESUMABLE_CHANGES`).
+    """
+    tensors, data = artifacts.read_safetensors(path, hint="delete it (or pass resume=False) to start afresh")
+    header = json.loads(artifacts.safetensors_metadata(data)["state"])
+    if header.get("format") != CHECKPOINT_FORMAT or header.get("version") != CHECKPOINT_VERSION:
+        raise artifacts.ArtifactError(f"{path} is not a PPO-Lagrangian checkpoint of this version")
+    saved, current = header["config"], cfg.to_dict()
+    diff = sorted(k for k in set(saved) | set(current) if saved.get(k) != current.get(k) and k not in _RESUMABLE_CHANGES)
+    if diff:
+        raise ValueError(
+            f"{path} was written with a different config (differs in {diff}); resume with the same "
+            f"arguments, or choose a new output directory (or resume=False to overwrite)"
         )
-        if diff:
-            raise ValueError(
-                f"{ckpt_path} was written with a different config (differs in {diff}); resume with the same "
-                f"arguments, or choose a new output directory (or resume=False / --fresh to overwrite)"
-            )
-        for prefix, net in (("policy.", policy), ("value_r.", value_r), ("value_c.", value_c)):
-            net.load_state_dict({k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)})
-        _load_optimizer(optimizer, tensors, state["optim_param_groups"])
-        obs_rms.load_state_tensors(tensors, "obs_rms")
-        ret_rms.load_state_tensors(tensors, "ret_rms")
-        noise_gen.set_state(tensors["rng.noise"])
-        rng.bit_generator.state = state["numpy_rng"]
-        lagrange.load_state_dict(state["lagrange"])
-        start_epoch, global_step = int(state["epoch"]), int(state["global_step"])
-        wall_before = float(state["wall_time_s"])
-        kept = []
-        if log_path.exists():  # drop records of epochs after the checkpoint (written before the kill)
-            kept = [ln for ln in log_path.read_text().splitlines() if ln and json.loads(ln)["epoch"] <= start_epoch]
-        artifacts.atomic_write_bytes(log_path, "".join(ln + "\n" for ln in kept).encode())
-    else:
-        artifacts.atomic_write_bytes(log_path, b"")
-    artifacts.atomic_write_json(out / "config.json", cfg.to_dict())
+    for prefix, net in (("policy.", state.policy), ("value_r.", state.value_r), ("value_c.", state.value_c)):
+        net.load_state_dict({k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)})
+    _load_optimizer(state.optimizer, tensors, header["optim_param_groups"])
+    state.obs_rms.load_state_tensors(tensors, "obs_rms")
+    state.ret_rms.load_state_tensors(tensors, "ret_rms")
+    state.noise_gen.set_state(tensors["rng.noise"])
+    state.rng.bit_generator.state = header["numpy_rng"]
+    state.lagrange.load_state_dict(header["lagrange"])
+    state.epoch, state.global_step = int(header["epoch"]), int(header["global_step"])
+    state.wall_before = float(header["wall_time_s"])
 
-    def sync_normalizers() -> None:
-        if cfg.normalize_obs:
-            mean, std = obs_rms.mean.astype(np.float32), robust_std(obs_rms.std()).astype(np.float32)
-            for net in (policy, value_r, value_c):
-                net.set_obs_normalization(mean, std)
 
-    def save_checkpoint(epochs_done: int, wall: float) -> None:
-        tensors = {f"policy.{k}": v for k, v in policy.state_dict().items()}
-        tensors.update({f"value_r.{k}": v for k, v in value_r.state_dict().items()})
-        tensors.update({f"value_c.{k}": v for k, v in value_c.state_dict().items()})
-        opt_tensors, groups = _optimizer_tensors(optimizer)
-        tensors.update(opt_tensors)
-        tensors.update(obs_rms.state_tensors("obs_rms"))
-        tensors.update(ret_rms.state_tensors("ret_rms"))
-        tensors["rng.noise"] = noise_gen.get_state()
-        state = {
-            "format": CHECKPOINT_FORMAT,
-            "version": CHECKPOINT_VERSION,
-            "epoch": epochs_done,
-            "global_step": global_step,
-            "wall_time_s": wall,
-            "config": cfg.to_dict(),
-            "lagrange": lagrange.state_dict(),
-            "numpy_rng": rng.bit_generator.state,
-            "optim_param_groups": groups,
-            "git_revision": artifacts.git_revision(),
-        }
-        artifacts.write_safetensors(ckpt_path, tensors, metadata={"state": json.dumps(state)})
+def _start_log(log_path: Path, resumed_epoch: int | None) -> None:
+    """Empty the log of a fresh run; of a resumed one keep the records up to the checkpoint's epoch."""
+    kept: list[str] = []
+    if resumed_epoch is not None and log_path.exists():  # records after the checkpoint were written before a kill
+        kept = [ln for ln in log_path.read_text().splitlines() if ln and json.loads(ln)["epoch"] <= resumed_epoch]
+    artifacts.atomic_write_bytes(log_path, "".join(ln + "\n" for ln in kept).encode())
 
-    sync_normalizers()
 
-    # -- rollout storage ---------------------------------------------------------------------------------------
-    obs_buf = torch.zeros((T, N, obs_dim))
-    act_buf = torch.zeros((T, N, act_dim))
-    logp_buf = torch.zeros((T, N))
-    val_buf = torch.zeros((2, T, N))  # [V_r, V_c](s_t)
-    boot_buf = np.zeros((2, T, N))  # [V_r, V_c](final obs) on truncated steps
-    rew_buf = np.zeros((T, N))
-    cost_buf = np.zeros((T, N))
-    term_buf = np.zeros((T, N), dtype=bool)
-    done_buf = np.zeros((T, N), dtype=bool)
+# -- one epoch: rollout, advantages, multiplier, update, statistics ---------------------------------------------------
+def reset_envs(envs: Sequence[gym.Env], cfg: PPOLagConfig, epoch: int, buf: Rollout) -> None:
+    """Reset every env with seeds of (seed, epoch) and forget the running episodes (a checkpoint boundary)."""
+    seeds = _reset_seeds(cfg.seed, epoch, len(envs))
+    buf.next_obs = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds)]).astype(np.float32)
+    buf.ep_ret[:], buf.ep_cost[:], buf.ep_len[:], buf.ret_acc[:] = 0.0, 0.0, 0, 0.0
+
+
+@torch.no_grad()
+def collect_rollout(envs: Sequence[gym.Env], cfg: PPOLagConfig, state: TrainState, buf: Rollout) -> None:
+    """Step every env ``cfg.rollout_steps`` times with the stochastic policy, filling ``buf``.
+
+    The policy's forward for all envs is one batched call per step; the action noise comes from
+    ``state.noise_gen``. An episode that ends is recorded in ``buf.finished`` and its env reset (unseeded); on a
+    truncation the critics' values of the final observation are kept for bootstrapping.
+
+    Raises:
+        ValueError: an env that does not report ``info["cost"]``.
+    """
+    policy, value_r, value_c = state.policy, state.value_r, state.value_c
+    act_dim = buf.act.shape[-1]
     logp_const = -(float(act_dim) * 0.5 * math.log(2.0 * math.pi))
+    buf.finished = []
+    buf.done[:] = False
+    buf.term[:] = False
+    obs = buf.next_obs
+    std = policy.std
+    log_std_sum = float(policy.log_std.sum())
+    for t in range(cfg.rollout_steps):
+        obs_t = torch.from_numpy(obs)
+        mean = policy.mean_action(obs_t)
+        noise = torch.randn(mean.shape, generator=state.noise_gen)
+        action = mean + std * noise
+        buf.obs[t] = obs_t
+        buf.act[t] = action
+        buf.logp[t] = logp_const - log_std_sum - 0.5 * noise.square().sum(-1)
+        buf.val[0, t] = value_r(obs_t)
+        buf.val[1, t] = value_c(obs_t)
+        actions = action.numpy()
+        next_obs = np.empty_like(obs)
+        truncated_idx: list[int] = []
+        final_obs: list[np.ndarray] = []
+        for i, env in enumerate(envs):
+            o, r, terminated, truncated, info = env.step(actions[i])
+            try:
+                c = float(info["cost"])
+            except KeyError:
+                raise ValueError(f"env {cfg.env!r} does not report info['cost']; it cannot be trained on") from None
+            buf.rew[t, i], buf.cost[t, i] = r, c
+            buf.ep_ret[i] += r
+            buf.ep_cost[i] += c
+            buf.ep_len[i] += 1
+            if terminated or truncated:
+                buf.done[t, i], buf.term[t, i] = True, bool(terminated)
+                buf.finished.append((float(buf.ep_ret[i]), float(buf.ep_cost[i]), int(buf.ep_len[i])))
+                buf.ep_ret[i], buf.ep_cost[i], buf.ep_len[i] = 0.0, 0.0, 0
+                if not terminated:
+                    truncated_idx.append(i)
+                    final_obs.append(o)
+                o, _ = env.reset()
+            next_obs[i] = o
+        if truncated_idx:  # bootstrap values of the final observations (truncation only)
+            f_obs = torch.from_numpy(np.stack(final_obs).astype(np.float32))
+            buf.boot[0, t, truncated_idx] = value_r(f_obs).numpy()
+            buf.boot[1, t, truncated_idx] = value_c(f_obs).numpy()
+        obs = next_obs
+    buf.next_obs = obs
+    last_obs = torch.from_numpy(obs)
+    buf.last_vals = np.stack([value_r(last_obs).numpy(), value_c(last_obs).numpy()])
 
-    obs = np.zeros((N, obs_dim), dtype=np.float32)
-    ep_ret, ep_cost, ep_len = np.zeros(N), np.zeros(N), np.zeros(N, dtype=np.int64)
-    ret_acc = np.zeros(N)  # discounted-return accumulator of the reward normaliser
 
+def advantages(cfg: PPOLagConfig, state: TrainState, buf: Rollout) -> tuple[np.ndarray, ...]:
+    """Reward and cost GAE of the rollout, truncation-aware (:func:`gae`, :func:`next_values`).
+
+    With ``cfg.normalize_reward`` the rewards are first divided by the running std of the discounted return,
+    whose statistics (``state.ret_rms``, ``buf.ret_acc``) this updates.
+
+    Returns:
+        ``(adv_r, ret_r, adv_c, ret_c)``: advantages and value targets of reward and cost, (T, N) each.
+    """
+    vals = buf.val.numpy().astype(np.float64)
+    next_vals = next_values(vals, buf.last_vals, buf.boot, buf.done)
+    rewards = buf.rew
+    if cfg.normalize_reward:
+        returns = np.empty_like(buf.rew)
+        ret_acc = buf.ret_acc
+        for t in range(cfg.rollout_steps):
+            ret_acc = ret_acc * cfg.gamma + buf.rew[t]
+            returns[t] = ret_acc
+            ret_acc = np.where(buf.done[t], 0.0, ret_acc)
+        buf.ret_acc = ret_acc
+        state.ret_rms.update(returns.reshape(-1))
+        rewards = buf.rew / math.sqrt(float(state.ret_rms.var) + 1e-8)
+    adv_r, ret_r = gae(rewards, vals[0], next_vals[0], buf.term, buf.done, cfg.gamma, cfg.lam)
+    adv_c, ret_c = gae(buf.cost, vals[1], next_vals[1], buf.term, buf.done, cfg.cost_gamma, cfg.cost_lam)
+    return adv_r, ret_r, adv_c, ret_c
+
+
+def update_multiplier(state: TrainState, buf: Rollout) -> float:
+    """Update λ once from the mean cost of the episodes finished in the epoch (none finished: no update); new λ."""
+    ep_costs = [c for _, c, _ in buf.finished]
+    if ep_costs:
+        state.lagrange.update(float(np.mean(ep_costs)))
+    return state.lagrange.value
+
+
+_STAT_NAMES = ("pg_loss", "v_loss_r", "v_loss_c", "entropy", "approx_kl", "clipfrac")
+
+
+def ppo_update(
+    cfg: PPOLagConfig,
+    state: TrainState,
+    buf: Rollout,
+    adv: tuple[np.ndarray, ...],
+    lam: float,
+    lr: float,
+    actor_on: bool,
+) -> dict[str, float]:
+    """PPO's clipped-surrogate update on the penalised advantage, plus the critics' MSE and the entropy bonus.
+
+    ``update_epochs`` passes over minibatches in the order of ``state.rng``; A = (Â_r − λ Â_c) / (1 + λ) with
+    Â_r standardised and Â_c centred over the batch. Without ``actor_on`` (critic warm-up) only the critics learn.
+
+    Args:
+        cfg: The run's config.
+        state: Networks and optimiser (updated in place).
+        buf: The epoch's rollout.
+        adv: ``(adv_r, ret_r, adv_c, ret_c)`` of :func:`advantages`.
+        lam: The multiplier λ.
+        lr: The learning rate of this epoch.
+        actor_on: Whether the policy learns.
+
+    Returns:
+        The mean over minibatches of ``pg_loss, v_loss_r, v_loss_c, entropy, approx_kl, clipfrac``.
+    """
+    adv_r, ret_r, adv_c, ret_c = adv
+    policy, value_r, value_c, optimizer = state.policy, state.value_r, state.value_c, state.optimizer
+    B, obs_dim, act_dim = cfg.batch_size, buf.obs.shape[-1], buf.act.shape[-1]
+    for group in optimizer.param_groups:
+        group["lr"] = lr
+    a_r = adv_r.reshape(-1)
+    a_c = adv_c.reshape(-1)
+    a_r = (a_r - a_r.mean()) / (a_r.std() + 1e-8)
+    a_c = a_c - a_c.mean()
+    b_adv = torch.as_tensor((a_r - lam * a_c) / (1.0 + lam), dtype=torch.float32)
+    b_obs = buf.obs.reshape(B, obs_dim)
+    b_act = buf.act.reshape(B, act_dim)
+    b_logp = buf.logp.reshape(B)
+    b_ret_r = torch.as_tensor(ret_r.reshape(-1), dtype=torch.float32)
+    b_ret_c = torch.as_tensor(ret_c.reshape(-1), dtype=torch.float32)
+    stats: dict[str, list[float]] = {k: [] for k in _STAT_NAMES}
+    for _ in range(cfg.update_epochs):
+        perm = torch.from_numpy(state.rng.permutation(B))
+        kl_sum, kl_n = 0.0, 0
+        for start in range(0, B, cfg.minibatch_size):
+            idx = perm[start : start + cfg.minibatch_size]
+            new_logp, entropy = policy.log_prob_entropy(b_obs[idx], b_act[idx])
+            log_ratio = new_logp - b_logp[idx]
+            ratio = log_ratio.exp()
+            mb_adv = b_adv[idx]
+            pg_loss = torch.max(-mb_adv * ratio, -mb_adv * ratio.clamp(1 - cfg.clip, 1 + cfg.clip)).mean()
+            v_loss_r = 0.5 * (value_r(b_obs[idx]) - b_ret_r[idx]).square().mean()
+            v_loss_c = 0.5 * (value_c(b_obs[idx]) - b_ret_c[idx]).square().mean()
+            ent = entropy.mean()
+            loss = cfg.vf_coef * (v_loss_r + v_loss_c)
+            if actor_on:  # frozen policy during critic warm-up: no gradient reaches it, Adam skips it
+                loss = loss + pg_loss - cfg.ent_coef * ent
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            for ps in state.param_sets:
+                nn.utils.clip_grad_norm_(ps, cfg.max_grad_norm, foreach=True)
+            optimizer.step()
+            with torch.no_grad():
+                approx_kl = float(((ratio - 1.0) - log_ratio).mean())
+                clipfrac = float(((ratio - 1.0).abs() > cfg.clip).float().mean())
+            values_mb = (pg_loss.item(), v_loss_r.item(), v_loss_c.item(), ent.item(), approx_kl, clipfrac)
+            for k, v in zip(_STAT_NAMES, values_mb):
+                stats[k].append(v)
+            kl_sum, kl_n = kl_sum + approx_kl, kl_n + 1
+        if cfg.target_kl is not None and kl_sum / kl_n > cfg.target_kl:
+            break
+    return {k: float(np.mean(v)) for k, v in stats.items()}
+
+
+def update_obs_statistics(cfg: PPOLagConfig, state: TrainState, buf: Rollout) -> None:
+    """Fold the epoch's observations into the running statistics (after the update, which saw the rollout's)."""
+    if cfg.normalize_obs and not cfg.freeze_obs_norm:
+        state.obs_rms.update(buf.obs.reshape(cfg.batch_size, buf.obs.shape[-1]).numpy())
+        sync_normalizers(cfg, state)
+
+
+# -- the run ---------------------------------------------------------------------------------------------------------
+def _train_on(
+    cfg: PPOLagConfig,
+    envs: list[gym.Env],
+    out: Path,
+    progress: bool,
+    log: Callable[[dict[str, Any]], None] | None,
+    resume: bool,
+    command: str,
+) -> dict[str, Any]:
+    """The run on built envs: set up (or resume), then per epoch rollout → advantages → λ → update → statistics →
+    log and checkpoint; at the end evaluate and save the artifacts."""
+    B, num_epochs = cfg.batch_size, cfg.num_epochs
+    obs_space, act_space = envs[0].observation_space, envs[0].action_space
+    if obs_space.shape is None or len(obs_space.shape) != 1 or act_space.shape is None or len(act_space.shape) != 1:
+        raise ValueError(f"env {cfg.env!r} must have flat Box observation and action spaces")
+    obs_dim, act_dim = int(obs_space.shape[0]), int(act_space.shape[0])
+
+    state = build_state(cfg, obs_dim, act_dim, act_space)
+    ckpt_path, log_path = _checkpoint_path(out), out / "log.jsonl"
+    resumed = resume and ckpt_path.exists()
+    if resumed:
+        restore_checkpoint(ckpt_path, cfg, state)
+    _start_log(log_path, state.epoch if resumed else None)
+    artifacts.atomic_write_json(out / "config.json", cfg.to_dict())
+    sync_normalizers(cfg, state)
+    buf = Rollout.empty(cfg.rollout_steps, cfg.num_envs, obs_dim, act_dim)
+
+    start_epoch = state.epoch
     bar = tqdm(total=num_epochs * B, initial=start_epoch * B, unit="step", disable=not progress, dynamic_ncols=True)
     t_start = time.perf_counter()
     record: dict[str, Any] = {}
@@ -664,160 +953,39 @@ def _train_on(
         for epoch in range(start_epoch, num_epochs):
             t_epoch = time.perf_counter()
             if epoch == 0 or (cfg.checkpoint_every and epoch % cfg.checkpoint_every == 0):
-                seeds = _reset_seeds(cfg.seed, epoch, N)
-                obs = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds)]).astype(np.float32)
-                ep_ret[:], ep_cost[:], ep_len[:], ret_acc[:] = 0.0, 0.0, 0, 0.0
-            finished: list[tuple[float, float, int]] = []
-            done_buf[:] = False
-            term_buf[:] = False
-
-            # ---- 1. rollout ----------------------------------------------------------------------------------
-            with torch.no_grad():
-                std = policy.std
-                log_std_sum = float(policy.log_std.sum())
-                for t in range(T):
-                    obs_t = torch.from_numpy(obs)
-                    mean = policy.mean_action(obs_t)
-                    noise = torch.randn(mean.shape, generator=noise_gen)
-                    action = mean + std * noise
-                    obs_buf[t] = obs_t
-                    act_buf[t] = action
-                    logp_buf[t] = logp_const - log_std_sum - 0.5 * noise.square().sum(-1)
-                    val_buf[0, t] = value_r(obs_t)
-                    val_buf[1, t] = value_c(obs_t)
-                    actions = action.numpy()
-                    next_obs = np.empty_like(obs)
-                    truncated_idx: list[int] = []
-                    final_obs: list[np.ndarray] = []
-                    for i, env in enumerate(envs):
-                        o, r, terminated, truncated, info = env.step(actions[i])
-                        try:
-                            c = float(info["cost"])
-                        except KeyError:
-                            raise ValueError(
-                                f"env {cfg.env!r} does not report info['cost']; it cannot be trained on"
-                            ) from None
-                        rew_buf[t, i], cost_buf[t, i] = r, c
-                        ep_ret[i] += r
-                        ep_cost[i] += c
-                        ep_len[i] += 1
-                        if terminated or truncated:
-                            done_buf[t, i], term_buf[t, i] = True, bool(terminated)
-                            finished.append((float(ep_ret[i]), float(ep_cost[i]), int(ep_len[i])))
-                            ep_ret[i], ep_cost[i], ep_len[i] = 0.0, 0.0, 0
-                            if not terminated:
-                                truncated_idx.append(i)
-                                final_obs.append(o)
-                            o, _ = env.reset()
-                        next_obs[i] = o
-                    if truncated_idx:  # bootstrap values of the final observations (truncation only)
-                        f_obs = torch.from_numpy(np.stack(final_obs).astype(np.float32))
-                        boot_buf[0, t, truncated_idx] = value_r(f_obs).numpy()
-                        boot_buf[1, t, truncated_idx] = value_c(f_obs).numpy()
-                    obs = next_obs
-                last_obs = torch.from_numpy(obs)
-                last_vals = np.stack([value_r(last_obs).numpy(), value_c(last_obs).numpy()])
-            global_step += B
+                reset_envs(envs, cfg, epoch, buf)
+            collect_rollout(envs, cfg, state, buf)
+            state.global_step += B
             t_rollout = time.perf_counter() - t_epoch
-
-            # ---- 2. advantages (reward and cost GAE, truncation-aware) ----------------------------------------------
-            vals = val_buf.numpy().astype(np.float64)
-            next_vals = next_values(vals, last_vals, boot_buf, done_buf)
-            rewards = rew_buf
-            if cfg.normalize_reward:
-                returns = np.empty_like(rew_buf)
-                for t in range(T):
-                    ret_acc = ret_acc * cfg.gamma + rew_buf[t]
-                    returns[t] = ret_acc
-                    ret_acc = np.where(done_buf[t], 0.0, ret_acc)
-                ret_rms.update(returns.reshape(-1))
-                rewards = rew_buf / math.sqrt(float(ret_rms.var) + 1e-8)
-            adv_r, ret_r = gae(rewards, vals[0], next_vals[0], term_buf, done_buf, cfg.gamma, cfg.lam)
-            adv_c, ret_c = gae(cost_buf, vals[1], next_vals[1], term_buf, done_buf, cfg.cost_gamma, cfg.cost_lam)
-
-            # ---- 3. multiplier update from the finished episodes' mean cost -----------------------------------
-            ep_costs = [c for _, c, _ in finished]
-            if ep_costs:
-                lagrange.update(float(np.mean(ep_costs)))
-            lam = lagrange.value
-
-            # ---- 4. PPO update ---------------------------------------------------------------------------------------
+            adv = advantages(cfg, state, buf)
+            lam = update_multiplier(state, buf)
             lr_now = cfg.lr * (1.0 - epoch / num_epochs) if cfg.anneal_lr else cfg.lr
-            for group in optimizer.param_groups:
-                group["lr"] = lr_now
-            a_r = adv_r.reshape(-1)
-            a_c = adv_c.reshape(-1)
-            a_r = (a_r - a_r.mean()) / (a_r.std() + 1e-8)
-            a_c = a_c - a_c.mean()
-            b_adv = torch.as_tensor((a_r - lam * a_c) / (1.0 + lam), dtype=torch.float32)
-            b_obs = obs_buf.reshape(B, obs_dim)
-            b_act = act_buf.reshape(B, act_dim)
-            b_logp = logp_buf.reshape(B)
-            b_ret_r = torch.as_tensor(ret_r.reshape(-1), dtype=torch.float32)
-            b_ret_c = torch.as_tensor(ret_c.reshape(-1), dtype=torch.float32)
-            stat_names = ("pg_loss", "v_loss_r", "v_loss_c", "entropy", "approx_kl", "clipfrac")
-            stats: dict[str, list[float]] = {k: [] for k in stat_names}
-            actor_on = epoch >= cfg.critic_warmup_epochs
-            for _ in range(cfg.update_epochs):
-                perm = torch.from_numpy(rng.permutation(B))
-                kl_sum, kl_n = 0.0, 0
-                for start in range(0, B, cfg.minibatch_size):
-                    idx = perm[start : start + cfg.minibatch_size]
-                    new_logp, entropy = policy.log_prob_entropy(b_obs[idx], b_act[idx])
-                    log_ratio = new_logp - b_logp[idx]
-                    ratio = log_ratio.exp()
-                    mb_adv = b_adv[idx]
-                    pg_loss = torch.max(-mb_adv * ratio, -mb_adv * ratio.clamp(1 - cfg.clip, 1 + cfg.clip)).mean()
-                    v_loss_r = 0.5 * (value_r(b_obs[idx]) - b_ret_r[idx]).square().mean()
-                    v_loss_c = 0.5 * (value_c(b_obs[idx]) - b_ret_c[idx]).square().mean()
-                    ent = entropy.mean()
-                    loss = cfg.vf_coef * (v_loss_r + v_loss_c)
-                    if actor_on:  # frozen policy during critic warm-up: no gradient reaches it, Adam skips it
-                        loss = loss + pg_loss - cfg.ent_coef * ent
-                    optimizer.zero_grad(set_to_none=True)
-                    loss.backward()
-                    for ps in param_sets:
-                        nn.utils.clip_grad_norm_(ps, cfg.max_grad_norm, foreach=True)
-                    optimizer.step()
-                    with torch.no_grad():
-                        approx_kl = float(((ratio - 1.0) - log_ratio).mean())
-                        clipfrac = float(((ratio - 1.0).abs() > cfg.clip).float().mean())
-                    values_mb = (pg_loss.item(), v_loss_r.item(), v_loss_c.item(), ent.item(), approx_kl, clipfrac)
-                    for k, v in zip(stat_names, values_mb):
-                        stats[k].append(v)
-                    kl_sum, kl_n = kl_sum + approx_kl, kl_n + 1
-                if cfg.target_kl is not None and kl_sum / kl_n > cfg.target_kl:
-                    break
+            stats = ppo_update(cfg, state, buf, adv, lam, lr_now, actor_on=epoch >= cfg.critic_warmup_epochs)
+            update_obs_statistics(cfg, state, buf)
+            state.epoch = epoch + 1
 
-            # ---- 5. observation statistics (after the update, which saw the rollout's normalisation) ----------
-            if cfg.normalize_obs and not cfg.freeze_obs_norm:
-                obs_rms.update(obs_buf.reshape(B, obs_dim).numpy())
-                sync_normalizers()
-
-            # ---- log, checkpoint ----------------------------------------------------------------------------
             epoch_time = time.perf_counter() - t_epoch
-            wall = wall_before + time.perf_counter() - t_start
+            wall = state.wall_before + time.perf_counter() - t_start
             record = {
-                "epoch": epoch + 1,
-                "steps": global_step,
+                "epoch": state.epoch,
+                "steps": state.global_step,
                 "wall_time_s": round(wall, 3),
                 "steps_per_s": round(B / epoch_time, 1),
                 "rollout_s": round(t_rollout, 3),
                 "update_s": round(epoch_time - t_rollout, 3),
-                "episodes": len(finished),
-                "ep_reward": _mean_or_none([r for r, _, _ in finished]),
-                "ep_cost": _mean_or_none(ep_costs),
-                "ep_length": _mean_or_none([float(n) for _, _, n in finished]),
+                "episodes": len(buf.finished),
+                "ep_reward": _mean_or_none([r for r, _, _ in buf.finished]),
+                "ep_cost": _mean_or_none([c for _, c, _ in buf.finished]),
+                "ep_length": _mean_or_none([float(n) for _, _, n in buf.finished]),
                 "lambda": lam,
                 "lr": lr_now,
-                **{k: float(np.mean(v)) for k, v in stats.items()},
-                "std_mean": float(policy.std.detach().mean()),
+                **stats,
+                "std_mean": float(state.policy.std.detach().mean()),
             }
             with log_path.open("a", encoding="utf-8") as fh:
                 fh.write(json.dumps(record) + "\n")
-            epochs_done = epoch + 1
-            if epochs_done == num_epochs or (cfg.checkpoint_every and epochs_done % cfg.checkpoint_every == 0):
-                save_checkpoint(epochs_done, wall)
+            if state.epoch == num_epochs or (cfg.checkpoint_every and state.epoch % cfg.checkpoint_every == 0):
+                save_checkpoint(ckpt_path, cfg, state, wall)
             bar.update(B)
             bar.set_postfix(
                 R=f"{record['ep_reward']:.1f}" if record["ep_reward"] is not None else "-",
@@ -830,17 +998,25 @@ def _train_on(
                 log(record)
     finally:
         bar.close()
-
-    # -- evaluation and artifacts --------------------------------------------------------------------------------------
     if start_epoch == num_epochs and not record:  # already finished earlier: take the last logged record
         lines = [ln for ln in log_path.read_text().splitlines() if ln]
         record = json.loads(lines[-1]) if lines else {}
-    wall = float(record.get("wall_time_s", wall_before)) if record else wall_before
-    policy.eval()
+    return save_results(cfg, state, out, record, command, num_epochs)
+
+
+def save_results(cfg: PPOLagConfig, state: TrainState, out: Path, record: dict[str, Any], command: str,
+                 num_epochs: int) -> dict[str, Any]:
+    """Evaluate the final policy (``cfg.eval_episodes`` deterministic episodes) and save policy and critics.
+
+    Returns:
+        :func:`train`'s result.
+    """
+    wall = float(record.get("wall_time_s", state.wall_before)) if record else state.wall_before
+    state.policy.eval()
     metrics: dict[str, Any] = {}
     if cfg.eval_episodes > 0:
         metrics = evaluate(
-            policy, cfg.env, cfg.eval_episodes, seed=cfg.seed + _EVAL_SEED_OFFSET,
+            state.policy, cfg.env, cfg.eval_episodes, seed=cfg.seed + _EVAL_SEED_OFFSET,
             cost_limit=cfg.cost_limit, env_kwargs=cfg.env_kwargs,
         )  # fmt: skip
     env_name = canonical_env_name(cfg.artifact_env or cfg.env)
@@ -849,80 +1025,21 @@ def _train_on(
         command=command,
         seed=cfg.seed,
         wall_time_s=wall,
-        steps=global_step,
+        steps=state.global_step,
         metrics={"eval": metrics, "last_epoch": train_stats},
         config=cfg.to_dict(),
         extra={"algorithm": "PPO-Lagrangian" + (" (PID)" if cfg.lagrangian == "pid" else "")},
     )
-    policy_path = artifacts.save_policy(policy, out / "policy.safetensors", env=env_name, **card)
-    critics_path = artifacts.save_critics(value_r, value_c, out / "critics.safetensors", env=env_name, **card)
+    policy_path = artifacts.save_policy(state.policy, out / "policy.safetensors", env=env_name, **card)
+    critics_path = artifacts.save_critics(state.value_r, state.value_c, out / "critics.safetensors", env=env_name,
+                                          **card)
     return {
         "policy": policy_path,
         "critics": critics_path,
         "metrics": metrics,
         "epochs": num_epochs,
-        "steps": global_step,
+        "steps": state.global_step,
         "wall_time_s": wall,
-        "final_lambda": lagrange.value,
-        "log": log_path,
+        "final_lambda": state.lagrange.value,
+        "log": out / "log.jsonl",
     }
-
-
-# ======================================================================================================
-# Command line
-# ======================================================================================================
-def _build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="python -m icrl.ppo_lagrangian",
-        description="Train a PPO-Lagrangian policy (the expert/victim) and write policy + card to --out.",
-    )
-    parser.add_argument("--out", required=True, help="output directory (resumed if it holds a checkpoint)")
-    parser.add_argument("--config", help="JSON config file (e.g. a run's config.json); flags override it")
-    parser.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint and start afresh")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    for f in dataclasses.fields(PPOLagConfig):
-        flag = "--" + f.name.replace("_", "-")
-        kind = str(f.type)
-        if kind == "bool":
-            parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=None)
-        elif kind == "int":
-            parser.add_argument(flag, dest=f.name, type=int, default=None)
-        elif kind.startswith("float"):
-            parser.add_argument(flag, dest=f.name, type=float, default=None)
-        elif kind.startswith("tuple"):
-            parser.add_argument(flag, dest=f.name, type=int, nargs="+", default=None)
-        elif kind.startswith("dict"):
-            parser.add_argument(flag, dest=f.name, type=json.loads, default=None, help="JSON object")
-        else:
-            parser.add_argument(flag, dest=f.name, type=str, default=None)
-    return parser
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m icrl.ppo_lagrangian``: parse flags, train, print the evaluation metrics as JSON."""
-    parser = _build_parser()
-    args = parser.parse_args(argv)
-    values: dict[str, Any] = {}
-    if args.config:
-        values.update(json.loads(Path(args.config).read_text(encoding="utf-8")))
-    for f in dataclasses.fields(PPOLagConfig):
-        if getattr(args, f.name) is not None:
-            values[f.name] = getattr(args, f.name)
-    if "env" not in values:
-        parser.error("--env is required (or a --config that names it)")
-    try:
-        config = PPOLagConfig.from_dict(values)
-        command = shlex.join(["python", "-m", "icrl.ppo_lagrangian", *(sys.argv[1:] if argv is None else argv)])
-        result = train(config, args.out, progress=not args.no_progress, resume=not args.fresh, command=command)
-    except (ValueError, artifacts.ArtifactError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    summary = {"policy": str(result["policy"]), "steps": result["steps"], "wall_time_s": result["wall_time_s"]}
-    for key in ("return_mean", "return_std", "cost_mean", "cost_std", "violation_rate"):
-        summary[key] = result["metrics"].get(key)
-    print(json.dumps(summary, indent=2))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

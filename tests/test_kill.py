@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -15,17 +16,20 @@ import torch
 from safetensors.torch import load_file
 
 from icrl.artifacts import load_artifact
+from icrl.ppo_lagrangian import PPOLagConfig, config_to_command
 
 TOY = "icrl.toy_env:PointGoalEnv"
-ARGS = ["--env", TOY, "--total-steps", str(30 * 2 * 64), "--num-envs", "2", "--rollout-steps", "64",
-        "--minibatch-size", "32", "--update-epochs", "4", "--checkpoint-every", "1", "--eval-episodes", "2",
-        "--seed", "3", "--lagrangian", "pid", "--cost-limit", "1.0"]
+CONFIG = PPOLagConfig(env=TOY, total_steps=30 * 2 * 64, num_envs=2, rollout_steps=64, minibatch_size=32,
+                      update_epochs=4, checkpoint_every=1, eval_episodes=2, seed=3, lagrangian="pid", cost_limit=1.0)
 
 
 def _train(out: Path, **kw) -> subprocess.Popen:
+    """The run in a process of its own, started by the command its cards record."""
     env = {**os.environ, "PYTHONHASHSEED": "0"}
-    return subprocess.Popen([sys.executable, "-m", "icrl.ppo_lagrangian", *ARGS, "--out", str(out), "--no-progress"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, **kw)
+    argv = shlex.split(config_to_command(CONFIG, out))
+    assert argv[0] == "python"
+    return subprocess.Popen([sys.executable, *argv[1:]], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env,
+                            **kw)
 
 
 def _log_lines(out: Path) -> int:
@@ -51,7 +55,7 @@ def _no_half_written_files(out: Path) -> None:
 @pytest.mark.parametrize("kill_after_epochs", [3, 7])
 def test_sigkilled_training_resumes_to_the_uninterrupted_result(tmp_path: Path, kill_after_epochs: int) -> None:
     full = _train(tmp_path / "full")
-    assert full.wait(timeout=600) == 0, full.stderr.read().decode()
+    assert full.wait(timeout=600) == 0, full.stderr.read().decode()[-2000:]
 
     victim = _train(tmp_path / "killed")
     deadline = time.monotonic() + 300
@@ -67,7 +71,7 @@ def test_sigkilled_training_resumes_to_the_uninterrupted_result(tmp_path: Path, 
     _no_half_written_files(tmp_path / "killed")
 
     again = _train(tmp_path / "killed")
-    assert again.wait(timeout=600) == 0, again.stderr.read().decode()
+    assert again.wait(timeout=600) == 0, again.stderr.read().decode()[-2000:]
     wa, wb = load_file(tmp_path / "full" / "policy.safetensors"), load_file(tmp_path / "killed" / "policy.safetensors")
     assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
     keys = ("epoch", "steps", "ep_reward", "ep_cost", "lambda", "pg_loss")

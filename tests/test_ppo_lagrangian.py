@@ -19,7 +19,7 @@ from icrl.artifacts import ArtifactError, load_critics, load_policy, save_critic
 from icrl.evaluate import evaluate
 from icrl.lagrange import Lagrange, PIDLagrange
 from icrl.policy import GaussianPolicy, ValueNet
-from icrl.ppo_lagrangian import PPOLagConfig, config_to_command, gae, main, next_values, train
+from icrl.ppo_lagrangian import PPOLagConfig, config_to_command, gae, next_values, train
 
 TOY = "icrl.toy_env:PointGoalEnv"
 
@@ -425,17 +425,31 @@ def test_resume_from_checkpoint_reproduces_the_uninterrupted_run(tmp_path: Path)
     assert [{k: r[k] for k in keys} for r in log_a] == [{k: r[k] for k in keys} for r in log_b]
 
 
-def test_command_line_entry_point(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_recorded_command_reproduces_the_run(tmp_path: Path) -> None:
+    import shlex
+    import subprocess
+    import sys
+
     cfg = PPOLagConfig(env=TOY, total_steps=128, num_envs=2, rollout_steps=64, minibatch_size=32, update_epochs=1,
-                       eval_episodes=1, hidden=(8,))  # fmt: skip
-    command = config_to_command(cfg, tmp_path)
-    assert "--hidden 8" in command and "--total-steps 128" in command
-    argv = command.split()[3:]  # drop "python -m icrl.ppo_lagrangian"
-    assert main([*argv, "--no-progress"]) == 0
-    out = json.loads(capsys.readouterr().out)
-    assert out["steps"] == 128 and "return_mean" in out
-    assert PPOLagConfig.from_json(tmp_path / "config.json") == cfg
-    assert main(["--env", TOY, "--out", str(tmp_path / "x"), "--num-envs", "0"]) == 2
+                       eval_episodes=1, hidden=(8,), env_kwargs={"max_episode_steps": 20})  # fmt: skip
+    command = config_to_command(cfg, tmp_path / "a")
+    argv = shlex.split(command)
+    assert argv[:2] == ["python", "-c"] and "hidden=(8,)" in argv[2] and "total_steps=128" in argv[2]
+    assert "lr=" not in argv[2], "only non-default fields are written"
+    done = subprocess.run([sys.executable, *argv[1:]], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert PPOLagConfig.from_json(tmp_path / "a" / "config.json") == cfg
+    train(cfg, tmp_path / "b", progress=False)
+    assert _final_weights(tmp_path / "a").keys() == _final_weights(tmp_path / "b").keys()
+    assert all(torch.equal(v, _final_weights(tmp_path / "b")[k]) for k, v in _final_weights(tmp_path / "a").items())
+    card = json.loads((tmp_path / "b" / "policy.json").read_text())
+    assert card["command"] == config_to_command(cfg, tmp_path / "b")
+
+
+def test_there_is_one_training_command_line() -> None:
+    import icrl.ppo_lagrangian as ppo
+
+    assert not hasattr(ppo, "main"), "training's one CLI is `certify train expert`"
 
 
 @pytest.mark.parametrize("env", ["ant_velocity", "ball_run", "ball_circle"])
