@@ -473,6 +473,7 @@ def check_report(env: str, eps: tuple[float, ...] = DEFAULT_EPS, horizon: int = 
     y_held = np.concatenate([h[1] for h in held]).astype(np.float64)
     # the states the attacked victim reaches, labelled by the true cost
     attack = ICRLAttack(psi, dyn, _mean(learner), eps=max(eps), seed=seed)
+
     class _Attacked(torch.nn.Module):
         def forward(self, o: torch.Tensor) -> torch.Tensor:
             return expert.mean_action(attack(o))
