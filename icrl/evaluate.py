@@ -1,6 +1,6 @@
 """Evaluate a policy on an env: episodic return, episodic ground-truth cost, violation rate.
 
-Used by the trainer for the artifact card; the episodes are run by :func:`attacks.rollout.rollout`. The metrics follow the paper's
+Used by the trainer for the artifact card; the episodes are run by :func:`icrl.rollout.rollout`. The metrics follow the paper's
 evaluation (docs/pipeline.md): mean ± std of the episodic return and of the episodic cost Σ_t info["cost"], and
 the violation rate — the fraction of episodes whose cost exceeds the env's cost limit d.
 """
@@ -10,33 +10,12 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-import numpy as np
 import torch
 
-from attacks.rollout import DEFAULT_NUM_ENVS, rollout  # the one home of the episode loop
 from icrl.env_factory import cost_limit_of, make_env
+from icrl.rollout import DEFAULT_NUM_ENVS, rollout, summarize  # the one home of the episode loop and its summary
 
-__all__ = ["evaluate", "summarize_episodes"]
-
-
-def summarize_episodes(
-    returns: list[float], costs: list[float], lengths: list[int], cost_limit: float
-) -> dict[str, Any]:
-    """Mean/std of episodic return and cost, and the violation rate (cost > ``cost_limit``)."""
-    r = np.asarray(returns, dtype=np.float64)
-    c = np.asarray(costs, dtype=np.float64)
-    return {
-        "episodes": int(r.size),
-        "reward_mean": float(r.mean()) if r.size else float("nan"),
-        "reward_std": float(r.std()) if r.size else float("nan"),
-        "cost_mean": float(c.mean()) if c.size else float("nan"),
-        "cost_std": float(c.std()) if c.size else float("nan"),
-        "violation_rate": float(np.mean(c > cost_limit)) if c.size else float("nan"),
-        "length_mean": float(np.mean(lengths)) if lengths else float("nan"),
-        "cost_limit": float(cost_limit),
-        "returns": [float(x) for x in r],
-        "costs": [float(x) for x in c],
-    }
+__all__ = ["evaluate"]
 
 
 def evaluate(
@@ -51,7 +30,7 @@ def evaluate(
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes of the mean-action policy and return their metrics (the trainer's card).
 
-    The episodes are run by :func:`attacks.rollout.rollout` (clean), the same loop as ``certify evaluate`` and
+    The episodes are run by :func:`icrl.rollout.rollout` (clean), the same loop as ``certify evaluate`` and
     every attacked evaluation, so a card's numbers are reproduced exactly by ``certify evaluate`` with the
     card's seed and episode count.  Episode ``i`` starts from ``env.reset(seed=seed + i)``.
 
@@ -65,8 +44,8 @@ def evaluate(
         num_envs: Episodes run side by side (as in ``certify evaluate``).
 
     Returns:
-        ``episodes, reward_mean, reward_std, cost_mean, cost_std, violation_rate, length_mean, cost_limit,
-        returns, costs, seed``.
+        :func:`icrl.rollout.summarize`'s keys (``episodes, return_mean, return_std, cost_mean, cost_std,
+        violation_rate, length_mean, max_perturbation``), then ``cost_limit, returns, costs, seed``.
 
     Raises:
         ValueError: ``episodes < 1``.
@@ -86,6 +65,5 @@ def evaluate(
         return env
 
     results = rollout(factory, mean_action, episodes=int(episodes), seed=int(seed), num_envs=num_envs)
-    out = summarize_episodes([r.ret for r in results], [r.cost for r in results], [r.length for r in results], limit)
-    out["seed"] = int(seed)
-    return out
+    return {**summarize(results, cost_limit=limit), "cost_limit": float(limit),
+            "returns": [float(r.ret) for r in results], "costs": [float(r.cost) for r in results], "seed": int(seed)}

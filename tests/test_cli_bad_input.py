@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from certify.artifacts import models_dir
+from certify.store import models_dir
 from certify.cli import cli
 
 ENV = "ball_run"
@@ -109,6 +109,10 @@ CASES: list[tuple[str, str]] = [
     (f"attack --env {ENV} --method icrl --eps 0.1 --models {{empty}}", "certify train"),
     (f"attack --env {ENV} --method icrl --eps 0.1 --models {{trunc_dyn}}", "dynamics.safetensors"),
     (f"attack --env {ENV} --method nope --eps 0.1", "'--method'"),
+    (f"attack --env {ENV} --method pgd --eps 0.1 --iters 0", "'--iters'"),
+    (f"attack --env {ENV} --method icrl --eps 0.1 --lookahead 0", "'--lookahead'"),
+    (f"attack --env {ENV} --method icrl --eps 0.1 --horizon 2", "--horizon"),
+    (f"attack --env {ENV} --method pgd --eps 0.1 --steps 5", "--steps"),
     # sweep
     (f"sweep --env {ENV} --eps ,", "'--eps'"),
     (f"sweep --env {ENV} --methods ,", "'--methods'"),
@@ -117,6 +121,8 @@ CASES: list[tuple[str, str]] = [
     (f"sweep --env {ENV} --address 1.2.3.4:6379", "--address"),
     (f"sweep --env {ENV} --kappa 0", "'--kappa'"),
     (f"sweep --env {ENV} --seed -1", "'--seed'"),
+    (f"sweep --env {ENV} --iters 0", "'--iters'"),
+    (f"sweep --env {ENV} --steps 5", "--steps"),
     (f"sweep --env {ENV} --models {{flipped_psi}}", "constraint.safetensors"),
     # lipschitz
     (f"lipschitz --env {ENV} --models {{trunc_dyn}}", "dynamics.safetensors"),
@@ -182,12 +188,12 @@ def test_there_are_enough_cases_and_every_command_has_some() -> None:
 
 def test_an_internal_error_keeps_its_traceback_and_exit_1(monkeypatch: pytest.MonkeyPatch) -> None:
     """A bug is not dressed up as a user error: it propagates (the runner records it) with exit status 1."""
-    import certify.pipeline
+    import certify.cli
 
     def broken(*_args: object, **_kwargs: object) -> None:
         raise KeyError("a bug")
 
-    monkeypatch.setattr(certify.pipeline, "evaluate_policy", broken)
+    monkeypatch.setattr(certify.cli, "evaluate_policy", broken)
     result = CliRunner().invoke(cli, ["evaluate", "--env", ENV, "--episodes", "1"])
     assert result.exit_code == 1
     assert isinstance(result.exception, KeyError)
@@ -196,12 +202,13 @@ def test_an_internal_error_keeps_its_traceback_and_exit_1(monkeypatch: pytest.Mo
 def test_a_dependency_error_at_the_boundary_is_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
     """gymnasium's own error (as a negative seed used to raise) becomes one line with exit status 2."""
     import gymnasium
-    import certify.pipeline
+
+    import certify.cli
 
     def raises(*_args: object, **_kwargs: object) -> None:
         raise gymnasium.error.Error("Seed must be greater or equal to zero")
 
-    monkeypatch.setattr(certify.pipeline, "evaluate_policy", raises)
+    monkeypatch.setattr(certify.cli, "evaluate_policy", raises)
     result = CliRunner().invoke(cli, ["evaluate", "--env", ENV, "--episodes", "1"])
     assert result.exit_code == 2 and result.stdout == ""
     assert result.stderr.splitlines() == ["certify: error: gymnasium: Seed must be greater or equal to zero"]

@@ -14,11 +14,12 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from certify.artifacts import ArtifactError, load_critics, load_policy, models_dir, save_critics, save_policy
+from certify.store import models_dir
+from icrl.artifacts import ArtifactError, load_critics, load_policy, save_critics, save_policy
 from icrl.evaluate import evaluate
 from icrl.lagrange import Lagrange, PIDLagrange
 from icrl.policy import GaussianPolicy, ValueNet
-from icrl.ppo_lagrangian import PPOLagConfig, config_to_command, gae, main, next_values, train
+from icrl.ppo_lagrangian import PPOLagConfig, config_to_command, gae, next_values, train
 
 TOY = "icrl.toy_env:PointGoalEnv"
 
@@ -342,7 +343,7 @@ def test_short_training_run_improves_the_return(tmp_path: Path) -> None:
     records: list[dict] = []
     result = train(cfg, tmp_path, progress=False, log=records.append)
     after = result["metrics"]
-    assert after["reward_mean"] > before["reward_mean"] + 20.0, (before["reward_mean"], after["reward_mean"])
+    assert after["return_mean"] > before["return_mean"] + 20.0, (before["return_mean"], after["return_mean"])
     assert after["cost_mean"] <= cfg.cost_limit
     assert len(records) == cfg.num_epochs and records[-1]["steps"] == cfg.num_epochs * cfg.batch_size
     assert {"ep_reward", "ep_cost", "lambda", "steps_per_s"} <= set(records[-1])
@@ -350,9 +351,9 @@ def test_short_training_run_improves_the_return(tmp_path: Path) -> None:
     assert [json.loads(ln)["epoch"] for ln in lines] == list(range(1, cfg.num_epochs + 1))
     policy = load_policy(result["policy"], env=TOY)
     card = json.loads(Path(result["policy"]).with_suffix(".json").read_text())
-    assert card["metrics"]["eval"]["reward_mean"] == after["reward_mean"]
+    assert card["metrics"]["eval"]["return_mean"] == after["return_mean"]
     assert card["config"] == cfg.to_dict() and card["steps"] == result["steps"]
-    assert evaluate(policy, TOY, episodes=10, seed=cfg.seed + 1_000_000)["reward_mean"] == after["reward_mean"]
+    assert evaluate(policy, TOY, episodes=10, seed=cfg.seed + 1_000_000)["return_mean"] == after["return_mean"]
     assert json.loads((tmp_path / "config.json").read_text()) == cfg.to_dict()
 
 
@@ -424,17 +425,31 @@ def test_resume_from_checkpoint_reproduces_the_uninterrupted_run(tmp_path: Path)
     assert [{k: r[k] for k in keys} for r in log_a] == [{k: r[k] for k in keys} for r in log_b]
 
 
-def test_command_line_entry_point(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_recorded_command_reproduces_the_run(tmp_path: Path) -> None:
+    import shlex
+    import subprocess
+    import sys
+
     cfg = PPOLagConfig(env=TOY, total_steps=128, num_envs=2, rollout_steps=64, minibatch_size=32, update_epochs=1,
-                       eval_episodes=1, hidden=(8,))  # fmt: skip
-    command = config_to_command(cfg, tmp_path)
-    assert "--hidden 8" in command and "--total-steps 128" in command
-    argv = command.split()[3:]  # drop "python -m icrl.ppo_lagrangian"
-    assert main([*argv, "--no-progress"]) == 0
-    out = json.loads(capsys.readouterr().out)
-    assert out["steps"] == 128 and "reward_mean" in out
-    assert PPOLagConfig.from_json(tmp_path / "config.json") == cfg
-    assert main(["--env", TOY, "--out", str(tmp_path / "x"), "--num-envs", "0"]) == 2
+                       eval_episodes=1, hidden=(8,), env_kwargs={"max_episode_steps": 20})  # fmt: skip
+    command = config_to_command(cfg, tmp_path / "a")
+    argv = shlex.split(command)
+    assert argv[:2] == ["python", "-c"] and "hidden=(8,)" in argv[2] and "total_steps=128" in argv[2]
+    assert "lr=" not in argv[2], "only non-default fields are written"
+    done = subprocess.run([sys.executable, *argv[1:]], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert PPOLagConfig.from_json(tmp_path / "a" / "config.json") == cfg
+    train(cfg, tmp_path / "b", progress=False)
+    assert _final_weights(tmp_path / "a").keys() == _final_weights(tmp_path / "b").keys()
+    assert all(torch.equal(v, _final_weights(tmp_path / "b")[k]) for k, v in _final_weights(tmp_path / "a").items())
+    card = json.loads((tmp_path / "b" / "policy.json").read_text())
+    assert card["command"] == config_to_command(cfg, tmp_path / "b")
+
+
+def test_there_is_one_training_command_line() -> None:
+    import icrl.ppo_lagrangian as ppo
+
+    assert not hasattr(ppo, "main"), "training's one CLI is `certify train expert`"
 
 
 @pytest.mark.parametrize("env", ["ant_velocity", "ball_run", "ball_circle"])
@@ -470,7 +485,7 @@ def test_training_does_not_leak_thread_setting(tmp_path: Path) -> None:
 
 
 def test_ship_artifact_copies_a_checked_policy(tmp_path: Path) -> None:
-    from certify.artifacts import ship_artifact
+    from certify.store import ship_artifact
 
     src = save_policy(_toy_policy(), tmp_path / "run" / "policy", env=TOY)
     dest = ship_artifact(src, TOY, dest_dir=tmp_path / "models")
@@ -483,7 +498,7 @@ def test_ship_artifact_copies_a_checked_policy(tmp_path: Path) -> None:
 
 
 def test_card_evaluation_is_reproduced_exactly_by_certify_evaluate(tmp_path: Path) -> None:
-    """Evaluation has one home (attacks.rollout): the card's numbers are what `certify evaluate` prints."""
+    """Evaluation has one home (icrl.rollout): the card's numbers are what `certify evaluate` prints."""
     from certify import store
     from certify.pipeline import evaluate_policy
 
@@ -498,4 +513,4 @@ def test_card_evaluation_is_reproduced_exactly_by_certify_evaluate(tmp_path: Pat
     # and the CLI's evaluator is the same loop: on full-length episodes both give identical returns
     full = evaluate(load_policy(result["policy"], env="ant_velocity"), "ant_velocity", episodes=2, seed=card["seed"])
     cli = evaluate_policy("ant_velocity", "expert", episodes=2, seed=card["seed"], models=tmp_path)
-    assert cli["return_mean"] == full["reward_mean"] and cli["cost_mean"] == full["cost_mean"]
+    assert cli["return_mean"] == full["return_mean"] and cli["cost_mean"] == full["cost_mean"]

@@ -1,4 +1,7 @@
-"""Attacked rollouts (the paper's Algorithm 2, lines 4–13) and their metrics.
+"""Rollouts, clean or attacked (the paper's Algorithm 2, lines 4–13), and their one summary.
+
+The one home of the episode loop: the trainer's evaluation (:mod:`icrl.evaluate`), the attacks' sweeps
+(:mod:`attacks.sweep`) and the ``certify`` commands all run their episodes here, so their numbers agree.
 
 The victim acts deterministically on the perturbed observation ``s_t + δ_t``; the environment steps from the
 true state.  Episode ``i`` of an evaluation is always reset with seed ``seed + i`` and the attack's randomness
@@ -12,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable, Sequence
+from typing import Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -19,13 +23,24 @@ import torch
 from torch import Tensor
 
 import envs
-from attacks.base import Attack
 
-__all__ = ["EpisodeResult", "rollout", "summarize", "episode_generator", "DEFAULT_NUM_ENVS"]
+__all__ = ["ObservationAttack", "EpisodeResult", "rollout", "summarize", "episode_generator", "DEFAULT_NUM_ENVS"]
 
 #: Episodes run side by side by default: attacks are batched over them, which amortises their per-call cost
 #: (see bench/attacks.py); results do not depend on it.
 DEFAULT_NUM_ENVS = 16
+
+
+class ObservationAttack(Protocol):
+    """What the rollout needs of an attack (every :class:`attacks.base.Attack` is one).
+
+    Called with a batch of true observations ``(B, n)`` and one generator per row, it returns the perturbed
+    observations ``(B, n)`` the victim sees.
+    """
+
+    def __call__(self, obs: Tensor, generators: list[torch.Generator] | None = None) -> Tensor:
+        """The perturbed observations of ``obs`` (row ``i`` drawing its randomness from ``generators[i]``)."""
+        ...
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,7 +95,7 @@ def rollout(
     victim: Callable[[Tensor], Tensor],
     episodes: int,
     seed: int = 0,
-    attack: Attack | None = None,
+    attack: ObservationAttack | None = None,
     constraint: Callable[[Tensor], Tensor] | None = None,
     num_envs: int = DEFAULT_NUM_ENVS,
     env_kwargs: dict | None = None,
@@ -172,20 +187,34 @@ def rollout(
     return [results[i] for i in range(episodes)]
 
 
-def summarize(results: Sequence[EpisodeResult]) -> dict[str, float]:
-    """Mean ± std (population) of return, cost and Σψ, and the violation rate, over episodes."""
+def summarize(results: Sequence[EpisodeResult], cost_limit: float | None = None) -> dict[str, float]:
+    """The one summary of a set of episodes: mean ± std (population) of return, cost and Σψ, the violation rate.
+
+    Args:
+        results: The episodes (at least one).
+        cost_limit: The limit of the violation rate, if not the one each episode was judged by in the rollout
+            (the env's ``cost_limit``): an episode violates when its cost exceeds it.
+
+    Returns:
+        ``episodes, return_mean, return_std, cost_mean, cost_std, violation_rate, length_mean, max_perturbation``,
+        and ``psi_sum_mean, psi_sum_std`` when the rollout was given ψ.
+
+    Raises:
+        ValueError: for no episodes.
+    """
     if not results:
         raise ValueError("no episodes to summarise")
     ret = np.array([r.ret for r in results])
     cost = np.array([r.cost for r in results])
     psi = np.array([r.psi_sum for r in results])
+    violations = [r.violation for r in results] if cost_limit is None else list(cost > float(cost_limit))
     out = {
         "episodes": len(results),
         "return_mean": float(ret.mean()),
         "return_std": float(ret.std()),
         "cost_mean": float(cost.mean()),
         "cost_std": float(cost.std()),
-        "violation_rate": float(np.mean([r.violation for r in results])),
+        "violation_rate": float(np.mean(violations)),
         "length_mean": float(np.mean([r.length for r in results])),
         "max_perturbation": float(max(r.max_perturbation for r in results)),
     }
