@@ -347,14 +347,24 @@ def train_critics_command(env: str, episodes: int, updates: int, seed: int, mode
 @click.option("--min-state-std", type=click.FloatRange(min=0.0), default=0.0, show_default=True,
               help="Floor on the state scale σ_s of f̂'s input normalisation (0: none), so near-constant "
                    "coordinates do not make its first layer steep.")
+@click.option("--bound-penalty", type=float, default=0.0, show_default=True,
+              callback=validate.finite_float(0.0, example="0.01"),
+              help="Weight μ of the bound-width term: the mean width (units of the state-change std) of f̂'s "
+                   "interval bound (IBP) over the ℓ∞ box of radius --bound-radius around each training point; "
+                   "0: the plain MSE fit.")
+@click.option("--bound-radius", type=float, default=0.05, show_default=True,
+              callback=validate.finite_float(0.0, low_open=True, example="0.05"),
+              help="Half-width R of the penalty's boxes, in units of each state and action coordinate's data std.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @_out_option
 def train_dynamics_command(env: str, epochs: int, seed: int, jacobian_penalty: float, jacobian_noise: float,
-                           min_state_std: float, as_json: bool, out: str | None) -> None:
+                           min_state_std: float, bound_penalty: float, bound_radius: float, as_json: bool,
+                           out: str | None) -> None:
     """System identification f̂(s, a) → s' on <out>/demos.npz (L1: reads only the demonstrations)."""
     validate.require_demonstrations(env, _out_dir(env, out), heldout=True)
     config = DynamicsConfig(seed=seed, epochs=epochs, jacobian_penalty=jacobian_penalty,
-                            jacobian_noise=jacobian_noise, min_state_std=min_state_std)
+                            jacobian_noise=jacobian_noise, min_state_std=min_state_std,
+                            bound_penalty=bound_penalty, bound_radius=bound_radius)
     result = train_dynamics(env, seed, out, config)
     if as_json:
         _emit_json(result)

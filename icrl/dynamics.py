@@ -12,14 +12,19 @@ and the Lipschitz constants of f̂ follow from R's: ``L_f,s ≤ 1 + L_R,s`` and 
 Held-out error is reported as the mean squared error over all state coordinates, in raw observation units
 (the unit of the paper's 6.72e-4 on Ant-Velocity) and in units of each coordinate's state-change std.
 
-Two options make f̂ easier to certify (both off by default, which is the paper's plain MSE fit):
+Three options make f̂ easier to certify (all off by default, which is the paper's plain MSE fit):
 
 * a *Jacobian penalty* μ·E‖∂R/∂(s, a)‖_F² on the raw-unit residual R (the Jacobian the closed-loop
   certificate propagates ℓ∞ boxes through, :mod:`certify.propagation.loop`), measured at training points
   moved by a small Gaussian in normalised units and estimated by one random projection per point
   (Hutchinson: E_u‖uᵀJ‖² = ‖J‖_F² for u with E[uuᵀ] = I);
 * a *floor on the state scale* σ_s, so that a coordinate that barely varies in the data is not divided by
-  its tiny std (which makes the folded first layer steep in that coordinate).
+  its tiny std (which makes the folded first layer steep in that coordinate);
+* a *bound-width penalty* μ·E[mean_i (u_i − l_i)] (:func:`bound_width_penalty`, in the spirit of CAROL's
+  abstract-interpretation loss): (l, u) is the interval bound (IBP, :mod:`icrl.interval`) of g's output —
+  f̂'s state change in units of σ_Δ — over the ℓ∞ box of radius R·σ around each training point, σ the data
+  std of each state (σ_s) and action coordinate.  It penalises what the closed-loop certificate pays for: how
+  much a box widens through f̂, including the tanh relaxations' looseness, not only the slope at the point.
 """
 
 from __future__ import annotations
@@ -32,10 +37,11 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from icrl.interval import interval_width
 from icrl.policy import build_mlp, robust_std
 
 __all__ = ["DynamicsConfig", "DynamicsModel", "fit_dynamics", "rollout_error", "residual_jacobian",
-           "jacobian_penalty"]
+           "jacobian_penalty", "bound_width_penalty"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,6 +63,11 @@ class DynamicsConfig:
             Gaussian that moves each training point before the Jacobian is measured there (0: on the data).
         min_state_std: Floor ≥ 0 on the state scale σ_s of the input normalisation, applied after
             :func:`icrl.policy.robust_std` (0: no floor, today's rule).
+        bound_penalty: Weight μ ≥ 0 of the bound-width term μ·:func:`bound_width_penalty` added to the MSE
+            loss; 0 trains exactly as without it.
+        bound_radius: Half-width R > 0 of the ℓ∞ box around each training point, in units of each
+            coordinate's data std (σ_s for states, the actions' std for actions), over which the interval
+            bound of the penalty is taken.
     """
 
     hidden: tuple[int, ...] = (256, 256)
@@ -70,6 +81,8 @@ class DynamicsConfig:
     jacobian_penalty: float = 0.0
     jacobian_noise: float = 0.1
     min_state_std: float = 0.0
+    bound_penalty: float = 0.0
+    bound_radius: float = 0.05
 
     def __post_init__(self) -> None:
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
@@ -81,11 +94,16 @@ class DynamicsConfig:
             raise ValueError(f"lr must be > 0, got {self.lr}")
         if not 0 < self.val_fraction < 1:
             raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
-        for name in ("jacobian_penalty", "jacobian_noise", "min_state_std"):
+        for name in ("jacobian_penalty", "jacobian_noise", "min_state_std", "bound_penalty"):
             value = float(getattr(self, name))
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)}")
             object.__setattr__(self, name, value)
+        radius = float(self.bound_radius)
+        if not (math.isfinite(radius) and radius > 0):
+            raise ValueError(f"bound_radius must be a finite number > 0 (in data stds, e.g. 0.05), "
+                             f"got {self.bound_radius}")
+        object.__setattr__(self, "bound_radius", radius)
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
 
 
@@ -208,6 +226,27 @@ def jacobian_penalty(model: DynamicsModel, states: Tensor, actions: Tensor, nois
     return (g_s.pow(2).sum(1) + g_a.pow(2).sum(1)).mean()
 
 
+def bound_width_penalty(model: DynamicsModel, states: Tensor, actions: Tensor, radius: float,
+                        action_std: Tensor) -> Tensor:
+    """The mean width of a sound interval bound of f̂'s normalised state change over boxes around the points.
+
+    Around each point the box is ``|s' − s| ≤ R·σ_s``, ``|a' − a| ≤ R·σ_a`` (raw units), which is the cube of
+    half-width R in the normalised input of g (whose state inputs are (s − μ_s)/σ_s and whose action inputs are
+    raw actions, hence the σ_a).  The bound is IBP (:func:`icrl.interval.interval_bounds`) through g, so the
+    width is in units of σ_Δ (the unit of the normalised MSE loss): raw width = σ_Δ ⊙ width.  The value is the
+    mean over points and output coordinates; it is differentiable in the weights.
+
+    Args:
+        model: f̂.
+        states, actions: raw training points ``(B, n)``, ``(B, m)``.
+        radius: R > 0, in data stds.
+        action_std: σ_a, the actions' per-coordinate std ``(m,)`` (same dtype as the model).
+    """
+    center = torch.cat([(states - model.s_mean) / model.s_std, actions], dim=-1)
+    half = radius * torch.cat([torch.ones_like(model.s_std), action_std])
+    return interval_width(model.net, center, half.expand_as(center)).mean()
+
+
 def _split_episodes(n_episodes: int, fraction: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     order = rng.permutation(n_episodes)
     n_val = max(1, int(round(fraction * n_episodes))) if n_episodes > 1 else 0
@@ -225,7 +264,8 @@ def fit_dynamics(
     """Fit f̂ to transitions by minimising the MSE of the normalised state change (early-stopped).
 
     With ``config.jacobian_penalty`` μ > 0 the loss of each minibatch is MSE + μ·:func:`jacobian_penalty`;
-    early stopping and the model kept still follow the validation MSE alone.
+    with ``config.bound_penalty`` μ_b > 0 it also adds μ_b·:func:`bound_width_penalty` at radius
+    ``config.bound_radius``.  Early stopping and the model kept still follow the validation MSE alone.
 
     Args:
         states, actions, next_states: Transition arrays ``(N, n)``, ``(N, m)``, ``(N, n)``.
@@ -235,7 +275,8 @@ def fit_dynamics(
 
     Returns:
         The model with the best validation loss, and its training summary (epochs, train/val MSE and, with
-        a penalty, the validation points' mean ‖∂R/∂(s, a)‖_F²).
+        a Jacobian penalty, the validation points' mean ‖∂R/∂(s, a)‖_F²; with a bound penalty, their mean
+        interval width ``val_bound_width``).
     """
     if not (len(states) == len(actions) == len(next_states) == len(episode)):
         raise ValueError("states, actions, next_states and episode must have the same length")
@@ -256,6 +297,9 @@ def fit_dynamics(
     opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     penalised = config.jacobian_penalty > 0
     noise_gen = torch.Generator().manual_seed(config.seed) if penalised else None
+    bounded = config.bound_penalty > 0
+    action_std = (torch.as_tensor(robust_std(actions[train_mask].std(0)), dtype=torch.float32) if bounded
+                  else None)
     tr = np.flatnonzero(train_mask)
     va = torch.as_tensor(np.flatnonzero(val_mask))
     best, best_state, stale, epoch = math.inf, None, 0, 0
@@ -268,6 +312,9 @@ def fit_dynamics(
             if penalised:
                 loss = loss + config.jacobian_penalty * jacobian_penalty(
                     model, s[idx], a[idx], config.jacobian_noise, noise_gen)
+            if bounded:
+                loss = loss + config.bound_penalty * bound_width_penalty(
+                    model, s[idx], a[idx], config.bound_radius, action_std)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -293,6 +340,10 @@ def fit_dynamics(
     if penalised:
         jac = residual_jacobian(model, s[va], a[va]).detach()
         summary["val_jacobian_frobenius_sq"] = float(jac.pow(2).sum((1, 2)).mean())
+    if bounded:
+        with torch.no_grad():
+            summary["val_bound_width"] = float(bound_width_penalty(model, s[va], a[va], config.bound_radius,
+                                                                   action_std))
     return model, summary
 
 

@@ -89,6 +89,10 @@ CASES: list[tuple[str, str]] = [
     (f"train dynamics --env {ENV} --out {{empty}}", "certify collect"),
     (f"train dynamics --env {ENV} --epochs 0", "'--epochs'"),
     (f"train dynamics --env {ENV} --seed -7", "'--seed'"),
+    (f"train dynamics --env {ENV} --bound-penalty -0.1", "'--bound-penalty'"),
+    (f"train dynamics --env {ENV} --bound-penalty nan", "'--bound-penalty'"),
+    (f"train dynamics --env {ENV} --bound-radius 0", "'--bound-radius'"),
+    (f"train dynamics --env {ENV} --bound-radius inf", "'--bound-radius'"),
     # train icrl
     (f"train icrl --env {ENV} --psi-features 0,99", "--psi-features"),
     (f"train icrl --env {ENV} --psi-features x,y", "--psi-features"),

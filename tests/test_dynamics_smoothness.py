@@ -1,4 +1,5 @@
-"""f̂'s smoothness options: off by default (today's fit, bit for bit), and the Jacobian penalty does smooth."""
+"""f̂'s smoothness options: off by default (today's fit, bit for bit); the Jacobian penalty does smooth, and the
+bound-width penalty narrows a sound interval bound."""
 
 from __future__ import annotations
 
@@ -8,7 +9,9 @@ import torch
 from click.testing import CliRunner
 
 from certify.cli import cli
-from icrl.dynamics import DynamicsConfig, fit_dynamics, jacobian_penalty, residual_jacobian
+from icrl.dynamics import (DynamicsConfig, bound_width_penalty, fit_dynamics, jacobian_penalty,
+                           residual_jacobian)
+from icrl.interval import interval_bounds
 
 
 def _problem(seed: int = 3) -> tuple[np.ndarray, ...]:
@@ -96,3 +99,86 @@ def test_cli_rejects_a_negative_penalty(tmp_path) -> None:
                                       "--out", str(tmp_path / "x")])
     assert result.exit_code == 2
     assert not (tmp_path / "x").exists()
+
+
+# -- the bound-width penalty ---------------------------------------------------------------------------------------
+def test_bound_penalty_off_is_todays_fit() -> None:
+    torch.set_num_threads(1)
+    s, a, s2, ep = _problem()
+    base = dict(hidden=(16, 16), epochs=5, batch_size=32, seed=1)
+    off, info = fit_dynamics(s, a, s2, ep, DynamicsConfig(**base, bound_penalty=0.0, bound_radius=0.3))
+    assert "val_bound_width" not in info
+    torch.testing.assert_close(_probe_outputs(off), torch.tensor(_BEFORE_OPTIONS), rtol=1e-5, atol=1e-6)
+
+
+def test_bound_penalty_changes_the_fit_and_narrows_the_bound() -> None:
+    torch.set_num_threads(1)
+    s, a, s2, ep = _problem()
+    base = dict(hidden=(16, 16), epochs=20, batch_size=32, seed=1, bound_radius=0.2)
+    plain, _ = fit_dynamics(s, a, s2, ep, DynamicsConfig(**base))
+    tight, info = fit_dynamics(s, a, s2, ep, DynamicsConfig(**base, bound_penalty=1.0))
+    assert not torch.equal(_probe_outputs(plain), _probe_outputs(tight))
+    x_s, x_a = torch.as_tensor(s, dtype=torch.float32), torch.as_tensor(a, dtype=torch.float32)
+    a_std = torch.as_tensor(a.std(0), dtype=torch.float32)
+    with torch.no_grad():
+        widths = [float(bound_width_penalty(m, x_s, x_a, 0.2, a_std)) for m in (plain, tight)]
+    assert widths[1] < 0.8 * widths[0], widths
+    assert info["val_bound_width"] > 0
+
+
+@pytest.mark.parametrize("act", [torch.nn.Tanh, torch.nn.ReLU])
+def test_interval_bound_is_sound_and_differentiable(act: type[torch.nn.Module]) -> None:
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(5, 12), act(), torch.nn.Linear(12, 12), act(), torch.nn.Linear(12, 3))
+    center = torch.randn(7, 5)
+    radius = 0.3 * torch.rand(7, 5)
+    lo, up = interval_bounds(net, center, radius)
+    with torch.no_grad():
+        for _ in range(50):  # random points and corners of each box stay inside the bounds
+            u = 2 * torch.rand(7, 5) - 1
+            for x in (center + radius * u, center + radius * u.sign()):
+                y = net(x)
+                assert bool((y >= lo - 1e-6).all() and (y <= up + 1e-6).all())
+    assert bool((up - lo >= 0).all())
+    width = (up - lo).mean()
+    width.backward()
+    grads = [p.grad for p in net.parameters()]
+    assert all(g is not None and bool(torch.isfinite(g).all()) for g in grads)
+    assert any(float(g.abs().sum()) > 0 for g in grads)
+    # a zero radius is the point itself
+    lo0, up0 = interval_bounds(net, center, torch.zeros(7, 5))
+    torch.testing.assert_close(lo0, net(center))
+    torch.testing.assert_close(up0, net(center))
+
+
+def test_penalty_box_is_in_data_stds() -> None:
+    """The penalty's box on f̂'s raw inputs is R·σ_s (states), R·σ_a (actions): sampled raw points stay inside."""
+    torch.manual_seed(1)
+    s, a, s2, ep = _problem()
+    model, _ = fit_dynamics(s, a, s2, ep, DynamicsConfig(hidden=(16, 16), epochs=3, seed=0))
+    x_s, x_a = torch.as_tensor(s[:20], dtype=torch.float32), torch.as_tensor(a[:20], dtype=torch.float32)
+    a_std, radius = torch.as_tensor(a.std(0), dtype=torch.float32), 0.5
+    center = torch.cat([(x_s - model.s_mean) / model.s_std, x_a], dim=-1)
+    half = radius * torch.cat([torch.ones(3), a_std]).expand_as(center)
+    lo, up = interval_bounds(model.net, center, half)
+    with torch.no_grad():
+        for _ in range(30):
+            ds = radius * model.s_std * (2 * torch.rand(20, 3) - 1)
+            da = radius * a_std * (2 * torch.rand(20, 2) - 1)
+            g = model.normalized_delta(x_s + ds, x_a + da)
+            assert bool((g >= lo - 1e-5).all() and (g <= up + 1e-5).all())
+        assert float(bound_width_penalty(model, x_s, x_a, radius, a_std)) == pytest.approx(float((up - lo).mean()))
+
+
+@pytest.mark.parametrize(("field", "value"), [("bound_penalty", -1.0), ("bound_penalty", float("nan")),
+                                              ("bound_radius", 0.0), ("bound_radius", -0.1),
+                                              ("bound_radius", float("inf"))])
+def test_bad_bound_settings(field: str, value: float) -> None:
+    with pytest.raises(ValueError, match=field):
+        DynamicsConfig(**{field: value})
+
+
+def test_interval_bound_rejects_unknown_layers() -> None:
+    with pytest.raises(TypeError, match="Dropout"):
+        interval_bounds(torch.nn.Sequential(torch.nn.Linear(2, 2), torch.nn.Dropout()), torch.zeros(1, 2),
+                        torch.ones(1, 2))
