@@ -47,6 +47,8 @@ class CertificateConfig:
         attack_iterations: sign-gradient steps of the sequence attack per start.
         attack_restarts: its starts (zero, Algorithm 1's greedy sequence, random corners, uniform points).
         threads: torch threads for the propagation (restored afterwards).
+        attack_threads: torch threads for the sequence attack, whose small batched operations run about 3×
+            faster on one thread than on two (``bench/certificates.py``).
         seed: the one seed (random starts of the attack).
         rel_tol: relative precision of the bisections for ε* and ε_found.
         cap_fraction: in a grid of ε (``certify bound``), once the propagation is at or above this fraction of
@@ -58,6 +60,7 @@ class CertificateConfig:
     attack_iterations: int = 60
     attack_restarts: int = 6
     threads: int = 2
+    attack_threads: int = 1
     seed: int = 0
     rel_tol: float = 0.25
     cap_fraction: float = 0.9
@@ -66,7 +69,7 @@ class CertificateConfig:
         for name in ("alpha_steps", "seed"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("attack_iterations", "attack_restarts", "threads"):
+        for name in ("attack_iterations", "attack_restarts", "threads", "attack_threads"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not (0 < self.rel_tol < 1):
@@ -200,8 +203,9 @@ def split_propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: in
 def found_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
                config: CertificateConfig = CertificateConfig()) -> Tensor:
     """The largest rise the sequence attack finds per initial state (a lower bound of the worst case)."""
-    return sequence_attack(loop, s0, eps, horizon, iterations=config.attack_iterations,
-                           restarts=config.attack_restarts, seed=config.seed).rise
+    with _Threads(config.attack_threads):
+        return sequence_attack(loop, s0, eps, horizon, iterations=config.attack_iterations,
+                               restarts=config.attack_restarts, seed=config.seed).rise
 
 
 def certify_loop(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, config: CertificateConfig = CertificateConfig(),
@@ -228,8 +232,9 @@ def certify_loop(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, config:
         secs = 0.0
     deltas = None
     if attack:
-        res = sequence_attack(loop, s0, eps, horizon, iterations=config.attack_iterations,
-                              restarts=config.attack_restarts, seed=config.seed)
+        with _Threads(config.attack_threads):
+            res = sequence_attack(loop, s0, eps, horizon, iterations=config.attack_iterations,
+                                  restarts=config.attack_restarts, seed=config.seed)
         found, deltas = res.rise, res.deltas
     else:
         found = torch.full((B,), math.nan, dtype=torch.float64)

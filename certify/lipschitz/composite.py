@@ -302,7 +302,9 @@ def system_constants(
     # cannot be verified still gets a (looser) valid constant instead of none.
     methods = tuple(lower_methods) + (method,) + (() if method == "product" else ("product",))
     state_blk, act_blk = slice(0, n_s), slice(n_s, n_s + n_a)
-    rep_f = estimate(f_spec, blocks={"state": state_blk, "action": act_blk}, data=sa, methods=methods, norm=norm, fn=f_fn)
+    rep_f = estimate(f_spec, blocks={"state": state_blk, "action": act_blk}, data=sa, methods=methods, norm=norm, fn=f_fn,
+                     # f̂'s full-input constant enters no lemma; in ℓ∞ its multipliers seed the blocks' solves
+                     upper_blocks=("state", "action") if norm == "l2" else None)
     rep_pi = estimate(pi_spec, data=x, methods=methods, norm=norm, fn=pi_fn)
     psi_data = sa if psi_uses_action else x
     psi_blocks = {"state": state_blk, "action": act_blk} if psi_uses_action else {}

@@ -145,6 +145,7 @@ def estimate(
     ascent_steps: int = 100,
     seed: int = 0,
     solver_opts: Mapping[str, Any] | None = None,
+    upper_blocks: Sequence[str] | None = None,
 ) -> LipschitzReport:
     """Lower and upper Lipschitz bounds of ``net`` for the full input and for each block.
 
@@ -164,6 +165,8 @@ def estimate(
         ascent_steps: steps of the ascent.
         seed: RNG seed of the ascent.
         solver_opts: passed to the cvxpy solvers.
+        upper_blocks: the blocks whose upper bounds are computed (default all, ``"full"`` included); a caller
+            that needs only the partial constants saves the full input's solve.
 
     Returns:
         A :class:`LipschitzReport`.
@@ -194,6 +197,9 @@ def estimate(
     ascent_bounds = (ascent_lower_bounds(fn, data_blocks, dim=spec.input_dim, data=data, norm=norm,
                                          starts=ascent_starts, steps=ascent_steps, surrogate=sur, seed=seed)
                      if "ascent" in methods else {})
+    if upper_blocks is not None and not set(upper_blocks) <= set(all_blocks):
+        raise ValueError(f"upper_blocks {sorted(set(upper_blocks) - set(all_blocks))} are not blocks of this call; "
+                         f"choose from {sorted(all_blocks)}.")
     results: list[LipschitzResult] = []
     # ℓ∞ multipliers found for the full input, restricted to a block, are valid for it: try them first
     full_multipliers: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
@@ -204,7 +210,7 @@ def estimate(
                 results.append(data_bounds[name])
             elif m == "ascent":
                 results.append(ascent_bounds[name])
-            else:
+            elif upper_blocks is None or name in upper_blocks:
                 hints = [(tau[idx], t) for tau, t in full_multipliers.get(m, [])] if name != "full" else []
                 res = _upper(sub, m, norm, name, solver_opts or {}, hints)
                 if name == "full" and isinstance(res.details, dict) and "multipliers" in res.details:
