@@ -4,9 +4,10 @@ For initial states s_0, a budget ε and a horizon T, the quantity certified is t
 :mod:`certify.closed_loop` (Σ_{t=1..T} ψ(s_t) − ψ(s_t^nom) on the learned loop, an independent δ_t ∈ B∞(ε)
 at every step).  Three numbers per initial state:
 
-* ``propagation``: a sound upper bound of max_δ R(δ) by backward CROWN through the unrolled loop, with the
-  objective's slopes optimised (:mod:`certify.propagation`); with a disturbance radius r it bounds the loop
-  with w_t ∈ B∞(r) added to every step (the bridge to the real env, :mod:`certify.conformal`);
+* ``propagation``: a sound upper bound of max_δ R(δ) by backward CROWN through the unrolled loop
+  (:mod:`certify.propagation`): the best, over k, of CROWN's bound of the first k steps' rise plus the cap of
+  the other steps (:func:`propagation_rise`); with a disturbance radius r it bounds the loop with
+  w_t ∈ B∞(r) added to every step (the bridge to the real env, :mod:`certify.conformal`);
 * ``trivial``: the cap Σ_t (sup ψ − ψ(s_t^nom)) (:meth:`ClosedLoop.cost_sup`; sup ψ ≤ 1);
 * ``found``: the largest R(δ) the sequence attack finds (:mod:`certify.sequence_attack`), a lower bound.
 
@@ -28,7 +29,8 @@ import torch
 from torch import Tensor
 
 from certify.closed_loop import ClosedLoop
-from certify.propagation.crown import crown_bounds, ibp_bounds, upper_bound
+from certify.propagation.crown import backward, crown_bounds, ibp_bounds, upper_bound
+from certify.propagation.graph import activate
 from certify.propagation.loop import unrolled_graph
 from certify.sequence_attack import sequence_attack
 
@@ -47,6 +49,8 @@ class CertificateConfig:
         attack_iterations: sign-gradient steps of the sequence attack per start.
         attack_restarts: its starts (zero, Algorithm 1's greedy sequence, random corners, uniform points).
         threads: torch threads for the propagation (restored afterwards).
+        stop_at_cap: stop refining the propagation after this many consecutive steps at which ψ's interval
+            reaches the cap for every state (:func:`propagation_rise`; 0: always refine to the last step).
         attack_threads: torch threads for the sequence attack, whose small batched operations run about 3×
             faster on one thread than on two (``bench/certificates.py``).
         seed: the one seed (random starts of the attack).
@@ -61,12 +65,13 @@ class CertificateConfig:
     attack_restarts: int = 6
     threads: int = 2
     attack_threads: int = 1
+    stop_at_cap: int = 2
     seed: int = 0
     rel_tol: float = 0.25
-    cap_fraction: float = 0.9
+    cap_fraction: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("alpha_steps", "seed"):
+        for name in ("alpha_steps", "seed", "stop_at_cap"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         for name in ("attack_iterations", "attack_restarts", "threads", "attack_threads"):
@@ -144,20 +149,60 @@ class _Threads:
 
 def propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, disturbance: Tensor | float = 0.0,
                      config: CertificateConfig = CertificateConfig()) -> tuple[Tensor, Tensor, float]:
-    """The CROWN (and optimised-slope) bound of max R(δ) per initial state.
+    """The propagation bound of max R(δ) per initial state, refined step by step.
+
+    The rise splits at any step k ∈ {0, …, T}: R = [Σ_{t≤k} ψ(s_t) − ψ(s_t^nom)] + [Σ_{t>k} ψ(s_t) − ψ(s_t^nom)],
+    and the second part is at most the cap of those steps, Σ_{t>k} (sup ψ − ψ(s_t^nom)).  So for every k,
+
+        P_k = CROWN(Σ_{t≤k} ψ(s_t)) − Σ_{t≤k} ψ(s_t^nom) + Σ_{t>k} (sup ψ − ψ(s_t^nom))
+
+    is a sound bound (P_0 is the trivial cap, P_T the CROWN bound of the whole objective), and so is their
+    minimum, which this returns.  The first part is bounded as one objective over steps 1 … k, so the
+    cancellations between those steps survive.  The intermediate intervals are refined one step at a time
+    (``crown_bounds(..., upto=...)``); P_k needs only those up to step k and one more backward pass of one
+    row.  Once ψ(s_t)'s interval covers its whole range above the nominal (its upper end within 1 % of sup ψ
+    for every state) at ``config.stop_at_cap`` consecutive steps, later steps cannot be bounded below their
+    cap in practice (the intervals only widen), so the refinement stops there; that saves most of the time
+    where the certificate is vacuous, and never affects soundness (the bound returned is one of the P_k).
 
     Returns:
-        ``(best, crown_only, seconds)``: the bounds after and before slope optimisation, and the wall time.
+        ``(best, crown_only, seconds)``: the bound (with the objective's slopes optimised when the refinement
+        reached step T and ``config.alpha_steps`` > 0) and the same without slope optimisation, and the wall
+        time.
     """
     t0 = time.perf_counter()
+    T = int(horizon)
     with _Threads(config.threads), torch.no_grad():
         s0 = torch.as_tensor(s0, dtype=torch.float64)
-        graph, objective, states = unrolled_graph(loop, s0, eps, horizon, disturbance)
-        nominal = loop.nominal(s0, horizon)[1].sum(1)
-        bounds = crown_bounds(graph, ibp_bounds(graph), cuts=tuple(states))
-    with _Threads(config.threads):
-        best, crown = upper_bound(graph, objective, bounds, alpha_steps=config.alpha_steps)
-    return best.detach() - nominal, crown - nominal, time.perf_counter() - t0
+        graph, objective, states = unrolled_graph(loop, s0, eps, T, disturbance)
+        costs = list(graph.nodes[objective].parents) if T > 1 else [objective]
+        _, nominal = loop.nominal(s0, T)                      # (B, T)
+        cap = loop.cost_sup() - nominal                       # per step
+        B = s0.shape[0]
+        ones = torch.ones(B, 1, 1, dtype=torch.float64)
+        best = cap.sum(1).clone()                             # P_0
+        bounds = None
+        ibp = ibp_bounds(graph)
+        at_cap = 0
+        for k in range(1, T + 1):
+            node = costs[k - 1]
+            bounds = crown_bounds(graph, ibp, cuts=tuple(states), upto=node, bounds=bounds)
+            earlier = {c: ones for c in costs[:k - 1]}
+            ub = backward(graph, node, ones, bounds, extra=earlier)[:, 0]
+            ub = torch.minimum(ub, sum(bounds.upper[c][:, 0] for c in costs[:k]))  # never above the intervals' sum
+            p_k = ub - nominal[:, :k].sum(1) + cap[:, k:].sum(1)
+            best = torch.minimum(best, torch.where(torch.isfinite(p_k), p_k, torch.full_like(p_k, math.inf)))
+            psi_upper = activate(graph.nodes[node], bounds.upper[graph.nodes[node].parents[0]])[:, 0]
+            covered = psi_upper >= nominal[:, k - 1] + 0.99 * cap[:, k - 1]
+            at_cap = at_cap + 1 if bool(covered.all()) else 0
+            if config.stop_at_cap and at_cap >= config.stop_at_cap and k < T:
+                break
+    crown = best.clone()
+    if config.alpha_steps > 0 and k == T:
+        with _Threads(config.threads):
+            alpha, _ = upper_bound(graph, objective, bounds, alpha_steps=config.alpha_steps)
+        best = torch.minimum(best, alpha.detach() - nominal.sum(1))
+    return best, crown, time.perf_counter() - t0
 
 
 def split_propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, splits: int,

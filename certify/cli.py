@@ -593,7 +593,7 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
 @click.option("--bridge-alpha", type=float, default=None,
               help="Also certify the real env: the conformal model-error radius at this miscoverage α ∈ (0, 1) "
                    "(e.g. 0.05), from held-out clean episodes (costs two more propagations per ε and T).")
-@click.option("--cap-fraction", type=float, default=0.9, show_default=True,
+@click.option("--cap-fraction", type=float, default=1.0, show_default=True,
               callback=validate.finite_float(0.0, 1.0, low_open=True, example="0.9"),
               help="Once the propagation is at or above this fraction of the trivial cap for every state, larger "
                    "ε of that horizon are not propagated (their certificate is the cap); 1: propagate until it "

@@ -222,3 +222,47 @@ def test_input_splitting_is_sound_and_never_loosens(seed: int, eps: float, split
     assert bool((split <= whole + 1e-12).all())
     found = sequence_attack(loop, s0, eps, 3, iterations=15, restarts=4, seed=seed).rise
     assert bool((found <= split + 1e-9).all())
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 2**16), eps=st.floats(0.001, 0.5), horizon=st.integers(1, 5),
+       act=st.sampled_from([nn.Tanh, nn.ReLU]))
+def test_stepwise_propagation_is_the_best_split_of_the_horizon(seed: int, eps: float, horizon: int,
+                                                              act: type[nn.Module]) -> None:
+    """propagation_rise = min over k of [CROWN of the first k steps (their own unrolled graph) + the cap of the
+    rest], computed independently here; it is ≤ the whole objective's CROWN bound and the cap, and ≥ attacks."""
+    from certify.certificate import CertificateConfig, propagation_rise
+
+    loop = _tiny_loop(seed, 3, 2, act)
+    s0 = torch.randn(2, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
+    _, nominal = loop.nominal(s0, horizon)
+    cap = loop.cost_sup() - nominal
+    expected = cap.sum(1)
+    for k in range(1, horizon + 1):
+        g, obj, states = unrolled_graph(loop, s0, eps, k)
+        ub = upper_bound(g, obj, crown_bounds(g, cuts=tuple(states)))[1]
+        expected = torch.minimum(expected, ub - nominal[:, :k].sum(1) + cap[:, k:].sum(1))
+    got, crown_only, _ = propagation_rise(loop, s0, eps, horizon, 0.0, CertificateConfig(stop_at_cap=0))
+    assert torch.allclose(got, expected, rtol=1e-9, atol=1e-9), (got, expected)
+    assert torch.equal(got, crown_only)  # no slope optimisation by default
+    early, _, _ = propagation_rise(loop, s0, eps, horizon, 0.0, CertificateConfig(stop_at_cap=1))
+    assert bool((early >= got - 1e-12).all()) and bool((early <= cap.sum(1) + 1e-12).all())
+    found = sequence_attack(loop, s0, eps, horizon, iterations=15, restarts=4, seed=seed).rise
+    assert bool((found <= early + 1e-9).all()) and bool((found <= got + 1e-9).all())
+
+
+def test_backward_with_extra_terms_bounds_their_sum_in_one_pass() -> None:
+    """backward(start, extra=…) bounds coeffs·x_start + Σ A·x_node and is never looser than the terms apart."""
+    loop = _tiny_loop(11, 3, 1, nn.Tanh)
+    s0 = torch.randn(2, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+    g, obj, states = unrolled_graph(loop, s0, 0.2, 3)
+    costs = list(g.nodes[obj].parents)
+    b = crown_bounds(g, cuts=tuple(states))
+    ones = torch.ones(2, 1, 1, dtype=torch.float64)
+    together = backward(g, costs[-1], ones, b, extra={c: ones for c in costs[:-1]})[:, 0]
+    apart = sum(backward(g, c, ones, b)[:, 0] for c in costs)
+    whole = backward(g, obj, ones, b)[:, 0]
+    assert torch.allclose(together, whole, atol=1e-12)
+    assert bool((together <= apart + 1e-12).all())
+    with pytest.raises(ValueError, match="before the start node"):
+        backward(g, costs[0], ones, b, extra={costs[1]: ones})

@@ -44,6 +44,7 @@ class Bounds:
     upper: dict[int, Tensor]
     relaxations: dict[int, tuple[Tensor, Tensor, Tensor, Tensor]] = dataclasses.field(default_factory=dict)
     linear: dict[int, tuple[LinearFunction, LinearFunction]] = dataclasses.field(default_factory=dict)
+    refined: set[int] = dataclasses.field(default_factory=set)
 
     def pre(self, graph: Graph, j: int) -> tuple[Tensor, Tensor]:
         p = graph.nodes[j].parents[0]
@@ -88,7 +89,8 @@ def _slopes_for(graph: Graph, j: int, bounds: Bounds, slopes: dict[int, tuple[Te
 
 
 def backward(graph: Graph, start: int, coeffs: Tensor, bounds: Bounds,
-             slopes: dict[int, tuple[Tensor, Tensor]] | None = None, stop: int | None = None) -> Tensor:
+             slopes: dict[int, tuple[Tensor, Tensor]] | None = None, stop: int | None = None,
+             extra: dict[int, Tensor] | None = None) -> Tensor:
     """An upper bound of ``coeffs · x_start`` over the input boxes, per batch element and row.
 
     Args:
@@ -101,11 +103,14 @@ def backward(graph: Graph, start: int, coeffs: Tensor, bounds: Bounds,
         stop: a cut: a node that every path from ``start`` to earlier non-input nodes passes through.  The
             pass substitutes the cut's own linear bounds (``bounds.linear``) if it has them, else treats it as
             an input in its interval, instead of going past it.
+        extra: more terms of the bounded function, ``{node: A_node}`` with nodes before ``start`` and the same
+            ``(B, k)`` leading shape: the bound is of ``coeffs · x_start + Σ A_node · x_node``, in one pass
+            (so that cancellations between the terms are kept).
 
     Returns:
         ``(B, k)`` upper bounds, sound for every input in its box.
     """
-    const, per_input = linear_upper(graph, start, coeffs, bounds, slopes, stop)
+    const, per_input = linear_upper(graph, start, coeffs, bounds, slopes, stop, extra)
     for i, a in per_input.items():
         node = graph.nodes[i]
         const = const + (a @ node.center.unsqueeze(-1)).squeeze(-1) + (a.abs() @ node.radius.unsqueeze(-1)).squeeze(-1)
@@ -113,14 +118,18 @@ def backward(graph: Graph, start: int, coeffs: Tensor, bounds: Bounds,
 
 
 def linear_upper(graph: Graph, start: int, coeffs: Tensor, bounds: Bounds,
-                 slopes: dict[int, tuple[Tensor, Tensor]] | None = None, stop: int | None = None
-                 ) -> tuple[Tensor, dict[int, Tensor]]:
+                 slopes: dict[int, tuple[Tensor, Tensor]] | None = None, stop: int | None = None,
+                 extra: dict[int, Tensor] | None = None) -> tuple[Tensor, dict[int, Tensor]]:
     """The backward pass itself: ``coeffs · x_start ≤ Σ_i A_i x_i + const`` over the inputs ``x_i``.
 
     Arguments as in :func:`backward`.  Returns ``(const, {input node: A_i})`` with ``const`` of shape
     ``(B, k)`` and ``A_i`` of shape ``(B, k, d_i)``.
     """
     pending: dict[int, Tensor] = {start: coeffs}
+    for j, a in (extra or {}).items():
+        if not 0 <= j < start:
+            raise ValueError(f"extra terms must come before the start node {start}, got node {j}")
+        pending[j] = pending[j] + a if j in pending else a
     const = torch.zeros(coeffs.shape[:2], dtype=torch.float64)
     per_input: dict[int, Tensor] = {}
 
@@ -175,7 +184,7 @@ def _needs_bounds(graph: Graph) -> list[int]:
 
 
 def crown_bounds(graph: Graph, ibp: Bounds | None = None, cuts: tuple[int, ...] = (),
-                 window: int | None = None) -> Bounds:
+                 window: int | None = None, upto: int | None = None, bounds: Bounds | None = None) -> Bounds:
     """Intervals of every activation's input (and of the ``cuts``), each from its own backward pass.
 
     A node's interval is the tighter of CROWN's and IBP's (both are sound, so their intersection is).
@@ -190,16 +199,24 @@ def crown_bounds(graph: Graph, ibp: Bounds | None = None, cuts: tuple[int, ...] 
             so the cost grows linearly instead of quadratically with the number of stages, at some loss of
             tightness (the sides of earlier relaxations are chosen per coordinate of the cut, not per row).
             ``None``: every pass goes back to the inputs.
+        upto: only the intervals of nodes up to this one (all by default): with ``bounds``, a caller can
+            refine the graph stage by stage and stop when later stages are not worth their cost.
+        bounds: the result of an earlier call to continue (extended in place and returned); its nodes
+            already refined are not recomputed.
     """
-    ibp = ibp if ibp is not None else ibp_bounds(graph)
-    out = Bounds(dict(ibp.lower), dict(ibp.upper))
+    if bounds is None:
+        ibp = ibp if ibp is not None else ibp_bounds(graph)
+        bounds = Bounds(dict(ibp.lower), dict(ibp.upper))
+    out = bounds
     cut_list = sorted(cuts)
     cut_set = set(cut_list)
     if window is not None and int(window) < 1:
         raise ValueError(f"window must be >= 1 (or None for full passes), got {window}")
     for j in sorted(set(_needs_bounds(graph)) | cut_set):
         node = graph.nodes[j]
-        if node.kind == "input":
+        if upto is not None and j > upto:
+            break
+        if node.kind == "input" or j in out.refined:
             continue
         d, B = node.dim, graph.batch
         eye = torch.eye(d, dtype=torch.float64)
@@ -221,6 +238,7 @@ def crown_bounds(graph: Graph, ibp: Bounds | None = None, cuts: tuple[int, ...] 
         if window is not None and j in cut_set:
             out.linear[j] = (LinearFunction({i: a[:, :d] for i, a in per_input.items()}, const[:, :d]),
                              LinearFunction({i: -a[:, d:] for i, a in per_input.items()}, -const[:, d:]))
+        out.refined.add(j)
     return out
 
 
