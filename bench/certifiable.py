@@ -124,7 +124,7 @@ def print_table(results: list[dict[str, object]]) -> None:
     """The markdown table of :func:`measure`'s results; MSE ratios are to the first result's."""
     base = results[0]
     print("| candidate | MSE 1-step (× first) | MSE 10-step (× first) | ‖∂f̂/∂s‖₂ median / max | first layer ‖W‖₂ | "
-          "T | ε | certified | found | ratio | cap |")
+          "IBP width R = 0.01 | T | ε | certified | found | ratio | cap |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         for row in r["rows"]:
