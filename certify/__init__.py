@@ -1,0 +1,21 @@
+"""saferl-certify: attacks on and certificates of safe-RL policies under observation perturbations.
+
+The Python entry points of the closed-loop certificate (``docs/certificates.md``); every command of the CLI
+(``certify --help``) is built on the modules below.
+"""
+
+import os
+
+# Torch's OpenMP threads otherwise spin while they wait for each other: with another process runnable on a
+# 2-core machine, a 2-thread propagation then took 3x (up to 6.5x) as long as a 1-thread one; passive waiting
+# removes that (docs/certificates.md, "What it costs").  Only effective if torch is not imported yet, and a
+# user's own setting wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from certify.bridge import initial_states  # noqa: E402
+from certify.certificate import CertificateConfig, LoopCertificate, certify_loop, eps_found, eps_star  # noqa: E402
+from certify.closed_loop import ClosedLoop  # noqa: E402
+from certify.store import load_role  # noqa: E402
+
+__all__ = ["CertificateConfig", "ClosedLoop", "LoopCertificate", "certify_loop", "eps_found", "eps_star",
+           "initial_states", "load_role"]
