@@ -50,6 +50,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.linalg as sla
+import scipy.sparse.linalg as spla
 from torch import nn
 
 from certify.lipschitz._blas import blas_threads
@@ -228,9 +229,47 @@ def _sym(a: np.ndarray) -> np.ndarray:
     return 0.5 * (a + a.T)
 
 
-def _max_step(a: np.ndarray, d: np.ndarray) -> float:
-    """Largest ``α`` with ``A + αD ⪰ 0`` for ``A ≻ 0``: ``−1/λ_min`` of the pencil ``D v = λ A v``."""
+#: How :func:`_interior_point` finds its step lengths: ``"lanczos"`` (default) or ``"eigh"`` (the dense
+#: generalized eigensolver, the path before issue 17; kept for comparison).
+STEP_METHODS: tuple[str, ...] = ("lanczos", "eigh")
+#: Relative accuracy of the Lanczos step lengths (a Ritz value a little above ``λ_min`` only lengthens the
+#: step by that fraction, and the step taken is at most 0.99 of it and re-checked by Cholesky).
+_LANCZOS_TOL = 1e-6
+
+
+def _max_step_eigh(a: np.ndarray, d: np.ndarray) -> float:
+    """Largest ``α`` with ``A + αD ⪰ 0`` for ``A ≻ 0``: ``−1/λ_min`` of the pencil ``D v = λ A v`` (dense)."""
     lam = float(sla.eigh(d, a, eigvals_only=True, subset_by_index=[0, 0], driver="gvx", check_finite=False)[0])
+    return math.inf if lam >= 0 else -1.0 / lam
+
+
+def _max_step_lanczos(a: np.ndarray, chol: np.ndarray, d: np.ndarray, v0: np.ndarray) -> float:
+    """:func:`_max_step_eigh` by Lanczos on ``L⁻¹DL⁻ᵀ`` (``A = LLᵀ``, ``chol`` = ``L``), matrix-free.
+
+    The pencil's smallest eigenvalue is that of ``L⁻¹DL⁻ᵀ``; ARPACK finds it from products with it (two
+    triangular solves and one product with ``D``, ``O(n²)`` each; typically 20--60 of them) instead of the
+    ``O(n³)`` reduction and tridiagonalisation of the dense solver, which took ~40 % of an iteration.  The
+    Ritz value can sit slightly above ``λ_min`` (a step slightly too long); the caller takes a fraction of it
+    and re-checks the new iterate by Cholesky, so only speed depends on its accuracy.  Falls back to the
+    dense solver if ARPACK does not converge.
+    """
+    n = d.shape[0]
+    if n <= 64:
+        return _max_step_eigh(a, d)
+
+    trtrs = sla.lapack.dtrtrs
+
+    def matvec(v: np.ndarray) -> np.ndarray:
+        y, _ = trtrs(chol, np.ravel(v), lower=1, trans=1)
+        y, _ = trtrs(chol, d @ y, lower=1, trans=0)
+        return y
+
+    op = spla.LinearOperator((n, n), matvec=matvec, dtype=np.float64)
+    try:
+        lam = float(spla.eigsh(op, k=1, which="SA", tol=_LANCZOS_TOL, v0=v0, ncv=min(n - 1, 24), maxiter=20 * n,
+                               return_eigenvectors=False)[0])
+    except (spla.ArpackNoConvergence, spla.ArpackError):
+        return _max_step_eigh(a, d)
     return math.inf if lam >= 0 else -1.0 / lam
 
 
@@ -280,6 +319,7 @@ def _interior_point(
     max_iter: int,
     deadline: float | None,
     stop_below: float | None = None,
+    step: str = "lanczos",
 ) -> tuple[np.ndarray, np.ndarray | None, PDTrace]:
     """Primal-dual interior point (HKM direction, Mehrotra predictor-corrector).
 
@@ -289,8 +329,12 @@ def _interior_point(
     :func:`_dual_start` (which the Newton steps keep feasible), or, if that point is singular
     (e.g. a neuron with all-zero weights), at ``μ₀S⁻¹`` with its residual driven to zero.
     ``stop_below`` stops as soon as the primal objective ``cᵀθ`` is below it (every primal iterate
-    is strictly feasible, so the current one is certifiable).
+    is strictly feasible, so the current one is certifiable).  ``step`` (:data:`STEP_METHODS`) is how the
+    fraction-to-the-boundary step lengths are found; both iterates are re-checked by Cholesky after every
+    step, and the step is shortened until the check passes.
     """
+    if step not in STEP_METHODS:
+        raise ValueError(f"step must be one of {STEP_METHODS}, got {step!r}.")
     trace = PDTrace()
     n = float(prob.n)
     c = prob.cvec
@@ -308,8 +352,15 @@ def _interior_point(
         x = mu0 * z
     gamma = 0.9
     cnorm = 1.0 + float(np.linalg.norm(c))
+    v0 = np.random.default_rng(0).standard_normal(prob.n)
+    if step == "lanczos":
+        def max_step(a: np.ndarray, chol: np.ndarray, d: np.ndarray) -> float:
+            return _max_step_lanczos(a, chol, d, v0)
+    else:
+        def max_step(a: np.ndarray, chol: np.ndarray, d: np.ndarray) -> float:
+            return _max_step_eigh(a, d)
+    lx = _chol(x)
     while True:
-        lx = _chol(x)
         if lx is None:
             trace.stopped = "dual iterate lost definiteness"
             break
@@ -334,8 +385,8 @@ def _interior_point(
         d_th = _solve(mc, -c)
         d_s = prob.linear(d_th)
         d_x = -x - _sym(x @ d_s @ z)
-        a_p = min(1.0, gamma * _max_step(s_mat, d_s))
-        a_d = min(1.0, gamma * _max_step(x, d_x))
+        a_p = min(1.0, gamma * max_step(s_mat, ls, d_s))
+        a_d = min(1.0, gamma * max_step(x, lx, d_x))
         mu_aff = float(np.sum((x + a_d * d_x) * (s_mat + a_p * d_s))) / n
         sigma = min(1.0, max(0.0, (mu_aff / mu) ** 3)) if mu > 0 else 0.0
         # Corrector with the second-order term ΔX_a ΔS_a S⁻¹.
@@ -344,8 +395,8 @@ def _interior_point(
         d_th = _solve(mc, rhs)
         d_s = prob.linear(d_th)
         d_x = sigma * mu * z - x - _sym(x @ d_s @ z) - corr
-        a_p = min(1.0, gamma * _max_step(s_mat, d_s))
-        a_d = min(1.0, gamma * _max_step(x, d_x))
+        a_p = min(1.0, gamma * max_step(s_mat, ls, d_s))
+        a_d = min(1.0, gamma * max_step(x, lx, d_x))
         while True:
             cand = theta + a_p * d_th
             s_new = prob.matrix(cand)
@@ -356,9 +407,15 @@ def _interior_point(
         if ls_new is None:
             trace.stopped = "primal step failed"
             break
+        while True:
+            x_new = _sym(x + a_d * d_x)
+            lx = _chol(x_new)
+            if lx is not None or a_d < 1e-12:
+                break
+            a_d *= 0.8
         theta, s_mat, ls = cand, s_new, ls_new
         z = _inverse(ls)
-        x = _sym(x + a_d * d_x)
+        x = x_new
         gamma = 0.9 + 0.09 * min(a_p, a_d)
     return theta, x, trace
 
@@ -375,6 +432,7 @@ def fast_lipsdp(
     block: str = "full",
     threads: int | None = 1,
     target: float | None = None,
+    step: str = "lanczos",
 ) -> LipschitzResult:
     """Verified LipSDP-Neuron/-Layer bound (ℓ2, or the ℓ∞ GeoLIP-equivalent) by a structured IPM.
 
@@ -395,6 +453,9 @@ def fast_lipsdp(
             below ``target`` instead of converging, for a caller that only needs *some* certified
             bound below it (e.g. to show that an output row is not the largest); the result is
             certified as usual.
+        step: how the interior point finds its step lengths (:data:`STEP_METHODS`: ``"lanczos"``, or the
+            dense ``"eigh"`` of the path before issue 17); the certified value is that of the final
+            multipliers either way.
 
     Returns:
         A :class:`LipschitzResult` (``status`` ``"verified"``, or ``"unverified"`` with value
@@ -408,7 +469,7 @@ def fast_lipsdp(
     if input_norm not in ("l2", "linf"):
         raise ValueError(f"input_norm must be 'l2' or 'linf', got {input_norm!r}.")
     with blas_threads(threads):
-        return _fast(net, variant, input_norm, rel_tol, max_iter, time_limit, margin, block, target)
+        return _fast(net, variant, input_norm, rel_tol, max_iter, time_limit, margin, block, target, step)
 
 
 def _fast(
@@ -421,6 +482,7 @@ def _fast(
     margin: float,
     block: str,
     target: float | None = None,
+    step: str = "lanczos",
 ) -> LipschitzResult:
     t0 = time.perf_counter()
     spec = extract_network(net).effective()
@@ -433,7 +495,7 @@ def _fast(
     deadline = None if time_limit is None else t0 + float(time_limit)
     stop_below = None if target is None or not target > 0 else float(target) ** 2 / gamma
     theta, _x, trace = _interior_point(prob, theta, rel_tol=rel_tol, max_iter=max_iter, deadline=deadline,
-                                       stop_below=stop_below)
+                                       stop_below=stop_below, step=step)
     tau_hat, t_hat = prob.split(theta)
     t_orig = denormalize_multipliers(spec, t_hat, c, gamma)
     d = None if input_norm == "l2" else tau_hat / float(np.max(tau_hat))

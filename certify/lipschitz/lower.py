@@ -212,6 +212,36 @@ class _ClosedFormJacobian:
         return jac
 
 
+class _Adam:
+    """Adam (Kingma & Ba 2015) on one tensor, the same arithmetic as ``torch.optim.Adam``'s defaults on CPU.
+
+    Written out because constructing ``torch.optim.Adam`` imports ``torch._dynamo`` (and sympy) on first
+    use, ~2 s of a ``certify lipschitz`` run; the update below is the single-tensor one of
+    ``torch.optim.adam`` (β = (0.9, 0.999), ε = 1e-8, no weight decay), so the iterates are the same.
+    """
+
+    def __init__(self, param: torch.Tensor, lr: float, betas: tuple[float, float] = (0.9, 0.999),
+                 eps: float = 1e-8) -> None:
+        self.param, self.lr, self.betas, self.eps = param, float(lr), betas, float(eps)
+        self.m = torch.zeros_like(param, memory_format=torch.preserve_format)
+        self.v = torch.zeros_like(param, memory_format=torch.preserve_format)
+        self.t = 0
+
+    @torch.no_grad()
+    def step(self) -> None:
+        """One update from ``param.grad`` (nothing if there is no gradient)."""
+        g = self.param.grad
+        if g is None:
+            return
+        b1, b2 = self.betas
+        self.t += 1
+        self.m.lerp_(g, 1 - b1)
+        self.v.mul_(b2).addcmul_(g, g, value=1 - b2)
+        step_size = self.lr / (1 - b1 ** float(self.t))
+        denom = (self.v.sqrt() / (1 - b2 ** float(self.t)) ** 0.5).add_(self.eps)
+        self.param.addcdiv_(self.m, denom, value=-step_size)
+
+
 def _block_jacobian_norms(
     net: nn.Module | NetworkSpec | TorchFn,
     x: torch.Tensor,
@@ -493,7 +523,7 @@ def ascent_lower_bounds(
     slices = [None] * nb if nb == 1 else [None if c is None else torch.as_tensor(c, dtype=torch.long) for c in idx]
     # optimise z with x = center + sc ⊙ z: one step size for inputs of any scale
     z = ((x0 - center) / sc).clone().requires_grad_(True)
-    opt = torch.optim.Adam([z], lr=lr)
+    opt = _Adam(z, lr=lr)
     rows: list[torch.Tensor | None] = [None] * nb
     v_top: list[torch.Tensor | None] = [None] * nb
     m_out, done = 0, 0
@@ -545,7 +575,7 @@ def ascent_lower_bounds(
                     objective = objective + jk.abs().sum(-1).gather(1, rows[k][:, None]).sum()
                 else:
                     objective = objective + operator_norm(jk, norm).sum()  # type: ignore[union-attr]
-            opt.zero_grad(set_to_none=True)
+            z.grad = None
             (-objective).backward()
             opt.step()
             if lo is not None:
