@@ -3,18 +3,22 @@
 
 Usage: ``python bench/lipschitz.py [--sizes 2x64 2x128 2x256 3x256] [--outputs 1 30]
 [--input 30] [--timeout 60] [--reference-sizes 2x16 2x32]``, or
-``python bench/lipschitz.py --command ant_velocity [--models DIR] [--skip-exhaustive]``
+``python bench/lipschitz.py --command ant_velocity [--models DIR] [--repeats 2] [--exhaustive]``
 
 ``--command ENV`` runs what ``certify lipschitz --env ENV`` runs (:func:`certify.analysis.network_report`)
-twice in one process: with the ℓ∞ per-output certificates solved row by row for every row (the path before
-issue 17) and with the screened rows (:func:`certify.lipschitz.linf.linf_fast`, ``screen=True``: the
-default).  It prints, per network, norm and block, both certified values and times and their ratios, the
-wall time of each whole run and its ratio, and each network's certified ÷ best lower bound (ℓ2 and ℓ∞,
-per block).  ``--skip-exhaustive`` runs only the screened path (the exhaustive one takes ~10 min on 2 cores).
-Measured (issue 17, ant_velocity, 2 cores shared with training runs, load average ~5): every row solved
-1880 s wall / 786 s CPU, screened 189 s wall / 95 s CPU (9.9x / 8.3x), every certified value identical
-(now/before = 1.000000); ``certify lipschitz --env ant_velocity`` itself 14:14 → 2:17 wall (555 → 107 s
-user).
+on two paths, alternated ``--repeats`` times in one process (so both see the same machine load): ``now``
+(the defaults) and ``before`` (issue 17 items 4--5 undone: the interior point's step lengths by the dense
+generalized eigensolver instead of Lanczos, :func:`certify.lipschitz.estimate` on one thread instead of
+two, ``torch.optim.Adam`` in the ascent, whose first use imports ``torch._dynamo``; only the first
+``before`` run pays that import).  It prints each run's wall and CPU time (all threads) and the
+before/now ratios per pair, then per network, norm, block and method both values and times and their
+ratio, and each network's certified ÷ best lower bound.  ``--exhaustive`` adds one run of the path before
+the row screening (every ℓ∞ output row solved, ~10 min on 2 cores).
+Measured (issue 17, ant_velocity, 2 cores shared with other work, load average 5.5--6.2, two pairs):
+before/now wall 1.19x and 1.59x, CPU 1.21x and 1.48x (before 107.5 / 122.3 s wall, now 90.1 / 76.9 s),
+every value identical (now/before = 1.000000).  Under that load the process got about one core (wall ≈
+CPU), so the two threads could not show their gain; see docs/lipschitz.md.
+Earlier (before the screening): every ℓ∞ row solved 1880 s wall / 786 s CPU, screened 189 s / 95 s.
 
 Without ``--command``: for each tanh MLP (PyTorch default initialisation, fixed seed) it prints, per method, the solve
 time, the certified value and the ratios certified/lower and certified/product (lower = the best
@@ -88,58 +92,85 @@ def row(size: str, n_out: int, name: str, res: LipschitzResult | None, lower: fl
     return f"{size:>6} {n_out:>4}  {name:<18} {res.solve_time:>9.2f} {val:>12} {r_lo:>9} {r_pr:>9} {gap_s:>10} {vs:>10}  {note}"
 
 
-def _report(env: str, models: str | None, exhaustive: bool) -> tuple[dict, float, float]:
-    """``network_report`` as ``certify lipschitz`` calls it; ``exhaustive`` solves every ℓ∞ row (the old path).
+class _TorchAdam:
+    """``torch.optim.Adam`` behind the interface of :class:`certify.lipschitz.lower._Adam` (the path before)."""
 
-    Returns the report, its wall time and its CPU time (the process's; one thread, so on a machine shared
-    with other work the CPU time is what the run would take alone).
+    def __init__(self, param: torch.Tensor, lr: float) -> None:
+        self.param = param
+        self.opt = torch.optim.Adam([param], lr=lr)
+
+    def step(self) -> None:
+        self.opt.step()
+
+
+#: The paths :func:`_report` can run: ``now`` (the defaults), ``before`` (issue 17 items 4--5 undone: dense
+#: generalized-eigensolver step lengths, one thread, ``torch.optim.Adam``), ``exhaustive`` (``before`` and,
+#: further back, every ℓ∞ output row solved to optimality).
+PATHS = ("now", "before", "exhaustive")
+
+
+def _report(env: str, models: str | None, path: str) -> tuple[dict, float, float]:
+    """``network_report`` as ``certify lipschitz`` calls it, on one of :data:`PATHS`.
+
+    Returns the report, its wall time and its CPU time (the process's, all threads).
     """
+    from contextlib import ExitStack
     from functools import partial
     from unittest import mock
 
-    from certify.analysis import network_report
+    import certify.analysis as analysis
 
     est = importlib.import_module("certify.lipschitz.estimate")  # the module (the package exports the function)
+    linf = importlib.import_module("certify.lipschitz.linf")
+    lower = importlib.import_module("certify.lipschitz.lower")
+    fast = importlib.import_module("certify.lipschitz.fast")
 
     t0, c0 = time.perf_counter(), time.process_time()
-    if exhaustive:
-        with mock.patch.object(est, "linf_fast", partial(linf_fast, screen=False)):
-            r = network_report(env, models)
-    else:
-        r = network_report(env, models)
+    with ExitStack() as stack:
+        if path in ("before", "exhaustive"):
+            old_fast = partial(fast.fast_lipsdp, step="eigh")
+            stack.enter_context(mock.patch.object(est, "fast_lipsdp", old_fast))
+            stack.enter_context(mock.patch.object(linf, "fast_lipsdp", old_fast))
+            stack.enter_context(mock.patch.object(analysis, "estimate", partial(est.estimate, workers=1)))
+            stack.enter_context(mock.patch.object(lower, "_Adam", _TorchAdam))
+        if path == "exhaustive":
+            stack.enter_context(mock.patch.object(est, "linf_fast", partial(linf_fast, screen=False)))
+        r = analysis.network_report(env, models)
     return r, time.perf_counter() - t0, time.process_time() - c0
 
 
-def command_bench(env: str, models: str | None, skip_exhaustive: bool) -> None:
-    """``certify lipschitz --env ENV`` before/after, side by side (module docstring)."""
-    runs = {"screened": _report(env, models, exhaustive=False)}
-    print(f"(screened run done: {runs['screened'][1]:.1f} s wall, {runs['screened'][2]:.1f} s CPU)", flush=True)
-    if not skip_exhaustive:
-        runs["exhaustive"] = _report(env, models, exhaustive=True)
-    new, t_new, c_new = runs["screened"]
-    old, t_old, c_old = runs.get("exhaustive", (None, math.nan, math.nan))
-    print(f"certify lipschitz --env {env}: network_report, torch and BLAS on 1 thread, this machine "
-          f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores at the end)")
-    print(f"{'':32}{'wall s':>9}{'CPU s':>9}")
-    print(f"  screened ℓ∞ rows (now)        {t_new:9.1f}{c_new:9.1f}")
-    if old is not None:
-        print(f"  every ℓ∞ row solved (before)  {t_old:9.1f}{c_old:9.1f}   before/now: wall {t_old / t_new:.1f}x, "
-              f"CPU {c_old / c_new:.1f}x")
-    header = (f"{'network':<11}{'norm':<6}{'block':<8}{'method':<30}{'now':>12}{'time s':>8}"
+def command_bench(env: str, models: str | None, repeats: int, exhaustive: bool) -> None:
+    """``certify lipschitz --env ENV`` before/now, alternated in one process (module docstring)."""
+    order = [p for _ in range(repeats) for p in ("before", "now")] + (["exhaustive"] if exhaustive else [])
+    runs: dict[str, list[tuple[dict, float, float]]] = {p: [] for p in PATHS}
+    for path in order:
+        runs[path].append(_report(env, models, path))
+        print(f"({path} run {len(runs[path])}: {runs[path][-1][1]:.1f} s wall, {runs[path][-1][2]:.1f} s CPU, "
+              f"load average {os.getloadavg()[0]:.1f})", flush=True)
+    print(f"certify lipschitz --env {env}: network_report, torch on 1 thread, {os.cpu_count()} cores, "
+          f"{repeats} alternated pair(s)")
+    print(f"{'':34}{'wall s':>9}{'CPU s':>9}{'before/now wall':>17}{'CPU':>7}")
+    for k in range(repeats):
+        (_, tb, cb), (_, tn, cn) = runs["before"][k], runs["now"][k]
+        print(f"  pair {k + 1}: before                {tb:9.1f}{cb:9.1f}")
+        print(f"  pair {k + 1}: now                   {tn:9.1f}{cn:9.1f}{tb / tn:>16.2f}x{cb / cn:>6.2f}x")
+    if runs["exhaustive"]:
+        _, te, ce = runs["exhaustive"][0]
+        print(f"  every ℓ∞ row solved (further back) {te:6.1f}{ce:9.1f}{te / runs['now'][-1][1]:>16.2f}x")
+    new, old = runs["now"][-1][0], runs["before"][-1][0]
+    header = (f"{'network':<11}{'norm':<6}{'block':<8}{'kind':<6}{'method':<30}{'now':>12}{'time s':>8}"
               f"{'before':>12}{'time s':>8}{'now/before':>11}")
     print(header)
     print("-" * len(header))
     for role, entry in new["networks"].items():
         for norm, rep in entry.items():
             for k, res in enumerate(rep["results"]):
-                if res["kind"] != "upper" or res["method"] == "product":
+                if res["method"] == "product":
                     continue
-                line = (f"{role:<11}{norm:<6}{res['block']:<8}{res['method']:<30}{res['value']:>12.6g}"
-                        f"{res['solve_time']:>8.1f}")
-                if old is not None:
-                    was = old["networks"][role][norm]["results"][k]
-                    line += f"{was['value']:>12.6g}{was['solve_time']:>8.1f}{res['value'] / was['value']:>11.6f}"
-                print(line)
+                was = old["networks"][role][norm]["results"][k]
+                print(f"{role:<11}{norm:<6}{res['block']:<8}{res['kind']:<6}{res['method']:<30}{res['value']:>12.6g}"
+                      f"{res['solve_time']:>8.1f}{was['value']:>12.6g}{was['solve_time']:>8.1f}"
+                      f"{res['value'] / was['value']:>11.6f}")
     print()
     print("certified ÷ best lower bound (now): aim ≤ 1.5")
     print(f"{'network':<11}{'norm':<6}{'block':<8}{'lower':>11}{'(method)':>10}{'certified':>12}{'ratio':>8}")
@@ -157,7 +188,9 @@ def main() -> None:
     ap.add_argument("--command", metavar="ENV", default=None,
                     help="bench `certify lipschitz --env ENV` (before/after) instead of the size sweep")
     ap.add_argument("--models", default=None, help="with --command: a models folder (default: the shipped)")
-    ap.add_argument("--skip-exhaustive", action="store_true", help="with --command: only the screened path")
+    ap.add_argument("--repeats", type=int, default=2, help="with --command: alternated before/now pairs")
+    ap.add_argument("--exhaustive", action="store_true",
+                    help="with --command: also run the path that solves every ℓ∞ row (~10 min on 2 cores)")
     ap.add_argument("--sizes", nargs="+", default=["2x64", "2x128", "2x256", "3x256"])
     ap.add_argument("--reference-sizes", nargs="*", default=["2x16", "2x32"])
     ap.add_argument("--outputs", nargs="+", type=int, default=[1, 30])
@@ -167,7 +200,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     if args.command is not None:
-        command_bench(args.command, args.models, args.skip_exhaustive)
+        command_bench(args.command, args.models, args.repeats, args.exhaustive)
         return
 
     sizes = args.reference_sizes + args.sizes

@@ -111,3 +111,19 @@ def test_hand_written_adam_has_torch_adams_iterates() -> None:
             (torch.sin(3 * p) * p**2).sum().backward()
             opt.step()
     assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("norm", ["l2", "linf"])
+def test_estimate_in_two_threads_gives_the_sequential_values(norm: str) -> None:
+    from certify.lipschitz import estimate
+
+    net = _tanh_net(6, 6, [24, 24], 3)
+    skip = np.eye(3, 6)
+    data = np.random.default_rng(0).standard_normal((64, 6))
+    kw = dict(blocks={"a": slice(0, 4), "b": slice(4, 6)}, data=data, norm=norm, skip=skip, ascent_steps=20)
+    seq, par = estimate(net, workers=1, **kw), estimate(net, workers=2, **kw)
+    assert [(r.block, r.method) for r in seq.results] == [(r.block, r.method) for r in par.results]
+    for a, b in zip(seq.results, par.results):
+        assert a.value == b.value and a.status == b.status
+    for blk in seq.blocks:
+        assert seq.consistent(blk)

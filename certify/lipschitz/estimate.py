@@ -16,6 +16,7 @@ Norms are ``"l2"`` (ℓ2 → ℓ2) or ``"linf"`` (ℓ∞ → ℓ∞; for scalar 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -23,6 +24,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from certify.lipschitz._blas import blas_threads
 from certify.lipschitz.fast import fast_lipsdp
 from certify.lipschitz.linf import geolip, linf_fast, linf_from_l2
 from certify.lipschitz.lipsdp import lipsdp
@@ -32,7 +34,7 @@ from certify.lipschitz.norms import convert_result
 from certify.lipschitz.product import product_bound
 from certify.lipschitz.result import LipschitzResult, check_norm
 
-__all__ = ["estimate", "LipschitzReport", "DEFAULT_METHODS", "METHODS"]
+__all__ = ["estimate", "LipschitzReport", "DEFAULT_METHODS", "METHODS", "THREAD_SAFE_METHODS"]
 
 DEFAULT_METHODS: tuple[str, ...] = ("data", "ascent", "product", "fast")
 METHODS: tuple[str, ...] = (
@@ -47,6 +49,11 @@ METHODS: tuple[str, ...] = (
     "geolip",
     "convert",
 )
+
+#: Upper-bound methods :func:`estimate` may run in worker threads (numpy/scipy only; no cvxpy).
+THREAD_SAFE_METHODS: tuple[str, ...] = ("product", "fast", "fast-layer", "convert")
+#: Methods whose ℓ∞ blocks are given the full input's multipliers as hints.
+_HINTED: tuple[str, ...] = ("fast", "fast-layer")
 
 
 @dataclass
@@ -146,6 +153,7 @@ def estimate(
     seed: int = 0,
     solver_opts: Mapping[str, Any] | None = None,
     upper_blocks: Sequence[str] | None = None,
+    workers: int = 2,
 ) -> LipschitzReport:
     """Lower and upper Lipschitz bounds of ``net`` for the full input and for each block.
 
@@ -167,6 +175,12 @@ def estimate(
         solver_opts: passed to the cvxpy solvers.
         upper_blocks: the blocks whose upper bounds are computed (default all, ``"full"`` included); a caller
             that needs only the partial constants saves the full input's solve.
+        workers: threads for the independent pieces (the lower bounds, and each block's upper bounds; a
+            block's ℓ∞ program waits for the full input's, whose multipliers it is given as hints).  The
+            numerical work releases the GIL (BLAS/LAPACK, torch), so two threads use two cores; every value
+            is computed exactly as with ``workers=1`` (the sequential path), only concurrently.  Used only
+            when every upper method is one of :data:`THREAD_SAFE_METHODS` (the cvxpy solvers run
+            sequentially).
 
     Returns:
         A :class:`LipschitzReport`.
@@ -188,32 +202,65 @@ def estimate(
         if name == "full":
             raise ValueError("block name 'full' is reserved for all inputs.")
         all_blocks[name] = resolve_block(blk, spec.input_dim)
+    if upper_blocks is not None and not set(upper_blocks) <= set(all_blocks):
+        raise ValueError(f"upper_blocks {sorted(set(upper_blocks) - set(all_blocks))} are not blocks of this call; "
+                         f"choose from {sorted(all_blocks)}.")
+    if workers < 1:
+        raise ValueError(f"workers must be ≥ 1, got {workers}.")
     # ReLU Jacobians are piecewise constant: ascend a Softplus copy, evaluate the real function.
     sur = smooth_surrogate(fn) if isinstance(fn, nn.Module) else None
     # One Jacobian per data point, shared by all blocks.
     data_blocks = {name: (None if name == "full" else idx) for name, idx in all_blocks.items()}
-    data_bounds = data_lower_bounds(fn, data, data_blocks, norm=norm) if "data" in methods else {}
-    # One ascent for all blocks (the starts shared out, every block's norm recorded at every iterate).
-    ascent_bounds = (ascent_lower_bounds(fn, data_blocks, dim=spec.input_dim, data=data, norm=norm,
-                                         starts=ascent_starts, steps=ascent_steps, surrogate=sur, seed=seed)
-                     if "ascent" in methods else {})
-    if upper_blocks is not None and not set(upper_blocks) <= set(all_blocks):
-        raise ValueError(f"upper_blocks {sorted(set(upper_blocks) - set(all_blocks))} are not blocks of this call; "
-                         f"choose from {sorted(all_blocks)}.")
-    results: list[LipschitzResult] = []
+
+    def lower_bounds() -> tuple[dict[str, LipschitzResult], dict[str, LipschitzResult]]:
+        data_b = data_lower_bounds(fn, data, data_blocks, norm=norm) if "data" in methods else {}
+        # One ascent for all blocks (the starts shared out, every block's norm recorded at every iterate).
+        asc_b = (ascent_lower_bounds(fn, data_blocks, dim=spec.input_dim, data=data, norm=norm,
+                                     starts=ascent_starts, steps=ascent_steps, surrogate=sur, seed=seed)
+                 if "ascent" in methods else {})
+        return data_b, asc_b
+
+    uppers = [m for m in methods if m not in ("data", "ascent")]
+    subs = {name: (spec if name == "full" else spec.restrict_inputs(idx)) for name, idx in all_blocks.items()}
+    todo = [name for name in all_blocks if upper_blocks is None or name in upper_blocks]
     # ℓ∞ multipliers found for the full input, restricted to a block, are valid for it: try them first
     full_multipliers: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
-    for name, idx in all_blocks.items():
-        sub = spec if name == "full" else spec.restrict_inputs(idx)
+
+    def upper(name: str, m: str) -> LipschitzResult:
+        idx = all_blocks[name]
+        hints = [(tau[idx], t) for tau, t in full_multipliers.get(m, [])] if name != "full" else []
+        res = _upper(subs[name], m, norm, name, solver_opts or {}, hints)
+        if name == "full" and isinstance(res.details, dict) and "multipliers" in res.details:
+            full_multipliers[m] = list(res.details["multipliers"])
+        return res
+
+    done: dict[tuple[str, str], LipschitzResult] = {}
+    if workers == 1 or not set(uppers) <= set(THREAD_SAFE_METHODS):
+        data_bounds, ascent_bounds = lower_bounds()
+        for name in all_blocks:  # full first (its ℓ∞ multipliers are the blocks' hints)
+            for m in uppers:
+                if name in todo:
+                    done[name, m] = upper(name, m)
+    else:
+        # a block's ℓ∞ program takes the full input's multipliers as hints: it waits for that solve
+        waits = norm == "linf" and "full" in todo
+        with blas_threads(1), ThreadPoolExecutor(max_workers=workers) as pool:
+            low = pool.submit(lower_bounds)
+            jobs = {(name, m): pool.submit(upper, name, m) for name in todo for m in uppers
+                    if name == "full" or not (waits and m in _HINTED)}
+            for m in uppers:
+                if waits and m in _HINTED:
+                    jobs["full", m].result()
+                    jobs.update({(name, m): pool.submit(upper, name, m) for name in todo if name != "full"})
+            done = {key: job.result() for key, job in jobs.items()}
+            data_bounds, ascent_bounds = low.result()
+    results: list[LipschitzResult] = []
+    for name in all_blocks:
         for m in methods:
             if m == "data":
                 results.append(data_bounds[name])
             elif m == "ascent":
                 results.append(ascent_bounds[name])
-            elif upper_blocks is None or name in upper_blocks:
-                hints = [(tau[idx], t) for tau, t in full_multipliers.get(m, [])] if name != "full" else []
-                res = _upper(sub, m, norm, name, solver_opts or {}, hints)
-                if name == "full" and isinstance(res.details, dict) and "multipliers" in res.details:
-                    full_multipliers[m] = list(res.details["multipliers"])
-                results.append(res)
+            elif (name, m) in done:
+                results.append(done[name, m])
     return LipschitzReport(results=results, norm=norm, blocks=all_blocks)
