@@ -192,7 +192,9 @@ def propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, dis
             ub = torch.minimum(ub, sum(bounds.upper[c][:, 0] for c in costs[:k]))  # never above the intervals' sum
             p_k = ub - nominal[:, :k].sum(1) + cap[:, k:].sum(1)
             best = torch.minimum(best, torch.where(torch.isfinite(p_k), p_k, torch.full_like(p_k, math.inf)))
-            psi_upper = activate(graph.nodes[node], bounds.upper[graph.nodes[node].parents[0]])[:, 0]
+            cost_node = graph.nodes[node]
+            psi_upper = (activate(cost_node, bounds.upper[cost_node.parents[0]]) if cost_node.kind == "act"
+                         else bounds.upper[node])[:, 0]  # an act's interval from its refined input
             covered = psi_upper >= nominal[:, k - 1] + 0.99 * cap[:, k - 1]
             at_cap = at_cap + 1 if bool(covered.all()) else 0
             if config.stop_at_cap and at_cap >= config.stop_at_cap and k < T:
