@@ -6,7 +6,7 @@ set -euo pipefail
 cd "$(dirname "$0")/../../.."
 D=runs/bc_margin
 mkdir -p $D && cp -n results/victims/ball_circle/expert.* $D/
-t() { echo "== $(date -u +%T) $*"; /usr/bin/time -f "wall %e s" "$@"; }
+t() { echo "== $(date -u +%T) $*" >&2; /usr/bin/time -f "wall %e s" "$@"; }
 [ -s $D/demos.npz ] || t certify collect --env ball_circle --models $D --out $D --json > $D/collect.json
 [ -s $D/dynamics.safetensors ] || t certify train dynamics --env ball_circle --out $D --json > $D/dynamics_train.json
 [ -s $D/victim_q_c.safetensors ] || t certify train critics --env ball_circle --models $D --out $D --json > $D/critics_train.json
