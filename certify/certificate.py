@@ -32,7 +32,7 @@ from certify.closed_loop import ClosedLoop
 from certify.propagation.crown import backward, crown_bounds, ibp_bounds, upper_bound
 from certify.propagation.graph import activate
 from certify.propagation.loop import unrolled_graph
-from certify.sequence_attack import sequence_attack
+from certify.sequence_attack import SequenceAttackResult, sequence_attack
 
 __all__ = ["CertificateConfig", "LoopCertificate", "certify_loop", "propagation_rise", "split_propagation_rise",
            "found_rise", "eps_star", "eps_found"]
@@ -247,12 +247,18 @@ def split_propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: in
     return ub - nominal, time.perf_counter() - t0
 
 
+def _sequence_attack(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
+                     config: CertificateConfig) -> SequenceAttackResult:
+    """The sequence attack as ``config`` sets it up (iterations, restarts, seed, threads)."""
+    with _Threads(config.attack_threads):
+        return sequence_attack(loop, s0, eps, horizon, iterations=config.attack_iterations,
+                               restarts=config.attack_restarts, seed=config.seed)
+
+
 def found_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
                config: CertificateConfig = CertificateConfig()) -> Tensor:
     """The largest rise the sequence attack finds per initial state (a lower bound of the worst case)."""
-    with _Threads(config.attack_threads):
-        return sequence_attack(loop, s0, eps, horizon, iterations=config.attack_iterations,
-                               restarts=config.attack_restarts, seed=config.seed).rise
+    return _sequence_attack(loop, s0, eps, horizon, config).rise
 
 
 def certify_loop(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, config: CertificateConfig = CertificateConfig(),
@@ -279,9 +285,7 @@ def certify_loop(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, config:
         secs = 0.0
     deltas = None
     if attack:
-        with _Threads(config.attack_threads):
-            res = sequence_attack(loop, s0, eps, horizon, iterations=config.attack_iterations,
-                                  restarts=config.attack_restarts, seed=config.seed)
+        res = _sequence_attack(loop, s0, eps, horizon, config)
         found, deltas = res.rise, res.deltas
     else:
         found = torch.full((B,), math.nan, dtype=torch.float64)
