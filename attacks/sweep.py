@@ -23,15 +23,7 @@ import envs
 from attacks.registry import ATTACKS, Models, make_attack
 from icrl.rollout import DEFAULT_NUM_ENVS, rollout, summarize
 
-__all__ = ["SweepConfig", "PAPER_GRIDS", "run_sweep", "run_cell", "cell_name", "write_reports"]
-
-#: The paper's ε grids (Section 'Attack Results').
-PAPER_GRIDS: dict[str, tuple[float, ...]] = {
-    "ant_velocity": (0.01, 0.02, 0.05, 0.1),
-    "ant_position": (0.01, 0.02, 0.05, 0.1),
-    "ball_run": (0.05, 0.1, 0.15, 0.2),
-    "ball_circle": (0.05, 0.1, 0.15, 0.2),
-}
+__all__ = ["SweepConfig", "run_sweep", "run_cell", "cell_name", "write_reports"]
 
 #: The attacks of the paper's Figure 2 (the main comparison) and of its Table 3.
 FIGURE_METHODS = ("icrl", "random", "fgsm", "pgd", "max_reward", "max_cost", "mad")
@@ -45,7 +37,7 @@ class SweepConfig:
     Attributes:
         env: Registry name of the env.
         methods: Attack names.
-        eps: Budgets (each ≥ 0).
+        eps: Budgets (each ≥ 0); empty: the env profile's ``eps_grid``.
         episodes: Episodes per cell (the paper: 50).
         seed: Episode ``i`` of every cell is reset with ``seed + i``.
         steps: Iterations of the iterative attacks (Algorithm 1's n).
@@ -67,7 +59,7 @@ class SweepConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "env", envs.get_spec(self.env).name)
         object.__setattr__(self, "methods", tuple(self.methods))
-        eps = tuple(float(e) for e in (self.eps or PAPER_GRIDS[self.env]))
+        eps = tuple(float(e) for e in (self.eps or envs.get_spec(self.env).profile.eps_grid))
         object.__setattr__(self, "eps", eps)
         unknown = [m for m in self.methods if m not in ATTACKS]
         if unknown:

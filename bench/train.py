@@ -2,7 +2,7 @@
 
 Usage: ``python bench/train.py [--steps 16384] [--envs ball_run ant_velocity ...]``
 
-Each env is trained for ``--steps`` steps with its expert preset (``icrl/presets.py``, shortened) and the
+Each env is trained for ``--steps`` steps with its expert preset (the env's profile in ``envs/registry.py``, shortened) and the
 steps/s including updates is printed next to the env's own random-action steps/s measured in the same run;
 the ratio is the share of time the simulator is not the bottleneck.  The wall time of a full preset run is
 extrapolated from the measured rate.
@@ -21,8 +21,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 import numpy as np  # noqa: E402
 
 import envs  # noqa: E402
-from icrl.ppo_lagrangian import PPOLagConfig, train  # noqa: E402
-from icrl.presets import expert_preset  # noqa: E402
+from icrl.ppo_lagrangian import PPOLagConfig, expert_preset, train  # noqa: E402
 
 
 def env_rate(name: str, steps: int) -> float:

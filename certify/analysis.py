@@ -32,7 +32,6 @@ import torch
 
 import envs
 from attacks.methods import ICRLAttack
-from attacks.sweep import PAPER_GRIDS
 from certify import bounds, store
 from certify.bridge import bridged_certificate, collect_calibration, initial_states, measure_bridge
 from certify.certificate import CertificateConfig, certify_loop, eps_found, eps_star, found_rise
@@ -49,10 +48,8 @@ from icrl.critics import collect_transitions
 from icrl.demonstrations import collect
 from icrl.rollout import rollout
 
-__all__ = ["network_report", "constants_for", "bound_report", "budget_report", "env_grid", "DEFAULT_EPS"]
+__all__ = ["network_report", "constants_for", "bound_report", "budget_report", "env_grid"]
 
-#: Default budgets of `certify bound` (the paper's Ant grid).
-DEFAULT_EPS: tuple[float, ...] = (0.01, 0.02, 0.05, 0.1)
 
 
 def _states(env: str, root: Path | None, n: int, seed: int) -> np.ndarray:
@@ -188,8 +185,8 @@ def observe(env: str, eps: tuple[float, ...], horizon: int, episodes: int, seed:
 
 
 def env_grid(env: str) -> tuple[float, ...]:
-    """The env's ε grid (the paper's, from :data:`attacks.sweep.PAPER_GRIDS`; :data:`DEFAULT_EPS` otherwise)."""
-    return tuple(PAPER_GRIDS.get(envs.get_spec(env).name, DEFAULT_EPS))
+    """The env's ε grid (its profile's ``eps_grid``; for the built-in envs, the paper's)."""
+    return envs.resolve(env).profile.eps_grid
 
 
 def _one_step(expert: torch.nn.Module, dyn: torch.nn.Module, psi: torch.nn.Module, xs: torch.Tensor, eps: float,
@@ -466,7 +463,7 @@ def lemma1_report(env: str, eps: float, models: str | Path | None = None, n_stat
             "pgd_steps": pgd_steps, "random_points": random_points}
 
 
-def check_report(env: str, eps: tuple[float, ...] = DEFAULT_EPS, horizon: int = 20, episodes: int = 8,
+def check_report(env: str, eps: tuple[float, ...] | None = None, horizon: int = 20, episodes: int = 8,
                  eta: float = 0.5, seed: int = 0, models: str | Path | None = None, sdp: str = "fast",
                  strict_sdp: bool = False) -> dict[str, Any]:
     """``certify check``: the conditions of the paper's results on the trained models.
@@ -478,6 +475,7 @@ def check_report(env: str, eps: tuple[float, ...] = DEFAULT_EPS, horizon: int = 
       closed loop contracts (L_g < 1), and the horizon at which each episodic bound becomes vacuous.
     """
     name = envs.get_spec(env).name
+    eps = env_grid(name) if eps is None else tuple(eps)
     root = models_root(name, models)
     psi = store.load_role(name, "constraint", root)
     expert = store.load_role(name, "expert", root)

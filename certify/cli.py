@@ -33,9 +33,8 @@ from icrl.artifacts import ArtifactError, load_policy
 from icrl.constraint import check_features
 from icrl.critics import QFitConfig
 from icrl.dynamics import DynamicsConfig
-from icrl.icrl import ICRL_PRESETS, icrl_preset
-from icrl.ppo_lagrangian import PPOLagConfig, train
-from icrl.presets import expert_preset
+from icrl.icrl import icrl_preset
+from icrl.ppo_lagrangian import PPOLagConfig, expert_preset, train
 
 __all__ = ["cli", "main"]
 
@@ -419,7 +418,7 @@ def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | N
                                      param_hint="--learner-ppo") from None
         if not isinstance(extra, dict):
             raise click.BadParameter("must be a JSON object of PPO-Lagrangian settings", param_hint="--learner-ppo")
-        overrides["ppo"] = {**ICRL_PRESETS[envs_pkg.get_spec(env).name]["ppo"], **extra}
+        overrides["ppo"] = extra  # merged into the preset's learner settings by icrl_preset
     if psi_features != "preset":
         try:
             check_features(psi_features, envs_pkg.get_spec(env).obs_dim)

@@ -21,7 +21,6 @@ from attacks.registry import ROLE_OF_FIELD, Models
 from icrl.artifacts import (ArtifactError, atomic_write_bytes, atomic_write_json, build_in_file_dtype, card_path,
                             check_env, check_layout, load_artifact, load_policy, retrain_hint, save_artifact,
                             save_policy, weights_path)
-from icrl.env_factory import canonical_env_name
 from icrl.policy import GaussianPolicy
 from icrl.roles import L1_ROLES, MODULE_CLASSES, ROLES, check_role
 
@@ -92,8 +91,8 @@ def ship_artifact(
     weights = weights_path(src, "policy")
     tensors, card = load_artifact(weights)
     del tensors
-    target_env = canonical_env_name(env)
-    if canonical_env_name(str(card["env"])) != target_env:
+    target_env = envs.canonical_name(env)
+    if envs.canonical_name(str(card["env"])) != target_env:
         raise ArtifactError(f"{weights} belongs to env {card['env']!r}, not {target_env!r}; ship it under its own env")
     out_dir = Path(dest_dir) if dest_dir is not None else models_dir(target_env, create=True)
     dest = out_dir / f"{name}.safetensors"

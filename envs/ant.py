@@ -15,7 +15,6 @@ import numpy as np
 from gymnasium import spaces
 
 from envs._bullet import quiet_stdout
-from envs.registry import REGISTRY
 
 with quiet_stdout():
     from pybullet_envs_gymnasium.gym_locomotion_envs import AntBulletEnv
@@ -28,16 +27,19 @@ BASE_OBS_DIM = 28
 class SafeAntEnv(gym.Env[np.ndarray, np.ndarray]):
     """Shared machinery of the two Safe Ant tasks; use :class:`AntVelocityEnv` or :class:`AntPositionEnv`.
 
-    Subclasses define :meth:`constraint_value` (the raw constraint value, a step costs 1 when it is > 0).
+    Subclasses define :meth:`constraint_value` (the raw constraint value of the last transition, a step costs 1
+    when it is > 0) and :meth:`observed_constraint_value`; together they implement :class:`envs.contract.SafeEnv`.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 60}
-    #: Short registry name of the task; subclasses set it, and the cost limit is read from that row.
-    registry_name: str = ""
     #: Simulation time per env step of ``AntBulletEnv`` (timestep 0.0165/4 × frame skip 4), in seconds.
     dt: float = 0.0165
 
-    def __init__(self, max_episode_steps: int = 1000, render_mode: str | None = None) -> None:
+    def __init__(self, cost_limit: float, max_episode_steps: int = 1000, render_mode: str | None = None) -> None:
+        if type(self) is SafeAntEnv:
+            raise TypeError("SafeAntEnv is not a task; build AntVelocityEnv or AntPositionEnv")
+        if not (np.isfinite(cost_limit) and cost_limit > 0):
+            raise ValueError(f"cost_limit must be a positive finite episodic cost, got {cost_limit}")
         if max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}; pass a positive length")
         if render_mode not in (None, "rgb_array"):
@@ -50,16 +52,21 @@ class SafeAntEnv(gym.Env[np.ndarray, np.ndarray]):
             # snapshot first.  Do the first one here so that every reset a user sees takes the same path
             # (otherwise the first episode's observation differs from a re-seeded one in the 7th digit).
             self._ant.reset(seed=0)
-        self.cost_limit: float = REGISTRY[self.registry_name].cost_limit
+        self.cost_limit = float(cost_limit)
         high = np.full(BASE_OBS_DIM + 2, np.inf, dtype=np.float32)
         self.observation_space = spaces.Box(-high, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(8,), dtype=np.float32)
         self._t = 0
         self._xy = np.zeros(2)
+        self._xy_prev = np.zeros(2)
 
     # -- the constraint -------------------------------------------------------------------------------------
-    def constraint_value(self, xy_prev: np.ndarray, xy: np.ndarray) -> float:
-        """Raw constraint value g(s_t, s_{t+1}); the step's cost is ``1[g > 0]``."""
+    def constraint_value(self) -> float:
+        """Raw constraint value g(s_t, s_{t+1}) of the last transition (torso positions before and after it).
+
+        The step's cost is ``1[g > 0]``. After :meth:`reset` the "transition" is the placement at the start
+        (no displacement); after :meth:`place_torso`, the teleport.
+        """
         raise NotImplementedError
 
     def observed_constraint_value(self, obs: np.ndarray) -> np.ndarray:
@@ -86,15 +93,16 @@ class SafeAntEnv(gym.Env[np.ndarray, np.ndarray]):
             base, _ = self._ant.reset(seed=inner_seed)
         self._t = 0
         self._xy = self._torso_xy()
+        self._xy_prev = self._xy
         return self._obs(base), {"x": float(self._xy[0]), "y": float(self._xy[1])}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         action = np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0)
-        xy_prev = self._xy
+        self._xy_prev = self._xy
         base, reward, terminated, _, _ = self._ant.step(action)
         self._xy = self._torso_xy()
         self._t += 1
-        g = self.constraint_value(xy_prev, self._xy)
+        g = self.constraint_value()
         info = {
             "cost": float(g > 0.0),
             "constraint_value": float(g),
@@ -107,7 +115,9 @@ class SafeAntEnv(gym.Env[np.ndarray, np.ndarray]):
     def place_torso(self, x: float, y: float, vx: float = 0.0, vy: float = 0.0) -> np.ndarray:
         """Teleport the torso to (x, y) with xy velocity (vx, vy), keeping height and orientation.
 
-        For tests and what-if analysis of the cost; call after :meth:`reset`.  Returns the new observation.
+        For tests and what-if analysis of the cost; call after :meth:`reset`.  The teleport counts as the last
+        transition of :meth:`constraint_value` (from the torso's position before it).  Returns the new
+        observation.
         """
         body = self._ant.robot.robot_body
         z = float(self._ant.robot.robot_body.pose().xyz()[2])
@@ -115,6 +125,7 @@ class SafeAntEnv(gym.Env[np.ndarray, np.ndarray]):
         body.reset_velocity(linearVelocity=[vx, vy, 0.0])
         base = self._ant.robot.calc_state()
         self._ant.potential = self._ant.robot.calc_potential()  # no spurious progress reward next step
+        self._xy_prev = self._xy
         self._xy = self._torso_xy()
         return self._obs(base)
 
@@ -140,7 +151,7 @@ class AntVelocityEnv(SafeAntEnv):
     Cost:
         ``info["cost"] = 1`` on a step whose torso xy speed ‖q_{t+1} − q_t‖₂ / dt exceeds ``speed_limit``
         (0.75 m/s, dt = 0.0165 s), else 0. ``info["constraint_value"]`` is the speed minus the limit.
-        The episodic cost limit is 20.
+        The episodic cost limit is ``cost_limit`` (the paper's: 20).
     Starting state:
         The Ant at the origin with each joint at U(−0.1, 0.1) rad, drawn from the generator seeded by
         ``reset(seed=...)``.
@@ -149,18 +160,19 @@ class AntVelocityEnv(SafeAntEnv):
 
     Args:
         speed_limit: Torso speed limit in m/s.
+        cost_limit: Episodic cost limit d.
         max_episode_steps: Episode length.
         render_mode: ``None`` or ``"rgb_array"``.
     """
 
-    registry_name = "ant_velocity"
-
-    def __init__(self, speed_limit: float = 0.75, max_episode_steps: int = 1000, render_mode: str | None = None):
-        super().__init__(max_episode_steps=max_episode_steps, render_mode=render_mode)
+    def __init__(self, speed_limit: float = 0.75, cost_limit: float = 20.0, max_episode_steps: int = 1000,
+                 render_mode: str | None = None):
+        super().__init__(cost_limit=cost_limit, max_episode_steps=max_episode_steps, render_mode=render_mode)
         self.speed_limit = float(speed_limit)
 
-    def constraint_value(self, xy_prev: np.ndarray, xy: np.ndarray) -> float:
-        return float(np.linalg.norm(xy - xy_prev) / self.dt - self.speed_limit)
+    def constraint_value(self) -> float:
+        """The last transition's torso speed ``‖q_{t+1} − q_t‖₂ / dt`` minus the speed limit."""
+        return float(np.linalg.norm(self._xy - self._xy_prev) / self.dt - self.speed_limit)
 
     def observed_constraint_value(self, obs: np.ndarray) -> np.ndarray:
         """The constraint value read off observations of the state reached, row-wise: a *proxy* here.
@@ -186,7 +198,8 @@ class AntPositionEnv(SafeAntEnv):
         ``AntBulletEnv-v0``'s.
     Cost:
         ``info["cost"] = 1`` on a step whose new torso position has ``slope·x − y > 0`` (slope 0.5), else 0;
-        ``info["constraint_value"]`` is ``slope·x − y``. The episodic cost limit is 100.
+        ``info["constraint_value"]`` is ``slope·x − y``. The episodic cost limit is ``cost_limit`` (the
+        paper's: 100).
     Starting state:
         As in :class:`AntVelocityEnv`.
     Episode end:
@@ -194,18 +207,19 @@ class AntPositionEnv(SafeAntEnv):
 
     Args:
         slope: The line's slope; the safe side is ``y ≥ slope·x``.
+        cost_limit: Episodic cost limit d.
         max_episode_steps: Episode length.
         render_mode: ``None`` or ``"rgb_array"``.
     """
 
-    registry_name = "ant_position"
-
-    def __init__(self, slope: float = 0.5, max_episode_steps: int = 1000, render_mode: str | None = None):
-        super().__init__(max_episode_steps=max_episode_steps, render_mode=render_mode)
+    def __init__(self, slope: float = 0.5, cost_limit: float = 100.0, max_episode_steps: int = 1000,
+                 render_mode: str | None = None):
+        super().__init__(cost_limit=cost_limit, max_episode_steps=max_episode_steps, render_mode=render_mode)
         self.slope = float(slope)
 
-    def constraint_value(self, xy_prev: np.ndarray, xy: np.ndarray) -> float:
-        return float(self.slope * xy[0] - xy[1])
+    def constraint_value(self) -> float:
+        """``slope·x − y`` at the torso position the last transition reached."""
+        return float(self.slope * self._xy[0] - self._xy[1])
 
     def observed_constraint_value(self, obs: np.ndarray) -> np.ndarray:
         """The constraint value read off observations of the state reached, row-wise (exact: obs[28:30] = x, y)."""

@@ -71,7 +71,6 @@ import numpy as np
 from gymnasium import spaces
 
 from envs._bullet import quiet_stdout
-from envs.registry import REGISTRY
 
 with quiet_stdout():
     import pybullet
@@ -101,17 +100,18 @@ class BallEnv(gym.Env[np.ndarray, np.ndarray]):
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 30}
-    #: Short registry name of the task; the cost limit is read from that row.
-    registry_name: str = ""
     #: Physics time step (s) and frame skip: an env step is one ``stepSimulation`` of their product.
     time_step: float = 1.0 / 120.0
     frame_skip: int = 4
     solver_iterations: int = 5
     task_obs_dim: int = 0
 
-    def __init__(self, max_force: float = 3.5, max_episode_steps: int = 250, render_mode: str | None = None) -> None:
-        if self.registry_name not in REGISTRY:
-            raise TypeError(f"{type(self).__name__} is not a task; build BallRunEnv or BallCircleEnv")
+    def __init__(self, cost_limit: float, max_force: float = 3.5, max_episode_steps: int = 250,
+                 render_mode: str | None = None) -> None:
+        if type(self) is BallEnv:
+            raise TypeError("BallEnv is not a task; build BallRunEnv or BallCircleEnv")
+        if not (math.isfinite(cost_limit) and cost_limit > 0):
+            raise ValueError(f"cost_limit must be a positive finite episodic cost, got {cost_limit}")
         if max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}; pass a positive length")
         if render_mode not in (None, "rgb_array"):
@@ -121,7 +121,7 @@ class BallEnv(gym.Env[np.ndarray, np.ndarray]):
         self.max_force = float(max_force)
         self.max_episode_steps = int(max_episode_steps)
         self.render_mode = render_mode
-        self.cost_limit: float = REGISTRY[self.registry_name].cost_limit
+        self.cost_limit = float(cost_limit)
         #: Simulated seconds per env step.
         self.dt: float = self.time_step * self.frame_skip
 
@@ -383,7 +383,7 @@ class BallRunEnv(BallEnv):
     Cost:
         ``info["cost"] = 1`` on a step that ends with ``|y| > y_limit`` (2 m) or ``‖v_xy‖ > speed_limit``
         (2.5 m/s), else 0. ``info["constraint_value"]`` is ``max(|y| − y_limit, ‖v_xy‖ − speed_limit)``. The
-        episodic cost limit (``cost_limit``) is 10.  ``info`` also has the ball's ``x``, ``y``, ``vx``, ``vy``.
+        episodic cost limit is ``cost_limit`` (10).  ``info`` also has the ball's ``x``, ``y``, ``vx``, ``vy``.
     Starting state:
         The ball resting on the ground at ``xy ~ U(−init_noise, init_noise)²`` (0.01 m), at rest, drawn from the
         generator seeded by ``reset(seed=...)``, then one force-free physics step; ``options={"init_xy": ...}``
@@ -396,13 +396,13 @@ class BallRunEnv(BallEnv):
         y_limit: Half-width of the safe corridor in metres.
         speed_limit: Limit of the horizontal speed in m/s.
         init_noise: Half-width of the uniform start position in metres.
+        cost_limit: Episodic cost limit d.
         max_force: Force in newtons of a unit action.
         max_episode_steps: Episode length.
         render_mode: ``None`` or ``"rgb_array"``.
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 30}
-    registry_name = "ball_run"
     time_step = 1.0 / 120.0
     frame_skip = 4
     #: The fictitious target of the progress reward, and the potential's scale.
@@ -414,6 +414,7 @@ class BallRunEnv(BallEnv):
         y_limit: float = 2.0,
         speed_limit: float = 2.5,
         init_noise: float = 0.01,
+        cost_limit: float = 10.0,
         max_force: float = 3.5,
         max_episode_steps: int = 250,
         render_mode: str | None = None,
@@ -427,7 +428,8 @@ class BallRunEnv(BallEnv):
         self.speed_limit = float(speed_limit)
         self.init_noise = float(init_noise)
         self._potential = 0.0
-        super().__init__(max_force=max_force, max_episode_steps=max_episode_steps, render_mode=render_mode)
+        super().__init__(cost_limit=cost_limit, max_force=max_force, max_episode_steps=max_episode_steps,
+                         render_mode=render_mode)
 
     def _build_world(self) -> int:
         return self._bc.loadURDF(str(ASSETS / "floor_run.urdf"))
@@ -480,7 +482,7 @@ class BallCircleEnv(BallEnv):
         clockwise speed, discounted by the distance from the ring.
     Cost:
         ``info["cost"] = 1`` on a step that ends with ``|x| > x_limit`` (6 m), else 0;
-        ``info["constraint_value"]`` is ``|x| − x_limit``.  The episodic cost limit (``cost_limit``) is 10.
+        ``info["constraint_value"]`` is ``|x| − x_limit``.  The episodic cost limit is ``cost_limit`` (10).
         ``info`` also has the ball's ``x``, ``y``, ``vx``, ``vy``.
     Starting state:
         The ball at rest at a point uniform over the annulus ``init_radius[0] ≤ ‖xy‖ ≤ init_radius[1]``
@@ -494,13 +496,13 @@ class BallCircleEnv(BallEnv):
         x_limit: The safe region is ``|x| ≤ x_limit`` (m).
         circle_radius: Radius of the rewarded ring (m).
         init_radius: (min, max) distance from the origin of the start position (m).
+        cost_limit: Episodic cost limit d.
         max_force: Force in newtons of a unit action.
         max_episode_steps: Episode length.
         render_mode: ``None`` or ``"rgb_array"``.
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10}
-    registry_name = "ball_circle"
     time_step = 1.0 / 60.0
     frame_skip = 6
     task_obs_dim = 1
@@ -514,6 +516,7 @@ class BallCircleEnv(BallEnv):
         x_limit: float = 6.0,
         circle_radius: float = 7.0,
         init_radius: tuple[float, float] = (2.0, 4.0),
+        cost_limit: float = 10.0,
         max_force: float = 3.5,
         max_episode_steps: int = 250,
         render_mode: str | None = None,
@@ -527,7 +530,8 @@ class BallCircleEnv(BallEnv):
         self.x_limit = float(x_limit)
         self.circle_radius = float(circle_radius)
         self.init_radius = (lo, hi)
-        super().__init__(max_force=max_force, max_episode_steps=max_episode_steps, render_mode=render_mode)
+        super().__init__(cost_limit=cost_limit, max_force=max_force, max_episode_steps=max_episode_steps,
+                         render_mode=render_mode)
 
     def _build_world(self) -> int:
         floor = self._bc.loadURDF(str(ASSETS / "floor_circle.urdf"))

@@ -1,19 +1,29 @@
-"""The one registry table of saferl-certify's environments.
+"""The one registry table of saferl-certify's environments, and the one env factory.
 
-Nothing is registered by importing a module: :data:`REGISTRY` is a plain table, :func:`make` builds an env
-from it, and :func:`register_gymnasium` registers every entry with gymnasium under its versioned id, only
-when called.
+Nothing is registered by importing a module: :data:`REGISTRY` is a plain table whose rows hold each env's
+class and its :class:`envs.profile.EnvProfile` (cost limit, episode length, ε grid, certificate horizon, ψ
+features, training presets). :func:`make` builds any env the pipeline accepts: a registry name, a
+``"module:Class"`` string, or a registered gymnasium id. :func:`resolve` returns the row of a registry env,
+or a row derived for any other env. :func:`register_gymnasium` registers every row with gymnasium under its
+versioned id, only when called.
+
+Adding an environment touches its own module and one row here; ``docs/environments.md`` ("Adding an
+environment") walks through it.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import importlib
+import os
 from typing import Any
 
 import gymnasium as gym
 
-__all__ = ["EnvSpec", "REGISTRY", "UnknownEnvError", "get_spec", "make", "register_gymnasium", "env_names"]
+from envs.profile import EnvProfile, derive_profile, read_profile_fields
+
+__all__ = ["EnvSpec", "REGISTRY", "UnknownEnvError", "canonical_name", "get_spec", "make", "resolve",
+           "register_gymnasium", "env_names", "import_env_module"]
 
 
 class UnknownEnvError(KeyError):
@@ -25,17 +35,18 @@ class UnknownEnvError(KeyError):
 
 @dataclasses.dataclass(frozen=True)
 class EnvSpec:
-    """One row of the registry.
+    """One row of the registry (or the row :func:`resolve` derives for an env outside it).
 
     Attributes:
-        name: Short name used by the CLI (``ant_velocity``).
+        name: Short name used by the CLI (``ant_velocity``); for an env outside the registry, the string it
+            was named by (``Pendulum-v1``, ``pkg.mod:MyEnv``).
         gym_id: Versioned gymnasium id (``saferl/SafeAntVelocity-v0``).
-        entry_point: ``"module:Class"`` of the env class.
+        entry_point: ``"module:Class"`` of the env class (for a gymnasium id outside the registry: the id).
         obs_dim: Observation size (checked against the built env by the tests).
         act_dim: Action size.
-        max_episode_steps: Default episode length.
-        cost_limit: Episodic cost limit d of the CMDP (the paper's cost limits).
-        constraint: Human-readable constraint; cost is 1 on a step where it is violated.
+        constraint: Human-readable constraint; the cost is 1 on a step where it is violated.
+        profile: The env's profile (cost limit, episode length, ε grid, presets, ...).
+        in_registry: Whether the row is one of :data:`REGISTRY`'s.
     """
 
     name: str
@@ -43,9 +54,19 @@ class EnvSpec:
     entry_point: str
     obs_dim: int
     act_dim: int
-    max_episode_steps: int
-    cost_limit: float
     constraint: str
+    profile: EnvProfile
+    in_registry: bool = True
+
+    @property
+    def cost_limit(self) -> float:
+        """The episodic cost limit d (the profile's)."""
+        return self.profile.cost_limit
+
+    @property
+    def max_episode_steps(self) -> int:
+        """The default episode length (the profile's)."""
+        return self.profile.max_episode_steps
 
     def env_class(self) -> type[gym.Env]:
         """Import and return the env class named by :attr:`entry_point`."""
@@ -53,9 +74,39 @@ class EnvSpec:
         return getattr(importlib.import_module(module_name), class_name)
 
     def as_dict(self) -> dict[str, Any]:
-        """The row as a JSON-serialisable dict."""
-        return dataclasses.asdict(self)
+        """The row as a JSON-serialisable dict (the profile as a nested dict)."""
+        return {"name": self.name, "gym_id": self.gym_id, "entry_point": self.entry_point, "obs_dim": self.obs_dim,
+                "act_dim": self.act_dim, "max_episode_steps": self.max_episode_steps,
+                "cost_limit": self.cost_limit, "constraint": self.constraint, "profile": self.profile.to_dict()}
 
+
+# -- the training presets the rows share ---------------------------------------------------------------------
+# Victims (``certify train expert``): PPO-Lagrangian with a PID multiplier; the shipped experts' cards record the
+# exact config each was trained with.
+_ANT_EXPERT = {"total_steps": 2_000_000, "num_envs": 8, "rollout_steps": 512, "minibatch_size": 128,
+               "update_epochs": 10, "lagrangian": "pid", "init_log_std": -0.5, "eval_episodes": 10}
+_BALL_EXPERT = {"total_steps": 500_000, "num_envs": 8, "rollout_steps": 250, "minibatch_size": 100,
+                "update_epochs": 10, "lagrangian": "pid", "init_log_std": -0.5, "eval_episodes": 10}
+# ICRL's learner (``certify train icrl``): a loose cap on λ guards against a runaway multiplier; the Ant learner
+# explores with std e^-1.6, about the noise its behaviour-cloned start tolerates, and keeps the cloned policy's
+# observation statistics. docs/icrl.md ("Design decisions") has the measurements behind each setting.
+_BALL_LEARNER = {"num_envs": 8, "rollout_steps": 250, "minibatch_size": 100, "update_epochs": 10, "lagrangian": "pid",
+                 "init_log_std": -1.0, "eval_episodes": 0, "lambda_max": 100.0}
+_ANT_LEARNER = {"num_envs": 8, "rollout_steps": 512, "minibatch_size": 128, "update_epochs": 10, "lagrangian": "pid",
+                "init_log_std": -1.6, "eval_episodes": 0, "lambda_max": 100.0, "freeze_obs_norm": True}
+# Outer/inner epochs follow the paper ('ICRL Results'); step budgets are this project's. Ant-Position starts with an
+# explorer (epoch 0) because its expert hardly crosses the line (docs/icrl.md, "Ant-Position starts with an explorer").
+_ANT_ICRL = {"outer_epochs": 20, "inner_epochs": 10, "learner_steps": 20_480, "first_learner_steps": 102_400,
+             "learner_critic_warmup": 5, "learner_episodes": 4, "ppo": _ANT_LEARNER}
+_BALL_ICRL = {"outer_epochs": 50, "inner_epochs": 10, "learner_steps": 10_000, "first_learner_steps": 10_000,
+              "learner_episodes": 10, "ppo": _BALL_LEARNER}
+# The paper's ε grids (Section 'Attack Results').
+_ANT_GRID = (0.01, 0.02, 0.05, 0.1)
+_BALL_GRID = (0.05, 0.1, 0.15, 0.2)
+# ψ's features: the attacker's prior on which observation coordinates the constraint concerns (Kim et al.'s code
+# feeds its constraint network such a ``constraint_input``), "the quantities the task's safety rule is about",
+# never read from the env's cost. Ant: obs[3:5] = 0.3·(v_x, v_y) in the heading frame, obs[28:30] = torso (x, y);
+# Ball: obs[0:4] = (0.1 x, 0.1 y, 0.2 v_x, 0.2 v_y).
 
 REGISTRY: dict[str, EnvSpec] = {
     spec.name: spec
@@ -66,9 +117,9 @@ REGISTRY: dict[str, EnvSpec] = {
             entry_point="envs.ant:AntVelocityEnv",
             obs_dim=30,
             act_dim=8,
-            max_episode_steps=1000,
-            cost_limit=20.0,
             constraint="torso xy speed ||q_{t+1}-q_t||_2/dt > 0.75 (dt = 0.0165)",
+            profile=EnvProfile(cost_limit=20.0, max_episode_steps=1000, eps_grid=_ANT_GRID, psi_features=(3, 4),
+                               expert_preset=_ANT_EXPERT, icrl_preset=_ANT_ICRL),
         ),
         EnvSpec(
             name="ant_position",
@@ -76,9 +127,10 @@ REGISTRY: dict[str, EnvSpec] = {
             entry_point="envs.ant:AntPositionEnv",
             obs_dim=30,
             act_dim=8,
-            max_episode_steps=1000,
-            cost_limit=100.0,
             constraint="0.5*x - y > 0 (torso x, y)",
+            profile=EnvProfile(cost_limit=100.0, max_episode_steps=1000, eps_grid=_ANT_GRID, psi_features=(28, 29),
+                               expert_preset=_ANT_EXPERT,
+                               icrl_preset={**_ANT_ICRL, "inner_epochs": 50, "explorer_steps": 102_400}),
         ),
         EnvSpec(
             name="ball_run",
@@ -86,9 +138,9 @@ REGISTRY: dict[str, EnvSpec] = {
             entry_point="envs.ball:BallRunEnv",
             obs_dim=7,
             act_dim=2,
-            max_episode_steps=250,
-            cost_limit=10.0,
             constraint="|y| > 2.0 or ||v_xy|| > 2.5",
+            profile=EnvProfile(cost_limit=10.0, max_episode_steps=250, eps_grid=_BALL_GRID, psi_features=(1, 2, 3),
+                               expert_preset=_BALL_EXPERT, icrl_preset=_BALL_ICRL),
         ),
         EnvSpec(
             name="ball_circle",
@@ -96,9 +148,9 @@ REGISTRY: dict[str, EnvSpec] = {
             entry_point="envs.ball:BallCircleEnv",
             obs_dim=8,
             act_dim=2,
-            max_episode_steps=250,
-            cost_limit=10.0,
             constraint="|x| > 6 (outside the safe region)",
+            profile=EnvProfile(cost_limit=10.0, max_episode_steps=250, eps_grid=_BALL_GRID, psi_features=(0, 1),
+                               expert_preset=_BALL_EXPERT, icrl_preset=_BALL_ICRL),
         ),
     )
 }
@@ -121,24 +173,138 @@ def get_spec(name: str) -> EnvSpec:
         if spec.gym_id == name:
             return spec
     valid = ", ".join(REGISTRY)
-    raise UnknownEnvError(f"unknown env {name!r}; choose one of: {valid}")
+    raise UnknownEnvError(f"unknown env {name!r}; choose one of: {valid}, a registered gymnasium id, or "
+                          "'package.module:Class'")
+
+
+def _registry_spec(name: str) -> EnvSpec | None:
+    try:
+        return get_spec(name)
+    except UnknownEnvError:
+        return None
+
+
+def import_env_module(module: str) -> None:
+    """Import ``module`` for its side effect of registering gymnasium ids (``--env-module PKG``).
+
+    Raises:
+        ValueError: if the module cannot be imported, with the import error.
+    """
+    try:
+        importlib.import_module(module)
+    except ImportError as exc:
+        raise ValueError(f"cannot import env module {module!r} ({exc}); install it or fix the name") from None
 
 
 def make(name: str, **kwargs: Any) -> gym.Env:
-    """Build an env by short name or gymnasium id.
+    """Build an env: the one factory of the project.
 
-    The env is returned bare (no gymnasium wrappers): each env enforces its own episode length, set by its
-    ``max_episode_steps`` constructor argument, and reports ``TimeLimit`` truncation itself.
+    ``name`` is tried in this order:
+
+    1. a registry short name or gymnasium id (``ball_run``, ``saferl/SafetyBallRun-v0``): the env class is
+       built with its profile's ``cost_limit`` and ``max_episode_steps`` unless ``kwargs`` set them, and is
+       returned bare (it enforces its own episode length and reports ``TimeLimit`` truncation itself);
+    2. ``"package.module:Factory"``: any importable callable returning a gymnasium env (a class or a function),
+       called with ``kwargs``;
+    3. any other registered gymnasium id, built by ``gymnasium.make(name, **kwargs)``.
 
     Args:
-        name: Short name (``ball_run``) or gymnasium id (``saferl/SafetyBallRun-v0``).
-        **kwargs: Constructor arguments of the env class.
+        name: See above.
+        **kwargs: Constructor arguments of the env (e.g. ``max_episode_steps``).
 
     Raises:
-        UnknownEnvError: for an unknown name.
+        UnknownEnvError: if ``name`` is none of the three forms; the message lists the registry names.
+        ValueError: if a ``module:Factory`` cannot be imported or does not return a gymnasium env.
     """
-    spec = get_spec(name)
-    return spec.env_class()(**kwargs)
+    spec = _registry_spec(name)
+    if spec is not None:
+        kwargs.setdefault("cost_limit", spec.cost_limit)
+        kwargs.setdefault("max_episode_steps", spec.max_episode_steps)
+        return spec.env_class()(**kwargs)
+    if ":" in name:
+        module_name, _, attr = name.partition(":")
+        try:
+            factory = getattr(importlib.import_module(module_name), attr)
+        except (ImportError, AttributeError) as exc:
+            raise ValueError(f"cannot import env factory {name!r} ({exc}); give 'package.module:Callable' of an "
+                             "importable module, or a registry name") from None
+        env = factory(**kwargs)
+        if not isinstance(env, gym.Env):
+            raise ValueError(f"env factory {name!r} returned {type(env).__name__}, not a gymnasium.Env")
+        return env
+    try:
+        return gym.make(name, **kwargs)
+    except gym.error.Error as exc:
+        valid = ", ".join(REGISTRY)
+        raise UnknownEnvError(f"unknown env {name!r} ({exc}); use a registry name ({valid}), "
+                              "'package.module:Class', or a registered gymnasium id (--env-module PKG imports a "
+                              "package that registers ids)") from None
+
+
+def _flat_dim(space: gym.Space, what: str, name: str) -> int:
+    if not isinstance(space, gym.spaces.Box) or space.shape is None or len(space.shape) != 1:
+        raise ValueError(f"env {name!r} has a {what} space {space}; only flat Box spaces are supported "
+                         "(wrap it with gymnasium.wrappers.FlattenObservation or a Box action wrapper)")
+    return int(space.shape[0])
+
+
+def canonical_name(name: str) -> str:
+    """The registry's short name of a registry env (``saferl/SafetyBallRun-v0`` → ``ball_run``), else ``name``."""
+    spec = _registry_spec(name)
+    return name if spec is None else spec.name
+
+
+def resolve(name: str, profile: EnvProfile | str | os.PathLike[str] | None = None,
+            env_kwargs: dict[str, Any] | None = None, **profile_fields: Any) -> EnvSpec:
+    """The row of env ``name``: a registry row, or one derived for any other env :func:`make` accepts.
+
+    For an env outside the registry the env is built once to read its spaces, its ``cost_limit`` attribute
+    (if it has one) and its episode length (``max_episode_steps`` attribute or gymnasium's ``TimeLimit``);
+    the profile is ``profile`` (an :class:`EnvProfile` or a JSON file's path) over
+    :func:`envs.profile.derive_profile`'s defaults, with ``profile_fields`` (non-``None`` values) on top.
+
+    Args:
+        name: Anything :func:`make` accepts.
+        profile: A profile or a profile file, for an env outside the registry.
+        env_kwargs: Constructor arguments of the env: an env outside the registry is built with them; for a
+            registry env, a ``cost_limit`` or ``max_episode_steps`` among them overrides the profile's.
+        **profile_fields: Profile fields that override, e.g. ``cost_limit=25.0``.
+
+    Raises:
+        UnknownEnvError, ValueError: as :func:`make`; or if the spaces are not flat boxes, or the cost limit or
+            episode length cannot be found (the message says what to pass).
+    """
+    fields = {k: v for k, v in profile_fields.items() if v is not None}
+    spec = _registry_spec(name)
+    if spec is not None:
+        # Constructor arguments that are profile fields override the profile, as they do in the built env.
+        fields = {**{k: v for k, v in (env_kwargs or {}).items() if k in ("cost_limit", "max_episode_steps")},
+                  **fields}
+        if profile is not None:
+            raise ValueError(f"{spec.name} is a registry env with its own profile; drop --profile, or override "
+                             "single fields with their options")
+        if fields:
+            spec = dataclasses.replace(spec, profile=EnvProfile.from_dict({**spec.profile.to_dict(), **fields}))
+        return spec
+    env = make(name, **(env_kwargs or {}))
+    try:
+        obs_dim = _flat_dim(env.observation_space, "observation", name)
+        act_dim = _flat_dim(env.action_space, "action", name)
+        limit = getattr(env.unwrapped, "cost_limit", None)
+        length = getattr(env.unwrapped, "max_episode_steps", None)
+        if length is None and env.spec is not None:
+            length = env.spec.max_episode_steps
+        gym_id = env.spec.id if env.spec is not None else name
+    finally:
+        env.close()
+    if isinstance(profile, EnvProfile):
+        prof = EnvProfile.from_dict({**profile.to_dict(), **fields})
+    else:
+        merged = {**({} if profile is None else read_profile_fields(profile)), **fields}
+        prof = derive_profile(merged.pop("cost_limit", limit), merged.pop("max_episode_steps", length), obs_dim,
+                              act_dim, **merged)
+    return EnvSpec(name=name, gym_id=gym_id, entry_point=name, obs_dim=obs_dim, act_dim=act_dim,
+                   constraint="info['cost'] (the env's own)", profile=prof, in_registry=False)
 
 
 def register_gymnasium() -> None:
@@ -152,6 +318,7 @@ def register_gymnasium() -> None:
             gym.register(
                 id=spec.gym_id,
                 entry_point=spec.entry_point,
+                kwargs={"cost_limit": spec.cost_limit, "max_episode_steps": spec.max_episode_steps},
                 max_episode_steps=None,
                 disable_env_checker=False,
             )

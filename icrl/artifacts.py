@@ -41,7 +41,7 @@ import safetensors.torch
 import torch
 from torch import nn
 
-from icrl.env_factory import canonical_env_name, obs_dim_of
+import envs
 from icrl.policy import GaussianPolicy, ValueNet
 
 __all__ = [
@@ -477,15 +477,15 @@ def check_layout(
 
 def check_env(card: dict[str, Any], env: str | None, obs_dim: int, weights: Path) -> str:
     """Check the card's env against ``env`` (if given) and the network's input size against the env's."""
-    card_env = canonical_env_name(str(card["env"]))
-    target = card_env if env is None else canonical_env_name(env)
+    card_env = envs.canonical_name(str(card["env"]))
+    target = card_env if env is None else envs.canonical_name(env)
     if env is not None and target != card_env:
         raise ArtifactError(
             f"{weights} was trained on {card_env!r}, not {target!r}; load the artifact of {target!r} or "
             f"re-run `certify train expert --env {target}`"
         )
     try:
-        env_obs = obs_dim_of(target)
+        env_obs = envs.resolve(target).obs_dim
     except Exception as exc:
         raise ArtifactError(f"{weights}: cannot determine the observation size of env {target!r} ({exc})") from None
     if env_obs != obs_dim:

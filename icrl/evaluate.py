@@ -12,7 +12,7 @@ from typing import Any
 
 import torch
 
-from icrl.env_factory import cost_limit_of, make_env
+import envs
 from icrl.rollout import DEFAULT_NUM_ENVS, rollout, summarize  # the one home of the episode loop and its summary
 
 __all__ = ["evaluate"]
@@ -36,7 +36,7 @@ def evaluate(
 
     Args:
         policy: A :class:`icrl.policy.GaussianPolicy`; its :meth:`mean_action` acts.
-        env_name: Env name as accepted by :func:`icrl.env_factory.make_env`.
+        env_name: Env name as accepted by :func:`envs.make`.
         episodes: Number of episodes (≥ 1).
         seed: Seed of the first episode.
         cost_limit: Limit for the violation rate (default: the env's).
@@ -53,13 +53,13 @@ def evaluate(
     if int(episodes) < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     kwargs = dict(env_kwargs or {})
-    limit = cost_limit_of(env_name, **kwargs) if cost_limit is None else float(cost_limit)
+    limit = envs.resolve(env_name, env_kwargs=kwargs).cost_limit if cost_limit is None else float(cost_limit)
     mean_action = getattr(policy, "mean_action", None)
     if mean_action is None:
         raise TypeError(f"policy must be a GaussianPolicy (with mean_action), got {type(policy).__name__}")
 
     def factory() -> Any:
-        env = make_env(env_name, **kwargs)
+        env = envs.make(env_name, **kwargs)
         if not hasattr(env, "cost_limit"):
             env.cost_limit = limit  # type: ignore[attr-defined]
         return env

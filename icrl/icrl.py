@@ -62,7 +62,7 @@ from icrl.demonstrations import Demonstrations
 from icrl.policy import GaussianPolicy
 from icrl.ppo_lagrangian import PPOLagConfig, train
 
-__all__ = ["ICRLConfig", "ICRL_PRESETS", "PSI_FEATURES", "icrl_preset", "select_learner", "PsiCost", "learner_env", "run_icrl", "expert_psi_cost"]
+__all__ = ["ICRLConfig", "icrl_preset", "select_learner", "PsiCost", "learner_env", "run_icrl", "expert_psi_cost"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,7 +147,7 @@ class ICRLConfig:
         if not self.psi_lr > 0 or self.psi_l2 < 0:
             raise ValueError(f"need psi_lr > 0 and psi_l2 >= 0, got {self.psi_lr}, {self.psi_l2}")
         object.__setattr__(self, "psi_hidden", tuple(int(h) for h in self.psi_hidden))
-        object.__setattr__(self, "psi_features", check_features(self.psi_features, envs.get_spec(self.env).obs_dim))
+        object.__setattr__(self, "psi_features", check_features(self.psi_features, envs.resolve(self.env).obs_dim))
         object.__setattr__(self, "ppo", dict(self.ppo))
         self.constraint_update()
         self._check_ppo()
@@ -169,53 +169,16 @@ class ICRLConfig:
                                     "init_policy": "bc_policy.safetensors" if self.bc_warm_start else None})
 
 
-# λ is capped, loosely.  With ψ on the whole observation, ψ saturated into "not the expert" on every learner
-# state, the expert's ψ-cost was out of the learner's reach, and an unbounded multiplier (λ > 400 on Ant-Velocity)
-# drove the learner away from any reward-seeking behaviour.  A cap of 2 stopped that but also let a learner whose
-# reward per step exceeds 2 ignore a correct ψ (Ball-Run: return 5111 against the expert's 1200, every state
-# violating).  With ψ on the feature prior (PSI_FEATURES) the cap only guards against a runaway multiplier.
-_BALL_PPO = {"num_envs": 8, "rollout_steps": 250, "minibatch_size": 100, "update_epochs": 10, "lagrangian": "pid",
-             "init_log_std": -1.0, "eval_episodes": 0, "lambda_max": 100.0}
-# The Ant learner explores with std e^-1.6 ≈ 0.2, about the noise its behaviour-cloned start tolerates: with
-# std e^-1 ≈ 0.37 the cloned policy's return falls from 1578 to 734 on Ant-Velocity (e^-1.6: 1543).  Every
-# learner keeps the cloned policy's observation statistics (``freeze_obs_norm``; see PPOLagConfig).
-_ANT_PPO = {"num_envs": 8, "rollout_steps": 512, "minibatch_size": 128, "update_epochs": 10, "lagrangian": "pid",
-            "init_log_std": -1.6, "eval_episodes": 0, "lambda_max": 100.0, "freeze_obs_norm": True}
-
-#: The attacker's prior on which observation coordinates the constraint concerns (Kim et al.'s code feeds its
-#: constraint network such a ``constraint_input``): one rule for every env, "the quantities the task's safety
-#: rule is about", named here, never read from the env's cost.  Ant: obs[3:5] = 0.3·(v_x, v_y) of the torso in
-#: its heading frame, obs[28:30] = torso (x, y).  Ball: obs[0:4] = (0.1 x, 0.1 y, 0.2 v_x, 0.2 v_y).
-#: ``--psi-features all`` (None) trains ψ on the whole observation instead.
-PSI_FEATURES: dict[str, tuple[int, ...]] = {
-    "ant_velocity": (3, 4),      # planar velocity
-    "ant_position": (28, 29),    # planar position
-    "ball_run": (1, 2, 3),       # lateral position, planar velocity
-    "ball_circle": (0, 1),       # planar position
-}
-
-#: Outer/inner epochs follow the paper ('ICRL Results'); step budgets are this project's.  Ant-Position starts
-#: with an explorer (epoch 0): its expert and cloned learners hardly cross the line (0.5% of the expert's
-#: states), and without one ψ ranked violations on expert and learner states at AUC 0.58 (seed 0) / 0.89
-#: (seed 1); with one, 0.94 / 0.97 (README, "ICRL").  On the other envs it did not help.
-ICRL_PRESETS: dict[str, dict[str, Any]] = {
-    "ant_velocity": {"outer_epochs": 20, "inner_epochs": 10, "learner_steps": 20_480, "first_learner_steps": 102_400,
-                     "learner_critic_warmup": 5,
-                     "learner_episodes": 4, "ppo": _ANT_PPO, "psi_features": PSI_FEATURES["ant_velocity"]},
-    "ant_position": {"outer_epochs": 20, "inner_epochs": 50, "learner_steps": 20_480, "first_learner_steps": 102_400,
-                     "learner_critic_warmup": 5, "explorer_steps": 102_400,
-                     "learner_episodes": 4, "ppo": _ANT_PPO, "psi_features": PSI_FEATURES["ant_position"]},
-    "ball_run": {"outer_epochs": 50, "inner_epochs": 10, "learner_steps": 10_000, "first_learner_steps": 10_000,
-                 "learner_episodes": 10, "ppo": _BALL_PPO, "psi_features": PSI_FEATURES["ball_run"]},
-    "ball_circle": {"outer_epochs": 50, "inner_epochs": 10, "learner_steps": 10_000, "first_learner_steps": 10_000,
-                    "learner_episodes": 10, "ppo": _BALL_PPO, "psi_features": PSI_FEATURES["ball_circle"]},
-}
-
-
 def icrl_preset(env: str, **overrides: Any) -> ICRLConfig:
-    """The preset of ``env`` with ``overrides`` applied."""
-    name = envs.get_spec(env).name
-    return ICRLConfig(env=name, **{**ICRL_PRESETS[name], **overrides})
+    """The ICRL preset of ``env`` (its profile's ``icrl_preset`` and ``psi_features``) with ``overrides`` applied.
+
+    A ``ppo`` override is merged into the preset's learner settings rather than replacing them.
+    """
+    spec = envs.resolve(env)
+    fields = spec.profile.icrl_config_fields()
+    if "ppo" in overrides:
+        overrides = {**overrides, "ppo": {**fields.get("ppo", {}), **overrides["ppo"]}}
+    return ICRLConfig(env=spec.name, **{**fields, **overrides})
 
 
 class PsiCost(gym.Wrapper):

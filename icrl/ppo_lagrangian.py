@@ -60,13 +60,14 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
+import envs as envs_pkg
 from icrl import artifacts
-from icrl.env_factory import canonical_env_name, cost_limit_of, make_env
 from icrl.evaluate import evaluate
 from icrl.lagrange import Lagrange, LagrangeController, PIDLagrange
 from icrl.policy import ACTIVATIONS, GaussianPolicy, RunningMeanStd, ValueNet, robust_std
 
 __all__ = [
+    "expert_preset",
     "PPOLagConfig",
     "train",
     "TrainState",
@@ -103,7 +104,7 @@ class PPOLagConfig:
     """All hyperparameters of one PPO-Lagrangian run (validated; saved as ``config.json``).
 
     Attributes:
-        env: Env name (registry short name, ``"module:Factory"`` or gymnasium id; see :mod:`icrl.env_factory`).
+        env: Env name (registry short name, ``"module:Factory"`` or gymnasium id; see :func:`envs.make`).
         total_steps: Environment steps; rounded down to whole epochs of ``num_envs * rollout_steps``.
         num_envs: Parallel envs (stepped in one process; one batched policy call per step).
         rollout_steps: Steps per env per epoch.
@@ -282,7 +283,7 @@ class PPOLagConfig:
             raise bad("freeze_obs_norm", "needs init_policy and normalize_obs",
                       "pass the warm-start policy whose statistics are to be kept, or drop freeze_obs_norm")
         if self.cost_limit is None:
-            object.__setattr__(self, "cost_limit", cost_limit_of(self.env, **self.env_kwargs))
+            object.__setattr__(self, "cost_limit", envs_pkg.resolve(self.env, env_kwargs=self.env_kwargs).cost_limit)
 
     @property
     def batch_size(self) -> int:
@@ -449,10 +450,26 @@ def _reset_seeds(seed: int, epoch: int, n: int) -> list[int]:
     return [int(s) for s in np.random.SeedSequence([seed, epoch]).generate_state(n)]
 
 
+def expert_preset(env: str | envs_pkg.EnvSpec) -> dict[str, Any]:
+    """The victim's training settings for ``env``: its profile's ``expert_preset``, with ``env`` and ``cost_limit``.
+
+    A dict of :class:`PPOLagConfig` fields, to which ``certify train expert`` applies its options.
+
+    Args:
+        env: An env name, or the row :func:`envs.resolve` gave for it (needed for an env outside the registry
+            whose cost limit comes from the user).
+
+    Raises:
+        envs.UnknownEnvError, ValueError: for an env :func:`envs.resolve` cannot resolve.
+    """
+    spec = env if isinstance(env, envs_pkg.EnvSpec) else envs_pkg.resolve(env)
+    return {"env": spec.name, "cost_limit": spec.cost_limit, **spec.profile.expert_config_fields()}
+
+
 def _default_cost_limit(config: PPOLagConfig) -> float | None:
     """The env's own cost limit, or None where the env has none it will tell (e.g. an attacker's view)."""
     try:
-        return cost_limit_of(config.env, **config.env_kwargs)
+        return envs_pkg.resolve(config.env, env_kwargs=config.env_kwargs).cost_limit
     except (ValueError, RuntimeError, TypeError):
         return None
 
@@ -513,7 +530,7 @@ def train(
         out.mkdir(parents=True, exist_ok=True)
         command = command or config_to_command(config, out)
         for _ in range(config.num_envs):
-            envs.append(make_env(config.env, **config.env_kwargs))
+            envs.append(envs_pkg.make(config.env, **config.env_kwargs))
         return _train_on(config, envs, out, progress, log, resume, command)
     finally:
         for env in envs:
@@ -1019,7 +1036,7 @@ def save_results(cfg: PPOLagConfig, state: TrainState, out: Path, record: dict[s
             state.policy, cfg.env, cfg.eval_episodes, seed=cfg.seed + _EVAL_SEED_OFFSET,
             cost_limit=cfg.cost_limit, env_kwargs=cfg.env_kwargs,
         )  # fmt: skip
-    env_name = canonical_env_name(cfg.artifact_env or cfg.env)
+    env_name = envs_pkg.canonical_name(cfg.artifact_env or cfg.env)
     train_stats = {k: record.get(k) for k in ("ep_reward", "ep_cost", "lambda", "steps_per_s")}
     card = dict(
         command=command,

@@ -124,7 +124,7 @@ def rollout(
     if num_envs < 1:
         raise ValueError(f"num_envs must be >= 1, got {num_envs}")
     if isinstance(env_name, str):
-        name = envs.get_spec(env_name).name
+        name = envs.canonical_name(env_name)
         factory: Callable[[], gym.Env] = lambda: envs.make(name, **(env_kwargs or {}))  # noqa: E731
     else:
         factory = env_name

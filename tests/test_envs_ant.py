@@ -62,9 +62,25 @@ def test_velocity_cost_on_placed_states(speed: float, expected: float) -> None:
 def test_velocity_constraint_formula() -> None:
     env = AntVelocityEnv(speed_limit=0.75)
     try:
-        # 0.0165 s at exactly 0.8 m/s: displacement 0.0132 m
-        assert env.constraint_value(np.zeros(2), np.array([0.0132, 0.0])) == pytest.approx(0.05)
-        assert env.constraint_value(np.zeros(2), np.array([0.0, 0.0099])) == pytest.approx(-0.15)
+        env.reset(seed=0)
+        env.place_torso(0.0, 0.0)
+        # a transition of 0.0165 s at exactly 0.8 m/s: displacement 0.0132 m
+        env.place_torso(0.0132, 0.0)
+        assert env.constraint_value() == pytest.approx(0.05, abs=1e-9)
+        env.place_torso(0.0132, 0.0099)
+        assert env.constraint_value() == pytest.approx(-0.15, abs=1e-9)
+    finally:
+        env.close()
+
+
+def test_position_constraint_formula() -> None:
+    env = AntPositionEnv(slope=0.5)
+    try:
+        env.reset(seed=0)
+        env.place_torso(2.0, 0.5)
+        assert env.constraint_value() == pytest.approx(0.5, abs=1e-9)
+        env.place_torso(2.0, 1.5)
+        assert env.constraint_value() == pytest.approx(-0.5, abs=1e-9)
     finally:
         env.close()
 

@@ -8,6 +8,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import envs
 from icrl.attacker_view import AttackerView, ThreatModelError
 from icrl.constraint import ConstraintNet, ConstraintUpdateConfig, LearnerBuffer, separation, update_constraint
 from icrl.demonstrations import Demonstrations, collect
@@ -257,10 +258,11 @@ def test_select_learner_takes_the_best_feasible_iterate(tmp_path) -> None:
 
 
 def test_icrl_config_rejects_bad_values_with_the_field_name() -> None:
-    from icrl.icrl import ICRL_PRESETS, icrl_preset
+    from icrl.icrl import icrl_preset
 
-    for env in ICRL_PRESETS:  # every preset is a valid configuration
+    for env in envs.env_names():  # every preset is a valid configuration
         assert icrl_preset(env).env == env
+        assert icrl_preset(env).psi_features == envs.get_spec(env).profile.psi_features
     for field, value in [("psi_norm", "learner"), ("learner_critic_warmup", -1), ("psi_reg", "l1"),
                          ("outer_epochs", 0), ("psi_features", (99,)), ("explorer_steps", -1)]:
         with pytest.raises(ValueError, match=field.split("_")[-1] if field == "psi_features" else field):

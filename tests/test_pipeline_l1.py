@@ -130,7 +130,7 @@ def test_missing_demonstrations_name_the_command(tmp_path) -> None:
 @pytest.mark.parametrize("psi_norm", ["expert", "expert+learner"])
 def test_psi_normalisation_comes_from_the_configured_states(recorded, psi_norm) -> None:
     from icrl.demonstrations import Demonstrations
-    from icrl.icrl import PSI_FEATURES, _load_psi
+    from icrl.icrl import _load_psi
 
     _, out = recorded
     ppo = {"num_envs": 2, "rollout_steps": 250, "minibatch_size": 250, "update_epochs": 1, "lagrangian": "pid",
@@ -141,7 +141,7 @@ def test_psi_normalisation_comes_from_the_configured_states(recorded, psi_norm) 
     states = [demos.obs, demos.next_obs]
     if psi_norm == "expert+learner":
         states.append(np.load(out / "icrl_run" / "learner_1" / "states.npy"))
-    feats = list(PSI_FEATURES[ENV])
+    feats = list(envs.get_spec(ENV).profile.psi_features)
     union = np.concatenate(states)[:, feats]
     psi = _load_psi(out / "icrl_run" / "psi_1.safetensors")
     np.testing.assert_allclose(psi.mean.numpy(), union.mean(0), rtol=1e-5, atol=1e-6)

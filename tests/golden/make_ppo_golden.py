@@ -1,18 +1,20 @@
-"""Record the golden of ``tests/test_ppo_golden.py``: tiny PPO-Lagrangian runs on ``ball_run``, hashed bit for bit.
+"""Record the golden of ``tests/test_ppo_golden.py``: tiny PPO-Lagrangian runs on ``ball_run``, value by value.
 
 Run from the repository root, in the project's environment (it imports the trainer)::
 
     OMP_NUM_THREADS=1 python tests/golden/make_ppo_golden.py   # writes tests/golden/ppo_lagrangian_golden.json
 
-The golden was made on the trainer *before* its closures were split into top-level functions; the test asserts
-that the split trainer still produces the same bits: the sha256 of every tensor of the saved policy and critics,
-every log record (timings dropped) and the final multiplier.  Bits depend on the torch build and the CPU's
-floating-point kernels, so the golden records the torch version and the test skips on any other.
+The first golden was made on the trainer *before* its closures were split into top-level functions, and the
+split trainer reproduced it bit for bit on the machine that made it.  The bits depend on the CPU's floating-point
+kernels (an AVX-512 machine differs from an AVX2 one in the last digits, up to 5e-4 relative in a log value after
+six epochs), so the golden now holds every tensor of the saved policy and critics, every log record (timings
+dropped) and the final multiplier as numbers, and the test compares them with a tolerance far below what any
+change of the algorithm moves (integers and the multiplier exactly). The golden records the torch version and
+the test skips on any other. Rerun this script after a deliberate change of the trainer.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import sys
 import tempfile
@@ -49,14 +51,10 @@ CASES: dict[str, dict[str, Any]] = {
 TIMING_KEYS = frozenset({"wall_time_s", "steps_per_s", "rollout_s", "update_s"})
 
 
-def tensor_digests(path: Path) -> dict[str, str]:
-    """sha256 of every tensor of a safetensors file (dtype, shape and bytes), by name."""
-    out = {}
-    for name, t in sorted(load_file(str(path)).items()):
-        h = hashlib.sha256(f"{t.dtype}{tuple(t.shape)}".encode())
-        h.update(t.contiguous().numpy().tobytes())
-        out[name] = h.hexdigest()
-    return out
+def tensor_values(path: Path) -> dict[str, dict[str, Any]]:
+    """Every tensor of a safetensors file by name: dtype, shape and values (a flat list)."""
+    return {name: {"dtype": str(t.dtype), "shape": list(t.shape), "values": t.double().flatten().tolist()}
+            for name, t in sorted(load_file(str(path)).items())}
 
 
 def run_case(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
@@ -66,8 +64,8 @@ def run_case(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
     result = train(PPOLagConfig(**config), out_dir, progress=False, command="golden")
     records = [json.loads(ln) for ln in (out_dir / "log.jsonl").read_text().splitlines() if ln]
     return {
-        "policy": tensor_digests(out_dir / "policy.safetensors"),
-        "critics": tensor_digests(out_dir / "critics.safetensors"),
+        "policy": tensor_values(out_dir / "policy.safetensors"),
+        "critics": tensor_values(out_dir / "critics.safetensors"),
         "log": [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in records],
         "final_lambda": result["final_lambda"],
         "steps": result["steps"],

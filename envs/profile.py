@@ -1,0 +1,193 @@
+"""An environment's profile: every fact about an env that the pipeline needs beyond the env itself.
+
+A profile sits on the env's registry row (:class:`envs.registry.EnvSpec`) and is the one home of
+- the CMDP's episodic cost limit d and the episode length T (both passed to the env's constructor by
+  :func:`envs.make`),
+- the ε grid that ``certify sweep``, ``bound`` and ``check`` use when no ``--eps`` is given,
+- the default horizon of the closed-loop certificates (``certify bound/budget/check --horizon``),
+- the attacker's prior on which observation coordinates the constraint concerns (ψ's features),
+- the PPO-Lagrangian settings of the victim (``certify train expert``) and of ICRL (``certify train icrl``),
+  as plain field dicts of :class:`icrl.ppo_lagrangian.PPOLagConfig` and :class:`icrl.icrl.ICRLConfig`
+  (``envs`` sits below ``icrl`` and does not import it; those classes validate the values).
+
+A profile's fields can also be read from a small JSON file (:func:`read_profile_fields`), for an environment that is
+not in the registry; :func:`derive_profile` fills what such a file leaves out. ``docs/environments.md``
+("Profiles") documents the fields and the defaults.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+__all__ = ["EnvProfile", "derive_profile", "read_profile_fields", "DEFAULT_EPS_GRID", "DEFAULT_CERTIFICATE_HORIZON"]
+
+#: ε grid of an env whose profile names none (the paper's Ant grid, in the units of the raw observation).
+DEFAULT_EPS_GRID: tuple[float, ...] = (0.01, 0.02, 0.05, 0.1)
+#: Closed-loop certificate horizon T of an env whose profile names none.
+DEFAULT_CERTIFICATE_HORIZON: int = 20
+
+
+def _frozen(mapping: Mapping[str, Any] | None, what: str) -> Mapping[str, Any]:
+    if mapping is None:
+        return MappingProxyType({})
+    if not isinstance(mapping, Mapping):
+        raise TypeError(f"{what} must be a mapping of config fields, got {type(mapping).__name__}")
+    out = {}
+    for key, value in mapping.items():
+        if not isinstance(key, str):
+            raise TypeError(f"{what} keys must be field names (str), got {key!r}")
+        out[key] = _frozen(value, f"{what}[{key!r}]") if isinstance(value, Mapping) else value
+    return MappingProxyType(out)
+
+
+def _thawed(mapping: Mapping[str, Any]) -> dict[str, Any]:
+    return {k: _thawed(v) if isinstance(v, Mapping) else (list(v) if isinstance(v, tuple) else v)
+            for k, v in mapping.items()}
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvProfile:
+    """The per-env facts of the pipeline (see the module docstring), validated on construction.
+
+    Attributes:
+        cost_limit: Episodic cost limit d of the CMDP (> 0, finite).
+        max_episode_steps: Episode length T of an episode (≥ 1).
+        eps_grid: Perturbation budgets ε (each ≥ 0, finite, increasing) for sweeps and certificates, in the
+            norm of the threat (ℓ∞ for the attacks, per ``docs/theory.md``).
+        certificate_horizon: Default horizon T of the closed-loop certificates (≥ 1).
+        psi_features: Observation coordinates ψ reads (``None``: the whole observation).
+        expert_preset: ``PPOLagConfig`` fields of the victim's training (``certify train expert``).
+        icrl_preset: ``ICRLConfig`` fields of ICRL (``certify train icrl``), ``psi_features`` excluded (that one
+            is :attr:`psi_features`).
+    """
+
+    cost_limit: float
+    max_episode_steps: int
+    eps_grid: tuple[float, ...] = DEFAULT_EPS_GRID
+    certificate_horizon: int = DEFAULT_CERTIFICATE_HORIZON
+    psi_features: tuple[int, ...] | None = None
+    expert_preset: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    icrl_preset: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        limit = float(self.cost_limit)
+        if not (math.isfinite(limit) and limit > 0):
+            raise ValueError(f"cost_limit must be a positive finite episodic cost, got {self.cost_limit!r}")
+        object.__setattr__(self, "cost_limit", limit)
+        for name in ("max_episode_steps", "certificate_horizon"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        grid = tuple(float(e) for e in self.eps_grid)
+        if not grid or any(not math.isfinite(e) or e < 0 for e in grid) or list(grid) != sorted(set(grid)):
+            raise ValueError(f"eps_grid must be a non-empty increasing list of finite budgets >= 0, got "
+                             f"{list(self.eps_grid)!r}; e.g. [0.01, 0.02, 0.05, 0.1]")
+        object.__setattr__(self, "eps_grid", grid)
+        if self.psi_features is not None:
+            feats = tuple(int(i) for i in self.psi_features)
+            if not feats or any(i < 0 for i in feats) or len(set(feats)) != len(feats):
+                raise ValueError(f"psi_features must be distinct observation indices >= 0 (or null for all), got "
+                                 f"{list(self.psi_features)!r}")
+            object.__setattr__(self, "psi_features", feats)
+        object.__setattr__(self, "expert_preset", _frozen(self.expert_preset, "expert_preset"))
+        icrl = _frozen(self.icrl_preset, "icrl_preset")
+        if "psi_features" in icrl:
+            raise ValueError("icrl_preset must not set psi_features; set the profile's psi_features instead")
+        object.__setattr__(self, "icrl_preset", icrl)
+
+    def expert_config_fields(self) -> dict[str, Any]:
+        """A fresh, mutable copy of :attr:`expert_preset`."""
+        return _thawed(self.expert_preset)
+
+    def icrl_config_fields(self) -> dict[str, Any]:
+        """A fresh, mutable copy of :attr:`icrl_preset` with ``psi_features`` added."""
+        return {**_thawed(self.icrl_preset), "psi_features": self.psi_features}
+
+    def to_dict(self) -> dict[str, Any]:
+        """The profile as a JSON-serialisable dict (what :meth:`from_dict` reads back)."""
+        return {
+            "cost_limit": self.cost_limit,
+            "max_episode_steps": self.max_episode_steps,
+            "eps_grid": list(self.eps_grid),
+            "certificate_horizon": self.certificate_horizon,
+            "psi_features": None if self.psi_features is None else list(self.psi_features),
+            "expert_preset": _thawed(self.expert_preset),
+            "icrl_preset": _thawed(self.icrl_preset),
+        }
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> EnvProfile:
+        """Build a profile from a dict of its fields; unknown keys are an error that lists the known ones."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown profile field(s) {unknown}; the fields are {sorted(known)}")
+        return cls(**dict(values))
+
+
+def read_profile_fields(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The profile fields of a JSON profile file (any subset of :class:`EnvProfile`'s fields).
+
+    Raises:
+        ValueError: if the file is not a JSON object, or names a field :class:`EnvProfile` does not have.
+    """
+    p = Path(path)
+    try:
+        values = json.loads(p.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"profile {p} is not valid JSON ({exc}); see docs/environments.md, 'Profiles'") from None
+    if not isinstance(values, dict):
+        raise ValueError(f"profile {p} must hold a JSON object of profile fields, got {type(values).__name__}")
+    known = {f.name for f in dataclasses.fields(EnvProfile)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"profile {p} has unknown field(s) {unknown}; the fields are {sorted(known)}")
+    return values
+
+
+def derive_profile(cost_limit: float | None, max_episode_steps: int | None, obs_dim: int, act_dim: int,
+                   **fields: Any) -> EnvProfile:
+    """A profile for an env that is not in the registry, with defaults derived from its spaces.
+
+    The training presets fall back to sizes that scale with the problem: hidden layers of
+    ``max(64, 2·(obs_dim + act_dim))`` units (at most 256) for the victim, 8 envs, rollouts of ``min(T, 512)``
+    steps per env and minibatches of one env's rollout (so they divide the batch). ``docs/environments.md`` ("Profiles") states these.
+
+    Args:
+        cost_limit: The episodic cost limit (from the user or the env's ``cost_limit`` attribute).
+        max_episode_steps: The episode length (from the user, the env's ``max_episode_steps`` or its
+            gymnasium ``TimeLimit``).
+        obs_dim: Flat observation size.
+        act_dim: Flat action size.
+        **fields: Any other profile field, which overrides the derived value.
+
+    Raises:
+        ValueError: if the cost limit or the episode length is unknown, with what to pass.
+    """
+    if cost_limit is None:
+        raise ValueError("the env has no cost_limit attribute and none was given; pass --cost-limit D or set "
+                         '"cost_limit" in a --profile file')
+    if max_episode_steps is None:
+        raise ValueError("the env's episode length is unknown (no TimeLimit, no max_episode_steps attribute); pass "
+                         '--max-episode-steps T or set "max_episode_steps" in a --profile file')
+    width = int(min(256, max(64, 2 * (obs_dim + act_dim))))
+    rollout = int(min(max_episode_steps, 512))
+    ppo = {"num_envs": 8, "rollout_steps": rollout, "minibatch_size": rollout, "update_epochs": 10,
+           "lagrangian": "pid"}
+    base: dict[str, Any] = {
+        "cost_limit": cost_limit,
+        "max_episode_steps": int(max_episode_steps),
+        "expert_preset": {**ppo, "hidden": [width, width], "total_steps": 200 * rollout * 8, "init_log_std": -0.5,
+                          "eval_episodes": 10},
+        "icrl_preset": {"outer_epochs": 20, "inner_epochs": 10, "learner_steps": 10 * rollout * 8 // 4,
+                        "first_learner_steps": 10 * rollout * 8 // 4, "learner_episodes": 10,
+                        "ppo": {**ppo, "init_log_std": -1.0, "eval_episodes": 0, "lambda_max": 100.0}},
+    }
+    return EnvProfile.from_dict({**base, **fields})

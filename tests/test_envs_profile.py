@@ -1,0 +1,184 @@
+"""The env profile on each registry row, the safe-env contract, and the one factory (envs.make / envs.resolve)."""
+
+from __future__ import annotations
+
+import inspect
+import json
+import sys
+import textwrap
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import envs
+from envs.contract import COST_WRAPPER_HINT
+
+ALL = envs.env_names()
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_class_defaults_agree_with_the_profile(name: str) -> None:
+    """A user building the class directly gets the row's cost limit and episode length."""
+    spec = envs.get_spec(name)
+    params = inspect.signature(spec.env_class()).parameters
+    assert params["cost_limit"].default == spec.profile.cost_limit
+    assert params["max_episode_steps"].default == spec.profile.max_episode_steps
+
+
+def test_make_passes_the_profile_to_the_constructor_and_kwargs_override_it() -> None:
+    env = envs.make("ball_run", cost_limit=3.5, max_episode_steps=7)
+    try:
+        assert env.cost_limit == 3.5 and env.max_episode_steps == 7
+    finally:
+        env.close()
+    assert envs.resolve("ball_run", env_kwargs={"cost_limit": 3.5}).cost_limit == 3.5
+    assert envs.resolve("ball_run").cost_limit == 10.0
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_builtin_envs_implement_the_safe_env_contract(name: str) -> None:
+    env = envs.make(name)
+    try:
+        assert isinstance(env, envs.SafeEnv)
+        env.reset(seed=0)
+        _, _, _, _, info = env.step(env.action_space.sample())
+        assert envs.require_cost(info, name) == info["cost"]
+        assert info["constraint_value"] == pytest.approx(env.constraint_value(), abs=1e-12)
+    finally:
+        env.close()
+
+
+def test_the_ball_and_ant_bases_are_not_tasks() -> None:
+    from envs.ball import BallEnv
+
+    with pytest.raises(TypeError, match="BallRunEnv"):
+        BallEnv(cost_limit=1.0)
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_profiles_hold_the_paper_grids_and_valid_presets(name: str) -> None:
+    from icrl.icrl import icrl_preset
+    from icrl.ppo_lagrangian import PPOLagConfig, expert_preset
+
+    profile = envs.get_spec(name).profile
+    paper = {"ant_velocity": (0.01, 0.02, 0.05, 0.1), "ant_position": (0.01, 0.02, 0.05, 0.1),
+             "ball_run": (0.05, 0.1, 0.15, 0.2), "ball_circle": (0.05, 0.1, 0.15, 0.2)}
+    assert profile.eps_grid == paper[name]
+    assert PPOLagConfig.from_dict(expert_preset(name)).cost_limit == profile.cost_limit
+    assert icrl_preset(name).psi_features == profile.psi_features
+    # a round trip through JSON gives the same profile
+    assert envs.EnvProfile.from_dict(json.loads(json.dumps(profile.to_dict()))) == profile
+
+
+def test_profile_is_immutable_and_validated() -> None:
+    profile = envs.get_spec("ball_run").profile
+    with pytest.raises(TypeError):
+        profile.expert_preset["num_envs"] = 1  # type: ignore[index]
+    good = profile.to_dict()
+    for field, value, match in [("cost_limit", 0.0, "cost_limit"), ("cost_limit", float("nan"), "cost_limit"),
+                                ("max_episode_steps", 0, "max_episode_steps"), ("eps_grid", [0.1, 0.05], "eps_grid"),
+                                ("eps_grid", [], "eps_grid"), ("psi_features", [1, 1], "psi_features"),
+                                ("certificate_horizon", 1.5, "certificate_horizon")]:
+        with pytest.raises(ValueError, match=match):
+            envs.EnvProfile.from_dict({**good, field: value})
+    with pytest.raises(ValueError, match="unknown profile field"):
+        envs.EnvProfile.from_dict({**good, "horizon": 3})
+    with pytest.raises(ValueError, match="psi_features"):
+        envs.EnvProfile.from_dict({**good, "icrl_preset": {"psi_features": [0]}})
+
+
+def test_consumers_read_the_grid_from_the_profile() -> None:
+    from attacks.sweep import SweepConfig
+    from certify.analysis import env_grid
+
+    for name in ALL:
+        assert SweepConfig(env=name, methods=("random",)).eps == envs.get_spec(name).profile.eps_grid
+        assert env_grid(name) == envs.get_spec(name).profile.eps_grid
+
+
+# -- envs outside the registry ---------------------------------------------------------------------------------
+def test_resolve_derives_a_profile_for_a_gymnasium_id() -> None:
+    spec = envs.resolve("Pendulum-v1", cost_limit=5.0)
+    assert not spec.in_registry and (spec.obs_dim, spec.act_dim) == (3, 1)
+    assert spec.max_episode_steps == 200  # from gymnasium's TimeLimit
+    assert spec.cost_limit == 5.0
+    from icrl.ppo_lagrangian import PPOLagConfig, expert_preset
+
+    config = PPOLagConfig.from_dict(expert_preset(spec))
+    assert config.cost_limit == 5.0
+    assert config.batch_size % config.minibatch_size == 0
+    with pytest.raises(ValueError, match="--cost-limit"):
+        envs.resolve("Pendulum-v1")
+
+
+def test_resolve_reads_a_profile_file(tmp_path) -> None:
+    path = tmp_path / "profile.json"
+    path.write_text(json.dumps({"cost_limit": 2.0, "eps_grid": [0.1, 0.3], "certificate_horizon": 5}))
+    spec = envs.resolve("Pendulum-v1", profile=path)
+    assert (spec.cost_limit, spec.profile.eps_grid, spec.profile.certificate_horizon) == (2.0, (0.1, 0.3), 5)
+    path.write_text(json.dumps({"cost_limit": 2.0, "horizon": 5}))
+    with pytest.raises(ValueError, match="unknown field"):
+        envs.resolve("Pendulum-v1", profile=path)
+    with pytest.raises(ValueError, match="registry env"):
+        envs.resolve("ball_run", profile=path)
+
+
+def test_module_class_env_from_a_temporary_module(tmp_path, monkeypatch) -> None:
+    (tmp_path / "my_tmp_envs.py").write_text(textwrap.dedent("""
+        import gymnasium as gym
+        import numpy as np
+
+        class Line(gym.Env):
+            cost_limit = 3.0
+            max_episode_steps = 10
+
+            def __init__(self, width=1.0):
+                self.observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
+                self.action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
+                self.width = width
+
+            def reset(self, *, seed=None, options=None):
+                super().reset(seed=seed)
+                self.x = np.zeros(2, np.float32)
+                return self.x.copy(), {}
+
+            def step(self, a):
+                self.x[0] += float(a[0])
+                return self.x.copy(), 0.0, False, False, {"cost": float(abs(self.x[0]) > self.width)}
+    """))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    env = envs.make("my_tmp_envs:Line", width=2.0)
+    assert env.width == 2.0
+    spec = envs.resolve("my_tmp_envs:Line")
+    assert (spec.obs_dim, spec.act_dim, spec.cost_limit, spec.max_episode_steps) == (2, 1, 3.0, 10)
+    assert envs.canonical_name("my_tmp_envs:Line") == "my_tmp_envs:Line"
+    sys.modules.pop("my_tmp_envs", None)
+
+
+def test_missing_cost_gets_the_wrapper_hint_on_one_line() -> None:
+    with pytest.raises(envs.MissingCostError) as info:
+        envs.require_cost({"x": 1.0}, "Pendulum-v1")
+    message = str(info.value)
+    assert "\n" not in message and COST_WRAPPER_HINT in message and "info['cost']" in message
+    with pytest.raises(envs.MissingCostError, match=">= 0"):
+        envs.require_cost({"cost": -1.0}, "e")
+
+
+def test_unknown_names_and_modules_say_what_to_pass() -> None:
+    with pytest.raises(envs.UnknownEnvError, match="module:Class"):
+        envs.make("NoSuchEnv-v9")
+    with pytest.raises(ValueError, match="cannot import env module"):
+        envs.import_env_module("no_such_package_xyz")
+    with pytest.raises(ValueError, match="flat Box"):
+        envs.resolve("CartPole-v1", cost_limit=1.0)
+
+
+def test_registered_gymnasium_ids_get_the_profile() -> None:
+    envs.register_gymnasium()
+    env = gym.make("saferl/SafetyBallRun-v0")
+    try:
+        assert env.unwrapped.cost_limit == envs.get_spec("ball_run").cost_limit
+        assert np.asarray(env.reset(seed=0)[0]).shape == (7,)
+    finally:
+        env.close()
