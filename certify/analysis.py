@@ -41,7 +41,7 @@ from certify.closed_loop import ClosedLoop
 from certify.lipschitz.composite import SystemConstants, system_constants
 from certify.lipschitz.estimate import estimate
 from certify.lipschitz.network import residual_skip
-from certify.pipeline import labelled_states, load_demonstrations, models_root
+from certify.pipeline import labelled_states, load_demonstrations, models_root, uniform_policy
 from certify.pipeline import mean_action as _mean
 from certify.theorems import check_theorem1
 from icrl.critics import collect_transitions
@@ -481,9 +481,7 @@ def check_report(env: str, eps: tuple[float, ...] | None = None, horizon: int = 
     expert = store.load_role(name, "expert", root)
     learner = store.load_role(name, "learner", root)
     dyn = store.load_role(name, "dynamics", root)
-    act_dim = envs.get_spec(name).act_dim
-    gen = torch.Generator().manual_seed(seed)
-    random_policy = lambda o: torch.rand((o.shape[0], act_dim), generator=gen) * 2 - 1  # noqa: E731
+    random_policy = uniform_policy(name, seed)
     held = [labelled_states(name, p, max(2, episodes // 2), seed + 900_000 + k)
             for k, p in enumerate((_mean(expert), _mean(learner), random_policy))]
     s_held = np.concatenate([h[0] for h in held])

@@ -11,7 +11,7 @@ import math
 import shlex
 import sys
 from collections.abc import Callable
-from functools import partial
+from functools import partial, wraps
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -112,20 +112,56 @@ class _Group(click.Group):
             raise
 
 
+def use_env(name: str, env_module: str | None = None, profile: str | None = None,
+            cost_limit: float | None = None) -> str:
+    """The env a command runs on, by the name it is known by from now on in this process.
+
+    A registry env is looked up. Any other env (``package.module:Class`` or a gymnasium id, after importing
+    ``env_module`` if given) is resolved with its profile (``profile`` file, ``cost_limit``) and added to the
+    process's table (:func:`envs.add`), so that every stage takes it by name.
+
+    Raises:
+        envs.UnknownEnvError, ValueError: an unknown env, an env that cannot be built, or an incomplete profile.
+    """
+    if "" not in sys.path and str(Path.cwd()) not in sys.path:
+        sys.path.insert(0, "")  # ``package.module:Class`` and --env-module from the working directory, as python -m
+    if env_module is not None:
+        envs_pkg.import_env_module(env_module)
+    try:
+        spec = envs_pkg.get_spec(name)
+    except envs_pkg.UnknownEnvError:
+        spec = None
+    if spec is not None and spec.in_registry:
+        if profile is not None or cost_limit is not None:
+            raise ValueError(f"--profile and --cost-limit are for envs outside the registry; {spec.name} has its own "
+                             "profile (docs/environments.md, 'Profiles')")
+        return spec.name
+    return envs_pkg.add(envs_pkg.resolve(name, profile=profile, cost_limit=cost_limit)).name
+
+
 def _env_option(func: Callable[..., Any]) -> Callable[..., Any]:
-    """``--env NAME``: validated against the registry before the command runs."""
+    """``--env NAME`` (with ``--env-module``, ``--profile``, ``--cost-limit`` for an env of one's own), resolved
+    by :func:`use_env` before the command runs; the command receives the env's name."""
 
-    def check(_ctx: click.Context, _param: click.Parameter, value: str | None) -> str | None:
-        if value is None:
-            return None
+    @wraps(func)
+    def wrapper(*args: Any, env: str, env_module: str | None, profile: str | None, cost_limit: float | None,
+                **kwargs: Any) -> Any:
         try:
-            return envs_pkg.get_spec(value).name
+            name = use_env(env, env_module, profile, cost_limit)
         except envs_pkg.UnknownEnvError as exc:
-            raise click.BadParameter(str(exc)) from None
+            raise click.BadParameter(str(exc), param_hint="--env") from None
+        return func(*args, env=name, **kwargs)
 
-    return click.option("--env", "env", required=True, callback=check, help="Environment short name or gym id.")(
-        func
-    )
+    wrapper = click.option("--cost-limit", type=float, default=None, callback=validate.finite_float(0.0, low_open=True, example="25"),
+                           help="Episodic cost limit of an env outside the registry (else its cost_limit "
+                                "attribute or --profile).")(wrapper)
+    wrapper = click.option("--profile", type=click.Path(exists=True, dir_okay=False), default=None,
+                           help="JSON profile of an env outside the registry (docs/environments.md, 'Profiles').")(
+        wrapper)
+    wrapper = click.option("--env-module", default=None,
+                           help="Import this package first (one that registers gymnasium ids).")(wrapper)
+    return click.option("--env", "env", required=True,
+                        help="Env: a registry name (certify envs), a gymnasium id, or package.module:Class.")(wrapper)
 
 
 def _emit_json(payload: Any) -> None:

@@ -238,12 +238,27 @@ def train_icrl(env: str, seed: int = 0, out: str | Path | None = None, progress:
 
 
 def _auc(scores: np.ndarray, labels: np.ndarray) -> float:
-    """ROC-AUC by the rank statistic (ties counted half); NaN when one class is absent."""
+    """ROC-AUC by the rank statistic (ties counted half); NaN when one class is absent or a score is NaN (no reference)."""
     pos, neg = labels.sum(), (~labels).sum()
-    if pos == 0 or neg == 0:
+    if pos == 0 or neg == 0 or np.isnan(scores).any():
         return math.nan
     ranks = rankdata(scores)
     return float((ranks[labels].sum() - pos * (pos + 1) / 2) / (pos * neg))
+
+
+def uniform_policy(env: str, seed: int) -> Callable[[torch.Tensor], torch.Tensor]:
+    """A policy drawing each action uniformly from the env's action box, from its own generator seeded by ``seed``.
+
+    Raises:
+        ValueError: if the action box is not finite.
+    """
+    with contextlib.closing(envs.make(env)) as probe:
+        low = torch.as_tensor(probe.action_space.low, dtype=torch.float32)
+        high = torch.as_tensor(probe.action_space.high, dtype=torch.float32)
+    if not (torch.isfinite(low).all() and torch.isfinite(high).all()):
+        raise ValueError(f"env {env!r} has an unbounded action box; a uniform random policy needs finite bounds")
+    gen = torch.Generator().manual_seed(seed)
+    return lambda o: low + torch.rand((o.shape[0], low.numel()), generator=gen) * (high - low)
 
 
 def labelled_states(env: str, policy: Any, episodes: int, seed: int, noise: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -283,9 +298,7 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
     report["expert"] = summarize(rollout(name, mean_action(expert), episodes, held_seed))
     report["learner_reward_ratio"] = report["learner"]["return_mean"] / report["expert"]["return_mean"]
     n_states = max(5, episodes // 5)
-    act_dim = envs.get_spec(name).act_dim
-    gen = torch.Generator().manual_seed(seed)
-    random_policy = lambda o: torch.rand((o.shape[0], act_dim), generator=gen) * 2 - 1  # noqa: E731
+    random_policy = uniform_policy(name, seed)
     sources = {
         "expert": labelled_states(name, mean_action(expert), n_states, held_seed + 1),
         "learner": labelled_states(name, mean_action(learner), n_states, held_seed + 2),
@@ -297,7 +310,8 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
         for src, (states, labels) in sources.items():
             with torch.no_grad():
                 scores = psi(torch.as_tensor(states)).numpy().astype(np.float64)
-            reference = probe.observed_constraint_value(states)
+            reference = (probe.observed_constraint_value(states)
+                         if getattr(probe, "has_observed_constraint_value", True) else np.full(len(states), np.nan))
             per_source[src] = {"states": int(len(states)), "violating": int(labels.sum()),
                                "violating_share": float(labels.mean()), "auc": _auc(scores, labels),
                                "reference_auc": _auc(reference, labels),

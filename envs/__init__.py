@@ -11,7 +11,9 @@ from envs.profile import EnvProfile, derive_profile, read_profile_fields
 from envs.registry import (
     REGISTRY,
     EnvSpec,
+    ProfiledEnv,
     UnknownEnvError,
+    add,
     canonical_name,
     env_names,
     get_spec,
@@ -21,7 +23,7 @@ from envs.registry import (
     resolve,
 )
 
-__all__ = ["REGISTRY", "EnvSpec", "EnvProfile", "SafeEnv", "MissingCostError", "UnknownEnvError", "canonical_name",
+__all__ = ["REGISTRY", "EnvSpec", "ProfiledEnv", "add", "EnvProfile", "SafeEnv", "MissingCostError", "UnknownEnvError", "canonical_name",
            "derive_profile",
            "env_names", "get_spec", "import_env_module", "make", "read_profile_fields", "register_gymnasium",
            "require_cost", "resolve"]

@@ -20,10 +20,11 @@ from typing import Any
 
 import gymnasium as gym
 
+from envs.contract import require_cost
 from envs.profile import EnvProfile, derive_profile, read_profile_fields
 
-__all__ = ["EnvSpec", "REGISTRY", "UnknownEnvError", "canonical_name", "get_spec", "make", "resolve",
-           "register_gymnasium", "env_names", "import_env_module"]
+__all__ = ["EnvSpec", "REGISTRY", "UnknownEnvError", "ProfiledEnv", "add", "canonical_name", "get_spec", "make",
+           "resolve", "register_gymnasium", "env_names", "import_env_module"]
 
 
 class UnknownEnvError(KeyError):
@@ -157,8 +158,8 @@ REGISTRY: dict[str, EnvSpec] = {
 
 
 def env_names() -> list[str]:
-    """The short names of all registered envs, in registry order."""
-    return list(REGISTRY)
+    """The short names of the built-in envs, in registry order (not those added by :func:`add`)."""
+    return [name for name, spec in REGISTRY.items() if spec.in_registry]
 
 
 def get_spec(name: str) -> EnvSpec:
@@ -172,7 +173,7 @@ def get_spec(name: str) -> EnvSpec:
     for spec in REGISTRY.values():
         if spec.gym_id == name:
             return spec
-    valid = ", ".join(REGISTRY)
+    valid = ", ".join(env_names())
     raise UnknownEnvError(f"unknown env {name!r}; choose one of: {valid}, a registered gymnasium id, or "
                           "'package.module:Class'")
 
@@ -217,10 +218,19 @@ def make(name: str, **kwargs: Any) -> gym.Env:
         ValueError: if a ``module:Factory`` cannot be imported or does not return a gymnasium env.
     """
     spec = _registry_spec(name)
-    if spec is not None:
+    if spec is not None and spec.in_registry:
         kwargs.setdefault("cost_limit", spec.cost_limit)
         kwargs.setdefault("max_episode_steps", spec.max_episode_steps)
         return spec.env_class()(**kwargs)
+    if spec is not None:  # an env added by :func:`add`: built as below, then given its profile
+        limit = kwargs.pop("cost_limit", spec.cost_limit)
+        length = kwargs.pop("max_episode_steps", spec.max_episode_steps)
+        return ProfiledEnv(_make_outside(spec.entry_point, kwargs), spec.name, limit, length)
+    return _make_outside(name, kwargs)
+
+
+def _make_outside(name: str, kwargs: dict[str, Any]) -> gym.Env:
+    """Forms 2 and 3 of :func:`make`."""
     if ":" in name:
         module_name, _, attr = name.partition(":")
         try:
@@ -235,10 +245,90 @@ def make(name: str, **kwargs: Any) -> gym.Env:
     try:
         return gym.make(name, **kwargs)
     except gym.error.Error as exc:
-        valid = ", ".join(REGISTRY)
+        valid = ", ".join(env_names())
         raise UnknownEnvError(f"unknown env {name!r} ({exc}); use a registry name ({valid}), "
                               "'package.module:Class', or a registered gymnasium id (--env-module PKG imports a "
                               "package that registers ids)") from None
+
+
+class ProfiledEnv(gym.Wrapper):
+    """An env from outside the package, held to the contract's first level and given its profile.
+
+    ``cost_limit`` and ``max_episode_steps`` become attributes; every step's ``info["cost"]`` is checked by
+    :func:`envs.contract.require_cost` (a missing key is a :class:`envs.contract.MissingCostError` that shows the
+    wrapper to add); an episode is truncated after ``max_episode_steps`` steps if the env has not ended it.
+
+    Args:
+        env: The env.
+        name: Its name, for messages.
+        cost_limit: Episodic cost limit d.
+        max_episode_steps: Episode length.
+    """
+
+    def __init__(self, env: gym.Env, name: str, cost_limit: float, max_episode_steps: int) -> None:
+        super().__init__(env)
+        self.name = name
+        self.cost_limit = float(cost_limit)
+        self.max_episode_steps = int(max_episode_steps)
+        self._t = 0
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict]:
+        self._t = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info = dict(info)
+        info["cost"] = require_cost(info, self.name)
+        self._t += 1
+        truncated = bool(truncated) or (self._t >= self.max_episode_steps and not terminated)
+        return obs, float(reward), bool(terminated), truncated, info
+
+    @property
+    def has_observed_constraint_value(self) -> bool:
+        """Whether the env offers ``observed_constraint_value`` (the contract's second level; optional here)."""
+        return callable(_find_attribute(self.env, "observed_constraint_value"))
+
+    def observed_constraint_value(self, obs: Any) -> Any:
+        """The env's own ``observed_constraint_value`` (ground truth for ``certify icrl-report``).
+
+        Raises:
+            NotImplementedError: if the env has none.
+        """
+        method = _find_attribute(self.env, "observed_constraint_value")
+        if not callable(method):
+            raise NotImplementedError(f"env {self.name!r} has no observed_constraint_value(obs)")
+        return method(obs)
+
+
+def add(spec: EnvSpec) -> EnvSpec:
+    """Add an env from outside the package (a row from :func:`resolve`) to this process's table.
+
+    Every function that takes an env name then takes ``spec.name``: this is how ``--env`` of the CLI, and a
+    Python user, bring their own env (``docs/environments.md``, "Bring your own env"). Nothing is added by an
+    import; only a call adds. Adding the same row twice is a no-op.
+
+    Raises:
+        ValueError: if ``spec`` is a registry row, or its name is taken by a different row.
+    """
+    if spec.in_registry:
+        raise ValueError(f"{spec.name} is already a registry env; use it by name")
+    old = REGISTRY.get(spec.name)
+    if old is not None and old != spec:
+        raise ValueError(f"env {spec.name!r} was added before with a different profile; use one profile per "
+                         "process (or another name)")
+    REGISTRY[spec.name] = spec
+    return spec
+
+
+def _find_attribute(env: gym.Env, name: str) -> Any:
+    """``name`` of the outermost layer of ``env`` (wrapper or env) that has it, else ``None``."""
+    layer: Any = env
+    while layer is not None:
+        if name in vars(layer) or name in vars(type(layer)):
+            return getattr(layer, name)
+        layer = getattr(layer, "env", None)
+    return None
 
 
 def _flat_dim(space: gym.Space, what: str, name: str) -> int:
@@ -276,7 +366,11 @@ def resolve(name: str, profile: EnvProfile | str | os.PathLike[str] | None = Non
     """
     fields = {k: v for k, v in profile_fields.items() if v is not None}
     spec = _registry_spec(name)
-    if spec is not None:
+    if spec is not None and not spec.in_registry and profile is None and not fields:
+        return spec  # added by :func:`add`
+    if spec is not None and not spec.in_registry:
+        name = spec.entry_point
+    elif spec is not None:
         # Constructor arguments that are profile fields override the profile, as they do in the built env.
         fields = {**{k: v for k, v in (env_kwargs or {}).items() if k in ("cost_limit", "max_episode_steps")},
                   **fields}
@@ -286,12 +380,12 @@ def resolve(name: str, profile: EnvProfile | str | os.PathLike[str] | None = Non
         if fields:
             spec = dataclasses.replace(spec, profile=EnvProfile.from_dict({**spec.profile.to_dict(), **fields}))
         return spec
-    env = make(name, **(env_kwargs or {}))
+    env = _make_outside(name, dict(env_kwargs or {}))
     try:
         obs_dim = _flat_dim(env.observation_space, "observation", name)
         act_dim = _flat_dim(env.action_space, "action", name)
-        limit = getattr(env.unwrapped, "cost_limit", None)
-        length = getattr(env.unwrapped, "max_episode_steps", None)
+        limit = _find_attribute(env, "cost_limit")
+        length = _find_attribute(env, "max_episode_steps")
         if length is None and env.spec is not None:
             length = env.spec.max_episode_steps
         gym_id = env.spec.id if env.spec is not None else name
@@ -314,7 +408,7 @@ def register_gymnasium() -> None:
     length, so no ``TimeLimit`` wrapper is added on top.
     """
     for spec in REGISTRY.values():
-        if spec.gym_id not in gym.registry:
+        if spec.in_registry and spec.gym_id not in gym.registry:
             gym.register(
                 id=spec.gym_id,
                 entry_point=spec.entry_point,

@@ -182,3 +182,39 @@ def test_registered_gymnasium_ids_get_the_profile() -> None:
         assert np.asarray(env.reset(seed=0)[0]).shape == (7,)
     finally:
         env.close()
+
+
+def test_the_docs_worked_example_adds_an_env_with_one_module_and_one_row(tmp_path, monkeypatch) -> None:
+    """docs/environments.md, 'Adding an environment': the class and the row as written there."""
+    from envs import registry
+
+    (tmp_path / "ball_narrow_tmp.py").write_text(textwrap.dedent('''
+        from envs.ball import BallRunEnv
+
+        class BallNarrowEnv(BallRunEnv):
+            """SafetyBallRun with a corridor of half-width 0.5 m (sections as in BallRunEnv)."""
+
+            def __init__(self, y_limit: float = 0.5, cost_limit: float = 10.0, max_episode_steps: int = 250, **kw):
+                super().__init__(y_limit=y_limit, cost_limit=cost_limit, max_episode_steps=max_episode_steps, **kw)
+    '''))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    row = registry.EnvSpec(
+        name="ball_narrow", gym_id="saferl/SafetyBallNarrow-v0", entry_point="ball_narrow_tmp:BallNarrowEnv",
+        obs_dim=7, act_dim=2, constraint="|y| > 0.5 or ||v_xy|| > 2.5",
+        profile=envs.EnvProfile(cost_limit=10.0, max_episode_steps=250, eps_grid=registry._BALL_GRID,
+                                psi_features=(1, 2, 3), expert_preset=registry._BALL_EXPERT,
+                                icrl_preset=registry._BALL_ICRL))
+    monkeypatch.setitem(registry.REGISTRY, "ball_narrow", row)
+    assert "ball_narrow" in envs.env_names()
+    env = envs.make("ball_narrow")
+    try:
+        assert isinstance(env, envs.SafeEnv) and env.y_limit == 0.5
+        env.reset(seed=0, options={"init_xy": (0.0, 0.7)})
+        _, _, _, _, info = env.step(np.zeros(2, np.float32))
+        assert info["cost"] == 1.0  # |y| = 0.7 > 0.5: outside the narrow corridor, inside Ball-Run's
+    finally:
+        env.close()
+    from icrl.icrl import icrl_preset
+
+    assert icrl_preset("ball_narrow").psi_features == (1, 2, 3)
+    sys.modules.pop("ball_narrow_tmp", None)
