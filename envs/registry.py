@@ -349,7 +349,8 @@ def resolve(name: str, profile: EnvProfile | str | os.PathLike[str] | None = Non
     """The row of env ``name``: a registry row, or one derived for any other env :func:`make` accepts.
 
     For an env outside the registry the env is built once to read its spaces, its ``cost_limit`` attribute
-    (if it has one) and its episode length (``max_episode_steps`` attribute or gymnasium's ``TimeLimit``);
+    (if it has one) and its episode length (``max_episode_steps`` attribute or gymnasium's ``TimeLimit``), and
+    stepped once to check that it reports ``info["cost"]`` (:func:`envs.contract.require_cost`);
     the profile is ``profile`` (an :class:`EnvProfile` or a JSON file's path) over
     :func:`envs.profile.derive_profile`'s defaults, with ``profile_fields`` (non-``None`` values) on top.
 
@@ -363,6 +364,7 @@ def resolve(name: str, profile: EnvProfile | str | os.PathLike[str] | None = Non
     Raises:
         UnknownEnvError, ValueError: as :func:`make`; or if the spaces are not flat boxes, or the cost limit or
             episode length cannot be found (the message says what to pass).
+        envs.contract.MissingCostError: if the env's step reports no ``info["cost"]``.
     """
     fields = {k: v for k, v in profile_fields.items() if v is not None}
     spec = _registry_spec(name)
@@ -389,6 +391,9 @@ def resolve(name: str, profile: EnvProfile | str | os.PathLike[str] | None = Non
         if length is None and env.spec is not None:
             length = env.spec.max_episode_steps
         gym_id = env.spec.id if env.spec is not None else name
+        env.reset(seed=0)  # one probe step: the contract is checked before any work starts
+        env.action_space.seed(0)
+        require_cost(env.step(env.action_space.sample())[4], name)
     finally:
         env.close()
     if isinstance(profile, EnvProfile):

@@ -98,28 +98,33 @@ def test_consumers_read_the_grid_from_the_profile() -> None:
 
 
 # -- envs outside the registry ---------------------------------------------------------------------------------
-def test_resolve_derives_a_profile_for_a_gymnasium_id() -> None:
-    spec = envs.resolve("Pendulum-v1", cost_limit=5.0)
+PENDULUM = "examples.pendulum_cost:PendulumWithCost"
+
+
+def test_resolve_derives_a_profile_for_an_env_outside_the_registry() -> None:
+    spec = envs.resolve(PENDULUM)
     assert not spec.in_registry and (spec.obs_dim, spec.act_dim) == (3, 1)
-    assert spec.max_episode_steps == 200  # from gymnasium's TimeLimit
-    assert spec.cost_limit == 5.0
+    assert spec.max_episode_steps == 200 and spec.cost_limit == 15.0  # the env's attributes
+    assert envs.resolve(PENDULUM, cost_limit=5.0).cost_limit == 5.0  # an option overrides them
     from icrl.ppo_lagrangian import PPOLagConfig, expert_preset
 
     config = PPOLagConfig.from_dict(expert_preset(spec))
-    assert config.cost_limit == 5.0
-    assert config.batch_size % config.minibatch_size == 0
-    with pytest.raises(ValueError, match="--cost-limit"):
-        envs.resolve("Pendulum-v1")
+    assert config.cost_limit == 15.0 and config.batch_size % config.minibatch_size == 0
+
+
+def test_a_gymnasium_id_without_a_cost_or_a_limit_says_what_to_add() -> None:
+    with pytest.raises(envs.MissingCostError, match="WithCost"):
+        envs.resolve("Pendulum-v1", cost_limit=5.0)  # Pendulum-v1 itself reports no cost
 
 
 def test_resolve_reads_a_profile_file(tmp_path) -> None:
     path = tmp_path / "profile.json"
     path.write_text(json.dumps({"cost_limit": 2.0, "eps_grid": [0.1, 0.3], "certificate_horizon": 5}))
-    spec = envs.resolve("Pendulum-v1", profile=path)
+    spec = envs.resolve(PENDULUM, profile=path)
     assert (spec.cost_limit, spec.profile.eps_grid, spec.profile.certificate_horizon) == (2.0, (0.1, 0.3), 5)
     path.write_text(json.dumps({"cost_limit": 2.0, "horizon": 5}))
     with pytest.raises(ValueError, match="unknown field"):
-        envs.resolve("Pendulum-v1", profile=path)
+        envs.resolve(PENDULUM, profile=path)
     with pytest.raises(ValueError, match="registry env"):
         envs.resolve("ball_run", profile=path)
 
@@ -130,7 +135,6 @@ def test_module_class_env_from_a_temporary_module(tmp_path, monkeypatch) -> None
         import numpy as np
 
         class Line(gym.Env):
-            cost_limit = 3.0
             max_episode_steps = 10
 
             def __init__(self, width=1.0):
@@ -150,8 +154,22 @@ def test_module_class_env_from_a_temporary_module(tmp_path, monkeypatch) -> None
     monkeypatch.syspath_prepend(str(tmp_path))
     env = envs.make("my_tmp_envs:Line", width=2.0)
     assert env.width == 2.0
-    spec = envs.resolve("my_tmp_envs:Line")
+    with pytest.raises(ValueError, match="--cost-limit"):
+        envs.resolve("my_tmp_envs:Line")  # no cost_limit attribute, none given
+    spec = envs.resolve("my_tmp_envs:Line", cost_limit=3.0)
     assert (spec.obs_dim, spec.act_dim, spec.cost_limit, spec.max_episode_steps) == (2, 1, 3.0, 10)
+    added = envs.add(spec)
+    try:
+        env = envs.make("my_tmp_envs:Line")
+        assert isinstance(env, envs.ProfiledEnv) and env.cost_limit == 3.0
+        env.reset(seed=0)
+        for _ in range(9):
+            assert not env.step(np.ones(1, np.float32))[3]
+        assert env.step(np.ones(1, np.float32))[3]  # truncated after the profile's 10 steps
+        with pytest.raises(ValueError, match="different profile"):
+            envs.add(envs.resolve("my_tmp_envs:Line", cost_limit=4.0))
+    finally:
+        envs.REGISTRY.pop(added.name)
     assert envs.canonical_name("my_tmp_envs:Line") == "my_tmp_envs:Line"
     sys.modules.pop("my_tmp_envs", None)
 
