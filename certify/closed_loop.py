@@ -17,6 +17,7 @@ the same function).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 
@@ -24,6 +25,11 @@ import torch
 from torch import Tensor, nn
 
 __all__ = ["ClosedLoop"]
+
+
+def _deepcopy_f64(net: nn.Sequential) -> nn.Sequential:
+    """A float64 deep copy of ``net`` (the caller's network is left untouched)."""
+    return copy.deepcopy(net).to(torch.float64)
 
 
 def _f64_copy(module: nn.Module) -> nn.Module:
@@ -101,6 +107,75 @@ class ClosedLoop:
             dynamics_residual=_f64_copy(dynamics),
             constraint=_f64_copy(constraint),
         )
+
+    @classmethod
+    def from_networks(cls, policy: nn.Sequential, dynamics_residual: nn.Sequential, constraint: nn.Sequential, *,
+                      action_low: Tensor | list[float], action_high: Tensor | list[float],
+                      obs_mean: Tensor | list[float] | None = None, obs_std: Tensor | list[float] | None = None,
+                      obs_clip: float = math.inf) -> ClosedLoop:
+        """Build the loop from plain torch networks (no files, no project classes).
+
+        Args:
+            policy: π's mean on normalised observations ``(o − obs_mean) / obs_std``: an ``nn.Sequential`` of
+                ``Linear`` / ``Tanh`` / ``ReLU`` layers, ``n`` inputs, ``m`` outputs.
+            dynamics_residual: R of f̂(s, a) = s + R([s, a]) (the residual form: learn ``s' − s``), the same
+                layer kinds, ``n + m`` inputs, ``n`` outputs, on raw states and actions.
+            constraint: ψ on raw states, the same layer kinds ending in ``Sigmoid`` (so ψ ∈ (0, 1)),
+                ``n`` inputs, 1 output.
+            action_low: The action box's lower corner (length m); the deployed action is clamped to the box.
+            action_high: Its upper corner.
+            obs_mean: The policy's observation normalisation μ (default 0).
+            obs_std: σ (default 1, every entry > 0).
+            obs_clip: Clip c of the normalised observation (default: none).
+
+        Raises:
+            TypeError: if a network has a layer other than Linear / Tanh / ReLU (and ψ's final Sigmoid).
+            ValueError: if the sizes do not fit together, or σ, the box or the clip are invalid.
+        """
+        nets = {"policy": policy, "dynamics_residual": dynamics_residual, "constraint": constraint}
+        for name, net in nets.items():
+            if not isinstance(net, nn.Sequential) or not any(isinstance(l, nn.Linear) for l in net):
+                raise TypeError(f"{name} must be an nn.Sequential of Linear/Tanh/ReLU layers, got {type(net).__name__}")
+            allowed = (nn.Linear, nn.Tanh, nn.ReLU, nn.Sigmoid) if name == "constraint" else (nn.Linear, nn.Tanh,
+                                                                                                nn.ReLU)
+            bad = [type(l).__name__ for l in net if not isinstance(l, allowed)]
+            if bad or (name == "constraint" and not isinstance(net[-1], nn.Sigmoid)):
+                raise TypeError(f"{name} has layers {bad or 'without a final Sigmoid'}; use Linear, Tanh and ReLU"
+                                f"{', ending in Sigmoid' if name == 'constraint' else ''} (fold normalisations "
+                                "into the Linear layers)")
+        linears = {k: [l for l in v if isinstance(l, nn.Linear)] for k, v in nets.items()}
+        n, m = linears["policy"][0].in_features, linears["policy"][-1].out_features
+        want = {"dynamics_residual": (n + m, n), "constraint": (n, 1)}
+        for name, (i, o) in want.items():
+            got = (linears[name][0].in_features, linears[name][-1].out_features)
+            if got != (i, o):
+                raise ValueError(f"{name} maps {got[0]} -> {got[1]} features; with an n = {n} state and m = {m} "
+                                 f"action it must map {i} -> {o}")
+
+        def vec(x: Tensor | list[float] | None, default: float, size: int, what: str) -> Tensor:
+            v = torch.full((size,), default, dtype=torch.float64) if x is None else \
+                torch.as_tensor(x, dtype=torch.float64).detach().clone().reshape(-1)
+            if v.shape != (size,) or not torch.isfinite(v).all():
+                raise ValueError(f"{what} must be {size} finite numbers, got {tuple(v.shape)}")
+            return v
+
+        mean, std = vec(obs_mean, 0.0, n, "obs_mean"), vec(obs_std, 1.0, n, "obs_std")
+        low, high = vec(action_low, 0.0, m, "action_low"), vec(action_high, 0.0, m, "action_high")
+        if (std <= 0).any():
+            raise ValueError("obs_std must be > 0 in every entry")
+        if (low > high).any():
+            raise ValueError("action_low must be <= action_high in every entry")
+        if not obs_clip > 0:
+            raise ValueError(f"obs_clip must be > 0 (inf for none), got {obs_clip}")
+
+        def f64(net: nn.Sequential) -> nn.Sequential:
+            out = _deepcopy_f64(net)
+            for p in out.parameters():
+                p.requires_grad_(False)
+            return out.eval()
+
+        return cls(obs_mean=mean, obs_std=std, obs_clip=float(obs_clip), policy_net=f64(policy), action_low=low,
+                   action_high=high, dynamics_residual=f64(dynamics_residual), constraint=f64(constraint))
 
     @property
     def state_dim(self) -> int:
