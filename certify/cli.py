@@ -17,7 +17,6 @@ from typing import Any, NoReturn
 
 import click
 import torch
-from tqdm.auto import tqdm
 
 import envs as envs_pkg
 from attacks.registry import attack_names
@@ -33,6 +32,7 @@ from icrl.artifacts import ArtifactError, load_policy
 from icrl.constraint import check_features
 from icrl.critics import QFitConfig
 from icrl.dynamics import DynamicsConfig
+from icrl import progress
 from icrl.icrl import icrl_preset
 from icrl.ppo_lagrangian import PPOLagConfig, expert_preset, train
 
@@ -164,6 +164,18 @@ def _env_option(func: Callable[..., Any]) -> Callable[..., Any]:
                         help="Env: a registry name (certify envs), a gymnasium id, or package.module:Class.")(wrapper)
 
 
+def _json_flag(ctx: click.Context, _param: click.Parameter, value: bool) -> bool:
+    """``--json``: besides printing JSON, switch progress bars off when the JSON goes to a pipe or a file."""
+    stdout_isatty = getattr(sys.stdout, "isatty", None)
+    progress.quiet(bool(value) and not (stdout_isatty is not None and stdout_isatty()))
+    return value
+
+
+def _json_option(help_text: str = "Print the result as JSON.") -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """``--json``, the same option on every command (see :func:`_json_flag`)."""
+    return click.option("--json", "as_json", is_flag=True, callback=_json_flag, help=help_text)
+
+
 def _emit_json(payload: Any) -> None:
     click.echo(json.dumps(payload, indent=2, sort_keys=False))
 
@@ -176,7 +188,7 @@ def cli() -> None:
 
 
 @cli.command("envs")
-@click.option("--json", "as_json", is_flag=True, help="Print the table as JSON.")
+@_json_option("Print the table as JSON.")
 def envs_command(as_json: bool) -> None:
     """List the environments: id, gymnasium id, dimensions, episode length, cost limit, constraint."""
     rows = [spec.as_dict() for spec in envs_pkg.REGISTRY.values()]
@@ -201,7 +213,7 @@ def format_table(headers: list[str], rows: list[list[str]]) -> str:
 # -- shared options ----------------------------------------------------------------------------------------------
 def _common(func: Callable[..., Any]) -> Callable[..., Any]:
     """``--seed``, ``--models``, ``--json`` shared by the model-reading commands."""
-    func = click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")(func)
+    func = _json_option()(func)
     func = _models_option(func)
     return _seed_option(func)
 
@@ -390,7 +402,7 @@ def train_critics_command(env: str, episodes: int, updates: int, seed: int, mode
 @click.option("--bound-radius", type=float, default=0.05, show_default=True,
               callback=validate.finite_float(0.0, low_open=True, example="0.05"),
               help="Half-width R of the penalty's boxes, in units of each state and action coordinate's data std.")
-@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+@_json_option()
 @_out_option
 def train_dynamics_command(env: str, epochs: int, seed: int, jacobian_penalty: float, jacobian_noise: float,
                            min_state_std: float, bound_penalty: float, bound_radius: float, as_json: bool,
@@ -437,7 +449,7 @@ def _parse_features(ctx: click.Context, param: click.Parameter, value: str) -> A
 @click.option("--critic-updates", type=int, default=None, callback=validate.positive_int,
               help="Fitted-Q updates of the learner's Q_c^ψ (default: the preset's).")
 @_seed_option
-@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+@_json_option()
 @_out_option
 def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | None, learner_steps: int | None,
                        explorer_steps: int | None, psi_l2: float | None, psi_grad_penalty: float | None,
@@ -570,7 +582,7 @@ def sweep_command(env: str, methods: tuple[str, ...] | None, eps_list: tuple[flo
     out_dir = _out_dir(env, out, "sweep")
     _preload(env, models, validate.attack_roles(config.methods), optional=tuple(ROLES))
     root = models_root(env, models)
-    with tqdm(total=len(config.cells()), unit="cell") as bar:
+    with progress.bar(len(config.cells()), unit="cell", desc="sweep") as bar:
         run_sweep(config, out_dir, partial(load_models, root=root), backend=backend, address=address,
                   progress=lambda _name: bar.update(1), models_fingerprint=fingerprint(env, root))
     click.echo(f"wrote {out_dir}/table.md, results.csv, figure.png" + (", table3.md" if (out_dir / "table3.md").exists() else ""))

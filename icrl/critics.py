@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from icrl import progress
 from icrl.policy import build_mlp, robust_std
 
 __all__ = ["QCritic", "QFitConfig", "Transitions", "collect_transitions", "fit_q"]
@@ -211,7 +212,7 @@ def fit_q(
     target.load_state_dict(q.state_dict())
     opt = torch.optim.Adam(q.net.parameters(), lr=config.lr)
     tr = torch.as_tensor(tr_idx)
-    for _ in range(config.updates):
+    for _ in progress.bar(config.updates, unit="update", desc="fitted Q"):
         idx = tr[torch.as_tensor(rng.integers(0, len(tr), config.batch_size))]
         with torch.no_grad():
             y = x[idx] + config.gamma * not_done[idx] * target(s2[idx], a2[idx])

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from icrl import progress
 from icrl.attacker_view import AttackerView
 
 __all__ = ["Demonstrations", "collect", "FIELDS"]
@@ -114,7 +115,7 @@ def collect(
     low, high = env.action_space.low, env.action_space.high
     rows: dict[str, list] = {f: [] for f in FIELDS}
     try:
-        for i in range(episodes):
+        for i in progress.bar(episodes, unit="episode", desc="collect"):
             obs, _ = env.reset(seed=seed + i)
             done = False
             while not done:

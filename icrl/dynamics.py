@@ -37,6 +37,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from icrl import progress
 from icrl.interval import interval_width
 from icrl.policy import build_mlp, robust_std
 
@@ -303,7 +304,7 @@ def fit_dynamics(
     tr = np.flatnonzero(train_mask)
     va = torch.as_tensor(np.flatnonzero(val_mask))
     best, best_state, stale, epoch = math.inf, None, 0, 0
-    for epoch in range(1, config.epochs + 1):
+    for epoch in progress.bar(range(1, config.epochs + 1), unit="epoch", desc="f̂"):
         model.train()
         perm = torch.as_tensor(rng.permutation(tr))
         for start in range(0, len(perm), config.batch_size):

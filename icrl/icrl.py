@@ -47,6 +47,7 @@ import torch
 
 import envs
 from icrl import artifacts
+from icrl import progress as progress_bars
 from icrl.attacker_view import AttackerView
 from icrl.bc import BCConfig, behaviour_clone
 from icrl.constraint import (
@@ -344,7 +345,8 @@ def run_icrl(
 
     learner: GaussianPolicy | None = None
     first_epoch = 0 if config.explorer_steps > 0 else 1
-    for k in range(records[-1]["epoch"] + 1 if records else first_epoch, config.outer_epochs + 1):
+    for k in progress_bars.bar(range(records[-1]["epoch"] + 1 if records else first_epoch, config.outer_epochs + 1),
+                               unit="outer epoch", desc="ICRL", show=progress):
         explorer = k == 0
         # -- 1a. learner under ψ_k, limit J_ψk(π_E) ------------------------------------------------------------
         limit = expert_psi_cost(psi, demos)

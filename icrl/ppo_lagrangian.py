@@ -58,10 +58,10 @@ import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
-from tqdm.auto import tqdm
 
 import envs as envs_pkg
 from icrl import artifacts
+from icrl import progress as progress_bars
 from icrl.evaluate import evaluate
 from icrl.lagrange import Lagrange, LagrangeController, PIDLagrange
 from icrl.policy import ACTIVATIONS, GaussianPolicy, RunningMeanStd, ValueNet, robust_std
@@ -963,7 +963,7 @@ def _train_on(
     buf = Rollout.empty(cfg.rollout_steps, cfg.num_envs, obs_dim, act_dim)
 
     start_epoch = state.epoch
-    bar = tqdm(total=num_epochs * B, initial=start_epoch * B, unit="step", disable=not progress, dynamic_ncols=True)
+    bar = progress_bars.bar(num_epochs * B, initial=start_epoch * B, unit="step", desc="PPO-Lagrangian", show=progress)
     t_start = time.perf_counter()
     record: dict[str, Any] = {}
     try:
