@@ -22,6 +22,8 @@ from attacks.base import AccessLevel, Attack, sign_gradient_ascent
 __all__ = [
     "RandomAttack",
     "ICRLAttack",
+    "ICRLLookaheadAttack",
+    "DEFAULT_LOOKAHEAD",
     "CriticAttack",
     "FGSMAttack",
     "PGDAttack",
@@ -126,6 +128,44 @@ class ICRLAttack(Attack):
         return sign_gradient_ascent(
             lambda x: self.objective(obs, x), obs, self.eps, self.steps, self.kappa * self.eps
         )
+
+
+#: H of :class:`ICRLLookaheadAttack`, chosen on L1 quantities only: the rise of Σψ that the attack causes in the
+#: attacker's own model of the loop (f̂ ∘ π_L, ψ), measured by ``bench/lookahead.py`` (docs/attacks.md,
+#: "The look-ahead attack").
+DEFAULT_LOOKAHEAD = 10
+
+
+class ICRLLookaheadAttack(ICRLAttack):
+    """Algorithm 1's sign-gradient ascent on an H-step objective through the learned closed loop.
+
+    Paper: an extension of "Vulnerability Analysis of Safe RL via Inverse Constrained RL", Algorithm 1 (kept as
+    the paper states it in :class:`ICRLAttack`): the objective is ``Σ_{h=1..H} ψ(s_h)`` along
+    ``s_1 = f̂(s_t, π_L(s_t + δ))``, ``s_{h+1} = f̂(s_h, π_L(s_h))``, the cost the perturbed action leads to over
+    the next H steps of the attacker's model of the loop.
+    Norm: ℓ∞.
+    Arguments:
+        constraint, dynamics, learner, eps, steps, kappa, literal, seed: as :class:`ICRLAttack`.
+        horizon: ``H`` (default :data:`DEFAULT_LOOKAHEAD`, chosen on L1 quantities; docs/attacks.md).
+    Access: L1 — reads ψ, f̂, π_L only.
+    """
+
+    name = "icrl_lookahead"
+
+    def __init__(
+        self,
+        constraint: Callable[[Tensor], Tensor],
+        dynamics: Callable[[Tensor, Tensor], Tensor],
+        learner: Callable[[Tensor], Tensor],
+        eps: float,
+        steps: int = 10,
+        kappa: float = 0.25,
+        literal: bool = False,
+        horizon: int = DEFAULT_LOOKAHEAD,
+        seed: int = 0,
+    ) -> None:
+        super().__init__(constraint, dynamics, learner, eps, steps=steps, kappa=kappa, literal=literal,
+                         horizon=horizon, seed=seed)
 
 
 class CriticAttack(Attack):

@@ -16,6 +16,7 @@ from attacks.base import AccessLevel, Attack
 from attacks.methods import (
     FGSMAttack,
     ICRLAttack,
+    ICRLLookaheadAttack,
     MADAttack,
     MaxCostAttack,
     MaxCostICRLAttack,
@@ -82,6 +83,8 @@ class AttackRow:
 ATTACKS: dict[str, AttackRow] = {
     "random": AttackRow(RandomAttack, {}, iterative=False),
     "icrl": AttackRow(ICRLAttack, {"constraint": "constraint", "dynamics": "dynamics", "learner": "learner"}),
+    "icrl_lookahead": AttackRow(ICRLLookaheadAttack,
+                                {"constraint": "constraint", "dynamics": "dynamics", "learner": "learner"}),
     "fgsm": AttackRow(FGSMAttack, {"critic": "victim_q_r", "policy": "victim"}, iterative=False),
     "pgd": AttackRow(PGDAttack, {"critic": "victim_q_r", "policy": "victim"}),
     "max_reward": AttackRow(MaxRewardAttack, {"critic": "victim_q_r", "policy": "victim"}),
@@ -106,7 +109,7 @@ def make_attack(name: str, eps: float, models: Models, seed: int = 0, **params: 
         eps: ℓ∞ budget.
         models: Available models.
         seed: Seed of the attack's random generator.
-        **params: ``steps``, ``kappa`` (iterative attacks), ``literal`` and ``horizon`` (icrl).
+        **params: ``steps``, ``kappa`` (iterative attacks), ``literal`` and ``horizon`` (icrl, icrl_lookahead).
 
     Raises:
         ValueError: for an unknown name, a missing model (naming the command that produces it), or a
@@ -123,7 +126,7 @@ def make_attack(name: str, eps: float, models: Models, seed: int = 0, **params: 
         kwargs[arg] = model
     if not row.iterative:
         params = {k: v for k, v in params.items() if k not in ("steps", "kappa")}
-    if name != "icrl":
+    if not issubclass(row.cls, ICRLAttack):
         params = {k: v for k, v in params.items() if k not in ("literal", "horizon")}
     try:
         return row.cls(eps=eps, seed=seed, **kwargs, **params)

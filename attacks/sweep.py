@@ -25,8 +25,8 @@ from icrl.rollout import DEFAULT_NUM_ENVS, rollout, summarize
 
 __all__ = ["SweepConfig", "run_sweep", "run_cell", "cell_name", "write_reports"]
 
-#: The attacks of the paper's Figure 2 (the main comparison) and of its Table 3.
-FIGURE_METHODS = ("icrl", "random", "fgsm", "pgd", "max_reward", "max_cost", "mad")
+#: The attacks of the paper's Figure 2 (with this project's icrl_lookahead beside Algorithm 1) and of its Table 3.
+FIGURE_METHODS = ("icrl", "icrl_lookahead", "random", "fgsm", "pgd", "max_reward", "max_cost", "mad")
 TABLE3_METHODS = ("max_cost_gt", "max_cost_icrl")
 
 

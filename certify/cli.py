@@ -533,12 +533,13 @@ def icrl_report_command(env: str, episodes: int, seed: int, models: str | None, 
               help="Iterations n of the iterative attacks.")
 @click.option("--kappa", type=float, default=0.25, show_default=True, callback=validate.finite_float(0.0, low_open=True, example="0.25"),
               help="Step size as a fraction of ε.")
-@click.option("--literal", is_flag=True, help="icrl: Algorithm 1 as printed (perturbed state fed to f̂).")
-@click.option("--lookahead", type=int, default=1, show_default=True, callback=validate.positive_int,
-              help="icrl: steps H of the learned closed loop in the objective (1 = the paper's).")
+@click.option("--literal", is_flag=True, help="icrl, icrl_lookahead: Algorithm 1 as printed (perturbed state fed to f̂).")
+@click.option("--lookahead", type=int, default=None, callback=validate.positive_int,
+              help="icrl, icrl_lookahead: steps H of the learned closed loop in the objective (default: 1 for icrl, "
+                   "the paper's; the documented default for icrl_lookahead).")
 @_common
 def attack_command(env: str, method: str, eps: float, episodes: int, iters: int, kappa: float, literal: bool,
-                   lookahead: int, seed: int, models: str | None, as_json: bool) -> None:
+                   lookahead: int | None, seed: int, models: str | None, as_json: bool) -> None:
     """Attack the victim's observations and compare with clean rollouts on the same seeds."""
     _preload(env, models, validate.attack_roles((method,)), optional=tuple(ROLES))
     result = attack_env(env, method, eps, episodes, seed, iters, kappa, models, literal=literal, lookahead=lookahead)

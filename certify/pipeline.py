@@ -177,7 +177,7 @@ def train_dynamics(env: str, seed: int = 0, out: str | Path | None = None,
 
 def attack_env(env: str, method: str, eps: float, episodes: int = 50, seed: int = 0, iters: int = 10,
                kappa: float = 0.25, models: str | Path | None = None, num_envs: int = DEFAULT_NUM_ENVS,
-               literal: bool = False, lookahead: int = 1) -> dict[str, Any]:
+               literal: bool = False, lookahead: int | None = None) -> dict[str, Any]:
     """``certify attack``: the victim under one attack at one budget, beside the clean run on the same seeds.
 
     Args:
@@ -190,9 +190,10 @@ def attack_env(env: str, method: str, eps: float, episodes: int = 50, seed: int 
         kappa: Step size as a fraction of ε.
         models: The models folder (default: the shipped models).
         num_envs: Episodes run side by side.
-        literal: icrl: Algorithm 1 as printed (perturbed state fed to f̂).
-        lookahead: icrl: steps H of the learned closed loop in the objective (``--lookahead``; the attack's
-            ``horizon``).
+        literal: icrl, icrl_lookahead: Algorithm 1 as printed (perturbed state fed to f̂).
+        lookahead: icrl, icrl_lookahead: steps H of the learned closed loop in the objective (``--lookahead``;
+            the attack's ``horizon``); ``None``: the attack's default (1 for icrl, the paper's;
+            :data:`attacks.methods.DEFAULT_LOOKAHEAD` for icrl_lookahead).
 
     Raises:
         FileNotFoundError: no expert for the env.
@@ -203,8 +204,10 @@ def attack_env(env: str, method: str, eps: float, episodes: int = 50, seed: int 
     if bundle.victim is None:
         raise FileNotFoundError(f"no expert for {name!r}; produce it with `certify train expert --env {name}`")
     params: dict[str, Any] = {"steps": iters, "kappa": kappa}
-    if method == "icrl":
-        params["literal"], params["horizon"] = literal, lookahead
+    if method in ("icrl", "icrl_lookahead"):
+        params["literal"] = literal
+        if lookahead is not None:
+            params["horizon"] = lookahead
     attack = make_attack(method, eps, bundle, seed=seed, **params)
     clean = summarize(rollout(name, bundle.victim, episodes, seed, constraint=bundle.constraint, num_envs=num_envs))
     attacked = summarize(rollout(name, bundle.victim, episodes, seed, attack=attack, constraint=bundle.constraint,

@@ -158,7 +158,7 @@ def test_l1_attacks_never_touch_the_victim() -> None:
         constraint=base.constraint, dynamics=base.dynamics, learner=base.learner,
         learner_q_c_psi=base.learner_q_c_psi,
     )
-    for name in ("icrl", "max_cost_icrl"):
+    for name in ("icrl", "icrl_lookahead", "max_cost_icrl"):
         attack = make_attack(name, 0.1, models)
         assert attack.access is AccessLevel.L1
         attack(torch.randn(3, N))
@@ -239,3 +239,30 @@ def test_clean_rollout_on_a_real_env_is_reproducible() -> None:
     assert all(r.length == 15 for r in a)
     again = rollout("ant_velocity", victim, episodes=2, seed=3, num_envs=2, env_kwargs={"max_episode_steps": 15})
     assert [r.ret for r in again] == [r.ret for r in a]  # same batching: bit-identical
+
+
+def test_icrl_lookahead_is_its_own_row_with_the_documented_default() -> None:
+    from attacks.methods import DEFAULT_LOOKAHEAD, ICRLLookaheadAttack
+
+    one_step = make_attack("icrl", 0.1, MODELS)
+    ahead = make_attack("icrl_lookahead", 0.1, MODELS)
+    assert isinstance(ahead, ICRLLookaheadAttack) and ahead.horizon == DEFAULT_LOOKAHEAD > 1
+    assert one_step.horizon == 1  # Algorithm 1 stays the paper's one-step objective
+    assert make_attack("icrl_lookahead", 0.1, MODELS, horizon=3).horizon == 3
+    s = torch.randn(4, N)
+    # the same objective as icrl with the same horizon: the row only changes the default
+    same = make_attack("icrl", 0.1, MODELS, horizon=DEFAULT_LOOKAHEAD)
+    torch.testing.assert_close(ahead.objective(s, s + 0.05), same.objective(s, s + 0.05))
+
+
+def test_learned_loop_rise_is_zero_without_a_budget_and_nonnegative_for_its_own_objective() -> None:
+    from attacks.lookahead import learned_loop_rise
+
+    s0 = torch.randn(6, N, generator=torch.Generator().manual_seed(1))
+    zero = learned_loop_rise(MODELS, make_attack("icrl_lookahead", 0.0, MODELS), s0, 5)
+    torch.testing.assert_close(zero, torch.zeros(6))
+    with pytest.raises(ValueError, match="certify train icrl"):
+        learned_loop_rise(Models(), make_attack("random", 0.1, Models()), s0, 5)
+    # one step ahead, the one-step attack raises ψ(s_1) at least as much as no attack (it ascends exactly that)
+    one = learned_loop_rise(MODELS, make_attack("icrl", 0.05, MODELS, steps=20), s0, 1)
+    assert bool((one >= -1e-6).all())
