@@ -28,6 +28,7 @@ from certify.certificate import CertificateConfig
 from certify.pipeline import (attack_env, collect_demonstrations, default_out, evaluate_policy, icrl_report,
                               models_root, train_critics, train_dynamics, train_icrl)
 from certify.plots import check_plot_path, plot_certificates
+from certify.policy_import import import_policy
 from certify.store import ROLES, fingerprint, load_models, ship_artifact
 from icrl.artifacts import ArtifactError, load_policy
 from icrl.constraint import check_features
@@ -265,6 +266,40 @@ def collect_command(env: str, episodes: int, seed: int, models: str | None, as_j
     else:
         click.echo(f"wrote {path}: {card['episodes']} episodes, {card['transitions']} transitions, "
                    f"expert return {card['return_mean']:.1f}")
+
+
+# -- import ------------------------------------------------------------------------------------------------------
+@cli.command("import-policy")
+@click.argument("source", type=click.Path(exists=True, dir_okay=False))
+@click.option("--env", "env", required=True,
+              help="The env the policy runs on: a registry name, or (for this command) any gymnasium id such as "
+                   "Pendulum-v1, or 'package.module:Class'.")
+@click.option("--models", type=click.Path(file_okay=False), required=True,
+              help="Folder receiving expert.safetensors and expert.json (created if missing).")
+@click.option("--arch", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="Architecture JSON of a .pt/.pth/.safetensors state dict (schema: docs/import.md).")
+@click.option("--obs-norm", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="Observation normalisation (e.g. VecNormalize's) as .npz or .json of mean and var; a pickle is "
+                   "refused.")
+@click.option("--force", is_flag=True, help="Replace an expert already in --models.")
+@click.option("--json", "as_json", is_flag=True, help="Print what was written as JSON.")
+def import_policy_command(source: str, env: str, models: str, arch: str | None, obs_norm: str | None, force: bool,
+                          as_json: bool) -> None:
+    """Convert a Stable-Baselines3 .zip or a PyTorch state dict into the expert of --models (docs/import.md)."""
+    validate.check_out_folder(models, hint="--models")
+    command = shlex.join(["certify", "import-policy", source, "--env", env, "--models", models,
+                          *(["--arch", arch] if arch else []), *(["--obs-norm", obs_norm] if obs_norm else []),
+                          *(["--force"] if force else [])])
+    result = import_policy(source, env, models, arch=arch, obs_norm=obs_norm, force=force, command=command)
+    if as_json:
+        _emit_json(result)
+        return
+    a = result["architecture"]
+    click.echo(f"wrote {result['path']}: {result['source']['format']} "
+               f"{result['source'].get('algorithm', '')} policy for {result['env']}, {a['obs_dim']} → "
+               f"{'×'.join(map(str, a['hidden']))} ({a['activation']}) → {a['act_dim']}"
+               f"{', tanh-squashed' if a.get('squash') == 'tanh' else ''}"
+               f"{', observation normalisation folded in' if 'obs_normalization' in result['source'] else ''}")
 
 
 # -- training ----------------------------------------------------------------------------------------------------

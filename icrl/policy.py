@@ -10,7 +10,14 @@ must bound.
 
 Deployed deterministic policy::
 
-    π(o) = clip(MLP(clip((o − μ)/σ, −c, c)), a_low, a_high)
+    π(o) = clip(S(MLP(clip((o − μ)/σ, −c, c))), a_low, a_high)
+
+where the output map S is the identity (the policies this project trains) or, with ``squash="tanh"`` (imported
+SAC/TD3 actors, :mod:`certify.policy_import`), ``S(u) = m + h ⊙ tanh(u)`` with ``m = (a_high + a_low)/2``,
+``h = (a_high − a_low)/2``: the action box's centre and half-width, so S maps onto the open action box.  S is
+part of :attr:`GaussianPolicy.mean_net` (a ``Tanh`` and a fixed diagonal ``Linear``), so every consumer of the
+mean network (the Lipschitz bounds, the closed-loop propagation) sees it as two more ordinary layers; ``tanh``
+is 1-Lipschitz and the diagonal layer has norm max h, so no bound needs to treat it specially.
 
 :meth:`GaussianPolicy.as_sequential` returns the same map without the two clips as a plain
 ``nn.Sequential`` of ``Linear``/``Tanh`` (or ``ReLU``) layers, the normalisation folded into the first
@@ -30,10 +37,13 @@ import numpy as np
 import torch
 from torch import nn
 
-__all__ = ["ACTIVATIONS", "ObsNormalizer", "GaussianPolicy", "ValueNet", "RunningMeanStd", "build_mlp"]
+__all__ = ["ACTIVATIONS", "SQUASHES", "ObsNormalizer", "GaussianPolicy", "ValueNet", "RunningMeanStd", "build_mlp"]
 
 #: Hidden-layer activations the networks (and the Lipschitz code) support.
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
+
+#: Output maps of :class:`GaussianPolicy`: ``"none"`` (the identity) or ``"tanh"`` (onto the action box).
+SQUASHES = ("none", "tanh")
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
@@ -140,6 +150,9 @@ class GaussianPolicy(nn.Module):
         action_low: Lower action bounds used by :meth:`act`/:meth:`forward` (default −inf).
         action_high: Upper action bounds (default +inf).
         init_log_std: Initial value of the state-independent log standard deviation.
+        squash: Output map of the mean: ``"none"`` (default) or ``"tanh"``, ``m + h ⊙ tanh(u)`` onto the action
+            box (then both bounds must be finite; see the module docstring).  The squash layers are fixed by
+            the bounds and not trained (``requires_grad`` off).
     """
 
     def __init__(
@@ -152,8 +165,11 @@ class GaussianPolicy(nn.Module):
         action_low: Sequence[float] | np.ndarray | None = None,
         action_high: Sequence[float] | np.ndarray | None = None,
         init_log_std: float = 0.0,
+        squash: str = "none",
     ) -> None:
         super().__init__()
+        if squash not in SQUASHES:
+            raise ValueError(f"squash must be one of {list(SQUASHES)}, got {squash!r}")
         if obs_dim < 1 or act_dim < 1:
             raise ValueError(f"obs_dim and act_dim must be >= 1, got {obs_dim}, {act_dim}")
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
@@ -168,11 +184,27 @@ class GaussianPolicy(nn.Module):
             raise ValueError(f"action bounds must be two vectors of length {self.act_dim} with low <= high")
         self.register_buffer("action_low", torch.as_tensor(low, dtype=torch.float32))
         self.register_buffer("action_high", torch.as_tensor(high, dtype=torch.float32))
+        self.squash = squash
+        if squash == "tanh":
+            if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
+                raise ValueError("squash='tanh' maps onto the action box, so both action bounds must be finite; "
+                                 "pass action_low and action_high")
+            scale = nn.Linear(self.act_dim, self.act_dim)
+            with torch.no_grad():
+                scale.weight.copy_(torch.diag(torch.as_tensor((high - low) / 2.0)))
+                scale.bias.copy_(torch.as_tensor((high + low) / 2.0))
+            scale.requires_grad_(False)
+            self.mean_net.append(nn.Tanh())
+            self.mean_net.append(scale)
 
     # -- description -------------------------------------------------------------------------------------------
     def architecture(self) -> dict[str, Any]:
-        """The constructor arguments that fix the tensor layout, as JSON (stored in the artifact card)."""
-        return {
+        """The constructor arguments that fix the tensor layout, as JSON (stored in the artifact card).
+
+        A squashed policy adds ``squash`` and its action bounds (which fix the squash layer); an unsquashed
+        one's description is unchanged from before squashing existed, so every earlier card still reads.
+        """
+        arch: dict[str, Any] = {
             "class": "GaussianPolicy",
             "obs_dim": self.obs_dim,
             "act_dim": self.act_dim,
@@ -180,18 +212,25 @@ class GaussianPolicy(nn.Module):
             "activation": self.activation,
             "obs_clip": self.obs_norm.clip,
         }
+        if self.squash != "none":
+            arch.update(squash=self.squash, action_low=self.action_low.tolist(), action_high=self.action_high.tolist())
+        return arch
 
     @classmethod
     def from_architecture(cls, arch: dict[str, Any]) -> GaussianPolicy:
         """Build an (untrained) policy with the layout described by :meth:`architecture`."""
         if arch.get("class") != "GaussianPolicy":
             raise ValueError(f"architecture is for {arch.get('class')!r}, not GaussianPolicy")
+        squash = str(arch.get("squash", "none"))
+        bounds = {"action_low": arch["action_low"], "action_high": arch["action_high"]} if squash != "none" else {}
         return cls(
             obs_dim=int(arch["obs_dim"]),
             act_dim=int(arch["act_dim"]),
             hidden=arch["hidden"],
             activation=str(arch["activation"]),
             obs_clip=float(arch["obs_clip"]),
+            squash=squash,
+            **bounds,
         )
 
     # -- the maps ----------------------------------------------------------------------------------------------
@@ -200,7 +239,10 @@ class GaussianPolicy(nn.Module):
         self.obs_norm.set(mean, std)
 
     def mean_action(self, obs: torch.Tensor) -> torch.Tensor:
-        """The Gaussian's mean for raw observations ``obs`` (…, obs_dim), before any action clipping."""
+        """The Gaussian's mean for raw observations ``obs`` (…, obs_dim), before any action clipping.
+
+        With ``squash="tanh"`` the mean is already squashed onto the action box (the clip is then a no-op).
+        """
         return self.mean_net(self.obs_norm(obs))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
@@ -246,7 +288,8 @@ class GaussianPolicy(nn.Module):
         """The deterministic policy before the action clip, as a plain ``nn.Sequential`` (a copy).
 
         The normalisation is folded into the first ``Linear`` (W₁ ← W₁ diag(1/σ), b₁ ← b₁ − W₁ (μ/σ));
-        the layers are otherwise copies of :attr:`mean_net`. Two clips of the deployed policy are left out:
+        the layers are otherwise copies of :attr:`mean_net` (for a squashed policy, ending in ``Tanh`` and the
+        fixed diagonal ``Linear`` of the squash). Two clips of the deployed policy are left out:
 
         * the final action clip to ``[action_low, action_high]``;
         * the clip of the normalised observation to ``[−obs_clip, obs_clip]``, so the result equals
