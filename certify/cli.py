@@ -27,7 +27,7 @@ from certify.analysis import SDP_METHODS, bound_report, budget_report, check_rep
 from certify.certificate import CertificateConfig
 from certify.pipeline import (attack_env, collect_demonstrations, default_out, evaluate_policy, icrl_report,
                               models_root, train_critics, train_dynamics, train_icrl)
-from certify.plots import check_plot_path, plot_certificates
+from certify.plots import check_plot_path, plot_budget, plot_certificates, plot_evaluation, plot_icrl_report
 from certify.policy_import import import_policy
 from certify.store import ROLES, fingerprint, load_models, ship_artifact
 from icrl.artifacts import ArtifactError, load_policy
@@ -231,16 +231,40 @@ def _pm(summary: dict[str, Any], key: str) -> str:
     return f"{summary[key + '_mean']:.1f} ± {summary[key + '_std']:.1f}"
 
 
+def _plot_option(what: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """``--plot FILE``: draw ``what`` to FILE (PNG, or SVG by extension); the path is checked before any work."""
+
+    def check(_ctx: click.Context, _param: click.Parameter, value: str | None) -> str | None:
+        if value is not None:
+            try:
+                check_plot_path(value)
+            except ValueError as exc:
+                raise click.BadParameter(str(exc).removeprefix(f"--plot {value}: ")) from None
+        return value
+
+    return click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None, callback=check,
+                        help=f"Draw {what} to this file (PNG, or SVG by a .svg extension).")
+
+
+def _wrote_plot(plot_path: str | None, as_json: bool) -> None:
+    if plot_path is not None and not as_json:
+        click.echo(f"wrote {plot_path}")
+
+
 # -- evaluate / collect ----------------------------------------------------------------------------------------
 @cli.command("evaluate")
 @_env_option
 @click.option("--policy", type=click.Choice(["expert", "learner"]), default="expert", show_default=True)
 @click.option("--episodes", type=int, default=50, show_default=True, callback=validate.positive_int)
+@_plot_option("the cost of each episode against the cost limit")
 @_common
-def evaluate_command(env: str, policy: str, episodes: int, seed: int, models: str | None, as_json: bool) -> None:
+def evaluate_command(env: str, policy: str, episodes: int, plot_path: str | None, seed: int, models: str | None,
+                     as_json: bool) -> None:
     """Return and ground-truth cost of a policy (the paper's Table 1 for the expert, Table 2 for the learner)."""
     _preload(env, models, (policy,))
     result = evaluate_policy(env, policy, episodes, seed, models)
+    if plot_path is not None:
+        plot_evaluation(result, plot_path)
     if as_json:
         _emit_json(result)
         return
@@ -249,6 +273,7 @@ def evaluate_command(env: str, policy: str, episodes: int, seed: int, models: st
         [[env, policy, str(episodes), _pm(result, "return"), _pm(result, "cost"), f"{result['cost_limit']:g}",
           f"{100 * result['violation_rate']:.0f}%"]],
     ))
+    _wrote_plot(plot_path, as_json)
 
 
 @cli.command("collect")
@@ -484,11 +509,15 @@ def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | N
 @cli.command("icrl-report")
 @_env_option
 @click.option("--episodes", type=int, default=50, show_default=True, callback=validate.positive_int)
+@_plot_option("ψ against the true constraint on the held-out states and the ROC curve")
 @_common
-def icrl_report_command(env: str, episodes: int, seed: int, models: str | None, as_json: bool) -> None:
+def icrl_report_command(env: str, episodes: int, plot_path: str | None, seed: int, models: str | None,
+                        as_json: bool) -> None:
     """Judge the attacker's models with ground truth: learner (Table 2), ψ vs ψ* (AUC, ξ), f̂ errors."""
     _preload(env, models, ("constraint", "learner", "expert"), optional=("dynamics",))
     r = icrl_report(env, episodes, seed, models)
+    if plot_path is not None:
+        plot_icrl_report(r, plot_path)
     if as_json:
         _emit_json(r)
         return
@@ -507,6 +536,7 @@ def icrl_report_command(env: str, episodes: int, seed: int, models: str | None, 
                    f"({100 * v['violating_share']:5.1f}%)  AUC {v['auc']:.3f}  reference {v['reference_auc']:.3f}")
     if "dynamics" in r:
         click.echo(f"f̂: 1-step MSE {r['dynamics']['mse_1']:.3g}, 10-step MSE {r['dynamics']['mse_10']:.3g}")
+    _wrote_plot(plot_path, as_json)
 
 
 # -- attacks -----------------------------------------------------------------------------------------------------
@@ -688,16 +718,19 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
 @click.option("--verify", is_flag=True,
               help="Attack at ε*/2, ε*, 2ε* and find ε_found(C), the least ε at which the sequence attack reaches C.")
 @click.option("--episodes", type=int, default=8, show_default=True, callback=validate.positive_int)
+@_plot_option("the certified rise against ε with the target C and each ε* marked")
 @_certificate_options
 @_sdp_options
 @_common
-def budget_command(env: str, target_cost: float, horizon: int, verify: bool, episodes: int, alpha_steps: int,
-                   sdp: str, strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
+def budget_command(env: str, target_cost: float, horizon: int, verify: bool, episodes: int, plot_path: str | None,
+                   alpha_steps: int, sdp: str, strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
     """ε*(C) from each certificate: below ε* the rise of the episodic ψ-cost stays ≤ C."""
     _preload(env, models, _CERTIFIED_ROLES)
     config = CertificateConfig(alpha_steps=alpha_steps, seed=seed)
     r = budget_report(env, target_cost, horizon, models, seed, sdp=sdp, strict_sdp=strict_sdp, episodes=episodes,
                       verify=verify, config=config)
+    if plot_path is not None:
+        plot_budget(r, plot_path)
     if as_json:
         _emit_json(r)
         return
@@ -718,6 +751,7 @@ def budget_command(env: str, target_cost: float, horizon: int, verify: bool, epi
         ef = r["eps_found"]
         click.echo(f"ε_found(C) = {'∞ (never reached)' if ef is None else f'{ef:.4g}'}: the least ε at which the "
                    "sequence attack on f̂ reaches C")
+    _wrote_plot(plot_path, as_json)
 
 
 @cli.command("check")

@@ -42,6 +42,8 @@ __all__ = [
     "load_demonstrations",
     "train_icrl",
     "icrl_report",
+    "roc_curve",
+    "score_histogram",
     "attack_env",
     "DEMO_EPISODES",
     "HELDOUT_SEED_OFFSET",
@@ -90,12 +92,16 @@ def evaluate_policy(env: str, which: str = "expert", episodes: int = 50, seed: i
                     models: str | Path | None = None, num_envs: int = DEFAULT_NUM_ENVS) -> dict[str, Any]:
     """The paper's Table 1 (expert) / Table 2 (learner) row: return and GT cost mean ± std, violation rate.
 
+    Also each episode's cost and return (``episode_costs``, ``episode_returns``, in episode order), which
+    ``certify evaluate --plot`` draws against the cost limit.
+
     Ground truth is read here, by the evaluator.
     """
     policy = store.load_role(env, _policy_role(which), models_root(env, models))
     results = rollout(env, mean_action(policy), episodes=episodes, seed=seed, num_envs=num_envs)
     return {"env": envs.get_spec(env).name, "policy": which, "seed": seed, "cost_limit": envs.get_spec(env).cost_limit,
-            **summarize(results)}
+            **summarize(results), "episode_costs": [float(r.cost) for r in results],
+            "episode_returns": [float(r.ret) for r in results]}
 
 
 def collect_demonstrations(env: str, episodes: int = DEMO_EPISODES, seed: int = 0, models: str | Path | None = None,
@@ -246,6 +252,37 @@ def _auc(scores: np.ndarray, labels: np.ndarray) -> float:
     return float((ranks[labels].sum() - pos * (pos + 1) / 2) / (pos * neg))
 
 
+def roc_curve(scores: np.ndarray, labels: np.ndarray, max_points: int = 201) -> dict[str, list[float]]:
+    """The ROC curve of ``scores`` against boolean ``labels``: false- and true-positive rates at every threshold.
+
+    One point per distinct score (tied scores move together, so the curve's area is :func:`_auc`'s rank
+    statistic), from (0, 0) to (1, 1); thinned to at most ``max_points`` points spread evenly along the
+    thresholds (endpoints kept), which is enough to draw it.  Empty lists when one class is absent.
+    """
+    scores, labels = np.asarray(scores, dtype=np.float64), np.asarray(labels, dtype=bool)
+    pos, neg = int(labels.sum()), int((~labels).sum())
+    if pos == 0 or neg == 0:
+        return {"fpr": [], "tpr": []}
+    order = np.argsort(-scores, kind="stable")
+    s, y = scores[order], labels[order]
+    last = np.r_[np.nonzero(np.diff(s))[0], len(s) - 1]  # the last index of each group of tied scores
+    tpr = np.r_[0.0, np.cumsum(y)[last] / pos]
+    fpr = np.r_[0.0, np.cumsum(~y)[last] / neg]
+    if len(tpr) > max_points:
+        keep = np.unique(np.linspace(0, len(tpr) - 1, max_points).round().astype(int))
+        tpr, fpr = tpr[keep], fpr[keep]
+    return {"fpr": fpr.tolist(), "tpr": tpr.tolist()}
+
+
+def score_histogram(scores: np.ndarray, labels: np.ndarray, bins: int = 20) -> dict[str, list[float]]:
+    """Counts of ``scores`` in ``bins`` equal bins of [0, 1] for the states with a true ``label`` and for the rest."""
+    scores, labels = np.asarray(scores, dtype=np.float64), np.asarray(labels, dtype=bool)
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    return {"edges": edges.tolist(),
+            "violating": np.histogram(np.clip(scores[labels], 0, 1), edges)[0].astype(float).tolist(),
+            "safe": np.histogram(np.clip(scores[~labels], 0, 1), edges)[0].astype(float).tolist()}
+
+
 def labelled_states(env: str, policy: Any, episodes: int, seed: int, noise: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Next-states and the true per-step cost ψ*(s_{t+1}) along rollouts (the evaluator reads ground truth)."""
     data = collect_transitions(lambda: envs.make(env), policy, episodes, seed, noise_stds=(noise,), signals=("cost",))
@@ -269,7 +306,9 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
     * ψ against the true constraint ψ* on held-out states from expert, learner and random-policy rollouts:
       ROC-AUC (on all three, on the expert's and learner's states alone, and per source), beside the AUC of the
       true constraint value read off the same observations (the reference: 1 where the cost is a function of
-      the state reached), and quantiles of |ψ − ψ*| (Theorem 1's ξ, estimated, not a uniform bound);
+      the state reached), and quantiles of |ψ − ψ*| (Theorem 1's ξ, estimated, not a uniform bound); for
+      ``--plot``, the ROC curves of ψ and of the reference on all held-out states (``psi.roc``,
+      ``psi.reference_roc``) and histograms of ψ on the violating and the safe ones (``psi.histogram``);
     * f̂'s held-out one-step and 10-step errors on unseen expert episodes.
     """
     name = envs.get_spec(env).name
@@ -315,7 +354,9 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
     report["psi"] = {"auc": _auc(scores, labels), "auc_expert_learner": _auc(on_scores, on_labels),
                      "reference_auc": _auc(reference, labels),
                      "reference_auc_expert_learner": _auc(on_reference, on_labels), "violating": int(labels.sum()),
-                     **_xi(estimate_xi(scores, labels.astype(np.float64))), "by_source": per_source}
+                     **_xi(estimate_xi(scores, labels.astype(np.float64))), "by_source": per_source,
+                     "roc": roc_curve(scores, labels), "reference_roc": roc_curve(reference, labels),
+                     "histogram": score_histogram(scores, labels)}
     if store.role_path(name, "dynamics", root).exists():
         dyn = store.load_role(name, "dynamics", root)
         held = collect(lambda: envs.make(name), mean_action(expert), max(5, episodes // 5), held_seed + 4)
