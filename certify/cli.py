@@ -320,8 +320,8 @@ def import_policy_command(source: str, env: str, models: str, arch: str | None, 
         _emit_json(result)
         return
     a = result["architecture"]
-    click.echo(f"wrote {result['path']}: {result['source']['format']} "
-               f"{result['source'].get('algorithm', '')} policy for {result['env']}, {a['obs_dim']} → "
+    source = " ".join(filter(None, (result["source"]["format"], result["source"].get("algorithm"))))
+    click.echo(f"wrote {result['path']}: {source} policy for {result['env']}, {a['obs_dim']} → "
                f"{'×'.join(map(str, a['hidden']))} ({a['activation']}) → {a['act_dim']}"
                f"{', tanh-squashed' if a.get('squash') == 'tanh' else ''}"
                f"{', observation normalisation folded in' if 'obs_normalization' in result['source'] else ''}")

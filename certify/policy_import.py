@@ -41,6 +41,7 @@ import json
 import math
 import os
 import re
+import warnings
 import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -513,7 +514,9 @@ def _read_state_dict(path: Path) -> dict[str, torch.Tensor]:
         tensors, _ = read_safetensors(path, hint="pass a state dict saved with safetensors.torch.save_file")
         return tensors
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch warns about the pickle protocol of a file it then refuses or reads
+            warnings.simplefilter("ignore", UserWarning)
+            state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # the restricted unpickler refuses pickled modules and custom classes
         raise ImportPolicyError(f"{path} is not a plain state dict ({type(exc).__name__}); save "
                                 "torch.save(model.state_dict(), path) instead of the module (refusing to unpickle "
@@ -620,7 +623,9 @@ def import_policy(source: str | os.PathLike[str], env: str, models: str | os.Pat
     if not src.is_file():
         raise ImportPolicyError(f"policy file {src} does not exist")
     suffix = src.suffix.lower()
-    if suffix in _PICKLE_SUFFIXES or (suffix not in (".zip", ".safetensors") and _looks_like_pickle(src)):
+    # A .pt may be torch's legacy (pickle-framed) format, which torch.load(weights_only=True) reads safely; any
+    # pickle that is not a plain state dict is refused there, without running it.
+    if suffix in _PICKLE_SUFFIXES:
         raise ImportPolicyError(f"{src} is a pickle; refusing to load it (unpickling runs arbitrary code). Pass the "
                                 "SB3 .zip from model.save(), or torch.save(model.state_dict(), 'policy.pt') with "
                                 "--arch (docs/import.md)")

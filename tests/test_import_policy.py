@@ -19,6 +19,7 @@ import torch
 from click.testing import CliRunner
 from torch import nn
 
+import envs
 from certify.certificate import CertificateConfig, certify_loop
 from certify.cli import cli
 from certify.closed_loop import ClosedLoop
@@ -252,3 +253,24 @@ def test_an_unsquashed_policy_describes_itself_as_before() -> None:
     assert len(policy.mean_net) == 3
     with pytest.raises(ValueError, match="both action bounds must be finite"):
         GaussianPolicy(3, 1, (8,), squash="tanh")
+
+
+def test_an_sb3_policy_of_a_registry_env_is_the_expert_the_other_commands_use(tmp_path: Path) -> None:
+    """A SAC actor trained (briefly) on ball_run, imported with --env ball_run: same actions as SB3, and
+    `certify evaluate --models` runs it as the victim."""
+    env = envs.make("ball_run")
+    model = sb3.SAC("MlpPolicy", env, learning_starts=50, seed=0, device="cpu", policy_kwargs={"net_arch": [32, 32]})
+    model.learn(100)
+    model.save(tmp_path / "sac_ball.zip")
+    env.close()
+    models = tmp_path / "models"
+    result = _import(str(tmp_path / "sac_ball.zip"), "--env", "saferl/SafetyBallRun-v0", "--models", str(models))
+    assert result.exit_code == 0, result.stderr
+    assert json.loads(result.stdout)["env"] == "ball_run"  # the registry's short name
+    policy = load_role("ball_run", "expert", models)
+    obs = np.random.default_rng(0).normal(size=(64, 7)).astype(np.float32)
+    np.testing.assert_allclose(policy.act(obs), model.predict(obs, deterministic=True)[0], atol=1e-5, rtol=0)
+    evaluated = CliRunner().invoke(cli, ["evaluate", "--env", "ball_run", "--models", str(models), "--episodes", "1",
+                                         "--json"])
+    assert evaluated.exit_code == 0, evaluated.stderr
+    assert json.loads(evaluated.stdout)["episodes"] == 1
