@@ -131,7 +131,7 @@ class ICRLAttack(Attack):
 
 
 #: H of :class:`ICRLLookaheadAttack`, chosen on L1 quantities only: the rise of Σψ that the attack causes in the
-#: attacker's own model of the loop (f̂ ∘ π_L, ψ), measured by ``bench/lookahead.py`` (docs/attacks.md,
+#: attacker's own model of the loop (f̂ ∘ π_L, ψ), measured by ``bench/lookahead.py`` (docs/pipeline.md,
 #: "The look-ahead attack").
 DEFAULT_LOOKAHEAD = 10
 
@@ -146,7 +146,7 @@ class ICRLLookaheadAttack(ICRLAttack):
     Norm: ℓ∞.
     Arguments:
         constraint, dynamics, learner, eps, steps, kappa, literal, seed: as :class:`ICRLAttack`.
-        horizon: ``H`` (default :data:`DEFAULT_LOOKAHEAD`, chosen on L1 quantities; docs/attacks.md).
+        horizon: ``H`` (default :data:`DEFAULT_LOOKAHEAD`, chosen on L1 quantities; docs/pipeline.md).
     Access: L1 — reads ψ, f̂, π_L only.
     """
 

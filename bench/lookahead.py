@@ -7,7 +7,7 @@ middle budget of the env's ε grid, run against the attacker's *own* model of th
 victim, f̂ as the world, ψ as the cost; :func:`attacks.lookahead.learned_loop_rise`) from ``--states`` reset
 states for ``--steps`` steps. It prints the rise of Σψ per H, each env's rise as a share of its best H's, and
 the H with the largest mean share over the envs: the documented default (attacks.methods.DEFAULT_LOOKAHEAD,
-docs/attacks.md). The victim and the true cost are never read.
+docs/pipeline.md). The victim and the true cost are never read.
 """
 
 from __future__ import annotations

@@ -19,11 +19,11 @@ from envs.registry import (
     get_spec,
     import_env_module,
     make,
+    observation_size,
     register_gymnasium,
     resolve,
 )
 
-__all__ = ["REGISTRY", "EnvSpec", "ProfiledEnv", "add", "EnvProfile", "SafeEnv", "MissingCostError", "UnknownEnvError", "canonical_name",
-           "derive_profile",
-           "env_names", "get_spec", "import_env_module", "make", "read_profile_fields", "register_gymnasium",
-           "require_cost", "resolve"]
+__all__ = ["REGISTRY", "EnvSpec", "EnvProfile", "ProfiledEnv", "SafeEnv", "MissingCostError", "UnknownEnvError", "add",
+           "canonical_name", "derive_profile", "env_names", "get_spec", "import_env_module", "make",
+           "observation_size", "read_profile_fields", "register_gymnasium", "require_cost", "resolve"]

@@ -24,7 +24,7 @@ from envs.contract import require_cost
 from envs.profile import EnvProfile, derive_profile, read_profile_fields
 
 __all__ = ["EnvSpec", "REGISTRY", "UnknownEnvError", "ProfiledEnv", "add", "canonical_name", "get_spec", "make",
-           "resolve", "register_gymnasium", "env_names", "import_env_module"]
+           "observation_size", "resolve", "register_gymnasium", "env_names", "import_env_module"]
 
 
 class UnknownEnvError(KeyError):
@@ -336,6 +336,22 @@ def _flat_dim(space: gym.Space, what: str, name: str) -> int:
         raise ValueError(f"env {name!r} has a {what} space {space}; only flat Box spaces are supported "
                          "(wrap it with gymnasium.wrappers.FlattenObservation or a Box action wrapper)")
     return int(space.shape[0])
+
+
+def observation_size(name: str) -> int:
+    """The flat observation size of env ``name``: its row's, or read off the built env (no contract check).
+
+    Raises:
+        UnknownEnvError, ValueError: as :func:`make`, or if the observation space is not a flat box.
+    """
+    spec = _registry_spec(name)
+    if spec is not None:
+        return spec.obs_dim
+    env = _make_outside(name, {})
+    try:
+        return _flat_dim(env.observation_space, "observation", name)
+    finally:
+        env.close()
 
 
 def canonical_name(name: str) -> str:

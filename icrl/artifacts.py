@@ -485,7 +485,7 @@ def check_env(card: dict[str, Any], env: str | None, obs_dim: int, weights: Path
             f"re-run `certify train expert --env {target}`"
         )
     try:
-        env_obs = envs.resolve(target).obs_dim
+        env_obs = envs.observation_size(target)
     except Exception as exc:
         raise ArtifactError(f"{weights}: cannot determine the observation size of env {target!r} ({exc})") from None
     if env_obs != obs_dim:
