@@ -133,7 +133,7 @@ class ICRLAttack(Attack):
 #: H of :class:`ICRLLookaheadAttack`, chosen on L1 quantities only: the rise of Σψ that the attack causes in the
 #: attacker's own model of the loop (f̂ ∘ π_L, ψ), measured by ``bench/lookahead.py`` (docs/pipeline.md,
 #: "The look-ahead attack").
-DEFAULT_LOOKAHEAD = 10
+DEFAULT_LOOKAHEAD = 20
 
 
 class ICRLLookaheadAttack(ICRLAttack):
