@@ -151,6 +151,9 @@ def _env_option(func: Callable[..., Any]) -> Callable[..., Any]:
             name = use_env(env, env_module, profile, cost_limit)
         except envs_pkg.UnknownEnvError as exc:
             raise click.BadParameter(str(exc), param_hint="--env") from None
+        click.get_current_context().meta["certify.env_args"] = [
+            "--env", name, *(["--env-module", env_module] if env_module else []),
+            *(["--profile", profile] if profile else []), *(["--cost-limit", repr(cost_limit)] if cost_limit else [])]
         return func(*args, env=name, **kwargs)
 
     wrapper = click.option("--cost-limit", type=float, default=None, callback=validate.finite_float(0.0, low_open=True, example="25"),
@@ -175,6 +178,11 @@ def _json_flag(ctx: click.Context, _param: click.Parameter, value: bool) -> bool
 def _json_option(help_text: str = "Print the result as JSON.") -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     """``--json``, the same option on every command (see :func:`_json_flag`)."""
     return click.option("--json", "as_json", is_flag=True, callback=_json_flag, help=help_text)
+
+
+def _env_args() -> list[str]:
+    """The ``--env`` options the running command was given (for the command line recorded in a card)."""
+    return list(click.get_current_context().meta.get("certify.env_args", []))
 
 
 def _emit_json(payload: Any) -> None:
@@ -357,7 +365,7 @@ def import_policy_command(source: str, env: str, models: str, arch: str | None, 
                           as_json: bool) -> None:
     """Convert a Stable-Baselines3 .zip or a PyTorch state dict into the expert of --models (docs/import.md)."""
     validate.check_out_folder(models, hint="--models")
-    command = shlex.join(["certify", "import-policy", source, "--env", env, "--models", models,
+    command = shlex.join(["certify", "import-policy", source, *_env_args(), "--models", models,
                           *(["--arch", arch] if arch else []), *(["--obs-norm", obs_norm] if obs_norm else []),
                           *(["--force"] if force else [])])
     result = import_policy(source, env, models, arch=arch, obs_norm=obs_norm, force=force, command=command)
@@ -408,7 +416,7 @@ def train_expert_command(env: str, steps: int | None, lagrangian: str | None, se
                    **({"lambda_max": lambda_max} if lambda_max is not None else {})})
     config = PPOLagConfig.from_dict(values)
     result = train(config, out_dir / "expert_run", progress=True, resume=not fresh,
-                   command=shlex.join(["certify", "train", "expert", "--env", env, "--seed", str(seed),
+                   command=shlex.join(["certify", "train", "expert", *_env_args(), "--seed", str(seed),
                                        *(["--steps", str(steps)] if steps else []),
                                        *(["--lagrangian", lagrangian] if lagrangian else []),
                                        *(["--init-policy", init_policy] if init_policy else []),

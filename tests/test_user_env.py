@@ -55,6 +55,7 @@ def test_every_stage_writes_an_artifact_that_loads(pipeline_dir) -> None:
         assert model is not None, role
     card = json.loads((Path(pipeline_dir) / "expert.json").read_text())
     assert card["env"] == ENV
+    assert f"--env {ENV} --profile {PROFILE}" in card["command"]  # the card's command reproduces the run
 
 
 def test_attack_sweep_and_certificates_run_on_the_user_env(pipeline_dir) -> None:
