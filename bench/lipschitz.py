@@ -121,6 +121,7 @@ def _report(env: str, models: str | None, path: str) -> tuple[dict, float, float
     import certify.analysis as analysis
 
     est = importlib.import_module("certify.lipschitz.estimate")  # the module (the package exports the function)
+    methods = importlib.import_module("certify.lipschitz.methods")  # the table's rows call the solvers from here
     linf = importlib.import_module("certify.lipschitz.linf")
     lower = importlib.import_module("certify.lipschitz.lower")
     fast = importlib.import_module("certify.lipschitz.fast")
@@ -129,12 +130,12 @@ def _report(env: str, models: str | None, path: str) -> tuple[dict, float, float
     with ExitStack() as stack:
         if path in ("before", "exhaustive"):
             old_fast = partial(fast.fast_lipsdp, step="eigh")
-            stack.enter_context(mock.patch.object(est, "fast_lipsdp", old_fast))
+            stack.enter_context(mock.patch.object(methods, "fast_lipsdp", old_fast))
             stack.enter_context(mock.patch.object(linf, "fast_lipsdp", old_fast))
             stack.enter_context(mock.patch.object(analysis, "estimate", partial(est.estimate, workers=1)))
             stack.enter_context(mock.patch.object(lower, "_Adam", _TorchAdam))
         if path == "exhaustive":
-            stack.enter_context(mock.patch.object(est, "linf_fast", partial(linf_fast, screen=False)))
+            stack.enter_context(mock.patch.object(methods, "linf_fast", partial(linf_fast, screen=False)))
         r = analysis.network_report(env, models)
     return r, time.perf_counter() - t0, time.process_time() - c0
 

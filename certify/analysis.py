@@ -6,14 +6,13 @@ What is certified, and about which system (state every assumption here, because 
 * The dynamics are f̂ (the learned model; the true simulator has no Lipschitz certificate), the policy is the
   victim π_E (the user's own policy: certification is the defender's question), deterministic, pre-clip mean
   (the action clip is 1-Lipschitz and only tightens).
-* Constants are ℓ2 upper bounds (verified LipSDP, or the product of norms if the SDP cannot be verified),
-  the threat is ℓ∞, converted soundly by the radius factor r = √n (``certify.bounds``).
-
-One-step (Lemma 2) with the state-action cost of a step ``c(s, a) = ψ(f̂(s, a))``:
-``L_c,s = L_ψ L_f,s`` is the paper's state-only constant, ``L_h = L_ψ L_g`` the sound one for
-``c(s+δ, π(s+δ))``, and ``L_ψ L_o`` the sound one for the cost incurred at the true state, ``c(s, π(s+δ))``.
-Episodic (Lemma 3) over T steps: the paper's ``L_ψ ε (1 − L_g^T)/(1 − L_g)`` and the sound
-``L_ψ L_o ε Σ_{t≤T} Σ_{k<t} L_g^k``.
+* Constants are ℓ2 upper bounds (a method of :data:`certify.lipschitz.methods.UPPER_BOUNDS`, ``--upper-bound``,
+  or the product of norms if its certificate cannot be verified); the threat is ℓ∞
+  (:class:`certify.threat.Threat`), converted soundly by the radius factor r = √n (``certify.bounds``).
+* Every certificate is a :class:`certify.certifier.Certifier` asked the same questions (the rise at a threat
+  and horizon; the budget of a target rise): the Lipschitz lemmas with the system's constants
+  (:data:`certify.certifier.SYSTEM_LEMMAS` says which constant enters which lemma), the closed-loop
+  propagation and the trivial cap.
 
 "Held" is judged two ways: on the model (attacked and clean rollouts of f̂ itself from real initial states,
 where the sound bounds are theorems and must hold), and on the real environment (where f̂ ≠ f, so agreement
@@ -22,6 +21,7 @@ is evidence, not proof).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from pathlib import Path
@@ -33,18 +33,23 @@ import torch
 import envs
 from attacks.methods import ICRLAttack
 from attacks.sweep import PAPER_GRIDS
-from certify import bounds, store
+from certify import store
 from certify.bridge import bridged_certificate, collect_calibration, initial_states, measure_bridge
-from certify.certificate import CertificateConfig, certify_loop, eps_found, eps_star, found_rise
+from certify.certificate import CertificateConfig, certify_loop, eps_found, found_rise
+from certify.certifier import (Certifier, LemmaCertifier, PropagationCertifier, TrivialCertifier, check_target,
+                               lipschitz_certifiers)
 from certify.conformal import calibrate, one_step_errors
 from certify.sequence_attack import greedy_perturbations
 from certify.closed_loop import ClosedLoop
 from certify.lipschitz.composite import SystemConstants, system_constants
-from certify.lipschitz.estimate import estimate
+from certify.lipschitz.estimate import DEFAULT_METHODS, LOWER_METHODS, estimate
+from certify.lipschitz.methods import DEFAULT_UPPER_BOUND, UPPER_BOUNDS, row_of
+from certify.lipschitz.methods import upper_bound as upper_bound_method
 from certify.lipschitz.network import residual_skip
 from certify.pipeline import labelled_states, load_demonstrations, models_root
 from certify.pipeline import mean_action as _mean
 from certify.theorems import check_theorem1
+from certify.threat import Threat
 from icrl.critics import collect_transitions
 from icrl.demonstrations import collect
 from icrl.rollout import rollout
@@ -74,9 +79,16 @@ def _load(env: str, models: str | Path | None) -> tuple[torch.nn.Module, torch.n
     return store.load_role(env, "expert", root), store.load_role(env, "dynamics", root), store.load_role(env, "constraint", root)
 
 
-def network_report(env: str, models: str | Path | None = None, methods: tuple[str, ...] = ("data", "ascent", "product", "fast"),
+def network_report(env: str, models: str | Path | None = None, methods: tuple[str, ...] = DEFAULT_METHODS,
                    n_states: int = 256, seed: int = 0, demos: str | Path | None = None) -> dict[str, Any]:
-    """``certify lipschitz``: per shipped network, lower / product / SDP (with status) / ℓ∞ bounds and times."""
+    """``certify lipschitz``: per shipped network, lower / product / SDP (with status) / ℓ∞ bounds and times.
+
+    Each norm runs the ``methods`` defined for it (an ℓ∞-only upper bound such as ``geolip`` is left out of
+    the ℓ2 report); an upper-bound method defined for neither raises before any work.
+    """
+    for m in methods:
+        if m not in LOWER_METHODS:
+            upper_bound_method(m)
     name = envs.get_spec(env).name
     root = models_root(name, models)
     x = _states(name, Path(demos) if demos is not None else root, n_states, seed)
@@ -98,14 +110,11 @@ def network_report(env: str, models: str | Path | None = None, methods: tuple[st
         entry: dict[str, Any] = {}
         for norm in ("l2", "linf"):
             t0 = time.perf_counter()
-            rep = estimate(seq, data=data, methods=methods, norm=norm, seed=seed, **kw)
+            defined = tuple(m for m in methods if m not in UPPER_BOUNDS or norm in UPPER_BOUNDS[m].norms)
+            rep = estimate(seq, data=data, methods=defined, norm=norm, seed=seed, **kw)
             entry[norm] = {**rep.to_dict(), "time_s": time.perf_counter() - t0, "consistent": all(rep.consistent(b) for b in rep.blocks)}
         out["networks"][role] = entry
     return out
-
-
-#: Upper-bound methods a user may pick for the certified constants (``--sdp``).
-SDP_METHODS: tuple[str, ...] = ("fast", "fast-layer", "lipsdp", "lipsdp-layer", "lipsdp-scs", "product")
 
 
 class SDPFailure(ValueError):
@@ -116,30 +125,36 @@ def _require_verified(consts: SystemConstants, method: str) -> None:
     """Raise :class:`SDPFailure` naming the first network/block whose ``method`` bound is not verified."""
     for net, rep in consts.details["reports"].items():
         for r in rep.results:
-            if r.kind == "upper" and not r.method.startswith("product") and not r.certified:
+            row = row_of(r)
+            if row is not None and not row.closed_form and not r.certified:
                 status = r.details.get("solver_status") if isinstance(r.details, dict) else None
                 raise SDPFailure(
                     f"the {method} SDP for {net} (block {r.block!r}) gave no verified certificate"
-                    f"{f' (solver status {status})' if status else ''}; try another --sdp (fast, lipsdp-scs), "
-                    "or drop --strict-sdp to fall back to the product bound")
+                    f"{f' (solver status {status})' if status else ''}; try another --upper-bound "
+                    "(lipsdp-clarabel, lipsdp-scs), or drop --strict-sdp to fall back to the product bound")
 
 
 def constants_for(env: str, models: str | Path | None = None, n_states: int = 256, seed: int = 0,
-                  method: str = "fast", strict: bool = False,
+                  method: str = DEFAULT_UPPER_BOUND, strict: bool = False,
                   lower_methods: tuple[str, ...] = ("data", "ascent")) -> tuple[SystemConstants, np.ndarray]:
     """The system constants (ℓ2) of (f̂, π_E, ψ) of ``env`` and the states used for their lower bounds.
 
-    Each network's upper bound is the best of ``method`` and the product bound; a ``method`` certificate that
-    cannot be verified is dropped for the product bound, unless ``strict``.  ``lower_methods``: how the lower
+    Each network's upper bound is the best of ``method`` (a row of
+    :data:`certify.lipschitz.methods.UPPER_BOUNDS` that bounds ℓ2 constants) and the product bound; a ``method``
+    certificate that cannot be verified is dropped for the product bound, unless ``strict``.  ``lower_methods``: how the lower
     bounds are found (``data``: the largest Jacobian norm at the data states; ``ascent`` adds gradient ascent
     from them, which costs most of the time on the Ant envs).
 
     Raises:
         SDPFailure: with ``strict``, if any ``method`` certificate is not verified.
-        ValueError: for an unknown ``method``.
+        ValueError: for an unknown ``method``, or one that does not bound ℓ2 constants.
     """
-    if method not in SDP_METHODS:
-        raise ValueError(f"unknown --sdp {method!r}; choose from {', '.join(SDP_METHODS)}")
+    row = upper_bound_method(method)
+    if "l2" not in row.norms:
+        raise ValueError(f"--upper-bound {method} bounds ℓ∞ constants only, and the certified constants are ℓ2 "
+                         f"(the ℓ∞ threat enters by r = √n); choose one of "
+                         f"{', '.join(n for n, r in UPPER_BOUNDS.items() if 'l2' in r.norms)}, or see "
+                         f"`certify lipschitz --upper-bound {method}` for its ℓ∞ constants")
     name = envs.get_spec(env).name
     root = models_root(name, models)
     expert, dyn, psi = _load(name, models)
@@ -149,7 +164,7 @@ def constants_for(env: str, models: str | Path | None = None, n_states: int = 25
                               state_dim=n_s, states=x, norm="l2", method=method,
                               f_skip=residual_skip(n_s, n_s + envs.get_spec(name).act_dim), psi_uses_action=False,
                               lower_methods=lower_methods)
-    if strict and method != "product":
+    if strict and not row.closed_form:
         _require_verified(consts, method)
     return consts, x
 
@@ -223,14 +238,15 @@ def _row(method: str, eps: float, horizon: int, certified: float | None, observe
 
 def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple[int, ...] = (20,), episodes: int = 8,
                  seed: int = 0, models: str | Path | None = None, steps: int = 10, kappa: float = 0.25,
-                 constants: tuple[SystemConstants, np.ndarray] | None = None, sdp: str = "fast",
-                 strict_sdp: bool = False, config: CertificateConfig | None = None,
+                 constants: tuple[SystemConstants, np.ndarray] | None = None,
+                 upper_bound: str = DEFAULT_UPPER_BOUND, strict_sdp: bool = False, config: CertificateConfig | None = None,
                  bridge_alpha: float | None = None, calibration_episodes: int = 10) -> dict[str, Any]:
     """``certify bound``: every certificate of the cost rise, per ε and horizon, beside the worst case found.
 
-    Methods (the ``method`` of each entry of ``certificates``): the Lipschitz forms of Lemma 2 (one step,
-    ``horizon`` 1) and Lemma 3 as the paper states them and in their sound forms (``certify.bounds``), the
-    propagation certificate of the unrolled closed loop and the trivial cap (:mod:`certify.certificate`).
+    Methods (the ``method`` of each entry of ``certificates``) are the certifiers (:mod:`certify.certifier`),
+    each asked for its rise at every ε and T: the Lipschitz forms of Lemma 2 (one step, ``horizon`` 1) and
+    Lemma 3 as the paper states them and in their sound forms (``certify.bounds``), the propagation
+    certificate of the unrolled closed loop and the trivial cap (:mod:`certify.certificate`).
     ``observed_rise_model`` is the largest rise found on f̂ (the sequence attack and Algorithm 1 run along
     the model), ``observed_rise_env`` the largest in the environment (Algorithm 1), both from the same
     ``episodes`` initial states ``reset(seed=seed + i)``; in the env, the sequence attack's perturbations are
@@ -248,20 +264,21 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
     horizons = tuple(int(T) for T in horizons)
     if not horizons or any(T < 1 for T in horizons):
         raise ValueError(f"every horizon must be >= 1, got {horizons}; e.g. --horizon 5,10,20")
-    eps = tuple(bounds.check_eps(e) for e in (eps if eps is not None else env_grid(name)))
-    if not eps:
+    threats = tuple(Threat("linf", e, spec.obs_dim) for e in (eps if eps is not None else env_grid(name)))
+    if not threats:
         raise ValueError("no budget given; pass --eps with at least one value, e.g. --eps 0.01,0.05")
+    eps = tuple(t.eps for t in threats)
     t0 = time.perf_counter()
-    consts, x = constants if constants is not None else constants_for(name, models, seed=seed, method=sdp,
+    consts, x = constants if constants is not None else constants_for(name, models, seed=seed, method=upper_bound,
                                                                       strict=strict_sdp, lower_methods=("data",))
     t_consts = time.perf_counter() - t0
     expert, dyn, psi = _load(name, models)
     loop = ClosedLoop.from_models(expert, dyn, psi)
     s0 = initial_states(name, range(seed, seed + episodes))
     xs = torch.as_tensor(x, dtype=torch.float32)
-    up, n = consts.upper, spec.obs_dim
-    L_psi, L_g, L_o = up["L_psi_s"], up["L_g"], up["L_o"]
-    L_c_s = L_psi.value * up["L_f_s"].value
+    n = spec.obs_dim
+    lemmas = lipschitz_certifiers(consts, n)
+    propagation, trivial = PropagationCertifier(loop, s0, config), TrivialCertifier(loop, s0)
     certificates: list[dict[str, Any]] = []
     radius = None
     if bridge_alpha is not None:
@@ -270,27 +287,30 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
                            horizon=max(horizons))
     timings = {"constants": t_consts, "one_step_attack": 0.0, "algorithm1": 0.0, "propagation": 0.0,
                "sequence_attack": 0.0, "env_replay": 0.0, "bridge": 0.0}
-    for e in eps:  # one step: Lemma 2 against the one-step ICRL attack at demonstration states (cap 1: ψ < 1)
+    for threat in threats:  # one step: Lemma 2 against the one-step ICRL attack at demonstration states (cap 1)
+        e = threat.eps
         t0 = time.perf_counter()
         seen = _one_step(expert, dyn, psi, xs, e, steps, kappa, seed)
         timings["one_step_attack"] += time.perf_counter() - t0
-        for key, res, obs in (
-                ("lemma2_paper", bounds.lemma2_paper(0.0, L_c_s, e, obs_dim=n, norm="l2"), seen[True]),
-                ("lemma2_sound", bounds.lemma2_sound(0.0, L_psi.value * L_g.value, e, obs_dim=n, norm="l2"), seen[True]),
-                ("lemma2_sound_incurred", bounds.lemma2_sound_incurred(0.0, L_psi.value, L_o.value, e, obs_dim=n,
-                                                                      norm="l2"), seen[False])):
-            certificates.append(_row(key, e, 1, res.increase(), obs, 1.0, equation=res.equation))
+        for key, obs in (("lemma2_paper", seen[True]), ("lemma2_sound", seen[True]),
+                         ("lemma2_sound_incurred", seen[False])):
+            ans = lemmas[key].rise(threat, 1)
+            certificates.append(_row(key, e, 1, ans.rise, obs, 1.0, equation=ans.details["equation"]))
     for T in horizons:
         t0 = time.perf_counter()
         observed = observe(name, eps, T, episodes, seed, models, steps, kappa)
         timings["algorithm1"] += time.perf_counter() - t0
         vacuous_at: float | None = None
-        for e, o in zip(eps, observed):
+        for threat, o in zip(threats, observed):
+            e = threat.eps
+            answer = propagation.rise(threat, T) if vacuous_at is None else None
             t0 = time.perf_counter()
-            cert = certify_loop(loop, s0, e, T, config, propagate=vacuous_at is None)
+            attack = certify_loop(loop, s0, e, T, config, propagate=False)  # the sequence attack: found, deltas
+            timings["sequence_attack"] += time.perf_counter() - t0
+            cert = attack if answer is None else dataclasses.replace(
+                answer.details["certificate"], found=attack.found, found_deltas=attack.found_deltas)
             timings["propagation"] += cert.time_s
-            timings["sequence_attack"] += time.perf_counter() - t0 - cert.time_s
-            cap = float(cert.trivial.max())
+            cap = trivial.rise(threat, T).rise
             found = cert.found
             model_seen = max(float(found.max()), o["observed_rise_model_psi"])
             seeds = list(range(seed, seed + episodes))
@@ -300,14 +320,14 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
                                     seeds, attacked)
             timings["env_replay"] += time.perf_counter() - t0
             env_seen = max(o["observed_rise_env_psi"], *(float(v.real_rise.max()) for v in in_env.values()))
-            for key, res in (("lemma3_paper", bounds.lemma3_paper(0.0, L_psi, L_g, e, T, obs_dim=n)),
-                             ("lemma3_sound", bounds.lemma3_sound(0.0, L_psi, L_g, L_o, e, T, obs_dim=n))):
-                certificates.append(_row(key, e, T, res.increase(), model_seen, cap, env_seen, equation=res.equation))
+            for key in ("lemma3_paper", "lemma3_sound"):
+                ans = lemmas[key].rise(threat, T)
+                certificates.append(_row(key, e, T, ans.rise, model_seen, cap, env_seen, equation=ans.details["equation"]))
             per_state_ok = bool((cert.certified >= found - 1e-9).all())
-            if vacuous_at is None:
+            if answer is not None:
                 prop = cert.propagation
                 certificates.append(_row(
-                    "propagation", e, T, float(cert.certified.max()), model_seen, cap, env_seen,
+                    "propagation", e, T, answer.rise, model_seen, cap, env_seen,
                     propagation_only=float(prop.max()), crown_only=float(cert.crown_only.max()),
                     tighter_than_trivial=sum(t == "propagation" for t in cert.tighter), states=len(cert.tighter),
                     held_per_state=per_state_ok, time_s=cert.time_s, per_state=cert.to_dict()["per_state"]))
@@ -351,44 +371,41 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
 
 
 def budget_report(env: str, target: float, horizon: int = 20, models: str | Path | None = None, seed: int = 0,
-                  sdp: str = "fast", strict_sdp: bool = False, episodes: int = 8, verify: bool = False,
+                  upper_bound: str = DEFAULT_UPPER_BOUND, strict_sdp: bool = False, episodes: int = 8,
+                  verify: bool = False,
                   config: CertificateConfig | None = None, steps: int = 10, kappa: float = 0.25) -> dict[str, Any]:
     """``certify budget``: ε*(C), the largest budget each certificate guarantees keeps the rise ≤ C.
 
-    ``propagation``: by bisection on the closed-loop certificate (:func:`certify.certificate.eps_star`), for
-    every one of ``episodes`` initial states.  ``lemma3_paper`` / ``lemma3_sound``: C / K in closed form.
-    ``trivial``: ∞ if C is at least every state's cap, else 0 (the cap does not depend on ε).  With ``verify``:
+    Every certifier is asked for its budget (:meth:`certify.certifier.Certifier.budget`): ``propagation`` by
+    bisection on the closed-loop certificate (:func:`certify.certificate.eps_star`), for every one of
+    ``episodes`` initial states; ``lemma3_paper`` / ``lemma3_sound``: C / K in closed form; ``trivial``: ∞ if C
+    is at least every state's cap, else 0 (the cap does not depend on ε).  With ``verify``:
     the sequence attack on f̂ and Algorithm 1 in the env at ε*/2, ε*, 2ε* of each finite positive ε*, and
     ε_found(C), the smallest ε at which the sequence attack on f̂ reaches C (bisection).
     """
     config = config if config is not None else CertificateConfig(seed=seed)
     name = envs.get_spec(env).name
-    if not (math.isfinite(float(target)) and float(target) > 0):
-        raise ValueError(f"--target-cost must be a positive number, got {target}")
+    target = check_target(target)
     if int(horizon) < 1:
         raise ValueError(f"--horizon must be >= 1, got {horizon}")
-    consts, _ = constants_for(name, models, seed=seed, method=sdp, strict=strict_sdp)
-    up = consts.upper
-    n = envs.get_spec(name).obs_dim
-    L_psi, L_g, L_o = up["L_psi_s"], up["L_g"], up["L_o"]
-    lips = {
-        "lemma3_paper": bounds.lemma3_paper(0.0, L_psi, L_g, 1.0, horizon, obs_dim=n),
-        "lemma3_sound": bounds.lemma3_sound(0.0, L_psi, L_g, L_o, 1.0, horizon, obs_dim=n),
-    }
+    consts, _ = constants_for(name, models, seed=seed, method=upper_bound, strict=strict_sdp)
+    lemmas = lipschitz_certifiers(consts, envs.get_spec(name).obs_dim)
     expert, dyn, psi = _load(name, models)
     loop = ClosedLoop.from_models(expert, dyn, psi)
     s0 = initial_states(name, range(seed, seed + episodes))
-    cap = loop.trivial_cap(s0, horizon)
-    prop = eps_star(loop, s0, float(target), horizon, config)
-    star = {k: bounds.epsilon_budget(v, float(target)) for k, v in lips.items()}
-    star["propagation"] = prop["eps_star"]
-    star["trivial"] = math.inf if bool((cap <= target).all()) else 0.0
+    trivial = TrivialCertifier(loop, s0)
+    certifiers: dict[str, Certifier] = {"propagation": PropagationCertifier(loop, s0, config),
+                                        "lemma3_paper": lemmas["lemma3_paper"], "lemma3_sound": lemmas["lemma3_sound"],
+                                        "trivial": trivial}
+    answers = {k: c.budget(target, horizon) for k, c in certifiers.items()}
+    star = {k: answers[k].eps_star for k in ("lemma3_paper", "lemma3_sound", "propagation", "trivial")}
     out: dict[str, Any] = {
-        "env": name, "target_increase": float(target), "horizon": horizon, "episodes": episodes,
-        "trivial_cap": cap.tolist(), "constants": consts.to_dict(), "config": config.to_dict(),
+        "env": name, "target_increase": target, "horizon": horizon, "episodes": episodes,
+        "trivial_cap": trivial.cap(horizon).tolist(), "constants": consts.to_dict(), "config": config.to_dict(),
         "eps_star": {k: (None if math.isinf(v) else v) for k, v in star.items()},
         "eps_star_infinite": [k for k, v in star.items() if math.isinf(v)],
-        "slopes": {k: v.slope for k, v in lips.items()}, "propagation_search": prop,
+        "slopes": {k: answers[k].details["slope"] for k in ("lemma3_paper", "lemma3_sound")},
+        "propagation_search": answers["propagation"].details["search"],
     }
     if verify:
         found = eps_found(loop, s0, float(target), horizon, config)
@@ -413,15 +430,15 @@ def budget_report(env: str, target: float, horizon: int = 20, models: str | Path
     return out
 
 
-def vacuous_horizon(bound_fn: Any, eps: float, max_horizon: int = 100_000) -> int | None:
-    """The first horizon T at which an episodic bound's rise K(T)·ε reaches T (ψ ∈ (0, 1), so the rise of
+def vacuous_horizon(certifier: Certifier, threat: Threat, max_horizon: int = 100_000) -> int | None:
+    """The first horizon T at which a certifier's rise at ``threat`` reaches T (ψ ∈ (0, 1), so the rise of
     Σ_{t≤T} ψ can never exceed T and such a bound says nothing); ``None`` if not reached by ``max_horizon``.
 
-    ``bound_fn(T)`` returns the :class:`certify.bounds.BoundResult` at horizon T.  The rise minus T changes
-    sign at most once for these bounds, so a doubling search followed by bisection finds it.
+    Meant for the episodic Lipschitz bounds (:class:`certify.certifier.LemmaCertifier` of Lemma 3), whose rise
+    minus T changes sign at most once, so a doubling search followed by bisection finds it.
     """
     def vac(T: int) -> bool:
-        return bound_fn(T).increase(eps) >= T
+        return certifier.rise(threat, T).rise >= T
 
     if vac(1):
         return 1
@@ -467,8 +484,8 @@ def lemma1_report(env: str, eps: float, models: str | Path | None = None, n_stat
 
 
 def check_report(env: str, eps: tuple[float, ...] = DEFAULT_EPS, horizon: int = 20, episodes: int = 8,
-                 eta: float = 0.5, seed: int = 0, models: str | Path | None = None, sdp: str = "fast",
-                 strict_sdp: bool = False) -> dict[str, Any]:
+                 eta: float = 0.5, seed: int = 0, models: str | Path | None = None,
+                 upper_bound: str = DEFAULT_UPPER_BOUND, strict_sdp: bool = False) -> dict[str, Any]:
     """``certify check``: the conditions of the paper's results on the trained models.
 
     * Theorem 1: ξ estimated on held-out labelled states (expert, learner, random policy), whether η > ξ at
@@ -508,16 +525,12 @@ def check_report(env: str, eps: tuple[float, ...] = DEFAULT_EPS, horizon: int = 
                                          "eta_gt_xi_ucb": t1.condition_ucb[q], "implied_psi_star_above": t1.implied_lower[q],
                                          "hold_rate_on_flagged": t1.hold_rate[q]}
                               for q, v, u in zip(t1.xi.quantiles, t1.xi.values, t1.xi.upper_confidence)}}
-    consts, x = constants_for(name, models, seed=seed, method=sdp, strict=strict_sdp)
+    consts, x = constants_for(name, models, seed=seed, method=upper_bound, strict=strict_sdp)
     bnd = bound_report(name, eps, (horizon,), episodes, seed, models, constants=(consts, x))
     up, n = consts.upper, envs.get_spec(name).obs_dim
-    L_psi, L_g, L_o = up["L_psi_s"], up["L_g"], up["L_o"]
-    vac = {}
-    for e in eps:
-        vac[f"{e:g}"] = {
-            "lemma3_paper": vacuous_horizon(lambda T: bounds.lemma3_paper(0.0, L_psi, L_g, e, T, obs_dim=n), e),
-            "lemma3_sound": vacuous_horizon(lambda T: bounds.lemma3_sound(0.0, L_psi, L_g, L_o, e, T, obs_dim=n), e),
-        }
+    lemmas: dict[str, LemmaCertifier] = lipschitz_certifiers(consts, n)
+    vac = {f"{e:g}": {key: vacuous_horizon(lemmas[key], Threat("linf", e, n)) for key in ("lemma3_paper", "lemma3_sound")}
+           for e in eps}
     lower_g = consts.lower["L_g"].value
     return {
         "env": name, "theorem1": theorem1, "lemma1": [lemma1_report(name, e, models, seed=seed) for e in eps],

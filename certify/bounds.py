@@ -6,7 +6,9 @@ policy π, dynamics ``s_{t+1} = f(s_t, a_t)``, observation perturbations ``‖δ
 ``f(s, π(o))`` to the observation ``o``; ``L_X`` are Lipschitz constants in one norm ``ν``
 (``"l2"`` or ``"linf"``), with the ε-ball's radius in ``ν`` equal to ``r·ε``
 (:func:`certify.lipschitz.norms.perturbation_radius`: ``r = √n`` for an ℓ∞ threat and ℓ2
-constants, else 1).
+constants, else 1). The threat (norm, ε, n) is one :class:`certify.threat.Threat` value, and the
+bounds are the rows of :data:`LEMMAS` (one scaffold: check the constants' norms, take ``r`` from the
+threat, compute ``K``, round it outward), each also callable by its name below.
 
 Every bound is affine in ε, ``B(ε) = B₀ + K ε``:
 
@@ -45,15 +47,16 @@ logs.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
-from certify.lipschitz.norms import perturbation_radius
 from certify.lipschitz.result import LipschitzResult, check_norm
+from certify.threat import Threat, check_eps
 
 __all__ = [
     "BoundResult",
-    "check_eps",
+    "LEMMAS",
+    "Lemma",
     "geometric_sum",
     "log_geometric_sum",
     "cumulative_geometric_sum",
@@ -259,22 +262,6 @@ class BoundResult:
         }
 
 
-def check_eps(eps: float) -> float:
-    """The perturbation budget ε as a float, checked finite and ≥ 0.
-
-    Raises:
-        ValueError: for a NaN, negative or infinite ε, saying what to pass instead.
-    """
-    e = float(eps)
-    if math.isnan(e):
-        raise ValueError("ε is NaN; pass the perturbation budget as a finite number ≥ 0.")
-    if e < 0:
-        raise ValueError(f"ε must be ≥ 0 (it is a norm bound on the perturbation), got {e}.")
-    if math.isinf(e):
-        raise ValueError("ε is infinite; pass a finite perturbation budget.")
-    return e
-
-
 def _check_nominal(b0: float, what: str) -> float:
     b = float(b0)
     if not math.isfinite(b):
@@ -350,201 +337,83 @@ def _outward(slope: Slope) -> Slope:
     return k * (1.0 + SLOPE_ROUNDING_MARGIN), log_k + SLOPE_ROUNDING_MARGIN
 
 
-def _make(
-    *,
-    lemma: str,
-    form: str,
-    equation: str,
-    nominal: float,
-    slope: Slope,
-    eps: float,
-    horizon: int | None,
-    consts: dict[str, LipschitzResult],
-    norm: str,
-    threat_norm: str,
-    obs_dim: int,
-    r: float,
-) -> BoundResult:
-    k, log_k = _outward(slope)
-    if eps == 0.0 or k == 0.0:
-        value = nominal
-    elif math.isfinite(k):
-        value = nominal + k * eps * (1.0 + SLOPE_ROUNDING_MARGIN)  # and round B₀ + Kε outward too
-    else:
-        value = nominal + _exp(log_k + math.log(eps))
-    certified = form == "sound" and all(c.certified for c in consts.values())
-    return BoundResult(
-        value=value,
-        nominal=nominal,
-        slope=k,
-        log_slope=log_k,
-        eps=eps,
-        horizon=horizon,
-        lemma=lemma,
-        form=form,
-        equation=equation,
-        constants=consts,
-        norm=norm,
-        threat_norm=threat_norm,
-        obs_dim=obs_dim,
-        radius_factor=r,
-        certified=certified,
-    )
-
-
-def _prep(
-    parts: Mapping[str, Const], eps: float, obs_dim: int, threat_norm: str, norm: str | None
-) -> tuple[dict[str, LipschitzResult], str, float, float]:
-    check_norm(threat_norm)
-    e = check_eps(eps)
-    if isinstance(obs_dim, bool) or int(obs_dim) != obs_dim or obs_dim < 1:
-        raise ValueError(f"obs_dim must be a positive integer (the observation dimension), got {obs_dim!r}.")
-    consts, nu = _constants(parts, norm)
-    r = perturbation_radius(1.0, threat_norm=threat_norm, norm=nu, dim=int(obs_dim))
-    return consts, nu, e, r
-
-
 # ---------------------------------------------------------------------------------------------
-# Lemma 2.
+# The lemmas: one table, one scaffold.
 # ---------------------------------------------------------------------------------------------
-def lemma2_paper(
-    psi_nominal: float, L_psi: Const, eps: float, *, obs_dim: int, threat_norm: str = "linf", norm: str | None = None
-) -> BoundResult:
-    """Paper, Lemma 2 as stated: ``ψ(s+δ, π_E(s+δ)) ≤ ψ(s, π_E(s)) + L_ψ ε``.
+#: A lemma's slope per unit budget: ``(r, constants' values, T) ↦ K`` as (value, log value).
+SlopeRule = Callable[[float, Mapping[str, float], int | None], Slope]
 
-    ``L_ψ`` is the constant w.r.t. the state alone; the proof drops the action change ("≈ 0"),
-    so this is not a valid bound in general (use :func:`lemma2_sound`).
 
-    Args:
-        psi_nominal: ``ψ(s, π(s))``.
-        L_psi: Lipschitz constant of ψ in the state (a result, or a float with ``norm``).
-        eps: budget ``‖δ‖_threat ≤ ε``.
-        obs_dim: observation dimension (radius conversion).
-        threat_norm: the perturbation norm (``"linf"`` in the threat model).
-        norm: the constants' norm if they are given as floats.
+@dataclass(frozen=True)
+class Lemma:
+    """One row of :data:`LEMMAS`: a bound ``B(ε) = B₀ + K ε`` of the module table.
+
+    Attributes:
+        key: the row's name, also the ``method`` of its entries in the reports (``"lemma3_sound"``).
+        lemma: ``"Lemma 2"`` (one step) or ``"Lemma 3"`` (an episode of ``T`` steps).
+        form: ``"paper"`` (as stated; not valid in general) or ``"sound"``.
+        constants: the names of the Lipschitz constants it takes, in order.
+        episodic: whether it takes a horizon ``T``.
+        equation: the formula implemented (recorded with every bound).
+        slope: ``K`` from the radius factor ``r``, the constants' values and ``T``.
+        statement: what the bound bounds, with its docs/theory.md section.
     """
-    consts, nu, e, r = _prep({"L_psi": L_psi}, eps, obs_dim, threat_norm, norm)
-    return _make(
-        lemma="Lemma 2", form="paper", equation="psi(s+d, pi(s+d)) <= psi(s, pi(s)) + L_psi * r * eps",
-        nominal=_check_nominal(psi_nominal, "cost"), slope=_prod(_val(r), _val(consts["L_psi"].value)), eps=e,
-        horizon=None, consts=consts, norm=nu, threat_norm=threat_norm, obs_dim=int(obs_dim), r=r,
-    )
 
+    key: str
+    lemma: str
+    form: str
+    constants: tuple[str, ...]
+    episodic: bool
+    equation: str
+    slope: SlopeRule = field(repr=False)
+    statement: str = ""
 
-def lemma2_sound(
-    psi_nominal: float, L_h: Const, eps: float, *, obs_dim: int, threat_norm: str = "linf", norm: str | None = None
-) -> BoundResult:
-    """Sound Lemma 2 (docs/theory.md): ``ψ(s+δ, π(s+δ)) ≤ ψ(s, π(s)) + L_h ε``, ``L_h ≤ L_ψ,s + L_ψ,a L_π``.
+    def bound(self, nominal: float, constants: Mapping[str, Const], threat: Threat, horizon: int | None = None, *,
+              norm: str | None = None) -> BoundResult:
+        """The bound at ``threat`` (and horizon ``T`` for Lemma 3).
 
-    Args:
-        psi_nominal: ``ψ(s, π(s))``.
-        L_h: constant of ``h(s) = ψ(s, π(s))`` (e.g. from
-            :func:`certify.lipschitz.composite.state_action_constant`).
-        eps, obs_dim, threat_norm, norm: as in :func:`lemma2_paper`.
-    """
-    consts, nu, e, r = _prep({"L_h": L_h}, eps, obs_dim, threat_norm, norm)
-    return _make(
-        lemma="Lemma 2", form="sound", equation="psi(s+d, pi(s+d)) <= psi(s, pi(s)) + L_h * r * eps",
-        nominal=_check_nominal(psi_nominal, "cost"), slope=_prod(_val(r), _val(consts["L_h"].value)), eps=e,
-        horizon=None, consts=consts, norm=nu, threat_norm=threat_norm, obs_dim=int(obs_dim), r=r,
-    )
+        Args:
+            nominal: ``B₀``, the unperturbed cost (Lemma 2) or cost sum (Lemma 3).
+            constants: every name of :attr:`constants` → a :class:`LipschitzResult` or a bare float.
+            threat: the perturbation's norm, budget and dimension.
+            horizon: ``T ≥ 1`` for an episodic bound; ``None`` for a one-step one.
+            norm: the constants' norm, required if any is a bare float.
 
-
-def lemma2_sound_incurred(
-    psi_nominal: float,
-    L_psi_a: Const,
-    L_pi: Const,
-    eps: float,
-    *,
-    obs_dim: int,
-    threat_norm: str = "linf",
-    norm: str | None = None,
-) -> BoundResult:
-    """Sound Lemma 2 for the cost actually incurred at the true state (docs/theory.md):
-    ``ψ(s, π(s+δ)) ≤ ψ(s, π(s)) + L_ψ,a L_π ε``.
-    """
-    consts, nu, e, r = _prep({"L_psi_a": L_psi_a, "L_pi": L_pi}, eps, obs_dim, threat_norm, norm)
-    k = _prod(_val(r), _val(consts["L_psi_a"].value), _val(consts["L_pi"].value))
-    return _make(
-        lemma="Lemma 2", form="sound", equation="psi(s, pi(s+d)) <= psi(s, pi(s)) + L_psi_a * L_pi * r * eps",
-        nominal=_check_nominal(psi_nominal, "cost"), slope=k, eps=e, horizon=None, consts=consts,
-        norm=nu, threat_norm=threat_norm, obs_dim=int(obs_dim), r=r,
-    )
-
-
-# ---------------------------------------------------------------------------------------------
-# Lemma 3.
-# ---------------------------------------------------------------------------------------------
-def lemma3_paper(
-    nominal_sum: float,
-    L_psi: Const,
-    L_f: Const,
-    eps: float,
-    horizon: int,
-    *,
-    obs_dim: int,
-    threat_norm: str = "linf",
-    norm: str | None = None,
-) -> BoundResult:
-    """Paper, Lemma 3 as stated:
-    ``Σ_{t=1}^T ψ(s_t+δ_t, π_E(s_t+δ_t)) ≤ Σ_{t=1}^T ψ(s_t, π_E(s_t)) + L_ψ ε (1 − L_f^T)/(1 − L_f)``
-    (``= L_ψ ε T`` at ``L_f = 1``). Not valid in general: the proof keeps only the first step's
-    perturbation (docs/theory.md); use :func:`lemma3_sound` and its variants.
-
-    Args:
-        nominal_sum: ``Σ_t ψ(s_t, π(s_t))`` on the unperturbed trajectory.
-        L_psi: constant of ψ in the state.
-        L_f: the paper's "dynamics under π_E" constant (take ``L_g`` of the closed loop).
-        eps: budget.
-        horizon: ``T ≥ 1``.
-        obs_dim, threat_norm, norm: as in :func:`lemma2_paper`.
-    """
-    T = _check_horizon(horizon, "horizon")
-    consts, nu, e, r = _prep({"L_psi": L_psi, "L_f": L_f}, eps, obs_dim, threat_norm, norm)
-    k = _prod(_val(r), _val(consts["L_psi"].value), _geom(consts["L_f"].value, T))
-    return _make(
-        lemma="Lemma 3", form="paper", equation="sum <= nominal + L_psi * r * eps * (1 - L_f^T)/(1 - L_f)",
-        nominal=_check_nominal(nominal_sum, "cost sum"), slope=k, eps=e, horizon=T, consts=consts,
-        norm=nu, threat_norm=threat_norm, obs_dim=int(obs_dim), r=r,
-    )
-
-
-def lemma3_sound(
-    nominal_sum: float,
-    L_psi: Const,
-    L_g: Const,
-    L_o: Const,
-    eps: float,
-    horizon: int,
-    *,
-    obs_dim: int,
-    threat_norm: str = "linf",
-    norm: str | None = None,
-) -> BoundResult:
-    """Sound Lemma 3 for a state cost (docs/theory.md):
-    ``Σ_{t=1}^T ψ(s̃_t) ≤ Σ_{t=1}^T ψ(s_t) + L_ψ L_o ε Σ_{t=1}^T Σ_{k<t} L_g^k``.
-
-    Assumptions: same initial state ``s̃_0 = s_0``, deterministic dynamics, a fresh ``δ_t`` at every
-    step ``t = 0..T−1``, costs counted at the states reached ``s_1..s_T``.
-
-    Args:
-        nominal_sum: ``Σ_{t=1}^T ψ(s_t)`` on the unperturbed trajectory.
-        L_psi: constant of the (state) cost ψ.
-        L_g: closed-loop constant (``≤ L_f,s + L_f,a L_π``).
-        L_o: observation sensitivity (``≤ L_f,a L_π``).
-        eps: budget.
-        horizon: ``T ≥ 1``.
-        obs_dim, threat_norm, norm: as in :func:`lemma2_paper`.
-    """
-    T = _check_horizon(horizon, "horizon")
-    consts, nu, e, r = _prep({"L_psi": L_psi, "L_g": L_g, "L_o": L_o}, eps, obs_dim, threat_norm, norm)
-    k = _prod(_val(r), _val(consts["L_psi"].value), _val(consts["L_o"].value), _cumgeom(consts["L_g"].value, T))
-    return _make(
-        lemma="Lemma 3", form="sound",
-        equation="sum_{t=1..T} psi(s~_t) <= nominal + L_psi * L_o * r * eps * sum_{t=1..T} sum_{k<t} L_g^k",
-        nominal=_check_nominal(nominal_sum, "cost sum"), slope=k, eps=e, horizon=T, consts=consts,
-        norm=nu, threat_norm=threat_norm, obs_dim=int(obs_dim), r=r,
-    )
+        Raises:
+            TypeError: if ``threat`` is not a :class:`certify.threat.Threat`.
+            ValueError: for missing or unexpected constants, constants in different norms, a bad horizon
+                or a non-finite nominal cost; each message names the fix.
+        """
+        if not isinstance(threat, Threat):
+            raise TypeError(f"{self.key} takes a certify.threat.Threat(norm, eps, dim), got {type(threat).__name__}.")
+        if self.episodic:
+            T: int | None = _check_horizon(horizon, "horizon")
+        elif horizon is not None:
+            raise ValueError(f"{self.key} is a one-step bound ({self.lemma}); call it without a horizon.")
+        else:
+            T = None
+        missing = [k for k in self.constants if k not in constants]
+        extra = [k for k in constants if k not in self.constants]
+        if missing or extra:
+            raise ValueError(f"{self.key} takes the constants {', '.join(self.constants)}; "
+                             + (f"missing {', '.join(missing)}" if missing else f"unexpected {', '.join(extra)}") + ".")
+        consts, nu = _constants({k: constants[k] for k in self.constants}, norm)
+        r = threat.radius_factor(nu)
+        slope = self.slope(r, {k: c.value for k, c in consts.items()}, T)
+        b0 = _check_nominal(nominal, "cost sum" if self.episodic else "cost")
+        k, log_k = _outward(slope)
+        eps = threat.eps
+        if eps == 0.0 or k == 0.0:
+            value = b0
+        elif math.isfinite(k):
+            value = b0 + k * eps * (1.0 + SLOPE_ROUNDING_MARGIN)  # and round B₀ + Kε outward too
+        else:
+            value = b0 + _exp(log_k + math.log(eps))
+        return BoundResult(
+            value=value, nominal=b0, slope=k, log_slope=log_k, eps=eps, horizon=T, lemma=self.lemma, form=self.form,
+            equation=self.equation, constants=consts, norm=nu, threat_norm=threat.norm, obs_dim=threat.dim,
+            radius_factor=r, certified=self.form == "sound" and all(c.certified for c in consts.values()),
+        )
 
 
 def _d_shifted(L: float, T: int) -> Slope:
@@ -552,66 +421,93 @@ def _d_shifted(L: float, T: int) -> Slope:
     return (0.0, -math.inf) if T == 1 else _cumgeom(L, T - 1)
 
 
-def lemma3_sound_state_action(
-    nominal_sum: float,
-    L_h: Const,
-    L_psi_a: Const,
-    L_pi: Const,
-    L_g: Const,
-    L_o: Const,
-    eps: float,
-    horizon: int,
-    *,
-    obs_dim: int,
-    threat_norm: str = "linf",
-    norm: str | None = None,
-) -> BoundResult:
-    """Sound Lemma 3 for a state-action cost at the true state (docs/theory.md):
-    ``Σ_{t=0}^{T−1} ψ(s̃_t, π(s̃_t+δ_t)) ≤ Σ_{t=0}^{T−1} ψ(s_t, π(s_t)) + ε [L_h L_o D(L_g, T−1) + T L_ψ,a L_π]``.
+def _rows(*rows: Lemma) -> dict[str, Lemma]:
+    return {row.key: row for row in rows}
 
-    Per step: ``ψ(s̃_t, π(s̃_t+δ_t)) − ψ(s_t, π(s_t)) ≤ L_ψ,a L_π ε + L_h e_t``,
-    ``e_t ≤ L_o ε G(L_g, t)``. Same assumptions as :func:`lemma3_sound`.
-    """
-    T = _check_horizon(horizon, "horizon")
+
+#: Every bound of the module table, by key (docs/theory.md, "Lemma 2" and "Lemma 3").
+LEMMAS: dict[str, Lemma] = _rows(
+    Lemma("lemma2_paper", "Lemma 2", "paper", ("L_psi",), False,
+          "psi(s+d, pi(s+d)) <= psi(s, pi(s)) + L_psi * r * eps",
+          lambda r, v, T: _prod(_val(r), _val(v["L_psi"])),
+          "ψ(s+δ, π_E(s+δ)) with L_ψ of the state alone; the proof drops the action change, so it is not valid "
+          "in general (docs/theory.md, 'Lemma 2')"),
+    Lemma("lemma2_sound", "Lemma 2", "sound", ("L_h",), False,
+          "psi(s+d, pi(s+d)) <= psi(s, pi(s)) + L_h * r * eps",
+          lambda r, v, T: _prod(_val(r), _val(v["L_h"])),
+          "ψ(s+δ, π(s+δ)) with L_h ≤ L_ψ,s + L_ψ,a L_π the constant of h(s) = ψ(s, π(s)) (docs/theory.md, "
+          "'Lemma 2')"),
+    Lemma("lemma2_sound_incurred", "Lemma 2", "sound", ("L_psi_a", "L_pi"), False,
+          "psi(s, pi(s+d)) <= psi(s, pi(s)) + L_psi_a * L_pi * r * eps",
+          lambda r, v, T: _prod(_val(r), _val(v["L_psi_a"]), _val(v["L_pi"])),
+          "ψ(s, π(s+δ)), the cost incurred at the true state (docs/theory.md, 'Lemma 2')"),
+    Lemma("lemma3_paper", "Lemma 3", "paper", ("L_psi", "L_f"), True,
+          "sum <= nominal + L_psi * r * eps * (1 - L_f^T)/(1 - L_f)",
+          lambda r, v, T: _prod(_val(r), _val(v["L_psi"]), _geom(v["L_f"], T)),
+          "Σ_{t=1}^T ψ(s_t+δ_t, π_E(s_t+δ_t)) as stated, L_f the dynamics under π_E (take L_g); the proof keeps "
+          "only the first step's perturbation, so it is not valid in general (docs/theory.md, 'Lemma 3')"),
+    Lemma("lemma3_sound", "Lemma 3", "sound", ("L_psi", "L_g", "L_o"), True,
+          "sum_{t=1..T} psi(s~_t) <= nominal + L_psi * L_o * r * eps * sum_{t=1..T} sum_{k<t} L_g^k",
+          lambda r, v, T: _prod(_val(r), _val(v["L_psi"]), _val(v["L_o"]), _cumgeom(v["L_g"], T)),
+          "Σ_{t=1}^T ψ(s̃_t) of a state cost: same initial state, deterministic dynamics, a fresh δ_t at every "
+          "step t = 0..T−1, costs at the states reached s_1..s_T (docs/theory.md, 'Lemma 3')"),
+    Lemma("lemma3_sound_state_action", "Lemma 3", "sound", ("L_h", "L_psi_a", "L_pi", "L_g", "L_o"), True,
+          "sum_{t<T} psi(s~_t, pi(s~_t+d_t)) <= nominal + r*eps*(L_h*L_o*D(L_g,T-1) + T*L_psi_a*L_pi)",
+          lambda r, v, T: _prod(_val(r), _sum(_prod(_val(v["L_h"]), _val(v["L_o"]), _d_shifted(v["L_g"], T)),
+                                              _prod(_val(T), _val(v["L_psi_a"]), _val(v["L_pi"])))),
+          "Σ_{t=0}^{T−1} ψ(s̃_t, π(s̃_t+δ_t)) of a state-action cost at the true state; per step "
+          "L_ψ,a L_π ε + L_h e_t with e_t ≤ L_o ε G(L_g, t) (docs/theory.md, 'Lemma 3')"),
+    Lemma("lemma3_sound_observed", "Lemma 3", "sound", ("L_h", "L_g", "L_o"), True,
+          "sum_{t<T} psi(s~_t+d_t, pi(s~_t+d_t)) <= nominal + L_h*r*eps*(L_o*D(L_g,T-1) + T)",
+          lambda r, v, T: _prod(_val(r), _val(v["L_h"]), _sum(_prod(_val(v["L_o"]), _d_shifted(v["L_g"], T)),
+                                                              _val(T))),
+          "Σ_{t=0}^{T−1} ψ(s̃_t+δ_t, π(s̃_t+δ_t)), the paper's left-hand side, per step L_h (e_t + ε) "
+          "(docs/theory.md, 'Lemma 3')"),
+)
+
+
+# Named entry points of the rows (the constants in the row's order, then the threat and the horizon).
+def lemma2_paper(psi_nominal: float, L_psi: Const, threat: Threat, *, norm: str | None = None) -> BoundResult:
+    """:data:`LEMMAS` ``lemma2_paper``: ``ψ(s+δ, π_E(s+δ)) ≤ ψ(s, π_E(s)) + L_ψ ε`` as stated (not sound)."""
+    return LEMMAS["lemma2_paper"].bound(psi_nominal, {"L_psi": L_psi}, threat, norm=norm)
+
+
+def lemma2_sound(psi_nominal: float, L_h: Const, threat: Threat, *, norm: str | None = None) -> BoundResult:
+    """:data:`LEMMAS` ``lemma2_sound``: ``ψ(s+δ, π(s+δ)) ≤ ψ(s, π(s)) + L_h ε``."""
+    return LEMMAS["lemma2_sound"].bound(psi_nominal, {"L_h": L_h}, threat, norm=norm)
+
+
+def lemma2_sound_incurred(psi_nominal: float, L_psi_a: Const, L_pi: Const, threat: Threat, *,
+                          norm: str | None = None) -> BoundResult:
+    """:data:`LEMMAS` ``lemma2_sound_incurred``: ``ψ(s, π(s+δ)) ≤ ψ(s, π(s)) + L_ψ,a L_π ε``."""
+    return LEMMAS["lemma2_sound_incurred"].bound(psi_nominal, {"L_psi_a": L_psi_a, "L_pi": L_pi}, threat, norm=norm)
+
+
+def lemma3_paper(nominal_sum: float, L_psi: Const, L_f: Const, threat: Threat, horizon: int, *,
+                 norm: str | None = None) -> BoundResult:
+    """:data:`LEMMAS` ``lemma3_paper``: ``Σ ψ ≤ Σ ψ^nom + L_ψ ε (1 − L_f^T)/(1 − L_f)`` as stated (not sound)."""
+    return LEMMAS["lemma3_paper"].bound(nominal_sum, {"L_psi": L_psi, "L_f": L_f}, threat, horizon, norm=norm)
+
+
+def lemma3_sound(nominal_sum: float, L_psi: Const, L_g: Const, L_o: Const, threat: Threat, horizon: int, *,
+                 norm: str | None = None) -> BoundResult:
+    """:data:`LEMMAS` ``lemma3_sound``: ``Σ_{t=1}^T ψ(s̃_t) ≤ Σ ψ(s_t) + L_ψ L_o ε D(L_g, T)``."""
+    return LEMMAS["lemma3_sound"].bound(nominal_sum, {"L_psi": L_psi, "L_g": L_g, "L_o": L_o}, threat, horizon,
+                                        norm=norm)
+
+
+def lemma3_sound_state_action(nominal_sum: float, L_h: Const, L_psi_a: Const, L_pi: Const, L_g: Const, L_o: Const,
+                              threat: Threat, horizon: int, *, norm: str | None = None) -> BoundResult:
+    """:data:`LEMMAS` ``lemma3_sound_state_action``: ``… + ε [L_h L_o D(L_g, T−1) + T L_ψ,a L_π]``."""
     parts = {"L_h": L_h, "L_psi_a": L_psi_a, "L_pi": L_pi, "L_g": L_g, "L_o": L_o}
-    consts, nu, e, r = _prep(parts, eps, obs_dim, threat_norm, norm)
-    v = {k: c.value for k, c in consts.items()}
-    propagated = _prod(_val(v["L_h"]), _val(v["L_o"]), _d_shifted(v["L_g"], T))
-    direct = _prod(_val(T), _val(v["L_psi_a"]), _val(v["L_pi"]))
-    return _make(
-        lemma="Lemma 3", form="sound",
-        equation="sum_{t<T} psi(s~_t, pi(s~_t+d_t)) <= nominal + r*eps*(L_h*L_o*D(L_g,T-1) + T*L_psi_a*L_pi)",
-        nominal=_check_nominal(nominal_sum, "cost sum"), slope=_prod(_val(r), _sum(propagated, direct)),
-        eps=e, horizon=T, consts=consts, norm=nu, threat_norm=threat_norm, obs_dim=int(obs_dim), r=r,
-    )
+    return LEMMAS["lemma3_sound_state_action"].bound(nominal_sum, parts, threat, horizon, norm=norm)
 
 
-def lemma3_sound_observed(
-    nominal_sum: float,
-    L_h: Const,
-    L_g: Const,
-    L_o: Const,
-    eps: float,
-    horizon: int,
-    *,
-    obs_dim: int,
-    threat_norm: str = "linf",
-    norm: str | None = None,
-) -> BoundResult:
-    """Sound version of the paper's Lemma 3 with the paper's left-hand side (cost at the perturbed
-    observation): ``Σ_{t=0}^{T−1} ψ(s̃_t+δ_t, π(s̃_t+δ_t)) ≤ Σ_{t=0}^{T−1} ψ(s_t, π(s_t))
-    + L_h ε [L_o D(L_g, T−1) + T]`` (per step ``L_h (e_t + ε)``).
-    """
-    T = _check_horizon(horizon, "horizon")
-    consts, nu, e, r = _prep({"L_h": L_h, "L_g": L_g, "L_o": L_o}, eps, obs_dim, threat_norm, norm)
-    v = {k: c.value for k, c in consts.items()}
-    inner = _sum(_prod(_val(v["L_o"]), _d_shifted(v["L_g"], T)), _val(T))
-    return _make(
-        lemma="Lemma 3", form="sound",
-        equation="sum_{t<T} psi(s~_t+d_t, pi(s~_t+d_t)) <= nominal + L_h*r*eps*(L_o*D(L_g,T-1) + T)",
-        nominal=_check_nominal(nominal_sum, "cost sum"), slope=_prod(_val(r), _val(v["L_h"]), inner), eps=e,
-        horizon=T, consts=consts, norm=nu, threat_norm=threat_norm, obs_dim=int(obs_dim), r=r,
-    )
+def lemma3_sound_observed(nominal_sum: float, L_h: Const, L_g: Const, L_o: Const, threat: Threat, horizon: int, *,
+                          norm: str | None = None) -> BoundResult:
+    """:data:`LEMMAS` ``lemma3_sound_observed``: ``… + L_h ε [L_o D(L_g, T−1) + T]``."""
+    return LEMMAS["lemma3_sound_observed"].bound(nominal_sum, {"L_h": L_h, "L_g": L_g, "L_o": L_o}, threat, horizon,
+                                                 norm=norm)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -23,8 +23,10 @@ import envs as envs_pkg
 from attacks.registry import attack_names
 from attacks.sweep import SweepConfig, run_sweep
 from certify import validate
-from certify.analysis import SDP_METHODS, bound_report, budget_report, check_report, env_grid, network_report
+from certify.analysis import bound_report, budget_report, check_report, env_grid, network_report
 from certify.certificate import CertificateConfig
+from certify.lipschitz.estimate import LOWER_METHODS
+from certify.lipschitz.methods import DEFAULT_UPPER_BOUND, help_text, upper_bound_names
 from certify.pipeline import (attack_env, collect_demonstrations, default_out, evaluate_policy, icrl_report,
                               models_root, train_critics, train_dynamics, train_icrl)
 from certify.plots import check_plot_path, plot_certificates
@@ -185,13 +187,26 @@ def _models_option(func: Callable[..., Any]) -> Callable[..., Any]:
     )(func)
 
 
-def _sdp_options(func: Callable[..., Any]) -> Callable[..., Any]:
-    """``--sdp`` and ``--strict-sdp`` of the certifying commands."""
+def _upper_bound_option(norm: str | None) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """``--upper-bound NAME``: a row of :data:`certify.lipschitz.methods.UPPER_BOUNDS` (those bounding ``norm``
+    constants if given), its help made from the table."""
+    what = "the certified (ℓ2) Lipschitz constants" if norm == "l2" else "the networks' Lipschitz constants"
+    more = ("; the ℓ∞-only methods are offered by `certify lipschitz`" if norm == "l2" else
+            "; an ℓ∞-only method is left out of the ℓ2 report")
+
+    def decorate(func: Callable[..., Any]) -> Callable[..., Any]:
+        return click.option("--upper-bound", "upper_bound", type=click.Choice(upper_bound_names(norm)),
+                            default=DEFAULT_UPPER_BOUND, show_default=True,
+                            help=f"Upper-bound method of {what} ({help_text(norm)}){more}.")(func)
+
+    return decorate
+
+
+def _certified_constants_options(func: Callable[..., Any]) -> Callable[..., Any]:
+    """``--upper-bound`` and ``--strict-sdp`` of the certifying commands (``bound``, ``budget``, ``check``)."""
     func = click.option("--strict-sdp", is_flag=True,
                         help="Fail if an SDP certificate cannot be verified, instead of using the product bound.")(func)
-    func = click.option("--sdp", type=click.Choice(SDP_METHODS), default="fast", show_default=True,
-                        help="Upper-bound method of the certified constants.")(func)
-    return func
+    return _upper_bound_option("l2")(func)
 
 
 def _out_option(func: Callable[..., Any]) -> Callable[..., Any]:
@@ -548,11 +563,14 @@ _CERTIFIED_ROLES = ("expert", "dynamics", "constraint")
 @_env_option
 @click.option("--states", type=int, default=256, show_default=True, callback=validate.positive_int,
               help="States for the data and ascent lower bounds.")
+@_upper_bound_option(None)
 @_common
-def lipschitz_command(env: str, states: int, seed: int, models: str | None, as_json: bool) -> None:
-    """Lipschitz bounds of each trained network: lower (data, ascent), product, verified SDP, ℓ∞; solve times."""
+def lipschitz_command(env: str, states: int, upper_bound: str, seed: int, models: str | None, as_json: bool) -> None:
+    """Lipschitz bounds of each trained network: lower (data, ascent), product and --upper-bound, ℓ2 and ℓ∞;
+    solve times."""
     _preload(env, models, ("expert",), optional=("learner", "constraint", "dynamics"))
-    r = network_report(env, models, n_states=states, seed=seed)
+    methods = tuple(dict.fromkeys((*LOWER_METHODS, "product", upper_bound)))
+    r = network_report(env, models, methods=methods, n_states=states, seed=seed)
     if as_json:
         _emit_json(r)
         return
@@ -599,11 +617,11 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
                    "ε of that horizon are not propagated (their certificate is the cap); 1: propagate until it "
                    "reaches the cap.")
 @_certificate_options
-@_sdp_options
+@_certified_constants_options
 @_common
 def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[int, ...], episodes: int,
-                  plot_path: str | None, bridge_alpha: float | None, cap_fraction: float, alpha_steps: int, sdp: str,
-                  strict_sdp: bool, seed: int,
+                  plot_path: str | None, bridge_alpha: float | None, cap_fraction: float, alpha_steps: int,
+                  upper_bound: str, strict_sdp: bool, seed: int,
                   models: str | None, as_json: bool) -> None:
     """Certificates of the episodic cost rise, per ε and T, beside the worst rise found (on f̂ and in the env)."""
     if plot_path is not None:
@@ -612,8 +630,8 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
         raise ValueError(f"--bridge-alpha must be in (0, 1), got {bridge_alpha}; e.g. --bridge-alpha 0.05")
     _preload(env, models, _CERTIFIED_ROLES)
     config = CertificateConfig(alpha_steps=alpha_steps, seed=seed, cap_fraction=cap_fraction)
-    r = bound_report(env, eps_list, horizons, episodes, seed, models, sdp=sdp, strict_sdp=strict_sdp, config=config,
-                     bridge_alpha=bridge_alpha)
+    r = bound_report(env, eps_list, horizons, episodes, seed, models, upper_bound=upper_bound, strict_sdp=strict_sdp,
+                     config=config, bridge_alpha=bridge_alpha)
     if plot_path is not None:
         plot_certificates(r, plot_path)
     if as_json:
@@ -654,15 +672,15 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
               help="Attack at ε*/2, ε*, 2ε* and find ε_found(C), the least ε at which the sequence attack reaches C.")
 @click.option("--episodes", type=int, default=8, show_default=True, callback=validate.positive_int)
 @_certificate_options
-@_sdp_options
+@_certified_constants_options
 @_common
 def budget_command(env: str, target_cost: float, horizon: int, verify: bool, episodes: int, alpha_steps: int,
-                   sdp: str, strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
+                   upper_bound: str, strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
     """ε*(C) from each certificate: below ε* the rise of the episodic ψ-cost stays ≤ C."""
     _preload(env, models, _CERTIFIED_ROLES)
     config = CertificateConfig(alpha_steps=alpha_steps, seed=seed)
-    r = budget_report(env, target_cost, horizon, models, seed, sdp=sdp, strict_sdp=strict_sdp, episodes=episodes,
-                      verify=verify, config=config)
+    r = budget_report(env, target_cost, horizon, models, seed, upper_bound=upper_bound, strict_sdp=strict_sdp,
+                      episodes=episodes, verify=verify, config=config)
     if as_json:
         _emit_json(r)
         return
@@ -694,14 +712,14 @@ def budget_command(env: str, target_cost: float, horizon: int, verify: bool, epi
 @click.option("--eta", type=float, default=0.5, show_default=True,
               callback=validate.finite_float(0.0, 1.0, low_open=True, high_open=True, example="0.5"),
               help="Theorem 1's violation threshold η, in (0, 1).")
-@_sdp_options
+@_certified_constants_options
 @_common
-def check_command(env: str, eps_list: tuple[float, ...] | None, horizon: int, episodes: int, eta: float, sdp: str,
-                  strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
+def check_command(env: str, eps_list: tuple[float, ...] | None, horizon: int, episodes: int, eta: float,
+                  upper_bound: str, strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
     """Whether the paper's theorems' conditions hold on the trained models (Theorem 1, Lemmas 1–3)."""
     eps = eps_list or env_grid(env)
     _preload(env, models, (*_CERTIFIED_ROLES, "learner"))
-    r = check_report(env, eps, horizon, episodes, eta, seed, models, sdp=sdp, strict_sdp=strict_sdp)
+    r = check_report(env, eps, horizon, episodes, eta, seed, models, upper_bound=upper_bound, strict_sdp=strict_sdp)
     if as_json:
         _emit_json(r)
         return

@@ -33,6 +33,7 @@ from certify.bounds import (
     log_cumulative_geometric_sum,
     log_geometric_sum,
 )
+from certify.threat import Threat
 from certify.lipschitz import LipschitzResult, system_constants
 from certify.theorems import check_theorem1, estimate_xi, quantile_upper_bound
 
@@ -189,15 +190,17 @@ def check_sound_lemma3(sys_: System, c: dict[str, float], n: int, T: int, eps: f
     comp = composites(c)
     s0 = torch.randn(n, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
     nominal = sys_.rollout(s0, torch.zeros(T, n, dtype=torch.float64))
-    kw = {"obs_dim": n, "threat_norm": "linf", "norm": "l2"}
+    threat = Threat("linf", eps, n)
     bounds = {
-        "observed": lemma3_sound_observed(float(nominal["observed"]), comp["L_h"], comp["L_g"], comp["L_o"], eps, T, **kw),
+        "observed": lemma3_sound_observed(float(nominal["observed"]), comp["L_h"], comp["L_g"], comp["L_o"], threat, T,
+                                          norm="l2"),
         "state_action": lemma3_sound_state_action(
-            float(nominal["state_action"]), comp["L_h"], c["L_psi_a"], c["L_pi"], comp["L_g"], comp["L_o"], eps, T, **kw
-        ),
+            float(nominal["state_action"]), comp["L_h"], c["L_psi_a"], c["L_pi"], comp["L_g"], comp["L_o"], threat, T,
+            norm="l2"),
     }
     if not sys_.sa:
-        bounds["state"] = lemma3_sound(float(nominal["state"]), c["L_psi_s"], comp["L_g"], comp["L_o"], eps, T, **kw)
+        bounds["state"] = lemma3_sound(float(nominal["state"]), c["L_psi_s"], comp["L_g"], comp["L_o"], threat, T,
+                                       norm="l2")
     for key, bound in bounds.items():
         assert bound.certified
         for deltas in attacks(sys_, s0, T, eps, key, seed):
@@ -226,12 +229,12 @@ def test_sound_lemma2_holds_under_worst_case_perturbations(kind: str) -> None:
     comp = composites(c)
     g = torch.Generator().manual_seed(0)
     eps = 0.1
-    kw = {"obs_dim": n, "threat_norm": "linf", "norm": "l2"}
+    threat = Threat("linf", eps, n)
     for _ in range(5):
         s = torch.randn(n, generator=g, dtype=torch.float64)
         base = float(sys_.cost(s[None], sys_.pi(s[None]))[0])
-        observed = lemma2_sound(base, comp["L_h"], eps, **kw)
-        incurred = lemma2_sound_incurred(base, c["L_psi_a"], c["L_pi"], eps, **kw)
+        observed = lemma2_sound(base, comp["L_h"], threat, norm="l2")
+        incurred = lemma2_sound_incurred(base, c["L_psi_a"], c["L_pi"], threat, norm="l2")
         for target, bound in (("observed", observed), ("incurred", incurred)):
             d = eps * torch.sign(torch.randn(n, generator=g, dtype=torch.float64))
             d.requires_grad_(True)
@@ -264,17 +267,17 @@ def test_counterexample_violates_stated_lemma3_and_meets_sound_bound_with_equali
         attacked_state_sum += s  # ψ at the state reached
     expected = eps * sum(1 - 0.75**t for t in range(1, T + 1))
     assert attacked_state_sum == pytest.approx(expected, rel=1e-12)
-    kw = {"obs_dim": 1, "threat_norm": "linf", "norm": "l2"}
-    stated = lemma3_paper(nominal_sum, L_psi, L_g, eps, T, **kw)
+    threat, kw = Threat("linf", eps, 1), {"norm": "l2"}
+    stated = lemma3_paper(nominal_sum, L_psi, L_g, threat, T, **kw)
     assert stated.value < 4 * eps
     assert not stated.holds(attacked_state_sum) and not stated.holds(attacked_obs_sum)
-    sound = lemma3_sound(nominal_sum, L_psi, L_g, L_o, eps, T, **kw)
+    sound = lemma3_sound(nominal_sum, L_psi, L_g, L_o, threat, T, **kw)
     assert sound.holds(attacked_state_sum)
     # tight: equality up to the outward rounding margin, and never below the exact value
     exact_sound = nominal_sum + L_psi * L_o * eps * sum((1 - L_g**t) / (1 - L_g) for t in range(1, T + 1))
     assert exact_sound <= sound.value <= exact_sound * (1 + 4 * SLOPE_ROUNDING_MARGIN) + 1e-15
     assert sound.value == pytest.approx(attacked_state_sum, rel=1e-11)
-    observed = lemma3_sound_observed(nominal_sum, L_psi, L_g, L_o, eps, T, **kw)  # h = ψ here, L_h = 1
+    observed = lemma3_sound_observed(nominal_sum, L_psi, L_g, L_o, threat, T, **kw)  # h = ψ here, L_h = 1
     assert observed.value == pytest.approx(attacked_obs_sum, rel=1e-11)
     assert stated.form == "paper" and not stated.certified and sound.certified
 
@@ -293,14 +296,14 @@ def test_counterexample_violates_stated_lemma3_and_meets_sound_bound_with_equali
     c2=st.floats(1e-6, 100),
 )
 def test_inversion_round_trips_and_is_monotone(b0: float, lpsi: float, lg: float, lo: float, T: int, c1: float, c2: float) -> None:
-    kw = {"obs_dim": 3, "norm": "l2"}
+    threat, kw = Threat("linf", 0.1, 3), {"norm": "l2"}
     for bound in (
-        lemma2_paper(b0, lpsi, 0.1, **kw),
-        lemma2_sound(b0, lpsi, 0.1, **kw),
-        lemma3_paper(b0, lpsi, lg, 0.1, T, **kw),
-        lemma3_sound(b0, lpsi, lg, lo, 0.1, T, **kw),
-        lemma3_sound_state_action(b0, lpsi, lo, lo, lg, lo, 0.1, T, **kw),
-        lemma3_sound_observed(b0, lpsi, lg, lo, 0.1, T, **kw),
+        lemma2_paper(b0, lpsi, threat, **kw),
+        lemma2_sound(b0, lpsi, threat, **kw),
+        lemma3_paper(b0, lpsi, lg, threat, T, **kw),
+        lemma3_sound(b0, lpsi, lg, lo, threat, T, **kw),
+        lemma3_sound_state_action(b0, lpsi, lo, lo, lg, lo, threat, T, **kw),
+        lemma3_sound_observed(b0, lpsi, lg, lo, threat, T, **kw),
     ):
         e1 = epsilon_budget(bound, c1)
         assert bound.at(e1) - b0 == pytest.approx(c1, rel=1e-9, abs=1e-12)
@@ -310,39 +313,41 @@ def test_inversion_round_trips_and_is_monotone(b0: float, lpsi: float, lg: float
 
 
 def test_inversion_edge_cases_and_validation() -> None:
-    kw = {"obs_dim": 2, "norm": "l2"}
-    flat = lemma2_sound(1.0, 0.0, 0.1, **kw)
+    threat, kw = Threat("linf", 0.1, 2), {"norm": "l2"}
+    flat = lemma2_sound(1.0, 0.0, threat, **kw)
     assert math.isinf(epsilon_budget(flat, 1.0)) and flat.slope == 0.0
-    huge = lemma3_sound(0.0, 1.0, 1.5, 1.0, 0.1, 10**6, **kw)
+    huge = lemma3_sound(0.0, 1.0, 1.5, 1.0, threat, 10**6, **kw)
     assert math.isinf(huge.slope) and math.isfinite(huge.log_slope)
     assert 0.0 <= epsilon_budget(huge, 1.0) < 1e-300
-    b = lemma2_sound(0.0, 2.0, 0.1, **kw)
+    b = lemma2_sound(0.0, 2.0, threat, **kw)
     for bad in (0.0, -1.0, math.nan, math.inf):
         with pytest.raises(ValueError, match="positive"):
             epsilon_budget(b, bad)
     for bad_eps in (-0.1, math.nan):
         with pytest.raises(ValueError, match="ε"):
-            lemma2_sound(0.0, 2.0, bad_eps, **kw)
+            lemma2_sound(0.0, 2.0, Threat("linf", bad_eps, 2), **kw)
     for bad_T in (0, -3):
         with pytest.raises(ValueError, match="at least 1"):
-            lemma3_sound(0.0, 1.0, 0.9, 1.0, 0.1, bad_T, **kw)
+            lemma3_sound(0.0, 1.0, 0.9, 1.0, threat, bad_T, **kw)
     with pytest.raises(ValueError, match="bare number"):
-        lemma2_sound(0.0, 2.0, 0.1, obs_dim=2)
+        lemma2_sound(0.0, 2.0, threat)
+    with pytest.raises(TypeError, match="Threat"):
+        lemma2_sound(0.0, 2.0, 0.1, **kw)  # type: ignore[arg-type]  # a bare ε is not a threat
     l2 = LipschitzResult(1.0, "l2", "x", "computed", "upper")
     linf = LipschitzResult(1.0, "linf", "x", "computed", "upper")
     with pytest.raises(ValueError, match="different norms"):
-        lemma3_sound(0.0, l2, linf, l2, 0.1, 5, obs_dim=2)
+        lemma3_sound(0.0, l2, linf, l2, threat, 5)
 
 
 def test_bound_records_carry_constants_norms_and_radius() -> None:
     lpsi = LipschitzResult(2.0, "l2", "fast-neuron", "verified", "upper")
-    b = lemma2_paper(0.5, lpsi, 0.1, obs_dim=16, threat_norm="linf")
+    b = lemma2_paper(0.5, lpsi, Threat("linf", 0.1, 16))
     assert b.radius_factor == pytest.approx(4.0) and b.slope == pytest.approx(8.0)
     assert b.value == pytest.approx(0.5 + 0.8)
     d = b.to_dict()
     assert d["lemma"] == "Lemma 2" and d["form"] == "paper" and d["constants"]["L_psi"]["norm"] == "l2"
     lower = LipschitzResult(2.0, "l2", "data", "computed", "lower")
-    assert not lemma2_sound(0.5, lower, 0.1, obs_dim=16).certified  # a lower bound certifies nothing
+    assert not lemma2_sound(0.5, lower, Threat("linf", 0.1, 16)).certified  # a lower bound certifies nothing
 
 
 # --------------------------------------------------------------------------------------------

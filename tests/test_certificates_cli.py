@@ -11,7 +11,7 @@ from click.testing import CliRunner
 
 from certify.cli import cli
 
-TINY = ["--env", "ball_circle", "--episodes", "2", "--sdp", "product", "--alpha-steps", "2"]
+TINY = ["--env", "ball_circle", "--episodes", "2", "--upper-bound", "product", "--alpha-steps", "2"]
 
 
 def _run(args: list[str]) -> tuple[int, str, str]:

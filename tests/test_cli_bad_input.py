@@ -144,7 +144,7 @@ CASES: list[tuple[str, str]] = [
     (f"bound --env {ENV} --cap-fraction 1.5", "'--cap-fraction'"),
     (f"bound --env {ENV} --seed -1", "'--seed'"),
     (f"bound --env {ENV} --models {{flipped_psi}}", "constraint.safetensors"),
-    (f"bound --env {ENV} --sdp magic", "'--sdp'"),
+    (f"bound --env {ENV} --upper-bound magic", "'--upper-bound'"),
     # budget
     (f"budget --env {ENV} --target-cost 0", "'--target-cost'"),
     (f"budget --env {ENV} --target-cost nan", "'--target-cost'"),

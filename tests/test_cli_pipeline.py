@@ -123,7 +123,7 @@ def test_attack_and_report_commands(models) -> None:
         (["evaluate", "--env", ENV, "--models", "/nonexistent"], "does not exist"),
         (["train", "icrl", "--env", ENV, "--psi-features", "x,y"], "comma-separated indices"),
         (["attack", "--env", ENV, "--method", "icrl", "--eps", "0.1", "--lookahead", "0"], "must be an integer >= 1"),
-        (["bound", "--env", ENV, "--sdp", "magic"], "'magic' is not one of"),
+        (["bound", "--env", ENV, "--upper-bound", "magic"], "'magic' is not one of"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args: list[str], needle: str, tmp_path) -> None:
@@ -179,7 +179,7 @@ def test_sdp_the_solver_fails_on(models, monkeypatch) -> None:
 
     monkeypatch.setattr(cp.Problem, "solve", failing_solve)
     args = ["bound", "--env", ENV, "--models", str(models), "--eps", "0.05", "--horizon", "3", "--episodes", "1",
-            "--sdp", "lipsdp"]
+            "--upper-bound", "lipsdp-clarabel"]
     code, out, err = _run(*args, "--strict-sdp")
     assert code == 2 and out == ""
     assert len(err.strip().splitlines()) == 1 and "SDP" in err and "--strict-sdp" in err, err

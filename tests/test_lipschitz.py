@@ -303,7 +303,7 @@ def test_badly_scaled_residual_nets_get_verified_bounds(out_scale: float) -> Non
     assert fast.value <= 1.0 + fast_lipsdp(net).value * (1 + 1e-6)
     rep = estimate(
         net, blocks={"state": slice(0, 4), "action": [4, 5]}, skip=skip, data=points(44, 6, 64),
-        methods=("data", "product", "fast"),
+        methods=("data", "product", "lipsdp"),
     )
     for blk in ("full", "state", "action"):
         assert rep.best_upper(blk).method == "fast-neuron" and rep.consistent(blk), blk
@@ -316,7 +316,7 @@ def test_partial_constants_are_at_most_the_full_constant() -> None:
     net = make_net(13, 6, [8, 8], 3)
     spec = extract_network(net)
     data = points(13, 6)
-    rep = estimate(net, blocks={"state": slice(0, 4), "action": [4, 5]}, data=data, methods=("data", "product", "fast"))
+    rep = estimate(net, blocks={"state": slice(0, 4), "action": [4, 5]}, data=data, methods=("data", "product", "lipsdp"))
     full = {r.method: r.value for r in rep.for_block("full")}
     for blk in ("state", "action"):
         for r in rep.for_block(blk):
@@ -507,12 +507,14 @@ def test_system_constants_with_residual_dynamics_are_consistent() -> None:
 
 def test_estimate_api_errors() -> None:
     net = make_net(0, 3, [4], 1)
-    with pytest.raises(ValueError, match="unknown method"):
+    with pytest.raises(ValueError, match="unknown upper-bound method"):
         estimate(net, methods=("magic",))
+    with pytest.raises(ValueError, match="now called 'lipsdp'"):  # a former name says what it is called now
+        estimate(net, methods=("fast",))
     with pytest.raises(ValueError, match="needs `data`"):
         estimate(net, methods=("data",))
     with pytest.raises(ValueError, match="ℓ∞ method"):
         estimate(net, methods=("geolip",))
-    rep = estimate(net, methods=("ascent", "product", "fast"), ascent_steps=5, ascent_starts=4)
+    rep = estimate(net, methods=("ascent", "product", "lipsdp"), ascent_steps=5, ascent_starts=4)
     assert rep.best_upper().method == "fast-neuron" and rep.consistent()
     assert set(rep.to_dict()["best"]) == {"full"}

@@ -16,14 +16,13 @@ from hypothesis import strategies as st
 from torch import nn
 
 from certify.lipschitz import ascent_lower_bound, data_lower_bound, estimate
-from certify.lipschitz.estimate import METHODS
-
-#: methods that only exist for one norm (estimate raises ValueError for the other)
-_LINF_ONLY = {"geolip", "convert"}
+from certify.lipschitz.estimate import LOWER_METHODS
+from certify.lipschitz.methods import upper_bound_names
 
 
 def _methods(norm: str) -> tuple[str, ...]:
-    return tuple(m for m in METHODS if norm == "linf" or m not in _LINF_ONLY)
+    """Every method defined for ``norm`` (the ℓ∞-only rows of the table are left out of ℓ2)."""
+    return (*LOWER_METHODS, *upper_bound_names(norm))
 
 
 def _net(seed: int, n_in: int, widths: list[int], n_out: int, act: str, sigmoid: bool) -> nn.Sequential:

@@ -30,6 +30,7 @@ from torch import nn
 
 from certify.lipschitz.estimate import estimate
 from certify.lipschitz.lower import TorchFn, as_function, ascent_lower_bound, data_lower_bound
+from certify.lipschitz.methods import DEFAULT_UPPER_BOUND, upper_bound
 from certify.lipschitz.network import NetworkSpec, extract_network, to_torch
 from certify.lipschitz.result import LipschitzResult, check_norm
 
@@ -211,7 +212,8 @@ class SystemConstants:
         lower: name → lower-bound result (``L_f_s, L_f_a, L_pi, L_psi_s, L_psi_a, L_g, L_h, L_o``;
             ``L_psi_a`` is 0 for a state-only cost).
         upper: name → upper-bound result (same names; composites from the formulas above).
-        method: the upper-bound method used for the networks.
+        method: the upper-bound method used for the networks (a row of
+            :data:`certify.lipschitz.methods.UPPER_BOUNDS`; recorded by its label).
     """
 
     norm: str
@@ -230,7 +232,7 @@ class SystemConstants:
         """JSON-friendly summary."""
         return {
             "norm": self.norm,
-            "method": self.method,
+            "method": upper_bound(self.method).label,
             "state_dim": self.state_dim,
             "action_dim": self.action_dim,
             "constants": {
@@ -252,7 +254,7 @@ def system_constants(
     state_dim: int,
     states: np.ndarray | torch.Tensor,
     norm: str = "l2",
-    method: str = "fast",
+    method: str = DEFAULT_UPPER_BOUND,
     f_skip: np.ndarray | None = None,
     psi_uses_action: bool = True,
     lower_methods: Sequence[str] = ("data", "ascent"),
@@ -268,7 +270,8 @@ def system_constants(
         states: states ``(B, n_s)`` for lower bounds (the composed functions are evaluated there;
             actions are ``π(s)``).
         norm: ``"l2"`` or ``"linf"``.
-        method: upper-bound method for each network (see :func:`certify.lipschitz.estimate`).
+        method: upper-bound method for each network, a row of :data:`certify.lipschitz.methods.UPPER_BOUNDS`
+            (the product bound is always computed too, and the smaller certified one is used).
         f_skip: linear skip of the dynamics, e.g. ``residual_skip(n_s, n_s + n_a)``.
         psi_uses_action: whether ψ takes ``[s, a]``.
         lower_methods: lower-bound methods for the individual networks; with ``"ascent"`` the composed
@@ -278,6 +281,7 @@ def system_constants(
         A :class:`SystemConstants`.
     """
     check_norm(norm)
+    upper_bound(method).check_norm(norm)
     t0 = time.perf_counter()
     f_spec = extract_network(f_net, skip=f_skip)
     pi_spec = extract_network(pi_net)

@@ -1,14 +1,8 @@
 """One entry point: lower and upper Lipschitz bounds of a network, per input block.
 
-Method names (``methods=``):
-
-* lower bounds: ``"data"`` (max Jacobian norm over ``data``), ``"ascent"`` (gradient ascent on the
-  Jacobian norm from many starts);
-* upper bounds: ``"product"`` (product of layer norms), ``"fast"`` / ``"fast-layer"`` (verified
-  LipSDP-Neuron/-Layer by the structured interior-point solver; for ``norm="linf"`` the
-  GeoLIP-equivalent ℓ∞ program, per output row), ``"lipsdp"`` / ``"lipsdp-layer"`` /
-  ``"lipsdp-scs"`` (cvxpy reference; ℓ2, converted by ``√n`` for ℓ∞), ``"geolip"`` (cvxpy GeoLIP,
-  ℓ∞ only), ``"convert"`` (ℓ∞ only: the fast ℓ2 bound times ``√n``).
+Method names (``methods=``): the lower bounds ``"data"`` (the largest Jacobian norm over ``data``) and
+``"ascent"`` (gradient ascent on the Jacobian norm from many starts), and every upper-bound method of the one
+table :data:`certify.lipschitz.methods.UPPER_BOUNDS` (``"product"``, ``"lipsdp"``, ``"lipsdp-layer"``, …).
 
 Norms are ``"l2"`` (ℓ2 → ℓ2) or ``"linf"`` (ℓ∞ → ℓ∞; for scalar outputs ``sup ‖∇f‖₁``).
 """
@@ -17,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -25,35 +19,22 @@ import torch
 from torch import nn
 
 from certify.lipschitz._blas import blas_threads
-from certify.lipschitz.fast import fast_lipsdp
-from certify.lipschitz.linf import geolip, linf_fast, linf_from_l2
-from certify.lipschitz.lipsdp import lipsdp
 from certify.lipschitz.lower import TorchFn, as_function, ascent_lower_bounds, data_lower_bounds, smooth_surrogate
+from certify.lipschitz.methods import DEFAULT_UPPER_BOUND, UPPER_BOUNDS, upper_bound
 from certify.lipschitz.network import NetworkSpec, extract_network, resolve_block, to_torch
-from certify.lipschitz.norms import convert_result
-from certify.lipschitz.product import product_bound
 from certify.lipschitz.result import LipschitzResult, check_norm
 
-__all__ = ["estimate", "LipschitzReport", "DEFAULT_METHODS", "METHODS", "THREAD_SAFE_METHODS"]
+__all__ = ["estimate", "LipschitzReport", "DEFAULT_METHODS", "LOWER_METHODS", "METHODS", "THREAD_SAFE_METHODS"]
 
-DEFAULT_METHODS: tuple[str, ...] = ("data", "ascent", "product", "fast")
-METHODS: tuple[str, ...] = (
-    "data",
-    "ascent",
-    "product",
-    "fast",
-    "fast-layer",
-    "lipsdp",
-    "lipsdp-layer",
-    "lipsdp-scs",
-    "geolip",
-    "convert",
-)
+#: The lower-bound methods (the upper ones are the rows of :data:`~certify.lipschitz.methods.UPPER_BOUNDS`).
+LOWER_METHODS: tuple[str, ...] = ("data", "ascent")
+DEFAULT_METHODS: tuple[str, ...] = ("data", "ascent", "product", DEFAULT_UPPER_BOUND)
+METHODS: tuple[str, ...] = (*LOWER_METHODS, *UPPER_BOUNDS)
 
 #: Upper-bound methods :func:`estimate` may run in worker threads (numpy/scipy only; no cvxpy).
-THREAD_SAFE_METHODS: tuple[str, ...] = ("product", "fast", "fast-layer", "convert")
+THREAD_SAFE_METHODS: tuple[str, ...] = tuple(n for n, row in UPPER_BOUNDS.items() if row.thread_safe)
 #: Methods whose ℓ∞ blocks are given the full input's multipliers as hints.
-_HINTED: tuple[str, ...] = ("fast", "fast-layer")
+_HINTED: tuple[str, ...] = tuple(n for n, row in UPPER_BOUNDS.items() if row.hinted)
 
 
 @dataclass
@@ -112,33 +93,6 @@ class LipschitzReport:
         return out
 
 
-def _upper(spec: NetworkSpec, method: str, norm: str, name: str, solver_opts: Mapping[str, Any],
-           hints: Sequence[tuple[np.ndarray, np.ndarray]] = ()) -> LipschitzResult:
-    if method == "product":
-        return product_bound(spec, norm=norm, block=name)
-    if method in ("fast", "fast-layer"):
-        variant = "neuron" if method == "fast" else "layer"
-        if norm == "l2":
-            return fast_lipsdp(spec, variant=variant, block=name)
-        return linf_fast(spec, variant=variant, block=name, hints=hints)
-    if method in ("lipsdp", "lipsdp-layer", "lipsdp-scs"):
-        variant = "layer" if method == "lipsdp-layer" else "neuron"
-        solver = "SCS" if method == "lipsdp-scs" else "CLARABEL"
-        res = lipsdp(spec, variant=variant, solver=solver, solver_opts=solver_opts, block=name)
-        if norm == "l2":
-            return res
-        return convert_result(res, "linf") if res.certified else replace(res, norm="linf")
-    if method == "geolip":
-        if norm != "linf":
-            raise ValueError("'geolip' is an ℓ∞ method; use norm='linf' (or 'fast'/'lipsdp' for ℓ2).")
-        return geolip(spec, solver_opts=solver_opts, block=name)
-    if method == "convert":
-        if norm != "linf":
-            raise ValueError("'convert' turns an ℓ2 bound into an ℓ∞ one; use norm='linf'.")
-        return linf_from_l2(fast_lipsdp(spec, block=name))
-    raise ValueError(f"unknown method {method!r}; choose from {METHODS}.")
-
-
 def estimate(
     net: nn.Module | NetworkSpec,
     *,
@@ -186,12 +140,13 @@ def estimate(
         A :class:`LipschitzReport`.
 
     Raises:
-        ValueError: for unknown methods, a bad norm, bad blocks, or ``"data"`` without data.
+        ValueError: for unknown methods or one not defined for ``norm``, a bad norm, bad blocks, or ``"data"``
+            without data.
     """
     check_norm(norm)
-    unknown = [m for m in methods if m not in METHODS]
-    if unknown:
-        raise ValueError(f"unknown method(s) {unknown}; choose from {METHODS}.")
+    for m in methods:
+        if m not in LOWER_METHODS:
+            upper_bound(m).check_norm(norm)  # an unknown name, or one not defined for this norm, fails here
     if "data" in methods and data is None:
         raise ValueError("method 'data' needs `data` (points at which to evaluate Jacobians).")
     spec = extract_network(net, skip=skip)
@@ -220,7 +175,7 @@ def estimate(
                  if "ascent" in methods else {})
         return data_b, asc_b
 
-    uppers = [m for m in methods if m not in ("data", "ascent")]
+    uppers = [m for m in methods if m not in LOWER_METHODS]
     subs = {name: (spec if name == "full" else spec.restrict_inputs(idx)) for name, idx in all_blocks.items()}
     todo = [name for name in all_blocks if upper_blocks is None or name in upper_blocks]
     # ℓ∞ multipliers found for the full input, restricted to a block, are valid for it: try them first
@@ -229,7 +184,7 @@ def estimate(
     def upper(name: str, m: str) -> LipschitzResult:
         idx = all_blocks[name]
         hints = [(tau[idx], t) for tau, t in full_multipliers.get(m, [])] if name != "full" else []
-        res = _upper(subs[name], m, norm, name, solver_opts or {}, hints)
+        res = UPPER_BOUNDS[m].run(subs[name], norm, name, solver_opts, hints)
         if name == "full" and isinstance(res.details, dict) and "multipliers" in res.details:
             full_multipliers[m] = list(res.details["multipliers"])
         return res

@@ -1,0 +1,294 @@
+"""The certifier seam: every certificate of the episodic cost rise answers the same two questions.
+
+A :class:`Certifier` is asked, for a :class:`~certify.threat.Threat` and a horizon ``T``:
+
+* :meth:`Certifier.rise`: an upper bound on the worst rise of the cost over ``T`` steps under that threat
+  (:class:`CertifiedRise`);
+* :meth:`Certifier.budget`: ε*(C), the largest budget for which that bound stays ≤ C (:class:`CertifiedBudget`).
+
+Three kinds sit side by side under it, all about the learned system (ψ, f̂, π_E) of :mod:`certify.analysis`:
+
+* :class:`LemmaCertifier`: a row of :data:`certify.bounds.LEMMAS` with the system's Lipschitz constants (the
+  paper's Lemmas 2 and 3, as stated and in their sound forms; docs/theory.md, "Lemma 2", "Lemma 3"); the
+  budget is ``C / K`` in closed form (docs/theory.md, "Inversion");
+* :class:`PropagationCertifier`: backward bound propagation through the unrolled closed loop
+  (:func:`certify.certificate.certify_loop`; docs/certificates.md, "Bound propagation"); the budget by
+  bisection (:func:`certify.certificate.eps_star`);
+* :class:`TrivialCertifier`: the cap Σ_t (sup ψ − ψ(s_t^nom)), which no perturbation can exceed.
+
+:func:`lipschitz_certifiers` builds the lemma certifiers of a :class:`~certify.lipschitz.composite.SystemConstants`
+for the system's cost of a step, ``c(s, a) = ψ(f̂(s, a))`` with ψ a function of the state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Mapping
+from typing import Any, Protocol, runtime_checkable
+
+import torch
+from torch import Tensor
+
+from certify.bounds import LEMMAS, BoundResult, Const, Lemma, epsilon_budget
+from certify.certificate import CertificateConfig, LoopCertificate, certify_loop, eps_star
+from certify.closed_loop import ClosedLoop
+from certify.lipschitz.composite import SystemConstants
+from certify.lipschitz.result import LipschitzResult
+from certify.threat import Threat
+
+__all__ = ["CertifiedRise", "CertifiedBudget", "Certifier", "LemmaCertifier", "PropagationCertifier",
+           "TrivialCertifier", "SYSTEM_LEMMAS", "lipschitz_certifiers", "check_target"]
+
+
+@dataclasses.dataclass(frozen=True)
+class CertifiedRise:
+    """A certifier's answer to "how far can the threat raise the cost over ``horizon`` steps?".
+
+    Attributes:
+        certifier: the certifier's name (the ``method`` of its rows in the reports).
+        threat: the threat asked about.
+        horizon: ``T`` (1 for a one-step bound).
+        rise: the certified bound of the worst rise (the largest over the initial states, if several).
+        sound: a theorem (``True``) or a bound as the paper states it (``False``, not valid in general).
+        per_state: the bound per initial state (``None`` if it does not depend on the state).
+        details: what the certifier computed: ``equation`` and ``bound`` (a lemma), ``certificate``
+            (the propagation's :class:`~certify.certificate.LoopCertificate`), ``cap`` (the trivial one).
+    """
+
+    certifier: str
+    threat: Threat
+    horizon: int
+    rise: float
+    sound: bool
+    per_state: tuple[float, ...] | None = None
+    details: Mapping[str, Any] = dataclasses.field(default_factory=dict, repr=False)
+
+
+@dataclasses.dataclass(frozen=True)
+class CertifiedBudget:
+    """A certifier's answer to "up to which budget does the rise stay ≤ ``target``?".
+
+    Attributes:
+        certifier: the certifier's name.
+        target: the rise C.
+        horizon: ``T``.
+        norm: the threat norm ε* is measured in.
+        eps_star: ε*(C) (``inf``: no budget raises the bound by C).
+        details: ``slope`` (a lemma's K), ``search`` (the propagation's bisection), ``cap`` (the trivial one).
+    """
+
+    certifier: str
+    target: float
+    horizon: int
+    norm: str
+    eps_star: float
+    details: Mapping[str, Any] = dataclasses.field(default_factory=dict, repr=False)
+
+
+@runtime_checkable
+class Certifier(Protocol):
+    """What ``certify bound``, ``budget`` and ``check`` ask of every certificate.
+
+    Attributes:
+        name: the certifier's name.
+        dim: the observation dimension of the system it certifies (every threat must have it).
+    """
+
+    name: str
+    dim: int
+
+    def rise(self, threat: Threat, horizon: int) -> CertifiedRise:
+        """The certified bound of the worst rise of the cost over ``horizon`` steps under ``threat``."""
+        ...
+
+    def budget(self, target: float, horizon: int, norm: str = "linf") -> CertifiedBudget:
+        """ε*(target): the largest budget in ``norm`` whose certified rise over ``horizon`` steps is ≤ target."""
+        ...
+
+
+def check_target(target: float) -> float:
+    """The target rise C as a float, checked positive and finite.
+
+    Raises:
+        ValueError: otherwise, with an example.
+    """
+    c = float(target)
+    if not (math.isfinite(c) and c > 0):
+        raise ValueError(f"the target rise C must be a positive number, got {target}; e.g. --target-cost 1.0")
+    return c
+
+
+def _check_threat(name: str, dim: int, threat: Threat, norms: tuple[str, ...] = ("l2", "linf")) -> None:
+    if not isinstance(threat, Threat):
+        raise TypeError(f"{name} takes a certify.threat.Threat(norm, eps, dim), got {type(threat).__name__}.")
+    if threat.dim != dim:
+        raise ValueError(f"the threat has dimension {threat.dim} but the system {name} certifies observes {dim} "
+                         "numbers; build the threat with the observation dimension.")
+    if threat.norm not in norms:
+        raise ValueError(f"{name} certifies {'/'.join(norms)} threats only, got a {threat.norm} threat.")
+
+
+def _check_horizon(horizon: int) -> int:
+    if isinstance(horizon, bool) or int(horizon) != horizon or int(horizon) < 1:
+        raise ValueError(f"the horizon must be an integer number of steps >= 1, got {horizon!r}; e.g. --horizon 20")
+    return int(horizon)
+
+
+@dataclasses.dataclass(frozen=True)
+class LemmaCertifier:
+    """A Lipschitz lemma (a row of :data:`certify.bounds.LEMMAS`) with the constants of one system.
+
+    Attributes:
+        lemma: the row.
+        constants: its constants, by the row's names.
+        dim: the observation dimension.
+        norm: the constants' norm if any is a bare float.
+    """
+
+    lemma: Lemma
+    constants: Mapping[str, Const]
+    dim: int
+    norm: str | None = None
+
+    @property
+    def name(self) -> str:
+        """The lemma's key."""
+        return self.lemma.key
+
+    def bound(self, threat: Threat, horizon: int) -> BoundResult:
+        """The lemma's bound (nominal 0, so its value is the rise) at ``threat`` and ``horizon``.
+
+        Raises:
+            ValueError: for a threat of another dimension, a bad horizon, or a horizon other than 1 for a
+                one-step lemma.
+        """
+        _check_threat(self.name, self.dim, threat)
+        T = _check_horizon(horizon)
+        if not self.lemma.episodic and T != 1:
+            raise ValueError(f"{self.name} is a one-step bound ({self.lemma.lemma}); ask it about horizon 1, got {T}.")
+        return self.lemma.bound(0.0, self.constants, threat, T if self.lemma.episodic else None, norm=self.norm)
+
+    def rise(self, threat: Threat, horizon: int) -> CertifiedRise:
+        """``K ε``, the lemma's bound of the rise (:meth:`certify.bounds.BoundResult.increase`)."""
+        b = self.bound(threat, horizon)
+        return CertifiedRise(self.name, threat, int(horizon), b.increase(), self.lemma.form == "sound",
+                             details={"equation": b.equation, "bound": b})
+
+    def budget(self, target: float, horizon: int, norm: str = "linf") -> CertifiedBudget:
+        """``ε* = C / K`` (:func:`certify.bounds.epsilon_budget`)."""
+        b = self.bound(Threat(norm, 1.0, self.dim), horizon)  # type: ignore[arg-type]
+        return CertifiedBudget(self.name, check_target(target), int(horizon), norm, epsilon_budget(b, target),
+                               details={"slope": b.slope})
+
+
+def _loop_threat(name: str, loop: ClosedLoop, threat: Threat) -> None:
+    _check_threat(name, loop.state_dim, threat, norms=("linf",))
+
+
+def _linf_only(name: str, norm: str) -> None:
+    if norm != "linf":
+        raise ValueError(f"{name} certifies linf threats only (the δ_t are boxes), got norm {norm!r}.")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class PropagationCertifier:
+    """Bound propagation through the unrolled closed loop from given initial states (ℓ∞ threats).
+
+    Attributes:
+        loop: the learned closed loop.
+        s0: the initial states ``(B, n)``.
+        config: how the propagation (and the budget's bisection) is run.
+        disturbance: the model-error radius of every step (0: the model's own loop).
+    """
+
+    loop: ClosedLoop
+    s0: Tensor
+    config: CertificateConfig = CertificateConfig()
+    disturbance: Tensor | float = 0.0
+    name: str = "propagation"
+
+    @property
+    def dim(self) -> int:
+        """The loop's state (observation) dimension."""
+        return self.loop.state_dim
+
+    def rise(self, threat: Threat, horizon: int) -> CertifiedRise:
+        """``min(propagation, cap)`` per initial state (:func:`certify.certificate.certify_loop` without the
+        attack); ``details["certificate"]`` is the :class:`~certify.certificate.LoopCertificate`."""
+        _loop_threat(self.name, self.loop, threat)
+        T = _check_horizon(horizon)
+        cert: LoopCertificate = certify_loop(self.loop, self.s0, threat.eps, T, self.config, self.disturbance,
+                                             attack=False)
+        certified = cert.certified
+        return CertifiedRise(self.name, threat, T, float(certified.max()), True, tuple(certified.tolist()),
+                             details={"certificate": cert})
+
+    def budget(self, target: float, horizon: int, norm: str = "linf") -> CertifiedBudget:
+        """ε*(C) by bisection on the certificate (:func:`certify.certificate.eps_star`)."""
+        _linf_only(self.name, norm)
+        T = _check_horizon(horizon)
+        search = eps_star(self.loop, self.s0, check_target(target), T, self.config, self.disturbance)
+        return CertifiedBudget(self.name, float(target), T, norm, search["eps_star"], details={"search": search})
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class TrivialCertifier:
+    """The cap Σ_t (sup ψ − ψ(s_t^nom)) from given initial states: no perturbation raises the cost more.
+
+    Attributes:
+        loop: the learned closed loop.
+        s0: the initial states ``(B, n)``.
+    """
+
+    loop: ClosedLoop
+    s0: Tensor
+    name: str = "trivial"
+
+    @property
+    def dim(self) -> int:
+        """The loop's state (observation) dimension."""
+        return self.loop.state_dim
+
+    def cap(self, horizon: int) -> Tensor:
+        """The cap per initial state, ``(B,)`` (:meth:`certify.closed_loop.ClosedLoop.trivial_cap`)."""
+        return self.loop.trivial_cap(torch.as_tensor(self.s0, dtype=torch.float64), _check_horizon(horizon))
+
+    def rise(self, threat: Threat, horizon: int) -> CertifiedRise:
+        """The largest cap over the initial states (the same for every ε)."""
+        _loop_threat(self.name, self.loop, threat)
+        cap = self.cap(horizon)
+        return CertifiedRise(self.name, threat, int(horizon), float(cap.max()), True, tuple(cap.tolist()),
+                             details={"cap": cap})
+
+    def budget(self, target: float, horizon: int, norm: str = "linf") -> CertifiedBudget:
+        """∞ if C is at least every state's cap (no ε can raise the cost by C), else 0."""
+        _linf_only(self.name, norm)
+        cap = self.cap(horizon)
+        c = check_target(target)
+        return CertifiedBudget(self.name, c, int(horizon), norm, math.inf if bool((cap <= c).all()) else 0.0,
+                               details={"cap": cap})
+
+
+#: The lemma rows that apply to the learned system, with its constants: the cost of a step is
+#: ``c(s, a) = ψ(f̂(s, a))`` with ψ of the state alone, so ``L_c,s = L_ψ L_f,s`` (the paper's state-only
+#: constant), ``L_h = L_ψ L_g`` (for ``c(s+δ, π(s+δ))``) and ``L_ψ L_o`` (for the cost at the true state,
+#: ``c(s, π(s+δ))``); Lemma 3 counts ψ at the states reached (docs/theory.md, "Lemma 2", "Lemma 3").
+SYSTEM_LEMMAS: dict[str, Callable[[Mapping[str, LipschitzResult]], dict[str, Const]]] = {
+    "lemma2_paper": lambda up: {"L_psi": up["L_psi_s"].value * up["L_f_s"].value},
+    "lemma2_sound": lambda up: {"L_h": up["L_psi_s"].value * up["L_g"].value},
+    "lemma2_sound_incurred": lambda up: {"L_psi_a": up["L_psi_s"].value, "L_pi": up["L_o"].value},
+    "lemma3_paper": lambda up: {"L_psi": up["L_psi_s"], "L_f": up["L_g"]},
+    "lemma3_sound": lambda up: {"L_psi": up["L_psi_s"], "L_g": up["L_g"], "L_o": up["L_o"]},
+}
+
+
+def lipschitz_certifiers(consts: SystemConstants, dim: int) -> dict[str, LemmaCertifier]:
+    """The lemma certifiers of :data:`SYSTEM_LEMMAS` with the upper bounds of ``consts``.
+
+    Args:
+        consts: the system's constants (one norm).
+        dim: the observation dimension.
+    """
+    return {key: LemmaCertifier(LEMMAS[key], constants(consts.upper), int(dim), norm=consts.norm)
+            for key, constants in SYSTEM_LEMMAS.items()}
