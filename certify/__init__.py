@@ -14,8 +14,12 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from certify.bridge import initial_states  # noqa: E402
 from certify.certificate import CertificateConfig, LoopCertificate, certify_loop, eps_found, eps_star  # noqa: E402
+from certify.certifier import (Certifier, LemmaCertifier, PropagationCertifier, TrivialCertifier,  # noqa: E402
+                               lipschitz_certifiers)
 from certify.closed_loop import ClosedLoop  # noqa: E402
 from certify.store import load_role  # noqa: E402
+from certify.threat import Threat  # noqa: E402
 
-__all__ = ["CertificateConfig", "ClosedLoop", "LoopCertificate", "certify_loop", "eps_found", "eps_star",
-           "initial_states", "load_role"]
+__all__ = ["CertificateConfig", "Certifier", "ClosedLoop", "LemmaCertifier", "LoopCertificate",
+           "PropagationCertifier", "Threat", "TrivialCertifier", "certify_loop", "eps_found", "eps_star",
+           "initial_states", "lipschitz_certifiers", "load_role"]

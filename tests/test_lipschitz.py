@@ -513,7 +513,7 @@ def test_estimate_api_errors() -> None:
         estimate(net, methods=("fast",))
     with pytest.raises(ValueError, match="needs `data`"):
         estimate(net, methods=("data",))
-    with pytest.raises(ValueError, match="ℓ∞ method"):
+    with pytest.raises(ValueError, match="'geolip' is an linf method and cannot bound l2"):
         estimate(net, methods=("geolip",))
     rep = estimate(net, methods=("ascent", "product", "lipsdp"), ascent_steps=5, ascent_starts=4)
     assert rep.best_upper().method == "fast-neuron" and rep.consistent()

@@ -13,6 +13,7 @@ Modules (one concept each):
 * :mod:`~certify.lipschitz.fast` -- structured interior-point LipSDP solver (the fast path);
 * :mod:`~certify.lipschitz.linf` -- ℓ∞-native bounds (GeoLIP) and conversions;
 * :mod:`~certify.lipschitz.composite` -- closed-loop / composed-cost constants;
+* :mod:`~certify.lipschitz.methods` -- the one table of upper-bound methods (``--upper-bound``);
 * :mod:`~certify.lipschitz.estimate` -- the single entry point :func:`estimate`.
 """
 
@@ -31,6 +32,7 @@ from certify.lipschitz.fast import fast_lipsdp
 from certify.lipschitz.linf import geolip, linf_fast, linf_from_l2
 from certify.lipschitz.lipsdp import lipsdp
 from certify.lipschitz.lower import ascent_lower_bound, data_lower_bound
+from certify.lipschitz.methods import DEFAULT_UPPER_BOUND, UPPER_BOUNDS, UpperBound, upper_bound
 from certify.lipschitz.network import NetworkSpec, extract_network, residual_skip, to_torch
 from certify.lipschitz.norms import convert_constant, convert_result, perturbation_radius
 from certify.lipschitz.product import product_bound
@@ -40,11 +42,14 @@ from certify.lipschitz.verify import Certificate, certify_multipliers, check_cer
 __all__ = [
     "Certificate",
     "DEFAULT_METHODS",
+    "DEFAULT_UPPER_BOUND",
     "LipschitzReport",
     "LipschitzResult",
     "METHODS",
     "NetworkSpec",
     "SystemConstants",
+    "UPPER_BOUNDS",
+    "UpperBound",
     "ascent_lower_bound",
     "certify_multipliers",
     "check_certificate",
@@ -67,4 +72,5 @@ __all__ = [
     "state_action_constant",
     "system_constants",
     "to_torch",
+    "upper_bound",
 ]
