@@ -35,9 +35,8 @@ from attacks.methods import ICRLAttack
 from attacks.sweep import PAPER_GRIDS
 from certify import store
 from certify.bridge import bridged_certificate, collect_calibration, initial_states, measure_bridge
-from certify.certificate import CertificateConfig, certify_loop, eps_found, found_rise
-from certify.certifier import (Certifier, LemmaCertifier, PropagationCertifier, TrivialCertifier, check_target,
-                               lipschitz_certifiers)
+from certify.certificate import CertificateConfig, certify_loop, check_target, eps_found, found_rise
+from certify.certifier import Certifier, LemmaCertifier, PropagationCertifier, TrivialCertifier, lipschitz_certifiers
 from certify.conformal import calibrate, one_step_errors
 from certify.sequence_attack import greedy_perturbations
 from certify.closed_loop import ClosedLoop

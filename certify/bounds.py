@@ -57,6 +57,7 @@ __all__ = [
     "BoundResult",
     "LEMMAS",
     "Lemma",
+    "check_horizon",
     "geometric_sum",
     "log_geometric_sum",
     "cumulative_geometric_sum",
@@ -84,7 +85,12 @@ def _check_rate(L: float, name: str = "L") -> float:
     return L
 
 
-def _check_horizon(T: int, name: str = "T") -> int:
+def check_horizon(T: int, name: str = "T") -> int:
+    """A horizon (a number of perturbed steps) as an int, checked ≥ 1.
+
+    Raises:
+        ValueError: for a non-integer or a horizon below 1.
+    """
     if isinstance(T, bool) or not isinstance(T, int) and not (isinstance(T, float) and T.is_integer()):
         raise ValueError(f"{name} must be an integer number of steps, got {T!r}.")
     T = int(T)
@@ -122,7 +128,7 @@ def _pow(L: float, n: int) -> float:
 def _geom(L: float, t: int) -> tuple[float, float]:
     """``(G(L, t), log G(L, t))``; the value is exact at ``L = 1`` and ``inf`` on overflow."""
     L = _check_rate(L)
-    t = _check_horizon(t, "t")
+    t = check_horizon(t, "t")
     if math.isinf(L):
         return (math.inf, math.inf) if t > 1 else (1.0, 0.0)
     if L <= 1.0:
@@ -139,7 +145,7 @@ def _cumgeom(L: float, T: int) -> tuple[float, float]:
     ``D = L^{T−1} Σ_{j<T} (j+1) L^{−j}`` (only non-negative terms).
     """
     L = _check_rate(L)
-    T = _check_horizon(T)
+    T = check_horizon(T)
     if math.isinf(L):
         return (math.inf, math.inf) if T > 1 else (1.0, 0.0)
     if L <= 1.0:
@@ -387,7 +393,7 @@ class Lemma:
         if not isinstance(threat, Threat):
             raise TypeError(f"{self.key} takes a certify.threat.Threat(norm, eps, dim), got {type(threat).__name__}.")
         if self.episodic:
-            T: int | None = _check_horizon(horizon, "horizon")
+            T: int | None = check_horizon(horizon, "horizon")
         elif horizon is not None:
             raise ValueError(f"{self.key} is a one-step bound ({self.lemma}); call it without a horizon.")
         else:

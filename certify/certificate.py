@@ -35,7 +35,7 @@ from certify.propagation.loop import unrolled_graph
 from certify.sequence_attack import SequenceAttackResult, sequence_attack
 
 __all__ = ["CertificateConfig", "LoopCertificate", "certify_loop", "propagation_rise", "split_propagation_rise",
-           "found_rise", "eps_star", "eps_found"]
+           "found_rise", "eps_star", "eps_found", "check_target"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -295,6 +295,18 @@ def certify_loop(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, config:
                            found_deltas=deltas)
 
 
+def check_target(target: float) -> float:
+    """The target rise C of a budget as a float, checked positive and finite.
+
+    Raises:
+        ValueError: otherwise, with an example.
+    """
+    c = float(target)
+    if not (math.isfinite(c) and c > 0):
+        raise ValueError(f"the target rise C must be a positive number, got {target}; e.g. --target-cost 1.0")
+    return c
+
+
 def _first_order_eps(loop: ClosedLoop, s0: Tensor, target: float, horizon: int) -> float:
     """C / max_i ‖∇_δ R_i(0)‖₁: where the linearised loop would reach the target (a starting guess)."""
     s0 = torch.as_tensor(s0, dtype=torch.float64)
@@ -312,8 +324,7 @@ def eps_star(loop: ClosedLoop, s0: Tensor, target: float, horizon: int, config: 
         ``eps_star`` (``inf`` if C ≥ every state's cap: no ε can raise the cost by C), the bracket, and the
         certificates evaluated.
     """
-    if not (math.isfinite(target) and target > 0):
-        raise ValueError(f"the target rise C must be a positive number, got {target}")
+    target = check_target(target)
     s0 = torch.as_tensor(s0, dtype=torch.float64)
     cap = loop.trivial_cap(s0, horizon)
     if bool((cap <= target).all()):
@@ -346,8 +357,7 @@ def eps_star(loop: ClosedLoop, s0: Tensor, target: float, horizon: int, config: 
 def eps_found(loop: ClosedLoop, s0: Tensor, target: float, horizon: int, config: CertificateConfig = CertificateConfig(),
               eps_max: float = 10.0) -> dict[str, Any]:
     """ε_found(C): the smallest ε (to ``rel_tol``) at which the sequence attack reaches C on some initial state."""
-    if not (math.isfinite(target) and target > 0):
-        raise ValueError(f"the target rise C must be a positive number, got {target}")
+    target = check_target(target)
     s0 = torch.as_tensor(s0, dtype=torch.float64)
     evals: list[dict[str, float]] = []
 

@@ -30,15 +30,15 @@ from typing import Any, Protocol, runtime_checkable
 import torch
 from torch import Tensor
 
-from certify.bounds import LEMMAS, BoundResult, Const, Lemma, epsilon_budget
-from certify.certificate import CertificateConfig, LoopCertificate, certify_loop, eps_star
+from certify.bounds import LEMMAS, BoundResult, Const, Lemma, check_horizon, epsilon_budget
+from certify.certificate import CertificateConfig, LoopCertificate, certify_loop, check_target, eps_star
 from certify.closed_loop import ClosedLoop
 from certify.lipschitz.composite import SystemConstants
 from certify.lipschitz.result import LipschitzResult
 from certify.threat import Threat
 
 __all__ = ["CertifiedRise", "CertifiedBudget", "Certifier", "LemmaCertifier", "PropagationCertifier",
-           "TrivialCertifier", "SYSTEM_LEMMAS", "lipschitz_certifiers", "check_target"]
+           "TrivialCertifier", "SYSTEM_LEMMAS", "lipschitz_certifiers"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,18 +107,6 @@ class Certifier(Protocol):
         ...
 
 
-def check_target(target: float) -> float:
-    """The target rise C as a float, checked positive and finite.
-
-    Raises:
-        ValueError: otherwise, with an example.
-    """
-    c = float(target)
-    if not (math.isfinite(c) and c > 0):
-        raise ValueError(f"the target rise C must be a positive number, got {target}; e.g. --target-cost 1.0")
-    return c
-
-
 def _check_threat(name: str, dim: int, threat: Threat, norms: tuple[str, ...] = ("l2", "linf")) -> None:
     if not isinstance(threat, Threat):
         raise TypeError(f"{name} takes a certify.threat.Threat(norm, eps, dim), got {type(threat).__name__}.")
@@ -127,12 +115,6 @@ def _check_threat(name: str, dim: int, threat: Threat, norms: tuple[str, ...] = 
                          "numbers; build the threat with the observation dimension.")
     if threat.norm not in norms:
         raise ValueError(f"{name} certifies {'/'.join(norms)} threats only, got a {threat.norm} threat.")
-
-
-def _check_horizon(horizon: int) -> int:
-    if isinstance(horizon, bool) or int(horizon) != horizon or int(horizon) < 1:
-        raise ValueError(f"the horizon must be an integer number of steps >= 1, got {horizon!r}; e.g. --horizon 20")
-    return int(horizon)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -164,7 +146,7 @@ class LemmaCertifier:
                 one-step lemma.
         """
         _check_threat(self.name, self.dim, threat)
-        T = _check_horizon(horizon)
+        T = check_horizon(horizon, "horizon")
         if not self.lemma.episodic and T != 1:
             raise ValueError(f"{self.name} is a one-step bound ({self.lemma.lemma}); ask it about horizon 1, got {T}.")
         return self.lemma.bound(0.0, self.constants, threat, T if self.lemma.episodic else None, norm=self.norm)
@@ -217,7 +199,7 @@ class PropagationCertifier:
         """``min(propagation, cap)`` per initial state (:func:`certify.certificate.certify_loop` without the
         attack); ``details["certificate"]`` is the :class:`~certify.certificate.LoopCertificate`."""
         _loop_threat(self.name, self.loop, threat)
-        T = _check_horizon(horizon)
+        T = check_horizon(horizon, "horizon")
         cert: LoopCertificate = certify_loop(self.loop, self.s0, threat.eps, T, self.config, self.disturbance,
                                              attack=False)
         certified = cert.certified
@@ -227,7 +209,7 @@ class PropagationCertifier:
     def budget(self, target: float, horizon: int, norm: str = "linf") -> CertifiedBudget:
         """ε*(C) by bisection on the certificate (:func:`certify.certificate.eps_star`)."""
         _linf_only(self.name, norm)
-        T = _check_horizon(horizon)
+        T = check_horizon(horizon, "horizon")
         search = eps_star(self.loop, self.s0, check_target(target), T, self.config, self.disturbance)
         return CertifiedBudget(self.name, float(target), T, norm, search["eps_star"], details={"search": search})
 
@@ -252,7 +234,7 @@ class TrivialCertifier:
 
     def cap(self, horizon: int) -> Tensor:
         """The cap per initial state, ``(B,)`` (:meth:`certify.closed_loop.ClosedLoop.trivial_cap`)."""
-        return self.loop.trivial_cap(torch.as_tensor(self.s0, dtype=torch.float64), _check_horizon(horizon))
+        return self.loop.trivial_cap(torch.as_tensor(self.s0, dtype=torch.float64), check_horizon(horizon, "horizon"))
 
     def rise(self, threat: Threat, horizon: int) -> CertifiedRise:
         """The largest cap over the initial states (the same for every ε)."""
