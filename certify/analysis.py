@@ -393,11 +393,10 @@ def budget_report(env: str, target: float, horizon: int = 20, models: str | Path
     loop = ClosedLoop.from_models(expert, dyn, psi)
     s0 = initial_states(name, range(seed, seed + episodes))
     trivial = TrivialCertifier(loop, s0)
-    certifiers: dict[str, Certifier] = {"propagation": PropagationCertifier(loop, s0, config),
-                                        "lemma3_paper": lemmas["lemma3_paper"], "lemma3_sound": lemmas["lemma3_sound"],
-                                        "trivial": trivial}
+    certifiers: dict[str, Certifier] = {"lemma3_paper": lemmas["lemma3_paper"], "lemma3_sound": lemmas["lemma3_sound"],
+                                        "propagation": PropagationCertifier(loop, s0, config), "trivial": trivial}
     answers = {k: c.budget(target, horizon) for k, c in certifiers.items()}
-    star = {k: answers[k].eps_star for k in ("lemma3_paper", "lemma3_sound", "propagation", "trivial")}
+    star = {k: a.eps_star for k, a in answers.items()}
     out: dict[str, Any] = {
         "env": name, "target_increase": target, "horizon": horizon, "episodes": episodes,
         "trivial_cap": trivial.cap(horizon).tolist(), "constants": consts.to_dict(), "config": config.to_dict(),
