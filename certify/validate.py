@@ -150,8 +150,11 @@ def eps_list(_ctx: click.Context | None, param: click.Parameter | None, value: s
     return None if value is None else parse_eps_list(value, param)
 
 
-def horizon_list(_ctx: click.Context | None, param: click.Parameter | None, value: str) -> tuple[int, ...]:
-    """A comma-separated list of horizons T, each an integer >= 1 (at least one)."""
+def horizon_list(_ctx: click.Context | None, param: click.Parameter | None,
+                 value: str | None) -> tuple[int, ...] | None:
+    """A comma-separated list of horizons T, each an integer >= 1 (at least one); ``None`` passes (the default)."""
+    if value is None:
+        return None
     try:
         values = tuple(int(v) for v in str(value).split(",") if v.strip())
     except ValueError:
