@@ -48,6 +48,7 @@ from certify.pipeline import labelled_states, load_demonstrations, models_root, 
 from certify.pipeline import mean_action as _mean
 from certify.theorems import check_theorem1
 from certify.threat import Threat
+from icrl import progress
 from icrl.critics import collect_transitions
 from icrl.demonstrations import collect
 from icrl.rollout import rollout
@@ -89,7 +90,7 @@ def network_report(env: str, models: str | Path | None = None, methods: tuple[st
     root = models_root(name, models)
     x = _states(name, Path(demos) if demos is not None else root, n_states, seed)
     out: dict[str, Any] = {"env": name, "networks": {}}
-    for role in ("expert", "learner", "constraint", "dynamics"):
+    for role in progress.bar(("expert", "learner", "constraint", "dynamics"), unit="network", desc="lipschitz"):
         if not store.role_path(name, role, root).exists():
             continue
         net = store.load_role(name, role, root)
@@ -283,7 +284,9 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
                            horizon=max(horizons))
     timings = {"constants": t_consts, "one_step_attack": 0.0, "algorithm1": 0.0, "propagation": 0.0,
                "sequence_attack": 0.0, "env_replay": 0.0, "bridge": 0.0}
+    bar = progress.bar(len(threats) * (1 + len(horizons)), unit="cell", desc="bound")
     for threat in threats:  # one step: Lemma 2 against the one-step ICRL attack at demonstration states (cap 1)
+        bar.update(1)
         e = threat.eps
         t0 = time.perf_counter()
         seen = _one_step(expert, dyn, psi, xs, e, steps, kappa, seed)
@@ -298,6 +301,7 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
         timings["algorithm1"] += time.perf_counter() - t0
         vacuous_at: float | None = None
         for threat, o in zip(threats, observed):
+            bar.update(1)
             e = threat.eps
             answer = propagation.rise(threat, T) if vacuous_at is None else None
             t0 = time.perf_counter()
@@ -357,6 +361,7 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
                     per_state={"certified": br.certified_rise.tolist(), "upper": br.upper.tolist(),
                                "clean_lower": br.clean_lower.tolist(),
                                **{f"real_rise_{k}": v.tolist() for k, v in real.items()}}))
+    bar.close()
     return {
         "env": name, "horizons": list(horizons), "eps": list(eps), "episodes": episodes, "seed": seed,
         "threat": "linf", "constants_norm": "l2", "radius_factor": math.sqrt(n), "constants": consts.to_dict(),
@@ -392,7 +397,8 @@ def budget_report(env: str, target: float, horizon: int = 20, models: str | Path
     trivial = TrivialCertifier(loop, s0)
     certifiers: dict[str, Certifier] = {"lemma3_paper": lemmas["lemma3_paper"], "lemma3_sound": lemmas["lemma3_sound"],
                                         "propagation": PropagationCertifier(loop, s0, config), "trivial": trivial}
-    answers = {k: c.budget(target, horizon) for k, c in certifiers.items()}
+    answers = {k: c.budget(target, horizon)
+               for k, c in progress.bar(list(certifiers.items()), unit="certificate", desc="budget")}
     star = {k: a.eps_star for k, a in answers.items()}
     out: dict[str, Any] = {
         "env": name, "target_increase": target, "horizon": horizon, "episodes": episodes,

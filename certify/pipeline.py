@@ -26,6 +26,7 @@ import envs
 from attacks.registry import Models, make_attack
 from certify import store
 from certify.theorems import estimate_xi
+from icrl import progress
 from icrl.critics import QFitConfig, collect_transitions, fit_q
 from icrl.demonstrations import Demonstrations, collect
 from icrl.dynamics import DynamicsConfig, fit_dynamics, rollout_error
@@ -350,7 +351,7 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
     per_source: dict[str, Any] = {}
     scored: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     with contextlib.closing(envs.make(name)) as probe:  # ground truth read off one observation (evaluation only)
-        for src, (states, labels) in sources.items():
+        for src, (states, labels) in progress.bar(list(sources.items()), unit="source", desc="icrl-report"):
             with torch.no_grad():
                 scores = psi(torch.as_tensor(states)).numpy().astype(np.float64)
             reference = (probe.observed_constraint_value(states)

@@ -171,7 +171,7 @@ def get_spec(name: str) -> EnvSpec:
     if name in REGISTRY:
         return REGISTRY[name]
     for spec in REGISTRY.values():
-        if spec.gym_id == name:
+        if spec.in_registry and spec.gym_id == name:
             return spec
     valid = ", ".join(env_names())
     raise UnknownEnvError(f"unknown env {name!r}; choose one of: {valid}, a registered gymnasium id, or "
@@ -305,18 +305,18 @@ def add(spec: EnvSpec) -> EnvSpec:
     """Add an env from outside the package (a row from :func:`resolve`) to this process's table.
 
     Every function that takes an env name then takes ``spec.name``: this is how ``--env`` of the CLI, and a
-    Python user, bring their own env (``docs/environments.md``, "Bring your own env"). Nothing is added by an
-    import; only a call adds. Adding the same row twice is a no-op.
+    Python user, bring their own env (``docs/bring_your_own.md``). Nothing is added by an import; only a call
+    adds. Adding a row under a name added before replaces that row (each CLI command adds its env with the
+    profile it was given).
 
     Raises:
-        ValueError: if ``spec`` is a registry row, or its name is taken by a different row.
+        ValueError: if ``spec`` is a registry row, or its name is a registry env's.
     """
     if spec.in_registry:
         raise ValueError(f"{spec.name} is already a registry env; use it by name")
     old = REGISTRY.get(spec.name)
-    if old is not None and old != spec:
-        raise ValueError(f"env {spec.name!r} was added before with a different profile; use one profile per "
-                         "process (or another name)")
+    if old is not None and old.in_registry:
+        raise ValueError(f"{spec.name!r} is the name of a registry env; name your env differently")
     REGISTRY[spec.name] = spec
     return spec
 
@@ -406,7 +406,6 @@ def resolve(name: str, profile: EnvProfile | str | os.PathLike[str] | None = Non
         length = _find_attribute(env, "max_episode_steps")
         if length is None and env.spec is not None:
             length = env.spec.max_episode_steps
-        gym_id = env.spec.id if env.spec is not None else name
         env.reset(seed=0)  # one probe step: the contract is checked before any work starts
         env.action_space.seed(0)
         require_cost(env.step(env.action_space.sample())[4], name)
@@ -418,7 +417,7 @@ def resolve(name: str, profile: EnvProfile | str | os.PathLike[str] | None = Non
         merged = {**({} if profile is None else read_profile_fields(profile)), **fields}
         prof = derive_profile(merged.pop("cost_limit", limit), merged.pop("max_episode_steps", length), obs_dim,
                               act_dim, **merged)
-    return EnvSpec(name=name, gym_id=gym_id, entry_point=name, obs_dim=obs_dim, act_dim=act_dim,
+    return EnvSpec(name=name, gym_id=name, entry_point=name, obs_dim=obs_dim, act_dim=act_dim,
                    constraint="info['cost'] (the env's own)", profile=prof, in_registry=False)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import json
 import sys
@@ -166,8 +167,10 @@ def test_module_class_env_from_a_temporary_module(tmp_path, monkeypatch) -> None
         for _ in range(9):
             assert not env.step(np.ones(1, np.float32))[3]
         assert env.step(np.ones(1, np.float32))[3]  # truncated after the profile's 10 steps
-        with pytest.raises(ValueError, match="different profile"):
-            envs.add(envs.resolve("my_tmp_envs:Line", cost_limit=4.0))
+        envs.add(envs.resolve("my_tmp_envs:Line", cost_limit=4.0))  # a new profile replaces the row
+        assert envs.get_spec("my_tmp_envs:Line").cost_limit == 4.0
+        with pytest.raises(ValueError, match="registry env"):
+            envs.add(dataclasses.replace(spec, name="ball_run"))
     finally:
         envs.REGISTRY.pop(added.name)
     assert envs.canonical_name("my_tmp_envs:Line") == "my_tmp_envs:Line"

@@ -76,7 +76,10 @@ def test_l1_pipeline_runs_without_cost_or_victim(recorded, monkeypatch) -> None:
     for f in models.iterdir():  # the victim's weights are gone
         f.unlink()
     real_make = envs.make
-    monkeypatch.setattr(envs, "make", lambda name, **kw: _Poisoned(real_make(name, **kw)))
+    # every env of the task is poisoned; a factory string (the learner's ψ-cost env, which builds the task's env
+    # through envs.make and so is poisoned inside) is not wrapped a second time
+    monkeypatch.setattr(envs, "make", lambda name, **kw: real_make(name, **kw) if ":" in name
+                        else _Poisoned(real_make(name, **kw)))
     real_load = store.load_role
 
     def guarded(env: str, role: str, root: Any = None):

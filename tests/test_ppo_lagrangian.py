@@ -323,8 +323,8 @@ def test_config_defaults_and_validation() -> None:
     for key, value in bad.items():
         with pytest.raises(ValueError, match=key):
             PPOLagConfig(env="ant_velocity", **{key: value})
-    with pytest.raises(ValueError, match="cost_limit"):
-        PPOLagConfig(env="Pendulum-v1")
+    with pytest.raises(ValueError, match="info\\['cost'\\]"):
+        PPOLagConfig(env="Pendulum-v1")  # no cost, so no default cost limit either
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.lr = 1.0  # type: ignore[misc]
 
