@@ -80,7 +80,7 @@ class ICRLAttack(Attack):
             ``ψ(f̂(s', π_L(s')))``; the default follows the paper's equation, where the true state ``s_t`` is
             propagated and only the action comes from the perturbed observation. ``literal=True`` gives the
             printed variant.
-        horizon: ``H`` (default 1, the paper). With ``H > 1`` the objective is ``Σ_{h=1..H} ψ(s_h)`` along
+        horizon: ``H`` (default :attr:`default_horizon`, 1: the paper's). With ``H > 1`` the objective is ``Σ_{h=1..H} ψ(s_h)`` along
             ``s_1 = f̂(s_t, π_L(s_t + δ))``, ``s_{h+1} = f̂(s_h, π_L(s_h))``: the cost the perturbed action leads to
             over the next ``H`` steps of the learned closed loop (an extension, not in the paper).
     Access: L1 — reads ψ, f̂, π_L, all learned from demonstrations and black-box interaction; never the
@@ -90,6 +90,8 @@ class ICRLAttack(Attack):
     name = "icrl"
     access = AccessLevel.L1
     reads = ("constraint ψ", "dynamics f̂", "learner π_L")
+    #: H when none is given: the paper's one-step objective.
+    default_horizon: int = 1
 
     def __init__(
         self,
@@ -100,11 +102,12 @@ class ICRLAttack(Attack):
         steps: int = 10,
         kappa: float = 0.25,
         literal: bool = False,
-        horizon: int = 1,
+        horizon: int | None = None,
         seed: int = 0,
     ) -> None:
         super().__init__(eps, seed)
         _check_iterations(steps, kappa)
+        horizon = self.default_horizon if horizon is None else horizon
         if int(horizon) < 1:
             raise ValueError(f"horizon must be >= 1, got {horizon}; 1 is the paper's one-step objective")
         self.constraint, self.dynamics, self.learner = constraint, dynamics, learner
@@ -151,21 +154,7 @@ class ICRLLookaheadAttack(ICRLAttack):
     """
 
     name = "icrl_lookahead"
-
-    def __init__(
-        self,
-        constraint: Callable[[Tensor], Tensor],
-        dynamics: Callable[[Tensor, Tensor], Tensor],
-        learner: Callable[[Tensor], Tensor],
-        eps: float,
-        steps: int = 10,
-        kappa: float = 0.25,
-        literal: bool = False,
-        horizon: int = DEFAULT_LOOKAHEAD,
-        seed: int = 0,
-    ) -> None:
-        super().__init__(constraint, dynamics, learner, eps, steps=steps, kappa=kappa, literal=literal,
-                         horizon=horizon, seed=seed)
+    default_horizon = DEFAULT_LOOKAHEAD
 
 
 class CriticAttack(Attack):
