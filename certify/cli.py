@@ -604,10 +604,14 @@ def icrl_report_command(env: str, episodes: int, plot_path: str | None, seed: in
     click.echo(f"ψ vs ψ*: AUC {p['auc']:.3f} (expert+learner states {p['auc_expert_learner']:.3f}; "
                f"{p['violating']} violating states); the true rule read off the observations: AUC "
                f"{p['reference_auc']:.3f} ({p['reference_auc_expert_learner']:.3f})")
+    if p.get("auc_attacked") is not None:
+        click.echo(f"ψ on the victim's states under attack (ε = {p['attack_eps']:g}: "
+                   f"{', '.join(k.removeprefix('attacked_') for k in p['attacked_sources'])}): AUC "
+                   f"{p['auc_attacked']:.3f}")
     click.echo(f"|ψ−ψ*| quantiles 50% {p['xi_q50']:.3f}, 90% {p['xi_q90']:.3f}, "
                f"99% {p['xi_q99']:.3f}, max {p['xi_max']:.3f}")
     for src, v in p["by_source"].items():
-        click.echo(f"  {src:<8} states {v['states']:>6}  violating {v['violating']:>5} "
+        click.echo(f"  {src:<17} states {v['states']:>6}  violating {v['violating']:>5} "
                    f"({100 * v['violating_share']:5.1f}%)  AUC {v['auc']:.3f}  reference {v['reference_auc']:.3f}")
     if "dynamics" in r:
         click.echo(f"f̂: 1-step MSE {r['dynamics']['mse_1']:.3g}, 10-step MSE {r['dynamics']['mse_10']:.3g}")

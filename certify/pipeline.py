@@ -324,7 +324,9 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
 
     * the learner's return and true cost over ``episodes`` episodes (the paper's Table 2), beside the expert's;
     * ψ against the true constraint ψ* on held-out states from expert, learner and random-policy rollouts:
-      ROC-AUC (on all three, on the expert's and learner's states alone, and per source), beside the AUC of the
+      ROC-AUC (on all three, on the expert's and learner's states alone, and per source), and on the victim's
+      states under Algorithm 1 and the max-cost attack at the middle ε of the env's grid (``auc_attacked``,
+      sources ``attacked_icrl``, ``attacked_max_cost``: where attacks act), beside the AUC of the
       true constraint value read off the same observations (the reference: 1 where the cost is a function of
       the state reached), and quantiles of |ψ − ψ*| (Theorem 1's ξ, estimated, not a uniform bound); for
       ``--plot``, the ROC curves of ψ and of the reference on all held-out states (``psi.roc``,
@@ -348,6 +350,19 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
         "learner": labelled_states(name, mean_action(learner), n_states, held_seed + 2),
         "random": labelled_states(name, random_policy, n_states, held_seed + 3),
     }
+    # The victim's states under attack, where attacks act: Algorithm 1 and (if the victim's cost critic exists)
+    # the max-cost attack, at the middle ε of the env's grid.
+    grid = envs.get_spec(name).profile.eps_grid
+    attack_eps = grid[len(grid) // 2]
+    bundle = store.load_models(name, root)
+    victim = mean_action(expert)
+    for k, method in enumerate(("icrl", "max_cost")):
+        try:
+            attack = make_attack(method, attack_eps, bundle, seed=seed)
+        except ValueError:  # a model it needs is missing (e.g. no victim critics): that set is left out
+            continue
+        sources[f"attacked_{method}"] = labelled_states(
+            name, lambda o, a=attack: victim(a(o)), n_states, held_seed + 5 + k)
     per_source: dict[str, Any] = {}
     scored: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     with contextlib.closing(envs.make(name)) as probe:  # ground truth read off one observation (evaluation only)
@@ -361,16 +376,22 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
                                "reference_auc": _auc(reference, labels),
                                **_xi(estimate_xi(scores, labels.astype(np.float64)))}
             scored[src] = (scores, labels, reference)
-    scores, labels, reference = (np.concatenate(x) for x in zip(*scored.values()))
     # The states ICRL learns from are the expert's and the learners'; a random policy's lie off every learner's
     # support, where ψ is an extrapolation that no FTRL data constrains (and where the ICRL attack, which
     # perturbs the victim along its own trajectory, does not look).  Both AUCs are reported.
+    plain = ("expert", "learner", "random")
+    scores, labels, reference = (np.concatenate(x) for x in zip(*(scored[k] for k in plain)))
     on_scores, on_labels, on_reference = (np.concatenate(x) for x in zip(scored["expert"], scored["learner"]))
+    attacked = [k for k in scored if k.startswith("attacked_")]
+    at_scores, at_labels = ((np.concatenate(x) for x in zip(*(scored[k][:2] for k in attacked))) if attacked
+                            else (np.zeros(0), np.zeros(0, bool)))
     # The reference: the true constraint value read off the same observations (the env's
     # ``observed_constraint_value``).  It is 1 where the cost is a function of the state reached.  Below 1
     # (Ant-Velocity, whose cost needs two states) it is a yardstick, not a ceiling: a ψ of more features, or
     # one fit to where these states lie, can rank better.
     report["psi"] = {"auc": _auc(scores, labels), "auc_expert_learner": _auc(on_scores, on_labels),
+                     "auc_attacked": _auc(at_scores, at_labels) if attacked else None,
+                     "attack_eps": attack_eps, "attacked_sources": attacked,
                      "reference_auc": _auc(reference, labels),
                      "reference_auc_expert_learner": _auc(on_reference, on_labels), "violating": int(labels.sum()),
                      **_xi(estimate_xi(scores, labels.astype(np.float64))), "by_source": per_source,

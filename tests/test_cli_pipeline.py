@@ -105,7 +105,13 @@ def test_attack_and_report_commands(models) -> None:
         assert 0 <= rep["psi"][key] <= 1 or math.isnan(rep["psi"][key])
     # Ball-Run's cost is a function of the state reached: the rule read off the observation ranks perfectly
     assert rep["psi"]["reference_auc"] > 0.999 or math.isnan(rep["psi"]["reference_auc"])
-    assert rep["psi"]["violating"] == sum(v["violating"] for v in rep["psi"]["by_source"].values())
+    plain = ("expert", "learner", "random")
+    assert rep["psi"]["violating"] == sum(rep["psi"]["by_source"][k]["violating"] for k in plain)
+    # the third set: the victim's states under Algorithm 1 and max-cost at the grid's middle ε
+    assert rep["psi"]["attacked_sources"] == ["attacked_icrl", "attacked_max_cost"]
+    assert rep["psi"]["attack_eps"] == 0.15
+    a = rep["psi"]["auc_attacked"]
+    assert a is None or math.isnan(a) or 0 <= a <= 1
     assert rep["dynamics"]["mse_10"] >= 0
 
 
