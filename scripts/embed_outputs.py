@@ -1,7 +1,7 @@
 """Copy commands' saved outputs into a document's marked blocks, or check that they are there already.
 
 A block is marked by a line ``<!-- output: NAME -->`` followed by a fenced ```text block; its content becomes
-``<folder>/NAME.txt``. Used for docs/bring_your_own.md, whose outputs ``results/pendulum/run.sh`` writes::
+``<folder>/NAME.txt``, or ``<folder>/NAME`` itself when NAME has a suffix (``sweep/table.md``). Used for docs/bring_your_own.md, whose outputs ``results/pendulum/run.sh`` writes::
 
     python scripts/embed_outputs.py docs/bring_your_own.md results/pendulum          # rewrite the blocks
     python scripts/embed_outputs.py docs/bring_your_own.md results/pendulum --check  # exit 1 if out of date
@@ -14,7 +14,7 @@ import re
 import sys
 from pathlib import Path
 
-MARK = re.compile(r"(<!-- output: (?P<name>[\w.-]+) -->\n```text\n)(?P<body>.*?)(```)", re.S)
+MARK = re.compile(r"(<!-- output: (?P<name>[\w./-]+) -->\n```text\n)(?P<body>.*?)(```)", re.S)
 
 
 def embed(doc: str, folder: Path) -> tuple[str, list[str]]:
@@ -22,7 +22,7 @@ def embed(doc: str, folder: Path) -> tuple[str, list[str]]:
     missing: list[str] = []
 
     def fill(m: re.Match[str]) -> str:
-        path = folder / f"{m['name']}.txt"
+        path = folder / (m["name"] if "." in Path(m["name"]).name else f"{m['name']}.txt")
         if not path.exists():
             missing.append(m["name"])
             return m.group(0)
