@@ -205,6 +205,8 @@ def make(name: str, **kwargs: Any) -> gym.Env:
     1. a registry short name or gymnasium id (``ball_run``, ``saferl/SafetyBallRun-v0``): the env class is
        built with its profile's ``cost_limit`` and ``max_episode_steps`` unless ``kwargs`` set them, and is
        returned bare (it enforces its own episode length and reports ``TimeLimit`` truncation itself);
+       the name of an env added by :func:`add`: built by form 2 or 3 from its row and wrapped in
+       :class:`ProfiledEnv`, which gives it the row's cost limit and episode length and checks its costs;
     2. ``"package.module:Factory"``: any importable callable returning a gymnasium env (a class or a function),
        called with ``kwargs``;
     3. any other registered gymnasium id, built by ``gymnasium.make(name, **kwargs)``.
