@@ -206,15 +206,18 @@ def cli() -> None:
 @cli.command("envs")
 @_json_option("Print the table as JSON.")
 def envs_command(as_json: bool) -> None:
-    """List the environments: id, gymnasium id, dimensions, episode length, cost limit, constraint."""
+    """List the environments: id, gymnasium id, dimensions, episode length, cost limit, ε grid, constraint (--json:
+    each row's whole profile)."""
     rows = [spec.as_dict() for spec in envs_pkg.REGISTRY.values()]
     for row in rows:
         row.pop("entry_point")
     if as_json:
         _emit_json(rows)
         return
-    headers = ["id", "gymnasium id", "obs", "act", "episode", "cost limit", "constraint (cost 1 when true)"]
-    keys = ["name", "gym_id", "obs_dim", "act_dim", "max_episode_steps", "cost_limit", "constraint"]
+    headers = ["id", "gymnasium id", "obs", "act", "episode", "cost limit", "ε grid", "constraint (cost 1 when true)"]
+    keys = ["name", "gym_id", "obs_dim", "act_dim", "max_episode_steps", "cost_limit", "eps", "constraint"]
+    for row in rows:
+        row["eps"] = ",".join(f"{e:g}" for e in row["profile"]["eps_grid"])
     table = [[str(row[k]) if not isinstance(row[k], float) else f"{row[k]:g}" for k in keys] for row in rows]
     click.echo(format_table(headers, table))
 
