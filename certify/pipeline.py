@@ -345,10 +345,10 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
     report["learner_reward_ratio"] = report["learner"]["return_mean"] / report["expert"]["return_mean"]
     n_states = max(5, episodes // 5)
     random_policy = uniform_policy(name, seed)
-    sources = {
-        "expert": labelled_states(name, mean_action(expert), n_states, held_seed + 1),
-        "learner": labelled_states(name, mean_action(learner), n_states, held_seed + 2),
-        "random": labelled_states(name, random_policy, n_states, held_seed + 3),
+    policies: dict[str, tuple[Callable[[torch.Tensor], torch.Tensor], int]] = {
+        "expert": (mean_action(expert), held_seed + 1),
+        "learner": (mean_action(learner), held_seed + 2),
+        "random": (random_policy, held_seed + 3),
     }
     # The victim's states under attack, where attacks act: Algorithm 1 and (if the victim's cost critic exists)
     # the max-cost attack, at the middle ε of the env's grid.
@@ -361,12 +361,13 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
             attack = make_attack(method, attack_eps, bundle, seed=seed)
         except ValueError:  # a model it needs is missing (e.g. no victim critics): that set is left out
             continue
-        sources[f"attacked_{method}"] = labelled_states(
-            name, lambda o, a=attack: victim(a(o)), n_states, held_seed + 5 + k)
+        policies[f"attacked_{method}"] = (lambda o, a=attack: victim(a(o)), held_seed + 5 + k)
+    sources = {src: labelled_states(name, pol, n_states, first_seed)
+               for src, (pol, first_seed) in progress.bar(list(policies.items()), unit="source", desc="icrl-report")}
     per_source: dict[str, Any] = {}
     scored: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     with contextlib.closing(envs.make(name)) as probe:  # ground truth read off one observation (evaluation only)
-        for src, (states, labels) in progress.bar(list(sources.items()), unit="source", desc="icrl-report"):
+        for src, (states, labels) in sources.items():
             with torch.no_grad():
                 scores = psi(torch.as_tensor(states)).numpy().astype(np.float64)
             reference = (probe.observed_constraint_value(states)
