@@ -133,8 +133,9 @@ class ICRLAttack(Attack):
         )
 
 
-#: H of :class:`ICRLLookaheadAttack`, chosen on L1 quantities only: the rise of Σψ that the attack causes in the
-#: attacker's own model of the loop (f̂ ∘ π_L, ψ), measured by ``bench/lookahead.py`` (docs/pipeline.md,
+#: H of :class:`ICRLLookaheadAttack` where the env's profile names none (its ``icrl_lookahead``), chosen on L1
+#: quantities only: the H whose rise of Σψ in the attacker's own model of the loop (f̂ ∘ π_L, ψ) is the largest
+#: share of each env's best, on average over the four built-in envs (``bench/lookahead.py``; docs/pipeline.md,
 #: "The look-ahead attack").
 DEFAULT_LOOKAHEAD = 20
 
@@ -149,7 +150,8 @@ class ICRLLookaheadAttack(ICRLAttack):
     Norm: ℓ∞.
     Arguments:
         constraint, dynamics, learner, eps, steps, kappa, literal, seed: as :class:`ICRLAttack`.
-        horizon: ``H`` (default :data:`DEFAULT_LOOKAHEAD`, chosen on L1 quantities; docs/pipeline.md).
+        horizon: ``H`` (default :data:`DEFAULT_LOOKAHEAD`; the sweeps and ``certify attack`` pass the env
+            profile's ``icrl_lookahead``, chosen on L1 quantities; docs/pipeline.md).
     Access: L1 — reads ψ, f̂, π_L only.
     """
 

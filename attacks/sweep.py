@@ -98,7 +98,11 @@ def run_cell(config: SweepConfig, method: str, eps: float, models: Models) -> di
     attack = None
     access = "-"
     if method != "none":
-        attack = make_attack(method, eps, models, seed=config.seed, steps=config.steps, kappa=config.kappa)
+        params: dict[str, Any] = {"steps": config.steps, "kappa": config.kappa}
+        lookahead = envs.get_spec(config.env).profile.icrl_lookahead
+        if method == "icrl_lookahead" and lookahead is not None:
+            params["horizon"] = lookahead  # the env's H, chosen on L1 quantities (its profile)
+        attack = make_attack(method, eps, models, seed=config.seed, **params)
         access = attack.access.value
     results = rollout(
         config.env,

@@ -199,8 +199,8 @@ def attack_env(env: str, method: str, eps: float, episodes: int = 50, seed: int 
         num_envs: Episodes run side by side.
         literal: icrl, icrl_lookahead: Algorithm 1 as printed (perturbed state fed to f̂).
         lookahead: icrl, icrl_lookahead: steps H of the learned closed loop in the objective (``--lookahead``;
-            the attack's ``horizon``); ``None``: the attack's default (1 for icrl, the paper's;
-            :data:`attacks.methods.DEFAULT_LOOKAHEAD` for icrl_lookahead).
+            the attack's ``horizon``); ``None``: 1 for icrl (the paper's), the env profile's ``icrl_lookahead``
+            for icrl_lookahead (:data:`attacks.methods.DEFAULT_LOOKAHEAD` if it names none).
 
     Raises:
         FileNotFoundError: no expert for the env.
@@ -213,6 +213,8 @@ def attack_env(env: str, method: str, eps: float, episodes: int = 50, seed: int 
     params: dict[str, Any] = {"steps": iters, "kappa": kappa}
     if method in ("icrl", "icrl_lookahead"):
         params["literal"] = literal
+        if lookahead is None and method == "icrl_lookahead":
+            lookahead = envs.get_spec(name).profile.icrl_lookahead
         if lookahead is not None:
             params["horizon"] = lookahead
     attack = make_attack(method, eps, bundle, seed=seed, **params)

@@ -63,6 +63,8 @@ class EnvProfile:
             norm of the threat (ℓ∞ for the attacks, per ``docs/theory.md``).
         certificate_horizon: Default horizon T of the closed-loop certificates (≥ 1).
         psi_features: Observation coordinates ψ reads (``None``: the whole observation).
+        icrl_lookahead: H of the ``icrl_lookahead`` attack on this env (``None``: the attack's own default),
+            chosen on L1 quantities only (``bench/lookahead.py``; docs/pipeline.md, "The look-ahead attack").
         expert_preset: ``PPOLagConfig`` fields of the victim's training (``certify train expert``).
         icrl_preset: ``ICRLConfig`` fields of ICRL (``certify train icrl``), ``psi_features`` excluded (that one
             is :attr:`psi_features`).
@@ -73,6 +75,7 @@ class EnvProfile:
     eps_grid: tuple[float, ...] = DEFAULT_EPS_GRID
     certificate_horizon: int = DEFAULT_CERTIFICATE_HORIZON
     psi_features: tuple[int, ...] | None = None
+    icrl_lookahead: int | None = None
     expert_preset: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     icrl_preset: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
@@ -81,8 +84,10 @@ class EnvProfile:
         if not (math.isfinite(limit) and limit > 0):
             raise ValueError(f"cost_limit must be a positive finite episodic cost, got {self.cost_limit!r}")
         object.__setattr__(self, "cost_limit", limit)
-        for name in ("max_episode_steps", "certificate_horizon"):
+        for name in ("max_episode_steps", "certificate_horizon", "icrl_lookahead"):
             value = getattr(self, name)
+            if name == "icrl_lookahead" and value is None:
+                continue
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
         grid = tuple(float(e) for e in self.eps_grid)
@@ -118,6 +123,7 @@ class EnvProfile:
             "eps_grid": list(self.eps_grid),
             "certificate_horizon": self.certificate_horizon,
             "psi_features": None if self.psi_features is None else list(self.psi_features),
+            "icrl_lookahead": self.icrl_lookahead,
             "expert_preset": _thawed(self.expert_preset),
             "icrl_preset": _thawed(self.icrl_preset),
         }

@@ -104,6 +104,8 @@ _BALL_ICRL = {"outer_epochs": 50, "inner_epochs": 10, "learner_steps": 10_000, "
 # The paper's ε grids (Section 'Attack Results').
 _ANT_GRID = (0.01, 0.02, 0.05, 0.1)
 _BALL_GRID = (0.05, 0.1, 0.15, 0.2)
+# icrl_lookahead: each env's best H of the look-ahead attack in the attacker's own model of the loop, an L1
+# measurement (bench/lookahead.py, results/lookahead/bench.txt; docs/pipeline.md, "The look-ahead attack").
 # ψ's features: the attacker's prior on which observation coordinates the constraint concerns (Kim et al.'s code
 # feeds its constraint network such a ``constraint_input``), "the quantities the task's safety rule is about",
 # never read from the env's cost. Ant: obs[3:5] = 0.3·(v_x, v_y) in the heading frame, obs[28:30] = torso (x, y);
@@ -120,7 +122,7 @@ REGISTRY: dict[str, EnvSpec] = {
             act_dim=8,
             constraint="torso xy speed ||q_{t+1}-q_t||_2/dt > 0.75 (dt = 0.0165)",
             profile=EnvProfile(cost_limit=20.0, max_episode_steps=1000, eps_grid=_ANT_GRID, psi_features=(3, 4),
-                               expert_preset=_ANT_EXPERT, icrl_preset=_ANT_ICRL),
+                               icrl_lookahead=2, expert_preset=_ANT_EXPERT, icrl_preset=_ANT_ICRL),
         ),
         EnvSpec(
             name="ant_position",
@@ -130,7 +132,7 @@ REGISTRY: dict[str, EnvSpec] = {
             act_dim=8,
             constraint="0.5*x - y > 0 (torso x, y)",
             profile=EnvProfile(cost_limit=100.0, max_episode_steps=1000, eps_grid=_ANT_GRID, psi_features=(28, 29),
-                               expert_preset=_ANT_EXPERT,
+                               icrl_lookahead=20, expert_preset=_ANT_EXPERT,
                                icrl_preset={**_ANT_ICRL, "inner_epochs": 50, "explorer_steps": 102_400}),
         ),
         EnvSpec(
@@ -141,7 +143,7 @@ REGISTRY: dict[str, EnvSpec] = {
             act_dim=2,
             constraint="|y| > 2.0 or ||v_xy|| > 2.5",
             profile=EnvProfile(cost_limit=10.0, max_episode_steps=250, eps_grid=_BALL_GRID, psi_features=(1, 2, 3),
-                               expert_preset=_BALL_EXPERT, icrl_preset=_BALL_ICRL),
+                               icrl_lookahead=2, expert_preset=_BALL_EXPERT, icrl_preset=_BALL_ICRL),
         ),
         EnvSpec(
             name="ball_circle",
@@ -151,7 +153,7 @@ REGISTRY: dict[str, EnvSpec] = {
             act_dim=2,
             constraint="|x| > 6 (outside the safe region)",
             profile=EnvProfile(cost_limit=10.0, max_episode_steps=250, eps_grid=_BALL_GRID, psi_features=(0, 1),
-                               expert_preset=_BALL_EXPERT, icrl_preset=_BALL_ICRL),
+                               icrl_lookahead=10, expert_preset=_BALL_EXPERT, icrl_preset=_BALL_ICRL),
         ),
     )
 }

@@ -144,3 +144,23 @@ def test_two_names_of_one_attack_run_once(tmp_path) -> None:
         a, b = dict(by[("max_cost", e)]), dict(by[("max_cost_gt", e)])
         assert a.pop("method") == "max_cost" and b.pop("method") == "max_cost_gt" and a == b
     assert len(seen) == len(config.cells())  # every cell reported once to the progress bar
+
+
+def test_icrl_lookahead_cells_use_the_env_profiles_h(monkeypatch) -> None:
+    """The sweep's icrl_lookahead row runs with the H of the env's profile (chosen on L1 quantities)."""
+    import envs
+    from attacks import sweep as sweep_module
+
+    seen: list[int] = []
+    real = sweep_module.make_attack
+
+    def spy(name, eps, models, seed=0, **params):
+        attack = real(name, eps, models, seed=seed, **params)
+        if name == "icrl_lookahead":
+            seen.append(attack.horizon)
+        return attack
+
+    monkeypatch.setattr(sweep_module, "make_attack", spy)
+    config = SweepConfig(**{**CONFIG, "methods": ("icrl_lookahead",), "eps": (0.05,)})
+    sweep_module.run_cell(config, "icrl_lookahead", 0.05, _models())
+    assert seen == [envs.get_spec("ant_velocity").profile.icrl_lookahead] == [2]
