@@ -6,8 +6,9 @@ For each env, on its shipped models: the ICRL attack with objective Σ_{h=1..H} 
 middle budget of the env's ε grid, run against the attacker's *own* model of the victim's loop (π_L as the
 victim, f̂ as the world, ψ as the cost; :func:`attacks.lookahead.learned_loop_rise`) from ``--states`` reset
 states for ``--steps`` steps. It prints the rise of Σψ per H, each env's rise as a share of its best H's, and
-each env's best H (its profile's ``icrl_lookahead``) and the H with the largest mean share over the envs (the
-default for an env whose profile names none, attacks.methods.DEFAULT_LOOKAHEAD; docs/pipeline.md). The victim and
+the H with the largest mean share over the envs (the default for an env whose profile names none,
+attacks.methods.DEFAULT_LOOKAHEAD). Each env's largest rise gives its profile's ``icrl_lookahead``
+(docs/pipeline.md). The victim and
 the true cost are never read.
 """
 
@@ -61,7 +62,6 @@ def main() -> None:
             shares[h].append(rises[h] / best if best > 0 else 0.0)
         print(f"{name:<14}{eps:>6g}  " + "".join(f"{rises[h]:>10.3f}" for h in horizons)
               + f"   ({steps} steps, {sum(times.values()):.0f} s)")
-        print(f"{'':<14}{'':>6}  best H for {name}: {max(rises, key=rises.get)}")
     mean_share = {h: sum(v) / len(v) for h, v in shares.items()}
     print("mean share of the best H: " + ", ".join(f"H={h}: {mean_share[h]:.3f}" for h in horizons))
     print(f"chosen H = {max(mean_share, key=mean_share.get)}")
