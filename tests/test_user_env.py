@@ -100,3 +100,36 @@ def test_profile_options_are_refused_on_registry_envs() -> None:
     assert code == 2 and "outside the registry" in err
     code, _, err = _run("evaluate", "--env", "NoSuchEnv-v0", "--episodes", "1")
     assert code == 2 and "module:Class" in err
+
+
+def test_cli_runs_a_class_defined_in_a_temporary_module(tmp_path, monkeypatch) -> None:
+    (tmp_path / "line_env_tmp.py").write_text(textwrap.dedent("""
+        import gymnasium as gym
+        import numpy as np
+
+        class Line(gym.Env):
+            max_episode_steps = 10
+
+            def __init__(self):
+                self.observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
+                self.action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
+
+            def reset(self, *, seed=None, options=None):
+                super().reset(seed=seed)
+                self.x = np.zeros(2, np.float32)
+                return self.x.copy(), {}
+
+            def step(self, a):
+                self.x[0] += 0.1 * float(a[0])
+                return self.x.copy(), -abs(float(self.x[0])), False, False, {"cost": float(self.x[0] > 0.2)}
+    """))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    out = tmp_path / "models"
+    try:
+        _ok("train", "expert", "--env", "line_env_tmp:Line", "--cost-limit", "2", "--steps", "160", "--out", str(out))
+        r = json.loads(_ok("evaluate", "--env", "line_env_tmp:Line", "--cost-limit", "2", "--models", str(out),
+                           "--episodes", "3", "--json"))
+        assert r["cost_limit"] == 2.0 and r["length_mean"] == 10.0  # the profile's limit; the env's episode length
+    finally:
+        envs.REGISTRY.pop("line_env_tmp:Line", None)
+        sys.modules.pop("line_env_tmp", None)
