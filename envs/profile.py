@@ -131,10 +131,7 @@ class EnvProfile:
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> EnvProfile:
         """Build a profile from a dict of its fields; unknown keys are an error that lists the known ones."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"unknown profile field(s) {unknown}; the fields are {sorted(known)}")
+        _refuse_unknown(values, "unknown profile field(s)")
         return cls(**dict(values))
 
 
@@ -151,11 +148,16 @@ def read_profile_fields(path: str | os.PathLike[str]) -> dict[str, Any]:
         raise ValueError(f"profile {p} is not valid JSON ({exc}); see docs/environments.md, 'Profiles'") from None
     if not isinstance(values, dict):
         raise ValueError(f"profile {p} must hold a JSON object of profile fields, got {type(values).__name__}")
+    _refuse_unknown(values, f"profile {p} has unknown field(s)")
+    return values
+
+
+def _refuse_unknown(values: Mapping[str, Any], what: str) -> None:
+    """Raise ``ValueError("<what> [...]; the fields are [...]")`` if ``values`` names a field EnvProfile lacks."""
     known = {f.name for f in dataclasses.fields(EnvProfile)}
     unknown = sorted(set(values) - known)
     if unknown:
-        raise ValueError(f"profile {p} has unknown field(s) {unknown}; the fields are {sorted(known)}")
-    return values
+        raise ValueError(f"{what} {unknown}; the fields are {sorted(known)}")
 
 
 def derive_profile(cost_limit: float | None, max_episode_steps: int | None, obs_dim: int, act_dim: int,
