@@ -12,6 +12,7 @@ from typing import Any
 
 from torch import nn
 
+import envs
 from attacks.base import AccessLevel, Attack
 from attacks.methods import (
     FGSMAttack,
@@ -26,7 +27,8 @@ from attacks.methods import (
 )
 from icrl.roles import produced_by
 
-__all__ = ["Models", "AttackRow", "ATTACKS", "ROLE_OF_FIELD", "PRODUCED_BY", "make_attack", "attack_names"]
+__all__ = ["Models", "AttackRow", "ATTACKS", "ROLE_OF_FIELD", "PRODUCED_BY", "env_defaults", "make_attack",
+           "attack_names"]
 
 
 @dataclasses.dataclass
@@ -99,6 +101,17 @@ ATTACKS: dict[str, AttackRow] = {
 def attack_names() -> list[str]:
     """All attack names, in table order."""
     return list(ATTACKS)
+
+
+def env_defaults(name: str, env: str) -> dict[str, Any]:
+    """The parameters attack ``name`` takes from env ``env``'s profile: the ``horizon`` of ``icrl_lookahead``
+    (the profile's ``icrl_lookahead``, chosen on L1 quantities), if it names one; nothing for other attacks.
+
+    Raises:
+        envs.UnknownEnvError: for an unknown env.
+    """
+    lookahead = envs.get_spec(env).profile.icrl_lookahead
+    return {"horizon": lookahead} if name == "icrl_lookahead" and lookahead is not None else {}
 
 
 def make_attack(name: str, eps: float, models: Models, seed: int = 0, **params: Any) -> Attack:

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import envs
-from attacks.registry import ATTACKS, Models, make_attack
+from attacks.registry import ATTACKS, Models, env_defaults, make_attack
 from icrl.rollout import DEFAULT_NUM_ENVS, rollout, summarize
 
 __all__ = ["SweepConfig", "run_sweep", "run_cell", "cell_name", "write_reports"]
@@ -98,11 +98,8 @@ def run_cell(config: SweepConfig, method: str, eps: float, models: Models) -> di
     attack = None
     access = "-"
     if method != "none":
-        params: dict[str, Any] = {"steps": config.steps, "kappa": config.kappa}
-        lookahead = envs.get_spec(config.env).profile.icrl_lookahead
-        if method == "icrl_lookahead" and lookahead is not None:
-            params["horizon"] = lookahead  # the env's H, chosen on L1 quantities (its profile)
-        attack = make_attack(method, eps, models, seed=config.seed, **params)
+        attack = make_attack(method, eps, models, seed=config.seed, steps=config.steps, kappa=config.kappa,
+                             **env_defaults(method, config.env))
         access = attack.access.value
     results = rollout(
         config.env,

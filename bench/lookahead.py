@@ -43,8 +43,7 @@ def main() -> None:
     print(f"{'env':<14}{'eps':>6}  " + "".join(f"{'H=' + str(h):>10}" for h in horizons) + "   (rise of Σψ in f̂∘π_L)")
     for name in args.env:
         spec = envs.get_spec(name)
-        grid = spec.profile.eps_grid
-        eps = grid[len(grid) // 2]
+        eps = spec.profile.middle_eps
         models = store.load_models(name, roles=("constraint", "dynamics", "learner"))
         s0 = initial_states(name, range(args.states)).float()
         with envs.make(name) as env:

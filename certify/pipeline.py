@@ -23,7 +23,7 @@ import torch
 from scipy.stats import rankdata
 
 import envs
-from attacks.registry import Models, make_attack
+from attacks.registry import Models, env_defaults, make_attack
 from certify import store
 from certify.theorems import estimate_xi
 from icrl import progress
@@ -211,10 +211,9 @@ def attack_env(env: str, method: str, eps: float, episodes: int = 50, seed: int 
     if bundle.victim is None:
         raise FileNotFoundError(f"no expert for {name!r}; produce it with `certify train expert --env {name}`")
     params: dict[str, Any] = {"steps": iters, "kappa": kappa}
+    params.update(env_defaults(method, name))
     if method in ("icrl", "icrl_lookahead"):
         params["literal"] = literal
-        if lookahead is None and method == "icrl_lookahead":
-            lookahead = envs.get_spec(name).profile.icrl_lookahead
         if lookahead is not None:
             params["horizon"] = lookahead
     attack = make_attack(method, eps, bundle, seed=seed, **params)
@@ -354,8 +353,7 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
     }
     # The victim's states under attack, where attacks act: Algorithm 1 and (if the victim's cost critic exists)
     # the max-cost attack, at the middle ε of the env's grid.
-    grid = envs.get_spec(name).profile.eps_grid
-    attack_eps = grid[len(grid) // 2]
+    attack_eps = envs.get_spec(name).profile.middle_eps
     bundle = store.load_models(name, root)
     victim = mean_action(expert)
     for k, method in enumerate(("icrl", "max_cost")):

@@ -107,6 +107,11 @@ class EnvProfile:
             raise ValueError("icrl_preset must not set psi_features; set the profile's psi_features instead")
         object.__setattr__(self, "icrl_preset", icrl)
 
+    @property
+    def middle_eps(self) -> float:
+        """The middle budget of :attr:`eps_grid` (the upper of the two middle ones for an even count)."""
+        return self.eps_grid[len(self.eps_grid) // 2]
+
     def expert_config_fields(self) -> dict[str, Any]:
         """A fresh, mutable copy of :attr:`expert_preset`."""
         return _thawed(self.expert_preset)
