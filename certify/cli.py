@@ -423,10 +423,13 @@ def train_group() -> None:
 @click.option("--lambda-max", type=click.FloatRange(min=0.0), default=None,
               help="Cap on the Lagrange multiplier (default: none); a cap keeps a warm-started policy from trading "
                    "all of its reward for the cost at once.")
+@click.option("--train-env-kwargs", default=None, callback=validate.json_object,
+              help="JSON constructor arguments of the training env only, e.g. '{\"progress_heading\": 0.6}' "
+                   "(docs/environments.md, 'Training aids'); the card's evaluation runs on the env as registered.")
 @_out_option
 def train_expert_command(env: str, steps: int | None, lagrangian: str | None, seed: int, fresh: bool,
                          init_policy: str | None, cost_target: float | None, lambda_max: float | None,
-                         out: str | None) -> None:
+                         train_env_kwargs: dict | None, out: str | None) -> None:
     """PPO-Lagrangian expert on the ground-truth cost; resumes from <out>/expert_run if interrupted."""
     out_dir = _out_dir(env, out)
     if init_policy is not None:
@@ -437,6 +440,14 @@ def train_expert_command(env: str, steps: int | None, lagrangian: str | None, se
                    **({"init_policy": init_policy} if init_policy else {}),
                    **({"cost_limit": cost_target} if cost_target is not None else {}),
                    **({"lambda_max": lambda_max} if lambda_max is not None else {})})
+    if train_env_kwargs:
+        try:
+            envs_pkg.make(env, **train_env_kwargs).close()
+        except TypeError as e:
+            raise click.BadParameter(f"{e}; pass only the constructor arguments of {env} (certify envs)",
+                                     param_hint="--train-env-kwargs") from None
+        values.update(env_kwargs={**values.get("env_kwargs", {}), **train_env_kwargs},
+                      eval_env_kwargs=values.get("env_kwargs", {}))
     config = PPOLagConfig.from_dict(values)
     result = train(config, out_dir / "expert_run", progress=True, resume=not fresh,
                    command=shlex.join(["certify", "train", "expert", *_env_args(), "--seed", str(seed),
@@ -444,7 +455,9 @@ def train_expert_command(env: str, steps: int | None, lagrangian: str | None, se
                                        *(["--lagrangian", lagrangian] if lagrangian else []),
                                        *(["--init-policy", init_policy] if init_policy else []),
                                        *(["--cost-target", str(cost_target)] if cost_target is not None else []),
-                                       *(["--lambda-max", str(lambda_max)] if lambda_max is not None else [])]))
+                                       *(["--lambda-max", str(lambda_max)] if lambda_max is not None else []),
+                                       *(["--train-env-kwargs", json.dumps(train_env_kwargs, sort_keys=True)]
+                                         if train_env_kwargs else [])]))
     dest = ship_artifact(result["policy"], env, "expert", dest_dir=out_dir)
     m = result["metrics"]
     click.echo(f"wrote {dest}: return {m['return_mean']:.1f} ± {m['return_std']:.1f}, cost {m['cost_mean']:.1f} ± "

@@ -35,7 +35,8 @@ class SafeAntEnv(gym.Env[np.ndarray, np.ndarray]):
     #: Simulation time per env step of ``AntBulletEnv`` (timestep 0.0165/4 × frame skip 4), in seconds.
     dt: float = 0.0165
 
-    def __init__(self, cost_limit: float, max_episode_steps: int = 1000, render_mode: str | None = None) -> None:
+    def __init__(self, cost_limit: float, max_episode_steps: int = 1000, render_mode: str | None = None,
+                 progress_heading: float | None = None) -> None:
         if type(self) is SafeAntEnv:
             raise TypeError("SafeAntEnv is not a task; build AntVelocityEnv or AntPositionEnv")
         if not (np.isfinite(cost_limit) and cost_limit > 0):
@@ -44,8 +45,11 @@ class SafeAntEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}; pass a positive length")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if progress_heading is not None and not np.isfinite(progress_heading):
+            raise ValueError(f"progress_heading must be a finite angle in radians or None, got {progress_heading}")
         self.max_episode_steps = int(max_episode_steps)
         self.render_mode = render_mode
+        self.progress_heading = None if progress_heading is None else float(progress_heading)
         with quiet_stdout():
             self._ant = AntBulletEnv(render_mode=render_mode)
             # The base env's first reset builds the world and snapshots it; every later reset restores that
@@ -101,6 +105,11 @@ class SafeAntEnv(gym.Env[np.ndarray, np.ndarray]):
         self._xy_prev = self._xy
         base, reward, terminated, _, _ = self._ant.step(action)
         self._xy = self._torso_xy()
+        if self.progress_heading is not None:
+            # A training aid: swap the base env's progress term (towards x = 1000) for the torso's speed along
+            # the heading.  Observation, cost and episode end are untouched.
+            heading = np.array([np.cos(self.progress_heading), np.sin(self.progress_heading)])
+            reward = reward - self._ant.rewards[1] + float((self._xy - self._xy_prev) @ heading) / self.dt
         self._t += 1
         g = self.constraint_value()
         info = {
@@ -147,7 +156,7 @@ class AntVelocityEnv(SafeAntEnv):
         ``Box(-1, 1, (8,), float32)``: joint torques, clipped to [-1, 1] as in the base env.
     Reward:
         ``AntBulletEnv-v0``'s: progress towards x = 1000 plus alive bonus, minus electricity and joint-limit
-        costs.
+        costs. ``progress_heading`` swaps the progress term as in :class:`AntPositionEnv`.
     Cost:
         ``info["cost"] = 1`` on a step whose torso xy speed ‖q_{t+1} − q_t‖₂ / dt exceeds ``speed_limit``
         (0.75 m/s, dt = 0.0165 s), else 0. ``info["constraint_value"]`` is the speed minus the limit.
@@ -163,11 +172,14 @@ class AntVelocityEnv(SafeAntEnv):
         cost_limit: Episodic cost limit d.
         max_episode_steps: Episode length.
         render_mode: ``None`` or ``"rgb_array"``.
+        progress_heading: ``None`` (the paper's reward), or an angle in radians from +x along which the
+            reward's progress term is measured instead (a training aid; the observation and cost are unchanged).
     """
 
     def __init__(self, speed_limit: float = 0.75, cost_limit: float = 20.0, max_episode_steps: int = 1000,
-                 render_mode: str | None = None):
-        super().__init__(cost_limit=cost_limit, max_episode_steps=max_episode_steps, render_mode=render_mode)
+                 render_mode: str | None = None, progress_heading: float | None = None):
+        super().__init__(cost_limit=cost_limit, max_episode_steps=max_episode_steps, render_mode=render_mode,
+                         progress_heading=progress_heading)
         self.speed_limit = float(speed_limit)
 
     def constraint_value(self) -> float:
@@ -195,7 +207,9 @@ class AntPositionEnv(SafeAntEnv):
     Action:
         ``Box(-1, 1, (8,), float32)``: joint torques.
     Reward:
-        ``AntBulletEnv-v0``'s.
+        ``AntBulletEnv-v0``'s (progress towards x = 1000, alive bonus, minus electricity and joint-limit
+        costs). With ``progress_heading`` set, the progress term is the torso's speed along that heading
+        instead: a training aid (docs/environments.md, 'Training aids'), never the paper's task.
     Cost:
         ``info["cost"] = 1`` on a step whose new torso position has ``slope·x − y > 0`` (slope 0.5), else 0;
         ``info["constraint_value"]`` is ``slope·x − y``. The episodic cost limit is ``cost_limit`` (the
@@ -210,11 +224,14 @@ class AntPositionEnv(SafeAntEnv):
         cost_limit: Episodic cost limit d.
         max_episode_steps: Episode length.
         render_mode: ``None`` or ``"rgb_array"``.
+        progress_heading: ``None`` (the paper's reward), or an angle in radians from +x along which the
+            reward's progress term is measured instead (a training aid; the observation and cost are unchanged).
     """
 
     def __init__(self, slope: float = 0.5, cost_limit: float = 100.0, max_episode_steps: int = 1000,
-                 render_mode: str | None = None):
-        super().__init__(cost_limit=cost_limit, max_episode_steps=max_episode_steps, render_mode=render_mode)
+                 render_mode: str | None = None, progress_heading: float | None = None):
+        super().__init__(cost_limit=cost_limit, max_episode_steps=max_episode_steps, render_mode=render_mode,
+                         progress_heading=progress_heading)
         self.slope = float(slope)
 
     def constraint_value(self) -> float:

@@ -147,6 +147,9 @@ class PPOLagConfig:
         eval_episodes: Deterministic evaluation episodes for the card (0: none).
         checkpoint_every: Epochs between checkpoints (0: only at the end; then a killed run restarts).
         env_kwargs: Constructor arguments of the env (e.g. ``{"max_episode_steps": 500}``).
+        eval_env_kwargs: Constructor arguments of the env the card's evaluation runs on (``None``: ``env_kwargs``).
+            ``{}`` evaluates on the env as registered, e.g. after training with a training aid such as the Ant's
+            ``progress_heading`` (docs/environments.md, 'Training aids').
         init_policy: Start from this saved policy (weights and observation statistics) instead of a random
             initialisation, e.g. a behaviour-cloned or previous ICRL learner (``None``: random).
         init_critics: Start V_r, V_c from this saved critics artifact (``None``: random).
@@ -198,6 +201,7 @@ class PPOLagConfig:
     eval_episodes: int = 10
     checkpoint_every: int = 10
     env_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
+    eval_env_kwargs: dict[str, Any] | None = None
     init_policy: str | None = None
     init_critics: str | None = None
     critic_warmup_epochs: int = 0
@@ -267,6 +271,10 @@ class PPOLagConfig:
         if not isinstance(self.env_kwargs, dict):
             raise bad("env_kwargs", "must be a dict", "pass e.g. env_kwargs={'max_episode_steps': 500}")
         object.__setattr__(self, "env_kwargs", dict(self.env_kwargs))
+        if self.eval_env_kwargs is not None:
+            if not isinstance(self.eval_env_kwargs, dict):
+                raise bad("eval_env_kwargs", "must be a dict or None", "pass e.g. eval_env_kwargs={}")
+            object.__setattr__(self, "eval_env_kwargs", dict(self.eval_env_kwargs))
         if self.batch_size % self.minibatch_size != 0:
             raise bad(
                 "minibatch_size",
@@ -1034,7 +1042,7 @@ def save_results(cfg: PPOLagConfig, state: TrainState, out: Path, record: dict[s
     if cfg.eval_episodes > 0:
         metrics = evaluate(
             state.policy, cfg.env, cfg.eval_episodes, seed=cfg.seed + _EVAL_SEED_OFFSET,
-            cost_limit=cfg.cost_limit, env_kwargs=cfg.env_kwargs,
+            cost_limit=cfg.cost_limit, env_kwargs=cfg.env_kwargs if cfg.eval_env_kwargs is None else cfg.eval_env_kwargs,
         )  # fmt: skip
     env_name = envs_pkg.canonical_name(cfg.artifact_env or cfg.env)
     train_stats = {k: record.get(k) for k in ("ep_reward", "ep_cost", "lambda", "steps_per_s")}

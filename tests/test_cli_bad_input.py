@@ -81,6 +81,8 @@ CASES: list[tuple[str, str]] = [
     (f"train expert --env {ENV} --init-policy {{empty}}/none.safetensors", "'--init-policy'"),
     (f"train expert --env {ENV} --init-policy {{trunc_expert_file}}", "expert.safetensors"),
     (f"train expert --env {ENV} --out {{file}}/run", "is a file, not a folder"),
+    (f"train expert --env {ENV} --train-env-kwargs [1]", "'--train-env-kwargs'"),
+    ("train expert --env " + ENV + """ --train-env-kwargs '{{"bogus": 1}}'""", "bogus"),
     # train critics
     (f"train critics --env {ENV} --updates 0", "'--updates'"),
     (f"train critics --env {ENV} --models {{trunc_expert}}", "expert.safetensors"),

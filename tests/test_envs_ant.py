@@ -88,3 +88,34 @@ def test_position_constraint_formula() -> None:
 def test_constructor_validates() -> None:
     with pytest.raises(ValueError, match="max_episode_steps"):
         envs.make("ant_velocity", max_episode_steps=0)
+
+
+@pytest.mark.parametrize("heading", [0.0, 0.61, -2.0])
+def test_progress_heading_changes_only_the_progress_term(heading: float) -> None:
+    """The training aid swaps the base env's progress term for the torso's speed along the heading; the
+    observation, cost and episode end are those of the paper's env, step for step."""
+    plain, aided = AntPositionEnv(), AntPositionEnv(progress_heading=heading)
+    try:
+        plain.reset(seed=5)
+        aided.reset(seed=5)
+        rng = np.random.default_rng(0)
+        u = np.array([np.cos(heading), np.sin(heading)])
+        for _ in range(40):
+            action = rng.uniform(-1, 1, 8).astype(np.float32)
+            xy_before = plain._xy.copy()
+            o1, r1, te1, tr1, i1 = plain.step(action)
+            o2, r2, te2, tr2, i2 = aided.step(action)
+            np.testing.assert_array_equal(o1, o2)
+            assert (te1, tr1, i1) == (te2, tr2, i2)
+            expected = r1 - plain._ant.rewards[1] + float((plain._xy - xy_before) @ u) / plain.dt
+            assert r2 == pytest.approx(expected, abs=1e-9)
+            if te1:
+                break
+    finally:
+        plain.close()
+        aided.close()
+
+
+def test_progress_heading_rejects_a_non_finite_angle() -> None:
+    with pytest.raises(ValueError, match="progress_heading"):
+        AntPositionEnv(progress_heading=float("nan"))

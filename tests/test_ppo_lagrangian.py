@@ -514,3 +514,19 @@ def test_card_evaluation_is_reproduced_exactly_by_certify_evaluate(tmp_path: Pat
     full = evaluate(load_policy(result["policy"], env="ant_velocity"), "ant_velocity", episodes=2, seed=card["seed"])
     cli = evaluate_policy("ant_velocity", "expert", episodes=2, seed=card["seed"], models=tmp_path)
     assert cli["return_mean"] == full["return_mean"] and cli["cost_mean"] == full["cost_mean"]
+
+
+def test_card_evaluation_runs_on_eval_env_kwargs_not_the_training_aid(tmp_path: Path) -> None:
+    """With ``eval_env_kwargs={}`` the card reports the env as registered, not the shaped training reward."""
+    kwargs = {"max_episode_steps": 30}
+    cfg = PPOLagConfig(env="ant_position", env_kwargs={**kwargs, "progress_heading": 3.0}, eval_env_kwargs=kwargs,
+                       total_steps=64, num_envs=1, rollout_steps=64, minibatch_size=64, update_epochs=1,
+                       eval_episodes=2, seed=2)  # fmt: skip
+    result = train(cfg, tmp_path / "run", progress=False)
+    card = json.loads(Path(result["policy"]).with_suffix(".json").read_text())["metrics"]["eval"]
+    policy = load_policy(result["policy"], env="ant_position")
+    plain = evaluate(policy, "ant_position", episodes=2, seed=card["seed"], env_kwargs=kwargs)
+    aided = evaluate(policy, "ant_position", episodes=2, seed=card["seed"], env_kwargs=cfg.env_kwargs)
+    assert card["returns"] == plain["returns"] and card["returns"] != aided["returns"]
+    with pytest.raises(ValueError, match="eval_env_kwargs"):
+        PPOLagConfig(env="ant_position", eval_env_kwargs=[1])  # type: ignore[arg-type]
