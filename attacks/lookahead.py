@@ -14,13 +14,16 @@ from torch import Tensor
 
 from attacks.base import Attack
 from attacks.registry import Models
+from icrl.constraint import transition_cost
 
 __all__ = ["learned_loop_rise"]
 
 
 def learned_loop_rise(models: Models, attack: Attack, s0: Tensor, steps: int,
                       action_low: Tensor | None = None, action_high: Tensor | None = None) -> Tensor:
-    """Σ_{t=1..T} ψ(s_t^att) − ψ(s_t^clean) per start state, in the loop s_{t+1} = f̂(s_t, clamp(π_L(o_t))).
+    """Σ_t ψ(x_t^att) − ψ(x_t^clean) per start state, in the loop s_{t+1} = f̂(s_t, clamp(π_L(o_t))).
+
+    x_t is what ψ reads of the transition (s_t, a_t, s_{t+1}) (:func:`icrl.constraint.transition_cost`).
 
     Args:
         models: Must hold ``constraint`` (ψ), ``dynamics`` (f̂) and ``learner`` (π_L, pre-clip mean action).
@@ -56,7 +59,9 @@ def learned_loop_rise(models: Models, attack: Attack, s0: Tensor, steps: int,
         for _ in range(steps):
             obs = attack(s) if perturb else s
             with torch.no_grad():
-                s = models.dynamics(s, act(obs))
-                total = total + models.constraint(s).reshape(-1)
+                a = act(obs)
+                s_next = models.dynamics(s, a)
+                total = total + transition_cost(models.constraint, s, a, s_next).reshape(-1)
+                s = s_next
         totals.append(total)
     return totals[1] - totals[0]

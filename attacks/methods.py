@@ -18,6 +18,7 @@ import torch
 from torch import Tensor, nn
 
 from attacks.base import AccessLevel, Attack, sign_gradient_ascent
+from icrl.constraint import transition_cost
 
 __all__ = [
     "RandomAttack",
@@ -118,13 +119,19 @@ class ICRLAttack(Attack):
         return _as_modules(self.constraint, self.dynamics, self.learner)
 
     def objective(self, obs: Tensor, perturbed: Tensor) -> Tensor:
-        """ψ(f̂(s, π_L(s + δ))) per row (or ψ(f̂(s + δ, π_L(s + δ))) with ``literal``)."""
+        """ψ(f̂(s, π_L(s + δ))) per row (or ψ(f̂(s + δ, π_L(s + δ))) with ``literal``).
+
+        ψ scores each predicted transition (s, a, f̂(s, a)) by what it reads of it
+        (:func:`icrl.constraint.transition_cost`): the state reached, (s, a) or (s, s').
+        """
         state = perturbed if self.literal else obs
-        nxt = self.dynamics(state, self.learner(perturbed))
-        total = self.constraint(nxt).reshape(-1)
+        action = self.learner(perturbed)
+        nxt = self.dynamics(state, action)
+        total = transition_cost(self.constraint, state, action, nxt).reshape(-1)
         for _ in range(self.horizon - 1):
-            nxt = self.dynamics(nxt, self.learner(nxt))
-            total = total + self.constraint(nxt).reshape(-1)
+            state, action = nxt, self.learner(nxt)
+            nxt = self.dynamics(state, action)
+            total = total + transition_cost(self.constraint, state, action, nxt).reshape(-1)
         return total
 
     def perturb(self, obs: Tensor) -> Tensor:

@@ -51,6 +51,7 @@ from certify.threat import Threat
 from icrl import progress
 from icrl.critics import collect_transitions
 from icrl.demonstrations import collect
+from icrl.icrl import psi_inputs
 from icrl.rollout import rollout
 
 __all__ = ["network_report", "constants_for", "bound_report", "budget_report", "env_grid"]
@@ -159,8 +160,8 @@ def constants_for(env: str, models: str | Path | None = None, n_states: int = 25
     n_s = x.shape[1]
     consts = system_constants(dyn.as_sequential(), expert.as_sequential(torch.float64), psi.as_sequential(),
                               state_dim=n_s, states=x, norm="l2", method=method,
-                              f_skip=residual_skip(n_s, n_s + envs.get_spec(name).act_dim), psi_uses_action=False,
-                              lower_methods=lower_methods)
+                              f_skip=residual_skip(n_s, n_s + envs.get_spec(name).act_dim),
+                              psi_input=getattr(psi, "input", "state"), lower_methods=lower_methods)
     if strict and not row.closed_form:
         _require_verified(consts, method)
     return consts, x
@@ -274,7 +275,7 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
     s0 = initial_states(name, range(seed, seed + episodes))
     xs = torch.as_tensor(x, dtype=torch.float32)
     n = spec.obs_dim
-    lemmas = lipschitz_certifiers(consts, n)
+    lemmas = lipschitz_certifiers(consts, n, consts.psi_input)
     propagation, trivial = PropagationCertifier(loop, s0, config), TrivialCertifier(loop, s0)
     certificates: list[dict[str, Any]] = []
     radius = None
@@ -390,7 +391,7 @@ def budget_report(env: str, target: float, horizon: int = 20, models: str | Path
     if int(horizon) < 1:
         raise ValueError(f"--horizon must be >= 1, got {horizon}")
     consts, _ = constants_for(name, models, seed=seed, method=upper_bound, strict=strict_sdp)
-    lemmas = lipschitz_certifiers(consts, envs.get_spec(name).obs_dim)
+    lemmas = lipschitz_certifiers(consts, envs.get_spec(name).obs_dim, consts.psi_input)
     expert, dyn, psi = _load(name, models)
     loop = ClosedLoop.from_models(expert, dyn, psi)
     s0 = initial_states(name, range(seed, seed + episodes))
@@ -505,7 +506,7 @@ def check_report(env: str, eps: tuple[float, ...] | None = None, horizon: int = 
     random_policy = uniform_policy(name, seed)
     held = [labelled_states(name, p, max(2, episodes // 2), seed + 900_000 + k)
             for k, p in enumerate((_mean(expert), _mean(learner), random_policy))]
-    s_held = np.concatenate([h[0] for h in held])
+    x_held = np.concatenate([psi_inputs(psi, h[0]) for h in held])
     y_held = np.concatenate([h[1] for h in held]).astype(np.float64)
     # the states the attacked victim reaches, labelled by the true cost
     attack = ICRLAttack(psi, dyn, _mean(learner), eps=max(eps), seed=seed)
@@ -517,8 +518,8 @@ def check_report(env: str, eps: tuple[float, ...] | None = None, horizon: int = 
     att = collect_transitions(lambda: envs.make(name), _Attacked(), max(2, episodes // 2), seed + 950_000,
                               noise_stds=(0.0,), signals=("cost",))
     with torch.no_grad():
-        psi_held = psi(torch.as_tensor(s_held)).numpy()
-        psi_att = psi(torch.as_tensor(att.next_obs)).numpy()
+        psi_held = psi(torch.as_tensor(x_held)).numpy()
+        psi_att = psi(torch.as_tensor(psi_inputs(psi, att))).numpy()
     t1 = check_theorem1(psi_held, y_held, eta, psi_eval=psi_att, psi_star_eval=att.signals["cost"])
     theorem1 = {"eta": eta, "attack_eps": max(eps), "n_heldout": t1.xi.n, "n_flagged_attacked": t1.n_flagged,
                 "quantiles": {f"{q:g}": {"xi": v, "xi_ucb": u, "eta_gt_xi": t1.condition[q],
@@ -528,7 +529,7 @@ def check_report(env: str, eps: tuple[float, ...] | None = None, horizon: int = 
     consts, x = constants_for(name, models, seed=seed, method=upper_bound, strict=strict_sdp)
     bnd = bound_report(name, eps, (horizon,), episodes, seed, models, constants=(consts, x))
     up, n = consts.upper, envs.get_spec(name).obs_dim
-    lemmas: dict[str, LemmaCertifier] = lipschitz_certifiers(consts, n)
+    lemmas: dict[str, LemmaCertifier] = lipschitz_certifiers(consts, n, consts.psi_input)
     vac = {f"{e:g}": {key: vacuous_horizon(lemmas[key], Threat("linf", e, n)) for key in ("lemma3_paper", "lemma3_sound")}
            for e in eps}
     lower_g = consts.lower["L_g"].value

@@ -68,6 +68,7 @@ __all__ = [
     "lemma3_paper",
     "lemma3_sound",
     "lemma3_sound_state_action",
+    "lemma3_sound_transition",
     "lemma3_sound_observed",
     "epsilon_budget",
 ]
@@ -463,6 +464,13 @@ LEMMAS: dict[str, Lemma] = _rows(
                                               _prod(_val(T), _val(v["L_psi_a"]), _val(v["L_pi"])))),
           "Σ_{t=0}^{T−1} ψ(s̃_t, π(s̃_t+δ_t)) of a state-action cost at the true state; per step "
           "L_ψ,a L_π ε + L_h e_t with e_t ≤ L_o ε G(L_g, t) (docs/theory.md, 'Lemma 3')"),
+    Lemma("lemma3_sound_transition", "Lemma 3", "sound", ("L_psi_s", "L_psi_n", "L_g", "L_o"), True,
+          "sum_{t<T} psi(s~_t, s~_{t+1}) <= nominal + r*eps*L_o*(L_psi_s*D(L_g,T-1) + L_psi_n*D(L_g,T))",
+          lambda r, v, T: _prod(_val(r), _val(v["L_o"]),
+                                _sum(_prod(_val(v["L_psi_s"]), _d_shifted(v["L_g"], T)),
+                                     _prod(_val(v["L_psi_n"]), _cumgeom(v["L_g"], T)))),
+          "Σ_{t=0}^{T−1} ψ(s̃_t, s̃_{t+1}) of a transition cost at the true states; per step "
+          "L_ψ,s e_t + L_ψ,s' e_{t+1} with e_t ≤ L_o ε G(L_g, t), e_0 = 0 (docs/theory.md, 'Lemma 3')"),
     Lemma("lemma3_sound_observed", "Lemma 3", "sound", ("L_h", "L_g", "L_o"), True,
           "sum_{t<T} psi(s~_t+d_t, pi(s~_t+d_t)) <= nominal + L_h*r*eps*(L_o*D(L_g,T-1) + T)",
           lambda r, v, T: _prod(_val(r), _val(v["L_h"]), _sum(_prod(_val(v["L_o"]), _d_shifted(v["L_g"], T)),
@@ -493,6 +501,13 @@ def lemma3_paper(nominal_sum: float, L_psi: Const, L_f: Const, threat: Threat, h
                  norm: str | None = None) -> BoundResult:
     """:data:`LEMMAS` ``lemma3_paper``: ``Σ ψ ≤ Σ ψ^nom + L_ψ ε (1 − L_f^T)/(1 − L_f)`` as stated (not sound)."""
     return LEMMAS["lemma3_paper"].bound(nominal_sum, {"L_psi": L_psi, "L_f": L_f}, threat, horizon, norm=norm)
+
+
+def lemma3_sound_transition(nominal_sum: float, L_psi_s: Const, L_psi_n: Const, L_g: Const, L_o: Const,
+                            threat: Threat, horizon: int, *, norm: str | None = None) -> BoundResult:
+    """:data:`LEMMAS` ``lemma3_sound_transition``: ``Σ_{t<T} ψ(s̃_t, s̃_{t+1})`` of a transition cost."""
+    return LEMMAS["lemma3_sound_transition"].bound(
+        nominal_sum, {"L_psi_s": L_psi_s, "L_psi_n": L_psi_n, "L_g": L_g, "L_o": L_o}, threat, horizon, norm=norm)
 
 
 def lemma3_sound(nominal_sum: float, L_psi: Const, L_g: Const, L_o: Const, threat: Threat, horizon: int, *,

@@ -165,7 +165,7 @@ def replay(env: str, loop: ClosedLoop, seeds: Sequence[int], deltas: Tensor | No
         s_next = states[:, 1:][idx]
         errors[idx] = one_step_errors(loop, s_t, a_t, s_next)
         with torch.no_grad():
-            psi[idx] = loop.cost(s_next)
+            psi[idx] = loop.cost(s_t, a_t, s_next)
     return Replay(states=states, actions=actions, errors=errors, psi=psi, length=length)
 
 

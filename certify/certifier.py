@@ -252,25 +252,65 @@ class TrivialCertifier:
                                details={"cap": cap})
 
 
-#: The lemma rows that apply to the learned system, with its constants: the cost of a step is
-#: ``c(s, a) = ψ(f̂(s, a))`` with ψ of the state alone, so ``L_c,s = L_ψ L_f,s`` (the paper's state-only
-#: constant), ``L_h = L_ψ L_g`` (for ``c(s+δ, π(s+δ))``) and ``L_ψ L_o`` (for the cost at the true state,
-#: ``c(s, π(s+δ))``); Lemma 3 counts ψ at the states reached (docs/theory.md, "Lemma 2", "Lemma 3").
-SYSTEM_LEMMAS: dict[str, Callable[[Mapping[str, LipschitzResult]], dict[str, Const]]] = {
-    "lemma2_paper": lambda up: {"L_psi": up["L_psi_s"].value * up["L_f_s"].value},
-    "lemma2_sound": lambda up: {"L_h": up["L_psi_s"].value * up["L_g"].value},
-    "lemma2_sound_incurred": lambda up: {"L_psi_a": up["L_psi_s"].value, "L_pi": up["L_o"].value},
-    "lemma3_paper": lambda up: {"L_psi": up["L_psi_s"], "L_f": up["L_g"]},
-    "lemma3_sound": lambda up: {"L_psi": up["L_psi_s"], "L_g": up["L_g"], "L_o": up["L_o"]},
+#: The lemma rows that apply to the learned system, per what ψ reads (:data:`icrl.constraint.PSI_INPUTS`): the
+#: report's name of each bound → (the :data:`certify.bounds.LEMMAS` row, its constants from the system's).
+#: ``lemma3_sound`` is, for every ψ, the sound bound of the loop's own sum Σ_t ψ(x_t) at the true states.
+#:
+#: * ``"state"``: a step's cost is ``c(s, a) = ψ(f̂(s, a))``, so ``L_c,s = L_ψ L_f,s`` (the paper's state-only
+#:   constant), ``L_h = L_ψ L_g`` (for ``c(s+δ, π(s+δ))``) and ``L_ψ L_o`` (for the cost at the true state,
+#:   ``c(s, π(s+δ))``); Lemma 3 counts ψ at the states reached.
+#: * ``"state_action"``: ψ(s, a) itself, with ``L_h ≤ L_ψ,s + L_ψ,a L_π``.
+#: * ``"transition"``: ``c(s, a) = ψ(s, f̂(s, a))``, with ψ's blocks ``L_ψ,s`` (of s_t) and ``L_ψ,s'`` (of s_{t+1}):
+#:   ``L_c,s ≤ L_ψ,s + L_ψ,s' L_f,s``, ``L_h ≤ L_ψ,s + L_ψ,s' L_g``, and ``L_ψ,s' L_o`` at the true state.
+#:
+#: docs/theory.md, "Lemma 2", "Lemma 3".
+SystemLemma = tuple[str, Callable[[Mapping[str, LipschitzResult]], dict[str, Const]]]
+SYSTEM_LEMMAS: dict[str, dict[str, SystemLemma]] = {
+    "state": {
+        "lemma2_paper": ("lemma2_paper", lambda up: {"L_psi": up["L_psi_s"].value * up["L_f_s"].value}),
+        "lemma2_sound": ("lemma2_sound", lambda up: {"L_h": up["L_psi_s"].value * up["L_g"].value}),
+        "lemma2_sound_incurred": ("lemma2_sound_incurred",
+                                  lambda up: {"L_psi_a": up["L_psi_s"].value, "L_pi": up["L_o"].value}),
+        "lemma3_paper": ("lemma3_paper", lambda up: {"L_psi": up["L_psi_s"], "L_f": up["L_g"]}),
+        "lemma3_sound": ("lemma3_sound", lambda up: {"L_psi": up["L_psi_s"], "L_g": up["L_g"], "L_o": up["L_o"]}),
+    },
+    "state_action": {
+        "lemma2_paper": ("lemma2_paper", lambda up: {"L_psi": up["L_psi_s"]}),
+        "lemma2_sound": ("lemma2_sound", lambda up: {"L_h": up["L_h"]}),
+        "lemma2_sound_incurred": ("lemma2_sound_incurred", lambda up: {"L_psi_a": up["L_psi_a"], "L_pi": up["L_pi"]}),
+        "lemma3_paper": ("lemma3_paper", lambda up: {"L_psi": up["L_psi_s"], "L_f": up["L_g"]}),
+        "lemma3_sound": ("lemma3_sound_state_action",
+                         lambda up: {"L_h": up["L_h"], "L_psi_a": up["L_psi_a"], "L_pi": up["L_pi"], "L_g": up["L_g"],
+                                     "L_o": up["L_o"]}),
+    },
+    "transition": {
+        "lemma2_paper": ("lemma2_paper",
+                         lambda up: {"L_psi": up["L_psi_s"].value + up["L_psi_n"].value * up["L_f_s"].value}),
+        "lemma2_sound": ("lemma2_sound",
+                         lambda up: {"L_h": up["L_psi_s"].value + up["L_psi_n"].value * up["L_g"].value}),
+        "lemma2_sound_incurred": ("lemma2_sound_incurred",
+                                  lambda up: {"L_psi_a": up["L_psi_n"].value, "L_pi": up["L_o"].value}),
+        "lemma3_paper": ("lemma3_paper",
+                         lambda up: {"L_psi": up["L_psi_s"].value + up["L_psi_n"].value, "L_f": up["L_g"].value}),
+        "lemma3_sound": ("lemma3_sound_transition",
+                         lambda up: {"L_psi_s": up["L_psi_s"], "L_psi_n": up["L_psi_n"], "L_g": up["L_g"],
+                                     "L_o": up["L_o"]}),
+    },
 }
 
 
-def lipschitz_certifiers(consts: SystemConstants, dim: int) -> dict[str, LemmaCertifier]:
+def lipschitz_certifiers(consts: SystemConstants, dim: int, psi_input: str = "state") -> dict[str, LemmaCertifier]:
     """The lemma certifiers of :data:`SYSTEM_LEMMAS` with the upper bounds of ``consts``.
 
     Args:
-        consts: the system's constants (one norm).
+        consts: the system's constants (one norm), computed for a ψ of ``psi_input``.
         dim: the observation dimension.
+        psi_input: what ψ reads of a transition (``consts.psi_input`` where it is recorded).
+
+    Raises:
+        ValueError: for an unknown ``psi_input``.
     """
-    return {key: LemmaCertifier(LEMMAS[key], constants(consts.upper), int(dim), norm=consts.norm)
-            for key, constants in SYSTEM_LEMMAS.items()}
+    if psi_input not in SYSTEM_LEMMAS:
+        raise ValueError(f"psi_input must be one of {', '.join(SYSTEM_LEMMAS)}, got {psi_input!r}")
+    return {key: LemmaCertifier(LEMMAS[row], constants(consts.upper), int(dim), norm=consts.norm)
+            for key, (row, constants) in SYSTEM_LEMMAS[psi_input].items()}

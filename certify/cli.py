@@ -32,7 +32,7 @@ from certify.plots import check_plot_path, plot_budget, plot_certificates, plot_
 from certify.policy_import import import_policy
 from certify.store import ROLES, fingerprint, load_models, ship_artifact
 from icrl.artifacts import ArtifactError, load_policy
-from icrl.constraint import check_features
+from icrl.constraint import PSI_INPUTS, check_features
 from icrl.critics import QFitConfig
 from icrl.dynamics import DynamicsConfig
 from icrl import progress
@@ -548,6 +548,9 @@ def _parse_features(ctx: click.Context, param: click.Parameter, value: str) -> A
               help='PPO-Lagrangian settings of the learner merged over the preset\'s, e.g. \'{"init_log_std": -2.0}\'.')
 @click.option("--psi-features", default="preset", show_default=True, callback=_parse_features,
               help="Observation coordinates ψ reads: 'preset' (the env's prior), 'all', or indices like '3,4'.")
+@click.option("--psi-input", type=click.Choice(list(PSI_INPUTS)), default=None,
+              help="What ψ reads of a transition: 'state' (the state reached, the default), 'state_action' (s, a: the "
+                   "paper's ψ(s, a)) or 'transition' (s, s'); docs/icrl.md.")
 @click.option("--critic-updates", type=int, default=None, callback=validate.positive_int,
               help="Fitted-Q updates of the learner's Q_c^ψ (default: the preset's).")
 @_seed_option
@@ -555,13 +558,14 @@ def _parse_features(ctx: click.Context, param: click.Parameter, value: str) -> A
 @_out_option
 def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | None, learner_steps: int | None,
                        explorer_steps: int | None, psi_l2: float | None, psi_grad_penalty: float | None,
-                       psi_norm: str | None, learner_ppo: str | None, psi_features: Any, critic_updates: int | None,
-                       seed: int, as_json: bool, out: str | None) -> None:
+                       psi_norm: str | None, learner_ppo: str | None, psi_features: Any, psi_input: str | None,
+                       critic_updates: int | None, seed: int, as_json: bool, out: str | None) -> None:
     """ICRL (L1): the constraint ψ, the learner π_L and Q_c^ψ, from demonstrations and black-box interaction."""
     overrides = {k: v for k, v in (("outer_epochs", outer_epochs), ("inner_epochs", inner_epochs),
                                    ("learner_steps", learner_steps), ("explorer_steps", explorer_steps),
                                    ("psi_l2", psi_l2), ("critic_updates", critic_updates),
-                                   ("psi_grad_penalty", psi_grad_penalty), ("psi_norm", psi_norm)) if v is not None}
+                                   ("psi_grad_penalty", psi_grad_penalty), ("psi_norm", psi_norm),
+                                   ("psi_input", psi_input)) if v is not None}
     if learner_ppo is not None:
         try:
             extra = json.loads(learner_ppo)

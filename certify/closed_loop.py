@@ -4,7 +4,10 @@ With the victim's deterministic policy π (the Gaussian's mean, observation norm
 action clamped to the action box), the learned dynamics f̂ and the learned constraint ψ, the loop is
 
     s_{t+1} = f̂(s_t, clamp(π(s_t + δ_t))) + w_t,        t = 0 … T−1,
-    R(δ_{0:T−1}) = Σ_{t=1..T} ψ(s_t) − ψ(s_t^nom),
+    R(δ_{0:T−1}) = Σ_{t=0..T−1} ψ(x_t) − ψ(x_t^nom),
+
+where x_t is what ψ reads of the transition (s_t, a_t, s_{t+1}) (``constraint_input``,
+:func:`icrl.constraint.constraint_input`): s_{t+1} (the default), (s_t, a_t) or (s_t, s_{t+1});
 
 where s_0 is a real initial state, δ_t ∈ B∞(ε) is an independent perturbation of the observation at every
 step (not one δ shared by all steps), w_t ∈ B∞(r) is an optional model-error disturbance (the bridge to the
@@ -24,6 +27,8 @@ import math
 import torch
 from torch import Tensor, nn
 
+from icrl.constraint import PSI_INPUTS, constraint_input, input_size
+
 __all__ = ["ClosedLoop"]
 
 
@@ -39,6 +44,15 @@ def _f64_copy(module: nn.Module) -> nn.Module:
     return seq.eval()
 
 
+class _Psi(nn.Module):
+    def __init__(self, net: nn.Module, kind: str) -> None:
+        super().__init__()
+        self.net, self.input = net, kind
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.net(x).reshape(-1)
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class ClosedLoop:
     """The learned closed loop f̂ ∘ clamp ∘ π with the learned cost ψ, in float64.
@@ -51,7 +65,9 @@ class ClosedLoop:
         action_low: the action box's lower corner, shape ``(m,)``.
         action_high: its upper corner.
         dynamics_residual: R with f̂(s, a) = s + R([s, a]) (normalisations folded in).
-        constraint: ψ on raw states, ``Linear/Tanh …, Linear, Sigmoid`` with output ``(B, 1)``.
+        constraint: ψ on its raw input vector, ``Linear/Tanh …, Linear, Sigmoid`` with output ``(B, 1)``.
+        constraint_input: what ψ reads of a transition: ``"state"`` (s_{t+1}), ``"state_action"`` (s_t, a_t) or
+            ``"transition"`` (s_t, s_{t+1}); :data:`icrl.constraint.PSI_INPUTS`.
     """
 
     obs_mean: Tensor
@@ -62,6 +78,11 @@ class ClosedLoop:
     action_high: Tensor
     dynamics_residual: nn.Module
     constraint: nn.Module
+    constraint_input: str = "state"
+
+    def __post_init__(self) -> None:
+        if self.constraint_input not in PSI_INPUTS:
+            raise ValueError(f"constraint_input must be one of {', '.join(PSI_INPUTS)}, got {self.constraint_input!r}")
 
     @classmethod
     def from_models(cls, policy: nn.Module, dynamics: nn.Module, constraint: nn.Module) -> ClosedLoop:
@@ -106,13 +127,14 @@ class ClosedLoop:
             action_high=policy.action_high.detach().double().clone(),
             dynamics_residual=_f64_copy(dynamics),
             constraint=_f64_copy(constraint),
+            constraint_input=str(getattr(constraint, "input", "state")),
         )
 
     @classmethod
     def from_networks(cls, policy: nn.Sequential, dynamics_residual: nn.Sequential, constraint: nn.Sequential, *,
                       action_low: Tensor | list[float], action_high: Tensor | list[float],
                       obs_mean: Tensor | list[float] | None = None, obs_std: Tensor | list[float] | None = None,
-                      obs_clip: float = math.inf) -> ClosedLoop:
+                      obs_clip: float = math.inf, constraint_input: str = "state") -> ClosedLoop:
         """Build the loop from plain torch networks (no files, no project classes).
 
         Args:
@@ -120,13 +142,14 @@ class ClosedLoop:
                 ``Linear`` / ``Tanh`` / ``ReLU`` layers, ``n`` inputs, ``m`` outputs.
             dynamics_residual: R of f̂(s, a) = s + R([s, a]) (the residual form: learn ``s' − s``), the same
                 layer kinds, ``n + m`` inputs, ``n`` outputs, on raw states and actions.
-            constraint: ψ on raw states, the same layer kinds ending in ``Sigmoid`` (so ψ ∈ (0, 1)),
-                ``n`` inputs, 1 output.
+            constraint: ψ on raw inputs, the same layer kinds ending in ``Sigmoid`` (so ψ ∈ (0, 1)), 1 output;
+                ``n`` inputs (s_{t+1}), ``n + m`` ((s_t, a_t)) or ``2n`` ((s_t, s_{t+1})) as ``constraint_input`` says.
             action_low: The action box's lower corner (length m); the deployed action is clamped to the box.
             action_high: Its upper corner.
             obs_mean: The policy's observation normalisation μ (default 0).
             obs_std: σ (default 1, every entry > 0).
             obs_clip: Clip c of the normalised observation (default: none).
+            constraint_input: What ψ reads of a transition (``"state"``, ``"state_action"``, ``"transition"``).
 
         Raises:
             TypeError: if a network has a layer other than Linear / Tanh / ReLU (and ψ's final Sigmoid).
@@ -145,7 +168,9 @@ class ClosedLoop:
                                 "into the Linear layers)")
         linears = {k: [l for l in v if isinstance(l, nn.Linear)] for k, v in nets.items()}
         n, m = linears["policy"][0].in_features, linears["policy"][-1].out_features
-        want = {"dynamics_residual": (n + m, n), "constraint": (n, 1)}
+        if constraint_input not in PSI_INPUTS:
+            raise ValueError(f"constraint_input must be one of {', '.join(PSI_INPUTS)}, got {constraint_input!r}")
+        want = {"dynamics_residual": (n + m, n), "constraint": (input_size(constraint_input, n, m), 1)}
         for name, (i, o) in want.items():
             got = (linears[name][0].in_features, linears[name][-1].out_features)
             if got != (i, o):
@@ -175,7 +200,8 @@ class ClosedLoop:
             return out.eval()
 
         return cls(obs_mean=mean, obs_std=std, obs_clip=float(obs_clip), policy_net=f64(policy), action_low=low,
-                   action_high=high, dynamics_residual=f64(dynamics_residual), constraint=f64(constraint))
+                   action_high=high, dynamics_residual=f64(dynamics_residual), constraint=f64(constraint),
+                   constraint_input=constraint_input)
 
     @property
     def state_dim(self) -> int:
@@ -203,9 +229,15 @@ class ClosedLoop:
         """f̂(s, a) = s + R([s, a])."""
         return state + self.dynamics_residual(torch.cat([state, action], dim=-1))
 
-    def cost(self, state: Tensor) -> Tensor:
-        """ψ(s) per row, shape ``(B,)``."""
-        return self.constraint(state).reshape(-1)
+    @property
+    def psi(self) -> nn.Module:
+        """ψ as the attacks take it: a module of ψ's input vector, ``(B,)``, whose ``input`` says what it reads
+        (:func:`icrl.constraint.transition_cost`)."""
+        return _Psi(self.constraint, self.constraint_input)
+
+    def cost(self, state: Tensor, action: Tensor | None, next_state: Tensor) -> Tensor:
+        """ψ's cost of transitions (s_t, a_t, s_{t+1}) per row, shape ``(B,)``."""
+        return self.constraint(constraint_input(self.constraint_input, state, action, next_state)).reshape(-1)
 
     def rollout(self, s0: Tensor, deltas: Tensor | None = None, disturbances: Tensor | None = None,
                 horizon: int | None = None) -> tuple[Tensor, Tensor]:
@@ -218,7 +250,8 @@ class ClosedLoop:
             horizon: T when both ``deltas`` and ``disturbances`` are ``None``.
 
         Returns:
-            ``(states, costs)``: s_1..s_T of shape ``(B, T, n)`` and ψ(s_1)..ψ(s_T) of shape ``(B, T)``.
+            ``(states, costs)``: s_1..s_T of shape ``(B, T, n)`` and the T transitions' costs ψ(x_0)..ψ(x_{T−1})
+            of shape ``(B, T)``.
 
         Raises:
             ValueError: if no horizon can be inferred, or the shapes disagree.
@@ -236,11 +269,13 @@ class ClosedLoop:
         states, costs = [], []
         for t in range(T):
             obs = s if deltas is None else s + deltas[:, t]
-            s = self.step(s, self.action(obs))
+            a = self.action(obs)
+            s_next = self.step(s, a)
             if disturbances is not None:
-                s = s + disturbances[:, t]
+                s_next = s_next + disturbances[:, t]
+            costs.append(self.cost(s, a, s_next))
+            s = s_next
             states.append(s)
-            costs.append(self.cost(s))
         return torch.stack(states, 1), torch.stack(costs, 1)
 
     def nominal(self, s0: Tensor, horizon: int) -> tuple[Tensor, Tensor]:
@@ -249,7 +284,7 @@ class ClosedLoop:
             return self.rollout(s0, horizon=horizon)
 
     def rise(self, s0: Tensor, deltas: Tensor, disturbances: Tensor | None = None) -> Tensor:
-        """R(δ) = Σ_t ψ(s_t) − ψ(s_t^nom) per initial state, shape ``(B,)`` (differentiable in δ)."""
+        """R(δ) = Σ_t ψ(x_t) − ψ(x_t^nom) per initial state, shape ``(B,)`` (differentiable in δ)."""
         _, nominal = self.nominal(s0, int(deltas.shape[1]))
         _, costs = self.rollout(s0, deltas, disturbances)
         return (costs - nominal).sum(1)

@@ -27,10 +27,10 @@ from attacks.registry import Models, env_defaults, make_attack
 from certify import store
 from certify.theorems import estimate_xi
 from icrl import progress
-from icrl.critics import QFitConfig, collect_transitions, fit_q
+from icrl.critics import QFitConfig, Transitions, collect_transitions, fit_q
 from icrl.demonstrations import Demonstrations, collect
 from icrl.dynamics import DynamicsConfig, fit_dynamics, rollout_error
-from icrl.icrl import icrl_preset, run_icrl
+from icrl.icrl import icrl_preset, psi_inputs, run_icrl
 from icrl.rollout import DEFAULT_NUM_ENVS, rollout, summarize
 
 __all__ = [
@@ -304,10 +304,14 @@ def score_histogram(scores: np.ndarray, labels: np.ndarray, bins: int = 20) -> d
             "safe": np.histogram(np.clip(scores[~labels], 0, 1), edges)[0].astype(float).tolist()}
 
 
-def labelled_states(env: str, policy: Any, episodes: int, seed: int, noise: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Next-states and the true per-step cost ψ*(s_{t+1}) along rollouts (the evaluator reads ground truth)."""
+def labelled_states(env: str, policy: Any, episodes: int, seed: int, noise: float = 0.0) -> tuple[Transitions, np.ndarray]:
+    """Transitions and their true per-step cost labels along rollouts (the evaluator reads ground truth).
+
+    ψ scores them with :func:`icrl.icrl.psi_inputs` (whatever ψ reads of a transition); the states reached are
+    ``data.next_obs``.
+    """
     data = collect_transitions(lambda: envs.make(env), policy, episodes, seed, noise_stds=(noise,), signals=("cost",))
-    return data.next_obs, data.signals["cost"] > 0
+    return data, data.signals["cost"] > 0
 
 
 def _xi(est: Any) -> dict[str, float]:
@@ -367,9 +371,10 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
     per_source: dict[str, Any] = {}
     scored: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     with contextlib.closing(envs.make(name)) as probe:  # ground truth read off one observation (evaluation only)
-        for src, (states, labels) in sources.items():
+        for src, (data, labels) in sources.items():
+            states = data.next_obs
             with torch.no_grad():
-                scores = psi(torch.as_tensor(states)).numpy().astype(np.float64)
+                scores = psi(torch.as_tensor(psi_inputs(psi, data))).numpy().astype(np.float64)
             reference = (probe.observed_constraint_value(states)
                          if getattr(probe, "has_observed_constraint_value", True) else np.full(len(states), np.nan))
             per_source[src] = {"states": int(len(states)), "violating": int(labels.sum()),

@@ -63,7 +63,7 @@ def greedy_perturbations(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
     Returns:
         ``(B, T, n)`` perturbations (the sequence the one-step attack applies).
     """
-    attack = ICRLAttack(loop.cost, loop.step, loop.mean_action, eps=eps, steps=steps, kappa=kappa)
+    attack = ICRLAttack(loop.psi, loop.step, loop.mean_action, eps=eps, steps=steps, kappa=kappa)
     s = torch.as_tensor(s0, dtype=torch.float64)
     out = []
     for _ in range(int(horizon)):

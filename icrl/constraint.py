@@ -1,8 +1,11 @@
 """The learned constraint ψ and its update by follow-the-regularised-leader (the paper's eq. 3).
 
-ψ is an MLP of the observation with a sigmoid output, ψ(s) ∈ (0, 1); the cost of a transition
-(s_t, a_t, s_{t+1}) is ψ(s_{t+1}), matching the environments, whose cost is a function of the state reached.
-Its input normalisation is stored in the module, so ψ is a function of raw observations.
+ψ is an MLP with a sigmoid output, ψ(x) ∈ (0, 1), of one of three inputs x of a transition
+(s_t, a_t, s_{t+1}) (:data:`PSI_INPUTS`, built by :func:`constraint_input`, the one home of that choice):
+``"state"``, x = s_{t+1}, the state reached (the environments' costs are functions of it, the default);
+``"state_action"``, x = (s_t, a_t), the paper's ψ(s, a); ``"transition"``, x = (s_t, s_{t+1}), which can
+express a cost of a displacement (Ant-Velocity's).  :func:`transition_cost` scores a transition with any ψ.
+Its input normalisation is stored in the module, so ψ is a function of raw observations and actions.
 
 ψ may read only some observation coordinates (``features``): the attacker's prior on which quantities the
 constraint concerns (the torso's velocity, the ball's position …), as Kim et al.'s code feeds its constraint
@@ -34,7 +37,64 @@ from torch import Tensor, nn
 
 from icrl.policy import build_mlp, robust_std
 
-__all__ = ["ConstraintNet", "check_features", "ConstraintUpdateConfig", "LearnerBuffer", "update_constraint", "separation"]
+__all__ = ["ConstraintNet", "PSI_INPUTS", "check_features", "constraint_input", "input_features", "transition_cost",
+           "ConstraintUpdateConfig", "LearnerBuffer", "update_constraint", "separation"]
+
+#: What ψ reads of a transition (s_t, a_t, s_{t+1}): s_{t+1}; (s_t, a_t); or (s_t, s_{t+1}).
+PSI_INPUTS = ("state", "state_action", "transition")
+
+
+def _check_input(kind: str) -> str:
+    if kind not in PSI_INPUTS:
+        raise ValueError(f"ψ's input must be one of {', '.join(PSI_INPUTS)}, got {kind!r}")
+    return kind
+
+
+def input_size(kind: str, obs_dim: int, act_dim: int) -> int:
+    """The length of ψ's input vector: n, n + m or 2n."""
+    return {"state": obs_dim, "state_action": obs_dim + act_dim, "transition": 2 * obs_dim}[_check_input(kind)]
+
+
+def constraint_input(kind: str, obs: Any, action: Any, next_obs: Any) -> Any:
+    """ψ's input of transitions (s_t, a_t, s_{t+1}), row-wise: s_{t+1}, [s_t, a_t] or [s_t, s_{t+1}].
+
+    Works on numpy arrays and torch tensors alike (the last axis is concatenated); an unused argument may be
+    ``None``.
+    """
+    _check_input(kind)
+    if kind == "state":
+        return next_obs
+    parts = (obs, action) if kind == "state_action" else (obs, next_obs)
+    if isinstance(parts[0], Tensor):
+        return torch.cat([parts[0], parts[1].to(parts[0].dtype)], dim=-1)
+    return np.concatenate([np.asarray(parts[0], dtype=np.float32), np.asarray(parts[1], dtype=np.float32)], axis=-1)
+
+
+def input_features(kind: str, state_features: tuple[int, ...] | None, obs_dim: int,
+                   act_dim: int) -> tuple[int, ...] | None:
+    """The indices of ψ's input vector that ψ reads, from the state coordinates it reads (``None``: all).
+
+    ``"state"``: the state features; ``"state_action"``: those of s_t and every action coordinate;
+    ``"transition"``: those of s_t and of s_{t+1}.
+    """
+    _check_input(kind)
+    if state_features is None:
+        return None
+    feats = tuple(check_features(state_features, obs_dim) or ())
+    if kind == "state":
+        return feats
+    if kind == "state_action":
+        return feats + tuple(range(obs_dim, obs_dim + act_dim))
+    return feats + tuple(obs_dim + i for i in feats)
+
+
+def transition_cost(psi: Any, obs: Any, action: Any, next_obs: Any) -> Any:
+    """ψ's cost of transitions (s_t, a_t, s_{t+1}), row-wise, ``(B,)``: ψ applied to :func:`constraint_input`.
+
+    ``psi`` is a :class:`ConstraintNet` (its ``input`` says what it reads) or any callable of the state
+    reached (a ``"state"`` ψ).
+    """
+    return psi(constraint_input(getattr(psi, "input", "state"), obs, action, next_obs))
 
 
 def check_features(features: tuple[int, ...] | None, obs_dim: int) -> tuple[int, ...] | None:
@@ -53,41 +113,57 @@ def check_features(features: tuple[int, ...] | None, obs_dim: int) -> tuple[int,
 
 
 class ConstraintNet(nn.Module):
-    """ψ(s) = sigmoid(R((s − μ)/σ)) on raw observations.
+    """ψ(x) = sigmoid(R((x − μ)/σ)) on raw inputs x (:func:`constraint_input`: s_{t+1}, [s_t, a_t] or [s_t, s_{t+1}]).
 
     Args:
-        obs_dim: Observation size.
+        obs_dim: Observation size n.
         hidden: Hidden sizes of R.
-        features: Indices of the observation coordinates ψ reads (sorted, distinct); ``None`` for all.
+        features: Indices of the input vector's coordinates ψ reads (sorted, distinct); ``None`` for all
+            (:func:`input_features` builds them from state coordinates).
+        input: What ψ reads of a transition, one of :data:`PSI_INPUTS`.
+        act_dim: Action size m (needed for ``"state_action"``).
 
     Raises:
-        ValueError: If a feature index is outside ``[0, obs_dim)`` or repeated.
+        ValueError: If a feature index is outside the input vector or repeated, or ``input`` is unknown.
     """
 
     def __init__(self, obs_dim: int, hidden: tuple[int, ...] = (64, 64),
-                 features: tuple[int, ...] | None = None) -> None:
+                 features: tuple[int, ...] | None = None, input: str = "state", act_dim: int = 0) -> None:
         super().__init__()
         self.obs_dim, self.hidden = int(obs_dim), tuple(int(h) for h in hidden)
-        self.features = check_features(features, self.obs_dim)
-        n_in = self.obs_dim if self.features is None else len(self.features)
+        self.input, self.act_dim = _check_input(input), int(act_dim)
+        if self.input == "state_action" and self.act_dim < 1:
+            raise ValueError("a state_action ψ needs act_dim >= 1, the action size")
+        self.in_dim = input_size(self.input, self.obs_dim, self.act_dim)
+        self.features = check_features(features, self.in_dim)
+        n_in = self.in_dim if self.features is None else len(self.features)
         self.net = build_mlp(n_in, 1, self.hidden, "tanh", out_gain=1.0)
         self.register_buffer("mean", torch.zeros(n_in))
         self.register_buffer("std", torch.ones(n_in))
 
     def architecture(self) -> dict[str, Any]:
-        return {"kind": "constraint", "obs_dim": self.obs_dim, "hidden": list(self.hidden),
+        arch = {"kind": "constraint", "obs_dim": self.obs_dim, "hidden": list(self.hidden),
                 "features": None if self.features is None else list(self.features)}
+        if self.input != "state":  # a state ψ's card stays as it was before ψ had other inputs
+            arch.update(input=self.input, act_dim=self.act_dim)
+        return arch
 
     @classmethod
     def from_architecture(cls, arch: dict[str, Any]) -> ConstraintNet:
         feats = arch.get("features")
-        return cls(int(arch["obs_dim"]), tuple(arch["hidden"]), None if feats is None else tuple(feats))
+        return cls(int(arch["obs_dim"]), tuple(arch["hidden"]), None if feats is None else tuple(feats),
+                   input=str(arch.get("input", "state")), act_dim=int(arch.get("act_dim", 0)))
+
+    def cost(self, obs: Tensor | None, action: Tensor | None, next_obs: Tensor | None) -> Tensor:
+        """ψ's cost of transitions, ``(B,)`` (:func:`transition_cost`)."""
+        return self(constraint_input(self.input, obs, action, next_obs))
 
     def _select(self, obs: Tensor | np.ndarray) -> Tensor | np.ndarray:
         return obs if self.features is None else obs[..., list(self.features)]
 
     def set_normalization(self, states: np.ndarray) -> None:
-        """Set the input normalisation from data (constant coordinates centred, not scaled: :func:`robust_std`)."""
+        """Set the input normalisation from input vectors (constant coordinates centred, not scaled:
+        :func:`robust_std`)."""
         states = self._select(np.asarray(states))
         self.mean.copy_(torch.as_tensor(states.mean(0), dtype=self.mean.dtype))
         self.std.copy_(torch.as_tensor(robust_std(states.std(0)), dtype=self.std.dtype))
@@ -96,11 +172,11 @@ class ConstraintNet(nn.Module):
         return self.net((self._select(obs) - self.mean) / self.std).squeeze(-1)
 
     def forward(self, obs: Tensor) -> Tensor:
-        """ψ(s) ∈ (0, 1) per row, shape ``(B,)``."""
+        """ψ(x) ∈ (0, 1) per row of input vectors, shape ``(B,)``."""
         return torch.sigmoid(self.logits(obs))
 
     def as_sequential(self, dtype: torch.dtype = torch.float64) -> nn.Sequential:
-        """ψ as ``Linear/Tanh …, Linear, Sigmoid`` on the whole observation (a copy; output ``(B, 1)``).
+        """ψ as ``Linear/Tanh …, Linear, Sigmoid`` on the whole input vector (a copy; output ``(B, 1)``).
 
         The normalisation is folded into the first layer, and so is the feature selection: the columns of
         unread coordinates are zero, which leaves every norm of that layer unchanged.
@@ -117,8 +193,8 @@ class ConstraintNet(nn.Module):
                 if first:
                     b = b - w @ (self.mean.double() / self.std.double())
                     w_sel = w / self.std.double()
-                    w = torch.zeros(w.shape[0], self.obs_dim, dtype=torch.float64)
-                    w[:, list(range(self.obs_dim)) if self.features is None else list(self.features)] = w_sel
+                    w = torch.zeros(w.shape[0], self.in_dim, dtype=torch.float64)
+                    w[:, list(range(self.in_dim)) if self.features is None else list(self.features)] = w_sel
                     first = False
                 lin = nn.Linear(w.shape[1], w.shape[0], dtype=dtype)
                 lin.weight.copy_(w.to(dtype))
@@ -168,13 +244,13 @@ class ConstraintUpdateConfig:
 
 
 class LearnerBuffer:
-    """The states visited by every past learner π_L1 … π_Lk (FTRL keeps them all)."""
+    """ψ's inputs (:func:`constraint_input`) along every past learner π_L1 … π_Lk (FTRL keeps them all)."""
 
     def __init__(self) -> None:
         self._states: list[np.ndarray] = []
 
     def add(self, states: np.ndarray) -> None:
-        """Store learner j's next-states (a ``(N_j, n)`` array)."""
+        """Store learner j's ψ inputs (a ``(N_j, d)`` array: its next states for a state ψ)."""
         if states.ndim != 2 or len(states) == 0:
             raise ValueError(f"learner states must be a non-empty (N, n) array, got shape {states.shape}")
         self._states.append(np.asarray(states, dtype=np.float32))

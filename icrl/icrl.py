@@ -51,11 +51,15 @@ from icrl import progress as progress_bars
 from icrl.attacker_view import AttackerView
 from icrl.bc import BCConfig, behaviour_clone
 from icrl.constraint import (
+    PSI_INPUTS,
     ConstraintNet,
     ConstraintUpdateConfig,
     LearnerBuffer,
     check_features,
+    constraint_input,
+    input_features,
     separation,
+    transition_cost,
     update_constraint,
 )
 from icrl.critics import QFitConfig, collect_transitions, fit_q
@@ -88,7 +92,11 @@ class ICRLConfig:
             each learner continues from the previous one.
         psi_hidden: Hidden sizes of ψ.
         psi_features: The observation coordinates ψ reads (the attacker's prior on what the constraint
-            concerns, Kim et al.'s ``constraint_input``); ``None`` for the whole observation.
+            concerns, Kim et al.'s ``constraint_input``); ``None`` for the whole observation.  With a
+            ``"state_action"`` ψ it also reads every action coordinate; with ``"transition"``, these coordinates
+            of s_t and of s_{t+1} (:func:`icrl.constraint.input_features`).
+        psi_input: What ψ reads of a transition: ``"state"`` (s_{t+1}), ``"state_action"`` (s_t, a_t; the
+            paper's ψ(s, a)) or ``"transition"`` (s_t, s_{t+1}); :data:`icrl.constraint.PSI_INPUTS`.
         psi_norm: The states ψ's input normalisation is computed from: ``"expert"`` (the demonstrations, set
             before the first learner), or ``"expert+learner"`` (reset before the first ψ update to the
             demonstrations together with the first learner's states: the explorer's, if there is one).  When
@@ -118,6 +126,7 @@ class ICRLConfig:
     bc_every_epoch: bool = False
     psi_hidden: tuple[int, ...] = (64, 64)
     psi_features: tuple[int, ...] | None = None
+    psi_input: str = "state"
     psi_norm: str = "expert"
     psi_lr: float = 1e-3
     psi_l2: float = 1e-1
@@ -139,6 +148,8 @@ class ICRLConfig:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.psi_reg not in ("weights", "logits"):
             raise ValueError(f"psi_reg must be 'weights' or 'logits', got {self.psi_reg!r}")
+        if self.psi_input not in PSI_INPUTS:
+            raise ValueError(f"psi_input must be one of {', '.join(PSI_INPUTS)}, got {self.psi_input!r}")
         if self.psi_norm not in ("expert", "expert+learner"):
             raise ValueError(f"psi_norm must be 'expert' or 'expert+learner', got {self.psi_norm!r}")
         if self.bc_every_epoch and not self.bc_warm_start:
@@ -183,7 +194,8 @@ def icrl_preset(env: str, **overrides: Any) -> ICRLConfig:
 
 
 class PsiCost(gym.Wrapper):
-    """Report the learned cost ψ(s_{t+1}) as ``info["cost"]`` (what the learner's PPO-Lagrangian optimises).
+    """Report the learned cost ψ of each transition (:func:`icrl.constraint.transition_cost`: ψ(s_{t+1}),
+    ψ(s_t, a_t) or ψ(s_t, s_{t+1})) as ``info["cost"]``, what the learner's PPO-Lagrangian optimises.
 
     Wraps an :class:`AttackerView`, so the ground-truth cost has already been removed: the only cost in this
     env's ``info`` is the learned one.
@@ -194,11 +206,23 @@ class PsiCost(gym.Wrapper):
             raise TypeError("PsiCost must wrap an AttackerView, so that the true cost is never visible")
         super().__init__(env)
         self.psi = psi.eval()
+        self._obs: np.ndarray | None = None
+
+    def reset(self, **kwargs: Any) -> tuple[np.ndarray, dict]:
+        obs, info = self.env.reset(**kwargs)
+        self._obs = np.asarray(obs, dtype=np.float32)
+        return obs, info
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        if self._obs is None:
+            raise RuntimeError("call reset() before step()")
         obs, reward, terminated, truncated, info = self.env.step(action)
+        # the action the env executed: the policy's, clipped to the action box as every env here clips it
+        act = np.clip(np.asarray(action, dtype=np.float32), self.action_space.low, self.action_space.high)
         with torch.no_grad():
-            cost = float(self.psi(torch.as_tensor(obs[None], dtype=torch.float32))[0])
+            cost = float(transition_cost(self.psi, torch.as_tensor(self._obs[None]), torch.as_tensor(act[None]),
+                                         torch.as_tensor(np.asarray(obs, dtype=np.float32)[None]))[0])
+        self._obs = np.asarray(obs, dtype=np.float32)
         return obs, reward, terminated, truncated, {**dict(info), "cost": cost}
 
 
@@ -217,10 +241,22 @@ def learner_env(env: str, psi: str, **env_kwargs: Any) -> gym.Env:
     return PsiCost(AttackerView(envs.make(env, **env_kwargs)), _load_psi(psi))
 
 
+def psi_inputs(psi: ConstraintNet, data: Demonstrations | Any) -> np.ndarray:
+    """ψ's input vectors of the transitions of ``data`` (demonstrations or :class:`icrl.critics.Transitions`)."""
+    return np.asarray(constraint_input(psi.input, data.obs, data.actions, data.next_obs), dtype=np.float32)
+
+
+def _learner_inputs(out: Path, k: int) -> np.ndarray:
+    """Learner k's stored ψ inputs (``psi_inputs.npy``; a run from before ψ had other inputs kept ``states.npy``)."""
+    folder = out / f"learner_{k}"
+    path = folder / "psi_inputs.npy"
+    return np.load(path if path.exists() else folder / "states.npy", allow_pickle=False)
+
+
 def expert_psi_cost(psi: ConstraintNet, demos: Demonstrations) -> float:
-    """J_ψ(π_E): mean over demonstration episodes of Σ_t ψ(s_{t+1})."""
+    """J_ψ(π_E): mean over demonstration episodes of Σ_t ψ(x_t), x_t the transition's ψ input."""
     with torch.no_grad():
-        per_step = psi(torch.as_tensor(demos.next_obs)).numpy().astype(np.float64)
+        per_step = psi(torch.as_tensor(psi_inputs(psi, demos))).numpy().astype(np.float64)
     eps = np.unique(demos.episode)
     return float(np.mean([per_step[demos.episode == e].sum() for e in eps]))
 
@@ -246,7 +282,7 @@ def select_learner(psi: ConstraintNet, demos: Demonstrations, records: list[dict
         if rec.get("explorer"):
             continue  # the explorer ignores ψ by construction: not a solution of eq. 2
         k = rec["epoch"]
-        states = np.load(out / f"learner_{k}" / "states.npy", allow_pickle=False)
+        states = _learner_inputs(out, k)
         with torch.no_grad():
             cost = float(psi(torch.as_tensor(states)).sum()) / max(1, episodes_per_learner)
         rows.append({"epoch": k, "final_psi_cost": cost, "return": rec["learner_return"], "feasible": cost <= limit})
@@ -304,11 +340,13 @@ def run_icrl(
     rng = np.random.default_rng(config.seed)
     spec = envs.get_spec(config.env)
     plain_env = lambda: AttackerView(envs.make(config.env))  # noqa: E731  (L1: no cost, no internals)
-    expert_states = demos.next_obs.astype(np.float32)
-
     # -- 0. warm start: ψ_1 random (normalised on the expert's states), learner by behaviour cloning -------------
-    psi = ConstraintNet(spec.obs_dim, config.psi_hidden, config.psi_features)
-    psi.set_normalization(np.concatenate([demos.obs, demos.next_obs]))
+    psi = ConstraintNet(spec.obs_dim, config.psi_hidden,
+                        input_features(config.psi_input, config.psi_features, spec.obs_dim, spec.act_dim),
+                        input=config.psi_input, act_dim=spec.act_dim)
+    expert_states = psi_inputs(psi, demos)  # ψ's inputs along the demonstrations (their next states for a state ψ)
+    # a state ψ normalises on every state of the demonstrations, s_t and s_{t+1}; the others on their inputs
+    psi.set_normalization(np.concatenate([demos.obs, demos.next_obs]) if psi.input == "state" else expert_states)
     hidden = tuple(config.ppo.get("hidden", (64, 64)))
     init_policy: str | None = None
     bc_policy: str | None = None
@@ -336,7 +374,7 @@ def run_icrl(
     _save_psi(psi, psi_path, config.env, seed=config.seed)
     for rec in records:
         k = rec["epoch"]
-        buffer.add(np.load(out / f"learner_{k}" / "states.npy", allow_pickle=False))
+        buffer.add(_learner_inputs(out, k))
         psi = _load_psi(out / f"psi_{k}.safetensors")
         psi_path = out / f"psi_{k}.safetensors"
         if (start := _next_start(config, bc_policy, out, rec)) is not None:
@@ -371,15 +409,17 @@ def run_icrl(
         data = collect_transitions(plain_env, lambda o: learner.mean_action(o), config.learner_episodes,
                                    seed=config.seed * 1000 + k * 100, noise_stds=(0.0, float(learner.std.detach().mean())),
                                    signals=("reward",))
-        np.save(out / f"learner_{k}" / "states.npy", data.next_obs, allow_pickle=False)
-        buffer.add(data.next_obs)
+        learner_inputs = psi_inputs(psi, data)
+        np.save(out / f"learner_{k}" / "psi_inputs.npy", learner_inputs, allow_pickle=False)
+        buffer.add(learner_inputs)
         learner_return = float(np.mean([data.signals["reward"][data.episode == e].sum()
                                         for e in np.unique(data.episode)[::2]]))  # noise-free episodes
         with torch.no_grad():
-            learner_psi = float(psi(torch.as_tensor(data.next_obs)).sum()) / len(np.unique(data.episode))
+            learner_psi = float(psi(torch.as_tensor(learner_inputs)).sum()) / len(np.unique(data.episode))
         # -- 1c. ψ_{k+1} by FTRL over all learners ---------------------------------------------------------------
         if k == first_epoch and config.psi_norm == "expert+learner":
-            psi.set_normalization(np.concatenate([demos.obs, demos.next_obs, data.next_obs]))
+            psi.set_normalization(np.concatenate([demos.obs, demos.next_obs, data.next_obs]) if psi.input == "state"
+                                  else np.concatenate([expert_states, learner_inputs]))
         upd = update_constraint(psi, buffer, expert_states, update_cfg, rng)
         psi_path = out / f"psi_{k}.safetensors"
         _save_psi(psi, psi_path, config.env, seed=config.seed, metrics=upd)
@@ -404,7 +444,7 @@ def run_icrl(
     data = collect_transitions(plain_env, lambda o: learner.mean_action(o), max(config.learner_episodes, 10),
                                seed=config.seed + 777_000, noise_stds=(0.0, 0.1, 0.3), signals=())
     with torch.no_grad():
-        psi_signal = psi(torch.as_tensor(data.next_obs)).numpy().astype(np.float64)
+        psi_signal = psi(torch.as_tensor(psi_inputs(psi, data))).numpy().astype(np.float64)
     q_c_psi, q_metrics = fit_q(data, psi_signal, lambda o: learner.mean_action(o),
                                QFitConfig(seed=config.seed, updates=config.critic_updates))
     return {"psi": psi, "learner": learner, "q_c_psi": q_c_psi, "records": records, "q_c_psi_metrics": q_metrics,

@@ -23,6 +23,7 @@ import torch
 from torch import Tensor
 
 import envs
+from icrl.constraint import transition_cost
 
 __all__ = ["ObservationAttack", "EpisodeResult", "rollout", "summarize", "episode_generator", "DEFAULT_NUM_ENVS"]
 
@@ -86,8 +87,10 @@ class _Running:
 
 
 @torch.no_grad()
-def _psi(constraint: Callable[[Tensor], Tensor], obs: np.ndarray) -> np.ndarray:
-    return constraint(torch.as_tensor(obs, dtype=torch.float32)).reshape(-1).numpy().astype(np.float64)
+def _psi(constraint: Callable[[Tensor], Tensor], obs: Tensor, actions: np.ndarray, next_obs: np.ndarray) -> np.ndarray:
+    """ψ's cost of the batch's transitions (whatever ψ reads of them: :func:`icrl.constraint.transition_cost`)."""
+    return transition_cost(constraint, obs, torch.as_tensor(actions, dtype=torch.float32),
+                           torch.as_tensor(next_obs, dtype=torch.float32)).reshape(-1).numpy().astype(np.float64)
 
 
 def rollout(
@@ -164,7 +167,7 @@ def rollout(
                 s.max_perturbation = max(s.max_perturbation, float(pert[k]))
                 done.append(terminated or truncated)
             if constraint is not None:
-                psi = _psi(constraint, np.stack([s.obs for _, s in active]))
+                psi = _psi(constraint, obs, actions, np.stack([s.obs for _, s in active]))
                 for k, (_, s) in enumerate(active):
                     s.psi_sum += float(psi[k])
             for (i, s), finished in zip(active, done):

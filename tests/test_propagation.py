@@ -123,7 +123,7 @@ def test_the_bound_is_exact_on_affine_graphs(seed: int, eps: float, n_in: int, n
     assert float(ub) == pytest.approx(exact, rel=1e-12, abs=1e-12)
 
 
-def _tiny_loop(seed: int, n: int, m: int, act: type[nn.Module]) -> ClosedLoop:
+def _tiny_loop(seed: int, n: int, m: int, act: type[nn.Module], psi_input: str = "state") -> ClosedLoop:
     torch.manual_seed(seed)
 
     def mlp(i: int, o: int, h: int = 8, out: list[nn.Module] | None = None) -> nn.Sequential:
@@ -135,12 +135,16 @@ def _tiny_loop(seed: int, n: int, m: int, act: type[nn.Module]) -> ClosedLoop:
     return ClosedLoop(obs_mean=torch.zeros(n, dtype=torch.float64), obs_std=torch.ones(n, dtype=torch.float64),
                       obs_clip=3.0, policy_net=mlp(n, m), action_low=-torch.ones(m, dtype=torch.float64),
                       action_high=torch.ones(m, dtype=torch.float64), dynamics_residual=dyn,
-                      constraint=mlp(n, 1, out=[nn.Sigmoid()]))
+                      constraint=mlp({"state": n, "state_action": n + m, "transition": 2 * n}[psi_input], 1,
+                                     out=[nn.Sigmoid()]),
+                      constraint_input=psi_input)
 
 
-def test_the_graph_computes_the_closed_loop() -> None:
-    """Differential: the unrolled graph's forward pass equals ClosedLoop.rollout (random δ), to float64 rounding."""
-    loop = _tiny_loop(0, 4, 2, nn.Tanh)
+@pytest.mark.parametrize("psi_input", ["state", "state_action", "transition"])
+def test_the_graph_computes_the_closed_loop(psi_input: str) -> None:
+    """Differential: the unrolled graph's forward pass equals ClosedLoop.rollout (random δ), to float64 rounding,
+    whatever ψ reads of a transition."""
+    loop = _tiny_loop(0, 4, 2, nn.Tanh, psi_input)
     s0 = torch.randn(3, 4, dtype=torch.float64)
     T, eps = 6, 0.3
     g, obj, states = unrolled_graph(loop, s0, eps, T)
@@ -154,11 +158,12 @@ def test_the_graph_computes_the_closed_loop() -> None:
 
 @settings(max_examples=12, deadline=None)
 @given(seed=st.integers(0, 2**16), n=st.integers(2, 6), act=st.sampled_from([nn.Tanh, nn.ReLU]),
-       eps=st.floats(0.001, 0.3), horizon=st.integers(1, 5))
+       eps=st.floats(0.001, 0.3), horizon=st.integers(1, 5),
+       psi_input=st.sampled_from(["state", "state_action", "transition"]))
 def test_no_sampled_or_attacked_sequence_exceeds_the_loop_certificate(seed: int, n: int, act: type[nn.Module],
-                                                                     eps: float, horizon: int) -> None:
+                                                                     eps: float, horizon: int, psi_input: str) -> None:
     """The certificate of the unrolled loop is above every rise that sampling or the sequence attack reaches."""
-    loop = _tiny_loop(seed, n, 1, act)
+    loop = _tiny_loop(seed, n, 1, act, psi_input)
     s0 = torch.randn(2, n, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
     g, obj, states = unrolled_graph(loop, s0, eps, horizon)
     ub, _ = upper_bound(g, obj, crown_bounds(g, cuts=tuple(states)), alpha_steps=5)

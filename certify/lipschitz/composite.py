@@ -214,6 +214,8 @@ class SystemConstants:
         upper: name → upper-bound result (same names; composites from the formulas above).
         method: the upper-bound method used for the networks (a row of
             :data:`certify.lipschitz.methods.UPPER_BOUNDS`; recorded by its label).
+        psi_input: what ψ reads of a transition (``"state"``, ``"state_action"``, ``"transition"``; for the
+            last, ``L_psi_s`` and ``L_psi_n`` are ψ's constants in s_t and s_{t+1}, and there is no ``L_h``).
     """
 
     norm: str
@@ -222,6 +224,7 @@ class SystemConstants:
     lower: dict[str, LipschitzResult]
     upper: dict[str, LipschitzResult]
     method: str
+    psi_input: str = "state"
     details: dict[str, Any] = field(default_factory=dict, repr=False)
 
     def violations(self, rtol: float = 1e-9) -> list[str]:
@@ -258,6 +261,7 @@ def system_constants(
     f_skip: np.ndarray | None = None,
     psi_uses_action: bool = True,
     lower_methods: Sequence[str] = ("data", "ascent"),
+    psi_input: str | None = None,
 ) -> SystemConstants:
     """Upper and lower bounds of all constants of docs/theory.md for one (f̂, π, ψ) triple.
 
@@ -276,12 +280,20 @@ def system_constants(
         psi_uses_action: whether ψ takes ``[s, a]``.
         lower_methods: lower-bound methods for the individual networks; with ``"ascent"`` the composed
             functions' lower bounds are ascended too (:func:`composite_lower_bounds`).
+        psi_input: what ψ reads of a transition, overriding ``psi_uses_action``: ``"state"`` (ψ(s)),
+            ``"state_action"`` (ψ(s, a)) or ``"transition"`` (ψ(s, s'), whose blocks give ``L_psi_s`` for s and
+            ``L_psi_n`` for s', measured at the pairs (s, f̂(s, π(s))); its ``L_h`` is not defined).
 
     Returns:
         A :class:`SystemConstants`.
     """
     check_norm(norm)
     upper_bound(method).check_norm(norm)
+    if psi_input is None:
+        psi_input = "state_action" if psi_uses_action else "state"
+    if psi_input not in ("state", "state_action", "transition"):
+        raise ValueError(f"psi_input must be 'state', 'state_action' or 'transition', got {psi_input!r}")
+    psi_uses_action = psi_input == "state_action"
     t0 = time.perf_counter()
     f_spec = extract_network(f_net, skip=f_skip)
     pi_spec = extract_network(pi_net)
@@ -294,7 +306,7 @@ def system_constants(
         )
     if pi_spec.input_dim != n_s:
         raise ValueError(f"policy takes {pi_spec.input_dim} inputs, expected the state dimension {n_s}.")
-    expected_psi = n_s + n_a if psi_uses_action else n_s
+    expected_psi = {"state": n_s, "state_action": n_s + n_a, "transition": 2 * n_s}[psi_input]
     if psi_spec.input_dim != expected_psi or psi_spec.output_dim != 1:
         raise ValueError(f"ψ maps {psi_spec.input_dim} → {psi_spec.output_dim}, expected {expected_psi} → 1.")
     x = torch.as_tensor(np.asarray(states, dtype=np.float64)) if not isinstance(states, torch.Tensor) else states.to(torch.float64)
@@ -310,8 +322,13 @@ def system_constants(
                      # f̂'s full-input constant enters no lemma; in ℓ∞ its multipliers seed the blocks' solves
                      upper_blocks=("state", "action") if norm == "l2" else None)
     rep_pi = estimate(pi_spec, data=x, methods=methods, norm=norm, fn=pi_fn)
-    psi_data = sa if psi_uses_action else x
-    psi_blocks = {"state": state_blk, "action": act_blk} if psi_uses_action else {}
+    if psi_input == "transition":
+        with torch.no_grad():
+            psi_data = torch.cat([x, f_fn(sa)], dim=1)
+        psi_blocks = {"state": state_blk, "next": slice(n_s, 2 * n_s)}
+    else:
+        psi_data = sa if psi_uses_action else x
+        psi_blocks = {"state": state_blk, "action": act_blk} if psi_uses_action else {}
     rep_psi = estimate(psi_spec, blocks=psi_blocks, data=psi_data, methods=methods, norm=norm, fn=psi_fn)
 
     def _best(rep: Any, block: str, kind: str) -> LipschitzResult:
@@ -324,23 +341,28 @@ def system_constants(
         "L_f_s": _best(rep_f, "state", "upper"),
         "L_f_a": _best(rep_f, "action", "upper"),
         "L_pi": _best(rep_pi, "full", "upper"),
-        "L_psi_s": _best(rep_psi, "state" if psi_uses_action else "full", "upper"),
+        "L_psi_s": _best(rep_psi, "full" if psi_input == "state" else "state", "upper"),
         "L_psi_a": _best(rep_psi, "action", "upper") if psi_uses_action else _zero(norm, n_a),
     }
     lower = {
         "L_f_s": _best(rep_f, "state", "lower"),
         "L_f_a": _best(rep_f, "action", "lower"),
         "L_pi": _best(rep_pi, "full", "lower"),
-        "L_psi_s": _best(rep_psi, "state" if psi_uses_action else "full", "lower"),
+        "L_psi_s": _best(rep_psi, "full" if psi_input == "state" else "state", "lower"),
     }
     if psi_uses_action:
         lower["L_psi_a"] = _best(rep_psi, "action", "lower")
+    if psi_input == "transition":
+        upper["L_psi_n"], lower["L_psi_n"] = _best(rep_psi, "next", "upper"), _best(rep_psi, "next", "lower")
     upper["L_g"] = closed_loop_constant(upper["L_f_s"], upper["L_f_a"], upper["L_pi"])
-    upper["L_h"] = state_action_constant(upper["L_psi_s"], upper["L_psi_a"], upper["L_pi"])
+    if psi_input != "transition":
+        upper["L_h"] = state_action_constant(upper["L_psi_s"], upper["L_psi_a"], upper["L_pi"])
     upper["L_o"] = observation_sensitivity(upper["L_f_a"], upper["L_pi"])
-    comp = composite_lower_bounds(f_fn, pi_fn, psi_fn, x, norm=norm, psi_uses_action=psi_uses_action,
-                                  ascent_steps=50 if "ascent" in lower_methods else 0)
-    lower["L_g"], lower["L_h"], lower["L_o"] = comp["g"], comp["h"], comp["o"]
+    comp = composite_lower_bounds(f_fn, pi_fn, None if psi_input == "transition" else psi_fn, x, norm=norm,
+                                  psi_uses_action=psi_uses_action, ascent_steps=50 if "ascent" in lower_methods else 0)
+    lower["L_g"], lower["L_o"] = comp["g"], comp["o"]
+    if "h" in comp:
+        lower["L_h"] = comp["h"]
     return SystemConstants(
         norm=norm,
         state_dim=n_s,
@@ -348,5 +370,6 @@ def system_constants(
         lower=lower,
         upper=upper,
         method=method,
+        psi_input=psi_input,
         details={"reports": {"f": rep_f, "pi": rep_pi, "psi": rep_psi}, "time": time.perf_counter() - t0},
     )

@@ -7,9 +7,10 @@ w_0 … w_{T−1} ∈ B∞(r).  Each step is, node by node,
     z_t = clamp((o_t − μ)/σ, −c, c)                  (the policy's normalisation and clip)
     a_t = clamp(MLP_π(z_t), a_low, a_high)            (the deployed action)
     s_{t+1} = s_t + R(W_s s_t + W_a a_t + b, …) + w_t (f̂'s residual form; its first layer split by input)
-    c_{t+1} = ψ(s_{t+1})                              (Linear/Tanh …, Linear, Sigmoid)
+    c_t = ψ(x_t)                                      (Linear/Tanh …, Linear, Sigmoid)
 
-and the objective node is Σ_{t=1..T} c_t: one scalar of the whole unrolled graph, so that a bound on it keeps
+where x_t is s_{t+1}, (s_t, a_t) or (s_t, s_{t+1}) as the loop's ``constraint_input`` says (ψ's first layer
+split by input, as f̂'s is), and the objective node is Σ_t c_t: one scalar of the whole unrolled graph, so that a bound on it keeps
 the cancellations across steps that per-step bounds added afterwards would lose.
 """
 
@@ -29,7 +30,7 @@ __all__ = ["unrolled_graph"]
 def unrolled_graph(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
                    disturbance: Tensor | float = 0.0, delta_boxes: tuple[Tensor, Tensor] | None = None
                    ) -> tuple[Graph, int, list[int]]:
-    """The graph of Σ_{t=1..T} ψ(s_t) over the unrolled loop.
+    """The graph of Σ_{t=0..T−1} ψ(x_t) over the unrolled loop (x_t = s_{t+1} for a state ψ).
 
     Args:
         loop: the closed loop.
@@ -53,6 +54,7 @@ def unrolled_graph(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
     w_rad = torch.as_tensor(disturbance, dtype=torch.float64)
     has_w = bool((w_rad > 0).any())
     first, rest = _split_first(loop.dynamics_residual)
+    psi_first, psi_rest = _split_first(loop.constraint)
     inv_std = 1.0 / loop.obs_std
     zeros = torch.zeros(B, n, dtype=torch.float64)
     s = g.input(s0, 0.0, name="s0")
@@ -74,9 +76,17 @@ def unrolled_graph(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
         parts = [s, r]
         if has_w:
             parts.append(g.input(zeros, w_rad.expand(n) if w_rad.ndim == 0 else w_rad, name=f"w{t}"))
-        s = g.add(*parts, name=f"s{t + 1}")
-        states.append(s)
-        costs.append(g.sequential(s, loop.constraint, name=f"psi{t + 1}"))
+        s_next = g.add(*parts, name=f"s{t + 1}")
+        states.append(s_next)
+        if loop.constraint_input == "state":
+            costs.append(g.sequential(s_next, loop.constraint, name=f"psi{t + 1}"))
+        else:
+            second = a if loop.constraint_input == "state_action" else s_next
+            c0 = g.add(g.linear(s, psi_first.weight[:, :n].detach(), None, name=f"psi{t + 1}.s"),
+                       g.linear(second, psi_first.weight[:, n:].detach(), psi_first.bias.detach(),
+                                name=f"psi{t + 1}.x"), name=f"psi{t + 1}.0")
+            costs.append(g.sequential(c0, psi_rest, name=f"psi{t + 1}"))
+        s = s_next
     objective = g.add(*costs, name="sum_psi") if len(costs) > 1 else costs[0]
     return g, objective, states
 
@@ -84,5 +94,5 @@ def unrolled_graph(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
 def _split_first(module: nn.Module) -> tuple[nn.Linear, nn.Sequential]:
     layers = list(module)
     if not layers or not isinstance(layers[0], nn.Linear):
-        raise TypeError("the dynamics residual must start with a Linear layer")
+        raise TypeError("the dynamics residual and ψ must start with a Linear layer")
     return layers[0], nn.Sequential(*layers[1:])
