@@ -71,7 +71,8 @@ def recorded(tmp_path):
     return models, out
 
 
-def test_l1_pipeline_runs_without_cost_or_victim(recorded, monkeypatch) -> None:
+@pytest.mark.parametrize("psi_input", ["state", "state_action", "transition"])
+def test_l1_pipeline_runs_without_cost_or_victim(recorded, monkeypatch, psi_input) -> None:
     models, out = recorded
     for f in models.iterdir():  # the victim's weights are gone
         f.unlink()
@@ -94,13 +95,14 @@ def test_l1_pipeline_runs_without_cost_or_victim(recorded, monkeypatch) -> None:
     ppo = {"num_envs": 2, "rollout_steps": 250, "minibatch_size": 250, "update_epochs": 1, "lagrangian": "pid",
            "eval_episodes": 0}
     result = pipeline.train_icrl(ENV, seed=0, out=out, progress=False, outer_epochs=2, learner_steps=500,
-                                 first_learner_steps=500, learner_episodes=2, critic_updates=20, ppo=ppo)
+                                 first_learner_steps=500, learner_episodes=2, critic_updates=20, ppo=ppo,
+                                 psi_input=psi_input)
     assert [r["epoch"] for r in result["records"]] == [1, 2]
     assert result["records"][-1]["separation_after"] > result["records"][0]["separation_before"]
 
     bundle = store.load_models(ENV, root=out, roles=store.L1_ROLES)
-    assert bundle.victim is None
-    for name in ("icrl", "max_cost_icrl"):
+    assert bundle.victim is None and bundle.constraint.input == psi_input
+    for name in ("icrl", "icrl_lookahead", "max_cost_icrl"):
         attack = make_attack(name, 0.1, bundle)
         obs = torch.randn(4, 7)
         assert torch.all((attack(obs) - obs).abs() <= 0.1 + 1e-6)
@@ -143,7 +145,7 @@ def test_psi_normalisation_comes_from_the_configured_states(recorded, psi_norm) 
     demos = Demonstrations.load(out / "demos.npz")
     states = [demos.obs, demos.next_obs]
     if psi_norm == "expert+learner":
-        states.append(np.load(out / "icrl_run" / "learner_1" / "states.npy"))
+        states.append(np.load(out / "icrl_run" / "learner_1" / "psi_inputs.npy"))  # a state ψ's: the next states
     feats = list(envs.get_spec(ENV).profile.psi_features)
     union = np.concatenate(states)[:, feats]
     psi = _load_psi(out / "icrl_run" / "psi_1.safetensors")
