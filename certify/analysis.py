@@ -51,6 +51,7 @@ from certify.threat import Threat
 from icrl import progress
 from icrl.critics import collect_transitions
 from icrl.demonstrations import collect
+from icrl.constraint import constraint_input
 from icrl.icrl import psi_inputs
 from icrl.rollout import rollout
 
@@ -103,6 +104,16 @@ def network_report(env: str, models: str | Path | None = None, methods: tuple[st
             n_s = x.shape[1]
             kw = dict(blocks={"state": slice(0, n_s), "action": slice(n_s, data.shape[1])},
                       skip=residual_skip(n_s, data.shape[1]))
+        elif role == "constraint" and getattr(net, "input", "state") != "state":
+            # ψ of (s, a) or (s, s'): its inputs along the expert's step from each state, blocks per input
+            xt = torch.as_tensor(x, dtype=torch.float32)
+            with torch.no_grad():
+                acts = store.load_role(name, "expert", root).mean_action(xt)
+                nxt = store.load_role(name, "dynamics", root)(xt, acts) if net.input == "transition" else None
+            data = constraint_input(net.input, xt, acts, nxt).double().numpy()
+            n_s = x.shape[1]
+            kw = dict(blocks={"state": slice(0, n_s),
+                              ("action" if net.input == "state_action" else "next"): slice(n_s, data.shape[1])})
         else:
             data, kw = x, {}
         entry: dict[str, Any] = {}

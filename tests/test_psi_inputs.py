@@ -125,3 +125,39 @@ def test_the_sound_lemma_of_each_psi_is_above_the_rise_the_sequence_attack_finds
     found = sequence_attack(loop, s0, eps, T, iterations=20, restarts=2, seed=0).rise
     bound = lemma.rise(Threat("linf", eps, n), T).rise
     assert float(found.max()) > 0 and float(found.max()) <= bound
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["state_action", "transition"])
+def test_bound_and_lipschitz_reports_on_a_psi_of_two_inputs(kind: str, tmp_path: Path) -> None:
+    """End to end on Ball-Run's shipped victim and f̂ with a ψ of (s, a) or (s, s'): every sound certificate of
+    ``certify bound`` holds on the model, and ``certify lipschitz`` bounds ψ's two blocks."""
+    import shutil
+
+    from certify import store
+    from certify.analysis import bound_report, network_report
+    from certify.certificate import CertificateConfig
+
+    spec = envs.get_spec("ball_run")
+    for role in ("expert", "dynamics"):
+        for ext in ("safetensors", "json"):
+            shutil.copy(f"certify/models/ball_run/{role}.{ext}", tmp_path / f"{role}.{ext}")
+    torch.manual_seed(0)
+    psi = ConstraintNet(spec.obs_dim, (16,), input_features(kind, (1, 2, 3), spec.obs_dim, spec.act_dim),
+                        input=kind, act_dim=spec.act_dim)
+    with torch.no_grad():
+        psi.net[-1].weight.mul_(4.0)  # a ψ that varies enough for the attacks to raise it
+    store.save_role(psi, "ball_run", "constraint", root=tmp_path)
+    r = bound_report("ball_run", eps=(0.05,), horizons=(3,), episodes=2, models=tmp_path, upper_bound="product",
+                     config=CertificateConfig(seed=0, alpha_steps=2))
+    rows = {(c["method"], c["horizon"]): c for c in r["certificates"]}
+    sound = [c for c in r["certificates"] if c["method"] in ("lemma2_sound", "lemma2_sound_incurred", "lemma3_sound",
+                                                             "propagation")]
+    assert {m for m, _ in rows} >= {"lemma3_sound", "propagation", "lemma2_sound_incurred"}
+    assert sound and all(c["held_model"] for c in sound), [(c["method"], c["certified_rise"],
+                                                            c["observed_rise_model"]) for c in sound]
+    assert rows[("propagation", 3)]["observed_rise_model"] > 0
+    net = network_report("ball_run", models=tmp_path, n_states=32, methods=("data", "product"))["networks"]
+    best = net["constraint"]["l2"]["best"]
+    assert set(best) >= {"full", "state", "action" if kind == "state_action" else "next"}
+    assert all(b["lower"] <= b["upper"] for b in best.values())
