@@ -621,7 +621,8 @@ def icrl_report_command(env: str, episodes: int, plot_path: str | None, seed: in
     click.echo(format_table(["policy", "return", "true cost", "violation"], rows))
     click.echo(f"learner/expert return: {r['learner_reward_ratio']:.2f}")
     p = r["psi"]
-    click.echo(f"ψ vs ψ*: AUC {p['auc']:.3f} (expert+learner states {p['auc_expert_learner']:.3f}; "
+    reads = {"state": "", "state_action": "(s, a)", "transition": "(s, s′)"}[p.get("input", "state")]
+    click.echo(f"ψ{reads} vs ψ*: AUC {p['auc']:.3f} (expert+learner states {p['auc_expert_learner']:.3f}; "
                f"{p['violating']} violating states); the true rule read off the observations: AUC "
                f"{p['reference_auc']:.3f} ({p['reference_auc_expert_learner']:.3f})")
     if p.get("auc_attacked") is not None:

@@ -395,7 +395,7 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
     # ``observed_constraint_value``).  It is 1 where the cost is a function of the state reached.  Below 1
     # (Ant-Velocity, whose cost needs two states) it is a yardstick, not a ceiling: a ψ of more features, or
     # one fit to where these states lie, can rank better.
-    report["psi"] = {"auc": _auc(scores, labels), "auc_expert_learner": _auc(on_scores, on_labels),
+    report["psi"] = {"input": psi.input, "auc": _auc(scores, labels), "auc_expert_learner": _auc(on_scores, on_labels),
                      "auc_attacked": _auc(at_scores, at_labels) if attacked else None,
                      "attack_eps": attack_eps, "attacked_sources": attacked,
                      "reference_auc": _auc(reference, labels),
