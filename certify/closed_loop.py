@@ -27,7 +27,7 @@ import math
 import torch
 from torch import Tensor, nn
 
-from icrl.constraint import PSI_INPUTS, constraint_input, input_size
+from icrl.constraint import PSI_INPUTS, input_size, transition_cost
 
 __all__ = ["ClosedLoop"]
 
@@ -168,8 +168,6 @@ class ClosedLoop:
                                 "into the Linear layers)")
         linears = {k: [l for l in v if isinstance(l, nn.Linear)] for k, v in nets.items()}
         n, m = linears["policy"][0].in_features, linears["policy"][-1].out_features
-        if constraint_input not in PSI_INPUTS:
-            raise ValueError(f"constraint_input must be one of {', '.join(PSI_INPUTS)}, got {constraint_input!r}")
         want = {"dynamics_residual": (n + m, n), "constraint": (input_size(constraint_input, n, m), 1)}
         for name, (i, o) in want.items():
             got = (linears[name][0].in_features, linears[name][-1].out_features)
@@ -237,7 +235,7 @@ class ClosedLoop:
 
     def cost(self, state: Tensor, action: Tensor | None, next_state: Tensor) -> Tensor:
         """ψ's cost of transitions (s_t, a_t, s_{t+1}) per row, shape ``(B,)``."""
-        return self.constraint(constraint_input(self.constraint_input, state, action, next_state)).reshape(-1)
+        return transition_cost(self.psi, state, action, next_state)
 
     def rollout(self, s0: Tensor, deltas: Tensor | None = None, disturbances: Tensor | None = None,
                 horizon: int | None = None) -> tuple[Tensor, Tensor]:

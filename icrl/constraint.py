@@ -154,10 +154,6 @@ class ConstraintNet(nn.Module):
         return cls(int(arch["obs_dim"]), tuple(arch["hidden"]), None if feats is None else tuple(feats),
                    input=str(arch.get("input", "state")), act_dim=int(arch.get("act_dim", 0)))
 
-    def cost(self, obs: Tensor | None, action: Tensor | None, next_obs: Tensor | None) -> Tensor:
-        """ψ's cost of transitions, ``(B,)`` (:func:`transition_cost`)."""
-        return self(constraint_input(self.input, obs, action, next_obs))
-
     def _select(self, obs: Tensor | np.ndarray) -> Tensor | np.ndarray:
         return obs if self.features is None else obs[..., list(self.features)]
 
