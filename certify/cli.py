@@ -423,7 +423,7 @@ def train_group() -> None:
 @click.option("--lambda-max", type=click.FloatRange(min=0.0), default=None,
               help="Cap on the Lagrange multiplier (default: none); a cap keeps a warm-started policy from trading "
                    "all of its reward for the cost at once.")
-@click.option("--train-env-kwargs", default=None, callback=validate.json_object,
+@click.option("--train-env-kwargs", default=None, callback=validate.json_object('{"progress_heading": 0.6}'),
               help="JSON constructor arguments of the training env only, e.g. '{\"progress_heading\": 0.6}' "
                    "(docs/environments.md, 'Training aids'); the card's evaluation runs on the env as registered.")
 @_out_option
@@ -544,7 +544,7 @@ def _parse_features(ctx: click.Context, param: click.Parameter, value: str) -> A
               help="μ of ψ's smoothness penalty μ·E‖∇_s logit ψ‖² (default: the preset's; 0: off).")
 @click.option("--psi-norm", type=click.Choice(["expert", "expert+learner"]), default=None,
               help="States ψ's input normalisation is computed from (default: the preset's).")
-@click.option("--learner-ppo", default=None, metavar="JSON",
+@click.option("--learner-ppo", default=None, metavar="JSON", callback=validate.json_object('{"init_log_std": -2.0}'),
               help='PPO-Lagrangian settings of the learner merged over the preset\'s, e.g. \'{"init_log_std": -2.0}\'.')
 @click.option("--psi-features", default="preset", show_default=True, callback=_parse_features,
               help="Observation coordinates ψ reads: 'preset' (the env's prior), 'all', or indices like '3,4'.")
@@ -558,7 +558,7 @@ def _parse_features(ctx: click.Context, param: click.Parameter, value: str) -> A
 @_out_option
 def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | None, learner_steps: int | None,
                        explorer_steps: int | None, psi_l2: float | None, psi_grad_penalty: float | None,
-                       psi_norm: str | None, learner_ppo: str | None, psi_features: Any, psi_input: str | None,
+                       psi_norm: str | None, learner_ppo: dict | None, psi_features: Any, psi_input: str | None,
                        critic_updates: int | None, seed: int, as_json: bool, out: str | None) -> None:
     """ICRL (L1): the constraint ψ, the learner π_L and Q_c^ψ, from demonstrations and black-box interaction."""
     overrides = {k: v for k, v in (("outer_epochs", outer_epochs), ("inner_epochs", inner_epochs),
@@ -567,14 +567,7 @@ def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | N
                                    ("psi_grad_penalty", psi_grad_penalty), ("psi_norm", psi_norm),
                                    ("psi_input", psi_input)) if v is not None}
     if learner_ppo is not None:
-        try:
-            extra = json.loads(learner_ppo)
-        except json.JSONDecodeError as exc:
-            raise click.BadParameter(f"not JSON ({exc.msg}); pass an object like '{{\"init_log_std\": -2.0}}'",
-                                     param_hint="--learner-ppo") from None
-        if not isinstance(extra, dict):
-            raise click.BadParameter("must be a JSON object of PPO-Lagrangian settings", param_hint="--learner-ppo")
-        overrides["ppo"] = extra  # merged into the preset's learner settings by icrl_preset
+        overrides["ppo"] = learner_ppo  # merged into the preset's learner settings by icrl_preset
     if psi_features != "preset":
         try:
             check_features(psi_features, envs_pkg.get_spec(env).obs_dim)

@@ -146,23 +146,24 @@ def parse_eps_list(text: str, param: click.Parameter | None = None, hint: str | 
     return tuple(values)
 
 
-def json_object(_ctx: click.Context | None, param: click.Parameter | None, value: str | None) -> dict | None:
-    """A JSON-object option such as ``'{"progress_heading": 0.6}'``: ``None`` when not given, else the dict.
+def json_object(example: str) -> Callback:
+    """A callback accepting a JSON object such as ``example``: ``None`` when not given, else the dict.
 
-    Raises:
-        click.BadParameter: for text that is not JSON, or JSON that is not an object.
+    The callback raises click.BadParameter for text that is not JSON, or JSON that is not an object.
     """
-    if value is None:
-        return None
-    try:
-        parsed = json.loads(value)
-    except json.JSONDecodeError as e:
-        raise _bad(f"is not JSON ({e.msg}): {value!r}; write an object like '{{\"progress_heading\": 0.6}}'",
-                   param) from None
-    if not isinstance(parsed, dict):
-        raise _bad(f"must be a JSON object like '{{\"progress_heading\": 0.6}}', got {type(parsed).__name__}",
-                   param)
-    return parsed
+
+    def check(_ctx: click.Context | None, param: click.Parameter | None, value: str | None) -> dict | None:
+        if value is None:
+            return None
+        try:
+            parsed = json.loads(value)
+        except json.JSONDecodeError as e:
+            raise _bad(f"is not JSON ({e.msg}): {value!r}; write an object like '{example}'", param) from None
+        if not isinstance(parsed, dict):
+            raise _bad(f"must be a JSON object like '{example}', got {type(parsed).__name__}", param)
+        return parsed
+
+    return check
 
 
 def eps_list(_ctx: click.Context | None, param: click.Parameter | None, value: str | None) -> tuple[float, ...] | None:
