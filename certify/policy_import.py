@@ -54,6 +54,7 @@ import torch
 from torch import nn
 
 import envs
+from envs.jsonfile import read_json_object
 from certify import store
 from icrl.artifacts import read_safetensors
 from icrl.policy import ACTIVATIONS, SQUASHES, GaussianPolicy
@@ -196,12 +197,8 @@ def read_obs_normalization(path: str | os.PathLike[str]) -> ObsNormalization:
             raise ImportPolicyError(f"{p} is not a readable .npz of plain arrays ({exc}); export it with: "
                                     f"{EXPORT_SNIPPET}") from None
     elif suffix == ".json":
-        try:
-            values = json.loads(p.read_text(encoding="utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise ImportPolicyError(f"{p} is not valid JSON ({exc})") from None
-        if not isinstance(values, dict):
-            raise ImportPolicyError(f"{p} must hold a JSON object with mean and var (or std)")
+        values = read_json_object(p, what=str(p), fix="write an object with mean and var (or std)",
+                                  error=ImportPolicyError)
     else:
         raise ImportPolicyError(f"{p}: the normalisation must be a .npz or .json file of mean and var; "
                                 f"export it with: {EXPORT_SNIPPET}")
@@ -470,13 +467,9 @@ def read_architecture(path: str | os.PathLike[str]) -> dict[str, Any]:
     p = Path(path)
     if not p.is_file():
         raise ImportPolicyError(f"architecture file {p} does not exist; write one as docs/import.md shows")
-    try:
-        arch = json.loads(p.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ImportPolicyError(f"{p} is not valid JSON ({exc}); see docs/import.md for the schema") from None
     where = f"architecture {p}"
-    if not isinstance(arch, dict):
-        raise ImportPolicyError(f"{where}: must be a JSON object with layers, hidden and activation (docs/import.md)")
+    arch = read_json_object(p, what=where, fix="write an object with layers, hidden and activation (docs/import.md)",
+                            error=ImportPolicyError)
     unknown = sorted(set(arch) - set(ARCH_KEYS))
     if unknown:
         raise ImportPolicyError(f"{where}: unknown key(s) {unknown}; the keys are {', '.join(ARCH_KEYS)}")

@@ -18,13 +18,14 @@ not in the registry; :func:`derive_profile` fills what such a file leaves out. `
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 from collections.abc import Mapping
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
+
+from envs.jsonfile import read_json_object
 
 __all__ = ["EnvProfile", "derive_profile", "read_profile_fields", "DEFAULT_EPS_GRID", "DEFAULT_CERTIFICATE_HORIZON"]
 
@@ -147,12 +148,7 @@ def read_profile_fields(path: str | os.PathLike[str]) -> dict[str, Any]:
         ValueError: if the file is not a JSON object, or names a field :class:`EnvProfile` does not have.
     """
     p = Path(path)
-    try:
-        values = json.loads(p.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"profile {p} is not valid JSON ({exc}); see docs/environments.md, 'Profiles'") from None
-    if not isinstance(values, dict):
-        raise ValueError(f"profile {p} must hold a JSON object of profile fields, got {type(values).__name__}")
+    values = read_json_object(p, what=f"profile {p}", fix="see docs/environments.md, 'Profiles'")
     _refuse_unknown(values, f"profile {p} has unknown field(s)")
     return values
 

@@ -42,6 +42,7 @@ import torch
 from torch import nn
 
 import envs
+from envs.jsonfile import read_json_object
 from icrl.policy import GaussianPolicy, ValueNet
 
 __all__ = [
@@ -351,12 +352,7 @@ def read_card(path: str | os.PathLike[str], hint: str | None = None) -> dict[str
     fix = f"; {hint}" if hint else ""
     if not card_file.is_file():
         raise ArtifactError(f"the card {card_file} of artifact {card_file.with_suffix('.safetensors')} is missing{fix}")
-    try:
-        card = json.loads(card_file.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ArtifactError(f"the card {card_file} is not valid JSON ({exc}){fix}") from None
-    if not isinstance(card, dict):
-        raise ArtifactError(f"the card {card_file} is not a JSON object{fix}")
+    card = read_json_object(card_file, what=f"the card {card_file}", fix=hint or "", error=ArtifactError)
     missing = [k for k in _REQUIRED_CARD_KEYS if k not in card]
     if missing:
         raise ArtifactError(f"the card {card_file} lacks {', '.join(missing)}{fix}")
