@@ -1,20 +1,25 @@
-"""Reading a small JSON file that must hold one object: the one home of its error handling.
+"""Hand-written JSON objects: reading one from a file, and checking its keys against a dataclass's fields.
+
+Both are the one home of their error handling.
 
 Profiles (:func:`envs.profile.read_profile_fields`), model cards (:func:`icrl.artifacts.read_card`), and the
 architecture and normalisation files of ``certify import-policy`` (:mod:`certify.policy_import`) are all JSON
 objects written or edited by hand. Each caller names its own exception type and the fix to print, so the
 message stays the caller's while the three failure modes (unreadable file, invalid JSON, not an object) are
-told apart in one place.
+told apart in one place. Typed configurations built from such objects (:class:`envs.profile.EnvProfile`,
+:class:`icrl.ppo_lagrangian.PPOLagConfig`) refuse unknown keys with :func:`refuse_unknown_fields`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-__all__ = ["read_json_object"]
+__all__ = ["read_json_object", "refuse_unknown_fields"]
 
 
 def read_json_object(path: str | os.PathLike[str], *, what: str, fix: str = "",
@@ -47,3 +52,20 @@ def read_json_object(path: str | os.PathLike[str], *, what: str, fix: str = "",
     if not isinstance(value, dict):
         raise error(f"{what} must hold a JSON object, got {type(value).__name__}{tail}")
     return value
+
+
+def refuse_unknown_fields(cls: type, values: Mapping[str, Any], what: str) -> None:
+    """Raise ``ValueError("<what> [...]; the fields are [...]")`` if ``values`` has a key no field of ``cls`` has.
+
+    Args:
+        cls: A dataclass.
+        values: The keys to check (a parsed JSON object, keyword arguments).
+        what: The message's start, e.g. ``"unknown profile field(s)"``.
+
+    Raises:
+        ValueError: naming the unknown keys and listing the known ones.
+    """
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"{what} {unknown}; the fields are {sorted(known)}")

@@ -25,7 +25,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from envs.jsonfile import read_json_object
+from envs.jsonfile import read_json_object, refuse_unknown_fields
 
 __all__ = ["EnvProfile", "derive_profile", "read_profile_fields", "DEFAULT_EPS_GRID", "DEFAULT_CERTIFICATE_HORIZON"]
 
@@ -137,7 +137,7 @@ class EnvProfile:
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> EnvProfile:
         """Build a profile from a dict of its fields; unknown keys are an error that lists the known ones."""
-        _refuse_unknown(values, "unknown profile field(s)")
+        refuse_unknown_fields(EnvProfile, values, "unknown profile field(s)")
         return cls(**dict(values))
 
 
@@ -149,16 +149,8 @@ def read_profile_fields(path: str | os.PathLike[str]) -> dict[str, Any]:
     """
     p = Path(path)
     values = read_json_object(p, what=f"profile {p}", fix="see docs/environments.md, 'Profiles'")
-    _refuse_unknown(values, f"profile {p} has unknown field(s)")
+    refuse_unknown_fields(EnvProfile, values, f"profile {p} has unknown field(s)")
     return values
-
-
-def _refuse_unknown(values: Mapping[str, Any], what: str) -> None:
-    """Raise ``ValueError("<what> [...]; the fields are [...]")`` if ``values`` names a field EnvProfile lacks."""
-    known = {f.name for f in dataclasses.fields(EnvProfile)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ValueError(f"{what} {unknown}; the fields are {sorted(known)}")
 
 
 def derive_profile(cost_limit: float | None, max_episode_steps: int | None, obs_dim: int, act_dim: int,

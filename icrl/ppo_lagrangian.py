@@ -60,6 +60,7 @@ import torch
 from torch import nn
 
 import envs as envs_pkg
+from envs.jsonfile import read_json_object, refuse_unknown_fields
 from icrl import artifacts
 from icrl import progress as progress_bars
 from icrl.evaluate import evaluate
@@ -312,16 +313,14 @@ class PPOLagConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> PPOLagConfig:
         """Rebuild from :meth:`to_dict` output; unknown keys are an error."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"unknown config keys {unknown}; valid keys: {sorted(names)}")
+        refuse_unknown_fields(cls, d, "unknown config key(s)")
         return cls(**d)
 
     @classmethod
     def from_json(cls, path: str | os.PathLike[str]) -> PPOLagConfig:
         """Load a ``config.json``."""
-        return cls.from_dict(json.loads(Path(path).read_text(encoding="utf-8")))
+        return cls.from_dict(read_json_object(path, what=f"config {Path(path)}",
+                                              fix="write it with PPOLagConfig.to_dict (a training run's config.json)"))
 
 
 def make_lagrange(config: PPOLagConfig) -> LagrangeController:

@@ -101,7 +101,7 @@ CASES: list[tuple[str, str]] = [
     (f"train icrl --env {ENV} --psi-l2 -1", "'--psi-l2'"),
     (f"train icrl --env {ENV} --psi-grad-penalty inf", "'--psi-grad-penalty'"),
     (f"train icrl --env {ENV} --learner-ppo [1]", "--learner-ppo"),
-    ("train icrl --env " + ENV + """ --learner-ppo '{{"bogus": 1}}'""", "unknown config keys"),
+    ("train icrl --env " + ENV + """ --learner-ppo '{{"bogus": 1}}'""", "unknown config key(s)"),
     (f"train icrl --env {ENV} --explorer-steps -5", "'--explorer-steps'"),
     (f"train icrl --env {ENV} --out {{empty}}", "certify collect"),
     # icrl-report

@@ -198,7 +198,7 @@ def test_sdp_the_solver_fails_on(models, monkeypatch) -> None:
 @pytest.mark.parametrize(("flags", "needle"), [(["--psi-features", "0,99"], "features must be distinct indices in [0, 7)"),
                                               (["--psi-grad-penalty", "-1"], "'--psi-grad-penalty': must be a finite number >= 0"),
                                               (["--psi-grad-penalty", "inf"], "'--psi-grad-penalty': must be a finite number >= 0"),
-                                              (["--learner-ppo", '{"bogus": 1}'], "unknown config keys ['bogus']"),
+                                              (["--learner-ppo", '{"bogus": 1}'], "unknown config key(s) ['bogus']"),
                                               (["--learner-ppo", '{"seed": 1}'], "set by ICRL itself"),
                                               (["--learner-ppo", '{"init_log_std": "x"}'], "must be a number"),
                                               (["--learner-ppo", "[1]"], "must be a JSON object"),
