@@ -246,6 +246,19 @@ def psi_inputs(psi: ConstraintNet, data: Demonstrations | Any) -> np.ndarray:
     return np.asarray(constraint_input(psi.input, data.obs, data.actions, data.next_obs), dtype=np.float32)
 
 
+def normalization_inputs(psi: ConstraintNet, demos: Demonstrations, *learner_inputs: np.ndarray) -> np.ndarray:
+    """The input vectors ψ's normalisation is computed from (``psi_norm``): the demonstrations' ψ inputs, then
+    each array of learner inputs given.
+
+    A state ψ reads the state reached, s_{t+1}; its normalisation also sees the demonstrations' s_t, so that
+    every state of the demonstrations counts (the first state of each episode included).
+    """
+    parts = [psi_inputs(psi, demos), *learner_inputs]
+    if psi.input == "state":
+        parts.insert(0, np.asarray(demos.obs, dtype=np.float32))
+    return np.concatenate(parts)
+
+
 def _learner_inputs(out: Path, k: int) -> np.ndarray:
     """Learner k's stored ψ inputs (``psi_inputs.npy``; a run from before ψ had other inputs kept ``states.npy``)."""
     folder = out / f"learner_{k}"
@@ -345,8 +358,7 @@ def run_icrl(
                         input_features(config.psi_input, config.psi_features, spec.obs_dim, spec.act_dim),
                         input=config.psi_input, act_dim=spec.act_dim)
     expert_states = psi_inputs(psi, demos)  # ψ's inputs along the demonstrations (their next states for a state ψ)
-    # a state ψ normalises on every state of the demonstrations, s_t and s_{t+1}; the others on their inputs
-    psi.set_normalization(np.concatenate([demos.obs, demos.next_obs]) if psi.input == "state" else expert_states)
+    psi.set_normalization(normalization_inputs(psi, demos))
     hidden = tuple(config.ppo.get("hidden", (64, 64)))
     init_policy: str | None = None
     bc_policy: str | None = None
@@ -418,8 +430,7 @@ def run_icrl(
             learner_psi = float(psi(torch.as_tensor(learner_inputs)).sum()) / len(np.unique(data.episode))
         # -- 1c. ψ_{k+1} by FTRL over all learners ---------------------------------------------------------------
         if k == first_epoch and config.psi_norm == "expert+learner":
-            psi.set_normalization(np.concatenate([demos.obs, demos.next_obs, data.next_obs]) if psi.input == "state"
-                                  else np.concatenate([expert_states, learner_inputs]))
+            psi.set_normalization(normalization_inputs(psi, demos, learner_inputs))
         upd = update_constraint(psi, buffer, expert_states, update_cfg, rng)
         psi_path = out / f"psi_{k}.safetensors"
         _save_psi(psi, psi_path, config.env, seed=config.seed, metrics=upd)

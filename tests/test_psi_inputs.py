@@ -21,7 +21,8 @@ from certify.threat import Threat
 from icrl import artifacts
 from icrl.attacker_view import AttackerView
 from icrl.constraint import PSI_INPUTS, ConstraintNet, constraint_input, input_features, transition_cost
-from icrl.icrl import ICRLConfig, PsiCost
+from icrl.demonstrations import Demonstrations
+from icrl.icrl import ICRLConfig, PsiCost, normalization_inputs
 from tests.test_propagation import _tiny_loop
 
 
@@ -61,6 +62,22 @@ def test_the_folded_network_is_psi_and_the_card_round_trips(kind: str, tmp_path:
     assert again.input == kind and again.features == psi.features
     if kind == "state":  # a state ψ's card is the one written before ψ had other inputs
         assert "input" not in card["architecture"]
+
+
+@pytest.mark.parametrize("kind", PSI_INPUTS)
+def test_normalisation_sees_every_demonstrated_state_then_the_learners_inputs(kind: str) -> None:
+    rng = np.random.default_rng(0)
+    n, obs_dim, act_dim = 7, 3, 2
+    obs, nxt = rng.normal(size=(n, obs_dim)).astype(np.float32), rng.normal(size=(n, obs_dim)).astype(np.float32)
+    act = rng.normal(size=(n, act_dim)).astype(np.float32)
+    demos = Demonstrations(obs, act, np.zeros(n), nxt, np.zeros(n, bool), np.zeros(n, np.int64))
+    psi = ConstraintNet(obs_dim, (4,), input_features(kind, None, obs_dim, act_dim), input=kind, act_dim=act_dim)
+    learner = rng.normal(size=(5, psi.in_dim)).astype(np.float32)
+    first = {"state": lambda: np.concatenate([obs, nxt]), "state_action": lambda: np.concatenate([obs, act], 1),
+             "transition": lambda: np.concatenate([obs, nxt], 1)}[kind]()
+    expected = np.concatenate([first, learner])
+    np.testing.assert_array_equal(normalization_inputs(psi, demos, learner), expected)
+    np.testing.assert_array_equal(normalization_inputs(psi, demos), expected[:-5])
 
 
 def test_a_card_from_before_psi_had_inputs_loads_as_a_state_psi() -> None:
