@@ -1,8 +1,9 @@
 """Choose the look-ahead H of the icrl_lookahead attack on L1 quantities only.
 
-Usage: ``python bench/lookahead.py [--env ball_run ...] [--horizons 1,2,5,10,20] [--states 8] [--steps 200]``
+Usage: ``python bench/lookahead.py [--env ball_run ...] [--horizons 1,2,5,10,20] [--states 8] [--steps 200]
+[--models DIR]``
 
-For each env, on its shipped models: the ICRL attack with objective Σ_{h=1..H} ψ(s_h) through f̂ ∘ π_L, at the
+For each env, on its shipped models (or those of ``--models``, with one env): the ICRL attack with objective Σ_{h=1..H} ψ(s_h) through f̂ ∘ π_L, at the
 middle budget of the env's ε grid, run against the attacker's *own* model of the victim's loop (π_L as the
 victim, f̂ as the world, ψ as the cost; :func:`attacks.lookahead.learned_loop_rise`) from ``--states`` reset
 states for ``--steps`` steps. It prints the rise of Σψ per H, each env's rise as a share of its best H's, and
@@ -36,7 +37,10 @@ def main() -> None:
     ap.add_argument("--horizons", default="1,2,5,10,20")
     ap.add_argument("--states", type=int, default=8)
     ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--models", default=None, help="folder of trained models (one --env only; default: shipped)")
     args = ap.parse_args()
+    if args.models is not None and len(args.env) != 1:
+        ap.error("--models needs exactly one --env")
     torch.set_num_threads(1)
     horizons = [int(h) for h in args.horizons.split(",")]
     shares: dict[int, list[float]] = {h: [] for h in horizons}
@@ -44,7 +48,7 @@ def main() -> None:
     for name in args.env:
         spec = envs.get_spec(name)
         eps = spec.profile.middle_eps
-        models = store.load_models(name, roles=("constraint", "dynamics", "learner"))
+        models = store.load_models(name, args.models, roles=("constraint", "dynamics", "learner"))
         s0 = initial_states(name, range(args.states)).float()
         with envs.make(name) as env:
             low = torch.as_tensor(env.action_space.low, dtype=torch.float32)
