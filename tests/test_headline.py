@@ -1,0 +1,50 @@
+"""scripts/headline.py: the paper's headline test (an L1 ICRL row ≥ the best L2 baseline from the grid's second ε)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from scripts.headline import headline, load_rows, main
+
+ACCESS = {"icrl": "L1", "icrl_lookahead": "L1", "fgsm": "L2", "mad": "L2", "max_cost": "GT", "random": "L0"}
+
+
+def _sweep(folder: Path, env: str, costs: dict[str, list[float]], grid: tuple[float, ...] = (0.1, 0.2, 0.3)) -> Path:
+    folder.mkdir(parents=True)
+    (folder / "config.json").write_text(json.dumps({"env": env, "eps": list(grid)}))
+    rows = [{"method": "none", "eps": 0.0, "access": "none", "cost_mean": 1.0}]
+    rows += [{"method": m, "eps": e, "access": ACCESS[m], "cost_mean": c} for m, cs in costs.items()
+             for e, c in zip(grid, cs)]
+    (folder / "results.json").write_text(json.dumps(rows))
+    return folder
+
+
+def test_the_first_grid_point_does_not_count_and_gt_rows_are_not_baselines(tmp_path: Path) -> None:
+    a = _sweep(tmp_path / "a", "e", {"icrl": [0.0, 5.0, 6.0], "fgsm": [9.0, 4.0, 6.0], "mad": [9.0, 5.0, 1.0],
+                                     "max_cost": [99.0, 99.0, 99.0]})
+    r = headline(load_rows([a])["e"])
+    assert [p["eps"] for p in r["points"]] == [0.2, 0.3]
+    assert [(p["best_l2"], p["best_l2_method"]) for p in r["points"]] == [(5.0, "mad"), (6.0, "fgsm")]
+    assert r["passes"] == {"icrl": True, "icrl_lookahead": False} and r["either"]
+
+
+def test_one_point_below_the_best_l2_fails_the_row(tmp_path: Path) -> None:
+    a = _sweep(tmp_path / "a", "e", {"icrl": [9.0, 9.0, 5.9], "fgsm": [1.0, 1.0, 6.0]})
+    assert not headline(load_rows([a])["e"])["either"]
+
+
+def test_a_separate_lookahead_sweep_joins_its_env_and_a_repeated_cell_is_refused(tmp_path: Path,
+                                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    a = _sweep(tmp_path / "a", "e", {"icrl": [0.0, 1.0, 1.0], "fgsm": [0.0, 2.0, 2.0]})
+    b = _sweep(tmp_path / "b", "e", {"icrl_lookahead": [0.0, 3.0, 2.0]})
+    c = _sweep(tmp_path / "c", "other", {"icrl": [0.0, 1.0, 1.0], "fgsm": [0.0, 2.0, 2.0]})
+    assert main([str(a), str(b), str(c), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["envs"]["e"]["passes"] == {"icrl": False, "icrl_lookahead": True}
+    assert (out["envs_met"], out["envs_total"]) == (1, 2)
+    assert main([str(a), str(a)]) == 2
+    assert "in two folders" in capsys.readouterr().err
+    assert main([str(tmp_path / "missing")]) == 2
