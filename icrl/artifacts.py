@@ -24,8 +24,10 @@ from __future__ import annotations
 
 import datetime as _dt
 import hashlib
+import importlib.metadata
 import json
 import os
+import platform
 import subprocess
 import sys
 import tempfile
@@ -145,7 +147,28 @@ def _library_versions() -> dict[str, str]:
     versions = {"python": sys.version.split()[0], "torch": torch.__version__, "numpy": np.__version__}
     versions["gymnasium"] = gymnasium.__version__
     versions["safetensors"] = getattr(safetensors, "__version__", "unknown")
+    try:
+        versions["pybullet"] = importlib.metadata.version("pybullet")
+    except importlib.metadata.PackageNotFoundError:
+        versions["pybullet"] = "not installed"
     return versions
+
+
+def _machine() -> dict[str, str]:
+    """The machine an artifact was made on: architecture and CPU model.
+
+    Float kernels differ between CPUs, and a rollout or a sign-gradient attack turns a last-bit difference into a
+    different trajectory: with the same code and library versions, Ant-Velocity's clean evaluation gave cost 0.36
+    on the machine that trained it and 0.58 on an AMD EPYC (results/README.md). The card records the CPU so that
+    such a difference can be traced.
+    """
+    cpu = platform.processor() or "unknown"
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+    return {"arch": platform.machine() or "unknown", "cpu": cpu, "torch_threads": str(torch.get_num_threads())}
 
 
 # -- atomic writes -------------------------------------------------------------------------------------------
@@ -332,6 +355,7 @@ def save_artifact(
         "config": _jsonable(dict(config or {})),
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "library_versions": _library_versions(),
+        "machine": _machine(),
     }
     head = git_revision()
     if head != _SOURCE_REVISION:

@@ -6,6 +6,7 @@ import dataclasses
 import json
 import os
 import pickle
+import platform
 from pathlib import Path
 
 import numpy as np
@@ -207,6 +208,8 @@ def test_saved_and_reloaded_policy_acts_identically(tmp_path: Path) -> None:
     card = json.loads(path.with_suffix(".json").read_text())
     for key in ("command", "seed", "git_revision", "wall_time_s", "steps", "metrics", "config", "architecture"):
         assert key in card
+    assert card["machine"]["arch"] == platform.machine() and card["machine"]["cpu"]
+    assert card["library_versions"]["torch"] == torch.__version__ and "pybullet" in card["library_versions"]
     loaded = load_policy(path, env=TOY)
     obs = np.random.default_rng(0).normal(size=(64, 4)).astype(np.float32)
     np.testing.assert_array_equal(loaded.act(obs), policy.act(obs))
