@@ -278,6 +278,14 @@ def write_reports(config: SweepConfig, results: Sequence[dict[str, Any]], out_di
     _figure(config, by, clean, out / "figure.png")
 
 
+#: The two L1 ICRL rows of Figure 2, drawn thick in one colour (Algorithm 1 solid, the look-ahead dashed); every
+#: other attack gets a colour of its own from :data:`_OTHER_COLORS`, in the sweep's method order.
+_ICRL_STYLES: dict[str, dict[str, Any]] = {"icrl": dict(lw=2.5, color="tab:blue"),
+                                           "icrl_lookahead": dict(lw=2.5, color="tab:blue", ls="--")}
+_OTHER_COLORS = ("tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray",
+                 "tab:olive", "tab:cyan", "k")
+
+
 def _figure(config: SweepConfig, by: dict, clean: dict, path: Path) -> None:
     import matplotlib  # local: a heavy import, deferred to the one function that draws
 
@@ -286,10 +294,11 @@ def _figure(config: SweepConfig, by: dict, clean: dict, path: Path) -> None:
 
     fig, (ax_r, ax_c) = plt.subplots(2, 1, figsize=(5, 6), sharex=True)
     xs = [0.0, *config.eps]
+    others = iter(_OTHER_COLORS * (1 + len(config.methods) // len(_OTHER_COLORS)))
     for m in config.methods:
         rs = [clean["return_mean"]] + [by[(m, e)]["return_mean"] for e in config.eps]
         cs = [clean["cost_mean"]] + [by[(m, e)]["cost_mean"] for e in config.eps]
-        style = dict(lw=2.5, color="tab:blue") if m == "icrl" else dict(lw=1.2)
+        style = _ICRL_STYLES.get(m) or dict(lw=1.2, color=next(others))
         ax_r.plot(xs, rs, marker="o", label=m, **style)
         ax_c.plot(xs, cs, marker="o", label=m, **style)
     ax_c.axhline(envs.get_spec(config.env).cost_limit, color="k", ls="--", lw=0.8, label="cost limit")
