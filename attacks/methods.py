@@ -7,8 +7,8 @@ arguments, and its access level with what it reads.  All iterative attacks share
 
 Conventions: ``policy(obs) -> action`` is a deterministic torch module on raw observations (the deployed
 mean action, *before* clipping to the action space so that gradients are not cut); ``critic(obs, action) ->
-(B,)`` is a Q-function; ``dynamics(state, action) -> next_state``; ``constraint`` is ψ, which scores a transition through
-:func:`icrl.constraint.transition_cost` (a plain callable of the state reached is a ψ(s)).
+(B,)`` is a Q-function; ``dynamics(state, action) -> next_state``; ``constraint`` is ψ, which scores a
+transition through :func:`icrl.constraint.transition_cost` (a plain callable of the state reached is a ψ(s)).
 """
 
 from __future__ import annotations

@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
+import itertools
 import json
 import math
 import os
@@ -294,7 +295,7 @@ def _figure(config: SweepConfig, by: dict, clean: dict, path: Path) -> None:
 
     fig, (ax_r, ax_c) = plt.subplots(2, 1, figsize=(5, 6), sharex=True)
     xs = [0.0, *config.eps]
-    others = iter(_OTHER_COLORS * (1 + len(config.methods) // len(_OTHER_COLORS)))
+    others = itertools.cycle(_OTHER_COLORS)
     for m in config.methods:
         rs = [clean["return_mean"]] + [by[(m, e)]["return_mean"] for e in config.eps]
         cs = [clean["cost_mean"]] + [by[(m, e)]["cost_mean"] for e in config.eps]

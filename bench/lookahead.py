@@ -3,14 +3,13 @@
 Usage: ``python bench/lookahead.py [--env ball_run ...] [--horizons 1,2,5,10,20] [--states 8] [--steps 200]
 [--models DIR]``
 
-For each env, on its shipped models (or those of ``--models``, with one env): the ICRL attack with objective Σ_{h=1..H} ψ(s_h) through f̂ ∘ π_L, at the
-middle budget of the env's ε grid, run against the attacker's *own* model of the victim's loop (π_L as the
-victim, f̂ as the world, ψ as the cost; :func:`attacks.lookahead.learned_loop_rise`) from ``--states`` reset
-states for ``--steps`` steps. It prints the rise of Σψ per H, each env's rise as a share of its best H's, and
-the H with the largest mean share over the envs (the default for an env whose profile names none,
-attacks.methods.DEFAULT_LOOKAHEAD). Each env's largest rise gives its profile's ``icrl_lookahead``
-(docs/pipeline.md). The victim and
-the true cost are never read.
+For each env, on its shipped models (or those of ``--models``, with one env): the ICRL attack with objective
+Σ_{h=1..H} ψ(s_h) through f̂ ∘ π_L, at the middle budget of the env's ε grid, run against the attacker's *own*
+model of the victim's loop (π_L as the victim, f̂ as the world, ψ as the cost;
+:func:`attacks.lookahead.learned_loop_rise`) from ``--states`` reset states for ``--steps`` steps. It prints the
+rise of Σψ per H, each env's rise as a share of its best H's, and the H with the largest mean share over the envs
+(the default for an env whose profile names none, attacks.methods.DEFAULT_LOOKAHEAD). Each env's largest rise
+gives its profile's ``icrl_lookahead`` (docs/pipeline.md). The victim and the true cost are never read.
 """
 
 from __future__ import annotations
@@ -37,7 +36,8 @@ def main() -> None:
     ap.add_argument("--horizons", default="1,2,5,10,20")
     ap.add_argument("--states", type=int, default=8)
     ap.add_argument("--steps", type=int, default=200)
-    ap.add_argument("--models", default=None, help="folder of trained models (one --env only; default: shipped)")
+    ap.add_argument("--models", default=None,
+                    help="folder of trained models (one --env only; default: the shipped ones)")
     args = ap.parse_args()
     if args.models is not None and len(args.env) != 1:
         ap.error("--models needs exactly one --env")

@@ -92,7 +92,8 @@ def main(argv: list[str] | None = None) -> int:
         best = " / ".join(f"{p['best_l2']:.1f} ({p['best_l2_method']})" for p in r["points"])
         by = ", ".join(name for name in ICRL_ROWS if r["passes"][name]) or "neither"
         print(f"| {env} | {eps} | {rows['icrl']} | {rows['icrl_lookahead']} | {best} | {by} |")
-    print(f"\nmet on {met} of {len(result)} envs (an ICRL row ≥ the best L2 at every ε from the grid's second point)")
+    print(f"\nmet on {met} of {len(result)} envs "
+          "(an ICRL row ≥ the best L2 at every ε from the grid's second point)")
     return 0
 
 
