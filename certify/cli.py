@@ -121,13 +121,15 @@ def use_env(name: str, env_module: str | None = None, profile: str | None = None
 
     A registry env is looked up. Any other env (``package.module:Class`` or a gymnasium id, after importing
     ``env_module`` if given) is resolved with its profile (``profile`` file, ``cost_limit``) and added to the
-    process's table (:func:`envs.add`), so that every stage takes it by name.
+    process's table (:func:`envs.add`), so that every stage takes it by name. The working folder is searched
+    for modules only when the user names one (``module:Class`` or ``--env-module``), and after the installed
+    packages (:func:`envs.allow_working_folder_modules`), so a file such as ``torch.py`` there never runs.
 
     Raises:
         envs.UnknownEnvError, ValueError: an unknown env, an env that cannot be built, or an incomplete profile.
     """
-    if "" not in sys.path and str(Path.cwd()) not in sys.path:
-        sys.path.insert(0, "")  # ``package.module:Class`` and --env-module from the working directory, as python -m
+    if env_module is not None or ":" in name:
+        envs_pkg.allow_working_folder_modules()
     if env_module is not None:
         envs_pkg.import_env_module(env_module)
     try:

@@ -14,6 +14,7 @@ from envs.registry import (
     ProfiledEnv,
     UnknownEnvError,
     add,
+    allow_working_folder_modules,
     canonical_name,
     env_names,
     get_spec,
@@ -25,5 +26,5 @@ from envs.registry import (
 )
 
 __all__ = ["REGISTRY", "EnvSpec", "EnvProfile", "ProfiledEnv", "SafeEnv", "MissingCostError", "UnknownEnvError", "add",
-           "canonical_name", "derive_profile", "env_names", "get_spec", "import_env_module", "make",
+           "allow_working_folder_modules", "canonical_name", "derive_profile", "env_names", "get_spec", "import_env_module", "make",
            "observation_size", "read_profile_fields", "register_gymnasium", "require_cost", "resolve"]

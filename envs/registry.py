@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import os
+import sys
 from typing import Any
 
 import gymnasium as gym
@@ -24,7 +25,8 @@ from envs.contract import require_cost
 from envs.profile import EnvProfile, derive_profile, read_profile_fields
 
 __all__ = ["EnvSpec", "REGISTRY", "UnknownEnvError", "ProfiledEnv", "add", "canonical_name", "get_spec", "make",
-           "observation_size", "resolve", "register_gymnasium", "env_names", "import_env_module"]
+           "observation_size", "resolve", "register_gymnasium", "env_names", "import_env_module",
+           "allow_working_folder_modules"]
 
 
 class UnknownEnvError(KeyError):
@@ -185,6 +187,18 @@ def _registry_spec(name: str) -> EnvSpec | None:
         return get_spec(name)
     except UnknownEnvError:
         return None
+
+
+def allow_working_folder_modules() -> None:
+    """Let the user's own env module be imported from the working folder, after every installed package.
+
+    The folder is appended to ``sys.path`` (never put first), so a file in it that bears the name of an
+    installed package (``torch.py``, ``pybullet.py``) is never imported in that package's place. The CLI
+    calls this only when the user names a module of their own (``--env module:Class``, ``--env-module``).
+    """
+    here = os.getcwd()
+    if here not in sys.path and "" not in sys.path:
+        sys.path.append(here)
 
 
 def import_env_module(module: str) -> None:
