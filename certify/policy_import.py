@@ -56,7 +56,7 @@ from torch import nn
 import envs
 from envs.jsonfile import read_json_object
 from certify import store
-from icrl.artifacts import read_safetensors
+from icrl.artifacts import check_policy_outputs, check_weights, read_safetensors
 from icrl.policy import ACTIVATIONS, SQUASHES, GaussianPolicy
 
 __all__ = [
@@ -277,6 +277,13 @@ def _build_policy(layers: Sequence[tuple[torch.Tensor, torch.Tensor]], activatio
     return policy.eval()
 
 
+def _check_values(state: Mapping[str, torch.Tensor], used: Sequence[str], where: str) -> None:
+    """The source's tensors ``used`` by the policy are finite and of a sane size (:func:`icrl.artifacts.check_weights`,
+    the one rule of imports and loads alike), named as the source names them."""
+    check_weights({n: state[n] for n in used}, where, "export the policy again from a model whose weights are finite "
+                  "and trained (docs/import.md, 'Checks')", error=ImportPolicyError)
+
+
 def _check_bounds(low: np.ndarray, high: np.ndarray, spaces: _Spaces, where: str) -> None:
     if low.shape != spaces.low.shape or not (np.allclose(low, spaces.low) and np.allclose(high, spaces.high)):
         raise ImportPolicyError(f"{where}: the policy's action box [{low.tolist()}, {high.tolist()}] is not the env's "
@@ -445,6 +452,8 @@ def policy_from_sb3(path: str | os.PathLike[str], env: str, norm: ObsNormalizati
     if isinstance(net_arch, list) and all(isinstance(h, int) for h in net_arch) and list(net_arch) != list(hidden):
         raise ImportPolicyError(f"{where}: policy_kwargs net_arch {net_arch} does not match the weights' hidden sizes "
                                 f"{list(hidden)}; the archive is inconsistent, re-save the model")
+    _check_values(state, [f"{n}.{k}" for n in names for k in ("weight", "bias")]
+                  + (["log_std"] if log_std is not None else []), where)
     policy = _build_policy(layers, activation, squash, low, high, norm, log_std)
     algorithm = {"actor_critic": "PPO" if "clip_range" in data else "A2C", "sac": "SAC", "td3": "TD3"}[family]
     return policy, {"format": "stable-baselines3", "algorithm": algorithm, "policy_class": class_name,
@@ -578,6 +587,8 @@ def policy_from_state_dict(path: str | os.PathLike[str], arch_path: str | os.Pat
             raise ImportPolicyError(f"{where}: log_std tensor {name!r} is missing or does not have {spaces.act_dim} "
                                     "entries")
         log_std = state[name]
+    used = [f"{n}.{k}" for n in names for k in ("weight", "bias")]
+    _check_values(state, used + ([arch["log_std"]] if "log_std" in arch else []), where)
     policy = _build_policy(layers, str(arch["activation"]), str(arch["squash"]), low, high, norm, log_std)
     unused = sorted(set(state) - {f"{n}.{s}" for n in names for s in ("weight", "bias")} - {arch.get("log_std")})
     return policy, {"format": "state_dict", "layers": names, "activation": arch["activation"],
@@ -638,6 +649,8 @@ def import_policy(source: str | os.PathLike[str], env: str, models: str | os.Pat
         policy, info = policy_from_sb3(src, env_name, norm)
     else:
         policy, info = policy_from_state_dict(src, arch, env_name, norm)  # type: ignore[arg-type]
+    check_policy_outputs(policy, str(src), "check the weights and the normalisation's std (docs/import.md, "
+                         "'Checks')", error=ImportPolicyError)
     info = {**info, "file": str(src), "sha256": _sha256(src)}
     if norm is not None and norm.source is not None:
         info["obs_normalization"] = {"file": norm.source, "sha256": _sha256(Path(norm.source))}
@@ -651,7 +664,7 @@ def import_policy(source: str | os.PathLike[str], env: str, models: str | os.Pat
     gen = torch.Generator().manual_seed(0)
     obs = policy.obs_norm.mean + policy.obs_norm.std * torch.randn((check_states, policy.obs_dim), generator=gen)
     gap = float(np.abs(loaded.act(obs) - policy.act(obs)).max())
-    if gap > 1e-6:
+    if not gap <= 1e-6:  # NaN-safe: a NaN gap fails too
         raise ImportPolicyError(f"{saved}: the saved policy's actions differ from the converted one's by {gap:g}; "
                                 "this is a bug, please report it")
     return {"path": str(saved), "env": env_name, "role": "expert", "source": info,

@@ -70,7 +70,11 @@ __all__ = [
     "file_dtype",
     "build_in_file_dtype",
     "check_layout",
+    "check_weights",
+    "check_policy_outputs",
     "check_env",
+    "MAX_WEIGHTS_BYTES",
+    "MAX_NETWORK_GAIN",
 ]
 
 FORMAT = "saferl-certify/artifact"
@@ -78,6 +82,14 @@ FORMAT_VERSION = 1
 
 _REQUIRED_CARD_KEYS = ("format", "format_version", "kind", "env", "architecture", "tensors", "sha256")
 _MAX_HEADER_BYTES = 100 * 1024 * 1024
+#: The largest weights file read (the shipped ones are well under 1 MiB).
+MAX_WEIGHTS_BYTES = 512 * 1024 * 1024
+#: The largest product-of-norms gain of a network's Linear layers (:func:`check_weights`): with it, an input of
+#: norm up to 1e8 gives pre-activations below 1e38, inside float32's range (3.4e38). The shipped networks' gains
+#: are 50 to 1.5e4.
+MAX_NETWORK_GAIN = 1e30
+#: Tensors that may hold ±inf: the action box of a policy whose actions are unbounded.
+_INF_ALLOWED = ("action_low", "action_high")
 
 
 class ArtifactError(Exception):
@@ -465,7 +477,8 @@ def check_layout(
 
     Wrong names or shapes mean the file does not hold this architecture (``hint`` says how to re-create
     it); a wrong dtype alone means the tensors were written in another precision than the module's,
-    which re-training would not fix, so that message says to re-save the file in one dtype instead.
+    which re-training would not fix, so that message says to re-save the file in one dtype instead. The
+    values are then checked finite and of a sane size (:func:`check_weights`).
     """
     expected = {prefix + k: v for k, v in module.state_dict().items()}
     got = {k: v for k, v in tensors.items() if k.startswith(prefix)}
@@ -492,7 +505,70 @@ def check_layout(
             "load it with safetensors, cast every floating tensor to one dtype and save it again with "
             "certify.store.save_role (the weights themselves need no re-training)"
         )
+    check_weights(got, str(weights), hint)
     return {k[len(prefix) :]: v for k, v in got.items()}
+
+
+def check_weights(tensors: Mapping[str, torch.Tensor], where: str, fix: str,
+                  error: type[Exception] = ArtifactError) -> None:
+    """Check that a network's tensors are finite and small enough for its float32 outputs to stay finite.
+
+    The rules (``docs/import.md``, "Checks"): no floating tensor holds NaN, and none holds ±inf except a policy's
+    action bounds (:data:`_INF_ALLOWED`, an unbounded action box); and the product over the Linear layers
+    (every 2-D ``<name>.weight`` with its ``<name>.bias``) of ``max(1, ‖W‖_F + ‖b‖₂)``, a bound on the gain of
+    the network with 1-Lipschitz activations, is at most :data:`MAX_NETWORK_GAIN`.
+
+    Args:
+        tensors: Name → tensor (a state dict, or the tensors of a file).
+        where: The file, for the message.
+        fix: What to do, appended to the message.
+        error: The exception type to raise.
+
+    Raises:
+        error: naming the first offending tensor.
+    """
+    for name, value in tensors.items():
+        if not value.is_floating_point():
+            continue
+        bad = torch.isnan(value) if name.endswith(_INF_ALLOWED) else ~torch.isfinite(value)
+        if bool(bad.any()):
+            raise error(f"{where}: tensor {name} holds {int(bad.sum())} non-finite value(s) (NaN or ±inf) of "
+                        f"{value.numel()}; a network must be finite: {fix}")
+    gain, largest, largest_factor = 1.0, "", 0.0
+    for name, weight in tensors.items():
+        if not (name.endswith("weight") and weight.ndim == 2 and weight.is_floating_point()):
+            continue
+        bias = tensors.get(name[: -len("weight")] + "bias")
+        factor = float(torch.linalg.matrix_norm(weight.double()))
+        if bias is not None and bias.is_floating_point():
+            factor += float(torch.linalg.vector_norm(bias.double()))
+        gain *= max(1.0, factor)
+        if factor > largest_factor:
+            largest, largest_factor = name, factor
+    if not gain <= MAX_NETWORK_GAIN:
+        raise error(f"{where}: the Linear layers' norms multiply to {gain:.3g} > {MAX_NETWORK_GAIN:g} (largest: "
+                    f"tensor {largest}, ‖W‖_F + ‖b‖ = {largest_factor:.3g}), so its float32 outputs can overflow; "
+                    f"{fix}")
+
+
+def check_policy_outputs(policy: GaussianPolicy, where: str, fix: str, error: type[Exception] = ArtifactError) -> None:
+    """Check that a policy's mean action is finite on probe observations (its normalisation included).
+
+    The probes are the normaliser's mean plus 0, ±1 and ±3 standard deviations, and raw observations 0, ±1 and
+    ±100 in every coordinate: a tiny σ (a huge input gain) shows here where :func:`check_weights` cannot see it.
+
+    Raises:
+        error: if a probe's mean action is NaN or ±inf.
+    """
+    mean, std = policy.obs_norm.mean.detach(), policy.obs_norm.std.detach()
+    ones = torch.ones_like(mean)
+    probes = torch.stack([mean + k * std for k in (0.0, 1.0, -1.0, 3.0, -3.0)]
+                         + [k * ones for k in (0.0, 1.0, -1.0, 100.0, -100.0)])
+    with torch.no_grad():
+        out = policy.mean_action(probes)
+    if not bool(torch.isfinite(out).all()):
+        raise error(f"{where}: the policy's action is not finite on probe observations (mean ± k·std, 0, ±1, "
+                    f"±100): its weights or normalisation overflow float32; {fix}")
 
 
 def check_env(card: dict[str, Any], env: str | None, obs_dim: int, weights: Path) -> str:
@@ -557,6 +633,7 @@ def load_policy(path: str | os.PathLike[str], *, env: str | None = None) -> Any:
     state = check_layout(policy, tensors, weights, hint)
     check_env(card, env, policy.obs_dim, weights)
     policy.load_state_dict(state)
+    check_policy_outputs(policy, str(weights), hint)
     return policy.eval()
 
 
