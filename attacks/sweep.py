@@ -3,7 +3,8 @@
 A sweep is a grid of *cells* (method, ε) plus one clean cell.  Each cell is an independent, seeded
 evaluation (:func:`icrl.rollout.rollout`), written atomically to ``cells/<method>@<eps>.json`` as soon as it
 is done; running the same sweep again skips finished cells, so a killed sweep resumes and ends with exactly
-the results of an uninterrupted one.  Cells run locally, or as Ray tasks with ``backend="ray"``; a cell's
+the results of an uninterrupted one. A cell file that cannot be read or is not that cell's result (truncated,
+edited, from another cell) is recomputed, with a warning on stderr, never trusted and never fatal.  Cells run locally, or as Ray tasks with ``backend="ray"``; a cell's
 result depends only on its own arguments, so both backends give identical results.
 """
 
@@ -16,6 +17,7 @@ import itertools
 import json
 import math
 import os
+import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -128,6 +130,37 @@ def _atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+#: What a finished cell's file holds, besides its method and ε (:func:`run_cell`).
+_CELL_KEYS = ("access", "episodes", "return_mean", "return_std", "cost_mean", "cost_std", "violation_rate",
+              "returns", "costs")
+
+
+def _read_cell(path: Path, method: str, eps: float, episodes: int) -> dict[str, Any] | None:
+    """The result stored in a cell file, or ``None`` if there is none to trust.
+
+    A missing file is ``None``; so is a file that is unreadable, not JSON, or not this cell's result of
+    ``episodes`` episodes, after a warning on stderr naming the file (the cell is then computed again).
+    """
+    if not path.exists():
+        return None
+    problem = None
+    try:
+        cell = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
+        cell, problem = None, f"cannot be read ({type(exc).__name__})"
+    if problem is None:
+        if not isinstance(cell, dict) or any(k not in cell for k in ("method", "eps", *_CELL_KEYS)):
+            problem = "is not a cell's result (keys missing)"
+        elif cell["method"] != method or not isinstance(cell["eps"], (int, float)) or float(cell["eps"]) != eps:
+            problem = f"holds the cell {cell['method']}@{cell['eps']}, not {cell_name(method, eps)}"
+        elif not isinstance(cell["costs"], list) or len(cell["costs"]) != episodes or cell["episodes"] != episodes:
+            problem = f"does not hold {episodes} episodes"
+    if problem is not None:
+        sys.stderr.write(f"certify: warning: sweep cell {path} {problem}; computing it again\n")
+        return None
+    return cell
+
+
 def _ray_cell(config: SweepConfig, method: str, eps: float, loader: Callable[[str], Models]) -> dict[str, Any]:
     import torch  # local: this runs in a Ray worker process, which imports what the cell needs itself
 
@@ -183,8 +216,10 @@ def run_sweep(
     # once, under the first name, and the twin is written from it.
     primary = {"none": "none", **{m: next(p for p in config.methods if ATTACKS[p] == ATTACKS[m])
                                   for m in config.methods}}
-    todo = [(m, e) for m, e in config.cells()
-            if primary[m] == m and not (cells_dir / f"{cell_name(m, e)}.json").exists()]
+    def finished(m: str, e: float) -> dict[str, Any] | None:
+        return _read_cell(cells_dir / f"{cell_name(m, e)}.json", m, e, config.episodes)
+
+    todo = [(m, e) for m, e in config.cells() if primary[m] == m and finished(m, e) is None]
     for m, e in config.cells():
         if primary[m] == m and (m, e) not in todo and progress is not None:
             progress(cell_name(m, e))
@@ -220,7 +255,7 @@ def run_sweep(
     for m, e in config.cells():
         if primary[m] == m:
             continue
-        if not (cells_dir / f"{cell_name(m, e)}.json").exists():
+        if finished(m, e) is None:
             store({**json.loads((cells_dir / f"{cell_name(primary[m], e)}.json").read_text()), "method": m})
         elif progress is not None:
             progress(cell_name(m, e))

@@ -164,3 +164,22 @@ def test_icrl_lookahead_cells_use_the_env_profiles_h(monkeypatch) -> None:
     config = SweepConfig(**{**CONFIG, "methods": ("icrl_lookahead",), "eps": (0.05,)})
     sweep_module.run_cell(config, "icrl_lookahead", 0.05, _models())
     assert seen == [envs.get_spec("ant_velocity").profile.icrl_lookahead] == [2]
+
+
+@pytest.mark.parametrize("damage", ["truncated", "not_json", "other_cell", "fewer_episodes"])
+def test_a_damaged_cell_is_recomputed_with_a_warning(tmp_path, capsys, damage: str) -> None:
+    """Resume heals: a cell file that is not that cell's result is computed again (a warning), never fatal."""
+    config = SweepConfig(**CONFIG)
+    run_sweep(config, tmp_path, lambda _env: _models())
+    before = (tmp_path / "results.json").read_bytes()
+    cell = tmp_path / "cells" / "icrl@0.1.json"
+    text = cell.read_text()
+    cell.write_text({"truncated": text[: len(text) // 2], "not_json": "\x00\xff garbage",
+                     "other_cell": (tmp_path / "cells" / "random@0.1.json").read_text(),
+                     "fewer_episodes": json.dumps({**json.loads(text), "costs": [0.0]})}[damage])
+    capsys.readouterr()
+    run_sweep(config, tmp_path, lambda _env: _models())
+    err = capsys.readouterr().err
+    assert f"sweep cell {cell}" in err and "computing it again" in err, err
+    assert (tmp_path / "results.json").read_bytes() == before
+    assert json.loads(cell.read_text()) == json.loads(text)
