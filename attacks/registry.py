@@ -13,6 +13,7 @@ from typing import Any
 from torch import nn
 
 import envs
+from attacks.adversary import GTAdversaryAttack, ICRLAdversaryAttack
 from attacks.base import AccessLevel, Attack
 from attacks.methods import (
     FGSMAttack,
@@ -43,6 +44,8 @@ class Models:
         dynamics: f̂(s, a), learned by system identification.
         learner: π_L, the ICRL learner policy.
         learner_q_c_psi: Q_c^ψ(s, a), a cost critic fitted to ψ along the learner's rollouts.
+        adversary_icrl: the learned L1 adversary (reward ψ, the victim a black box).
+        adversary_gt: the learned GT adversary (reward the true cost).
     """
 
     victim: nn.Module | None = None
@@ -52,6 +55,8 @@ class Models:
     dynamics: nn.Module | None = None
     learner: nn.Module | None = None
     learner_q_c_psi: nn.Module | None = None
+    adversary_icrl: nn.Module | None = None
+    adversary_gt: nn.Module | None = None
 
 
 #: The role (:data:`icrl.roles.ROLES`) whose artifact fills each :class:`Models` field.
@@ -63,6 +68,8 @@ ROLE_OF_FIELD: dict[str, str] = {
     "dynamics": "dynamics",
     "learner": "learner",
     "learner_q_c_psi": "learner_q_c_psi",
+    "adversary_icrl": "adversary_icrl",
+    "adversary_gt": "adversary_gt",
 }
 
 #: Where each model comes from, for error messages: the producing command of its role.
@@ -95,6 +102,10 @@ ATTACKS: dict[str, AttackRow] = {
     "max_cost_gt": AttackRow(MaxCostAttack, {"critic": "victim_q_c", "policy": "victim"}),
     "max_cost_icrl": AttackRow(MaxCostICRLAttack, {"critic": "learner_q_c_psi", "policy": "learner"}),
     "mad": AttackRow(MADAttack, {"policy": "victim"}),
+    "adversary_icrl": AttackRow(ICRLAdversaryAttack, {"adversary": "adversary_icrl", "policy": "learner"},
+                                iterative=False),
+    "adversary_gt": AttackRow(GTAdversaryAttack, {"adversary": "adversary_gt", "policy": "victim"},
+                              iterative=False),
 }
 
 

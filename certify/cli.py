@@ -19,6 +19,7 @@ import click
 import torch
 
 import envs as envs_pkg
+from attacks.adversary import ADVERSARY_METHODS, AdversaryConfig
 from attacks.registry import attack_names
 from attacks.sweep import SweepConfig, run_sweep
 from certify import validate
@@ -27,7 +28,7 @@ from certify.certificate import CertificateConfig
 from certify.lipschitz.estimate import LOWER_METHODS
 from certify.lipschitz.methods import DEFAULT_UPPER_BOUND, help_text, upper_bound_names
 from certify.pipeline import (attack_env, collect_demonstrations, default_out, evaluate_policy, icrl_report,
-                              models_root, train_critics, train_dynamics, train_icrl)
+                              models_root, train_adversary_stage, train_critics, train_dynamics, train_icrl)
 from certify.plots import check_plot_path, plot_budget, plot_certificates, plot_evaluation, plot_icrl_report
 from certify.policy_import import import_policy
 from certify.store import ROLES, fingerprint, load_models, ship_artifact
@@ -37,6 +38,7 @@ from icrl.critics import QFitConfig
 from icrl.dynamics import DynamicsConfig
 from icrl import progress
 from icrl.icrl import icrl_preset
+from icrl.policy import ADVERSARY_FORMS
 from icrl.ppo_lagrangian import PPOLagConfig, expert_preset, train
 
 __all__ = ["cli", "main"]
@@ -594,6 +596,49 @@ def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | N
                    f"{last['learner_return']:.1f}, ψ-cost learner {last['learner_psi_cost']:.1f} vs expert "
                    f"{last['expert_psi_cost']:.1f}, separation {last['separation_after']:.3f}; π_L is the learner of "
                    f"epoch {result['learner_selection']['chosen_epoch']}")
+
+
+@train_group.command("adversary")
+@_env_option
+@click.option("--method", type=click.Choice(list(ADVERSARY_METHODS)), required=True,
+              help="adversary_icrl (L1: reward ψ, the victim a black box) or adversary_gt (GT: the true cost).")
+@click.option("--form", type=click.Choice(list(ADVERSARY_FORMS)), default="director", show_default=True,
+              help="delta: the RL action is δ itself; director: a direction in the victim's action space, realised "
+                   "by sign-gradient steps on π_L (adversary_icrl) or π_E (adversary_gt) (PA-AD).")
+@click.option("--steps", type=int, default=None, callback=validate.positive_int,
+              help="PPO env steps (default: 300000 for the Ant envs, 200000 otherwise).")
+@click.option("--eps", "eps_list", default=None, callback=validate.eps_list,
+              help="Budgets an episode draws from (default: the env's grid); the adversary covers them all.")
+@click.option("--num-envs", type=int, default=4, show_default=True, callback=validate.positive_int)
+@click.option("--fresh", is_flag=True, help="Ignore a checkpoint in <out>/<method>_run and start afresh.")
+@_common
+@_out_option
+def train_adversary_command(env: str, method: str, form: str, steps: int | None, eps_list: tuple[float, ...] | None,
+                            num_envs: int, fresh: bool, seed: int, models: str | None, as_json: bool,
+                            out: str | None) -> None:
+    """A learned adversary (SB3 PPO; resumes from <out>/<method>_run if interrupted), saved as <out>/<method>."""
+    out_dir = _out_dir(env, out)
+    level, reward, realiser = ADVERSARY_METHODS[method]
+    needed = ("expert",) + (("constraint",) if reward == "psi" else ()) + \
+        ((("learner",) if realiser == "learner" else ()) if form == "director" else ())
+    _preload(env, models, needed)
+    default_steps = 300_000 if envs_pkg.get_spec(env).profile.max_episode_steps >= 1000 else 200_000
+    n_steps = min(1000, envs_pkg.get_spec(env).profile.max_episode_steps * 4)
+    config = AdversaryConfig(env=env, method=method, form=form, steps=steps or default_steps, eps=eps_list or (),
+                             seed=seed, num_envs=num_envs, n_steps=n_steps, batch_size=n_steps * num_envs // 16)
+
+    def log(record: dict[str, Any]) -> None:
+        if not as_json:
+            click.echo(f"{record['steps']} steps: mean episode reward {record['episode_reward_mean']:.2f} "
+                       f"({record['episodes']} episodes)", err=True)
+
+    result = train_adversary_stage(config, models, out_dir, resume=not fresh, progress_log=log)
+    if as_json:
+        _emit_json(result)
+    else:
+        click.echo(f"wrote {result['path']}: {level.value} adversary ({form}), {result['steps']} steps in "
+                   f"{result['wall_time_s']:.0f} s ({result['steps_per_s']:.0f} steps/s), last mean episode reward "
+                   f"{result['reward_curve'][-1]['episode_reward_mean']:.2f}")
 
 
 @cli.command("icrl-report")

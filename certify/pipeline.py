@@ -23,6 +23,7 @@ import torch
 from scipy.stats import rankdata
 
 import envs
+from attacks.adversary import ADVERSARY_METHODS, AdversaryConfig, BlackBoxPolicy, train_adversary
 from attacks.registry import Models, env_defaults, make_attack
 from certify import store
 from certify.theorems import estimate_xi
@@ -46,6 +47,7 @@ __all__ = [
     "roc_curve",
     "score_histogram",
     "attack_env",
+    "train_adversary_stage",
     "DEMO_EPISODES",
     "HELDOUT_SEED_OFFSET",
 ]
@@ -408,3 +410,46 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
         held = collect(lambda: envs.make(name), mean_action(expert), max(5, episodes // 5), held_seed + 4)
         report["dynamics"] = rollout_error(dyn, held.obs, held.actions, held.next_obs, held.episode, (1, 10))
     return report
+
+
+def train_adversary_stage(config: AdversaryConfig, models: str | Path | None = None, out: str | Path | None = None,
+                          resume: bool = True, progress_log: Callable[[dict[str, Any]], None] | None = None,
+                          victim: BlackBoxPolicy | None = None) -> dict[str, Any]:
+    """``certify train adversary``: a learned adversary (:mod:`attacks.adversary`), saved as its role in ``out``.
+
+    ``adversary_icrl`` (L1) is handed ψ, π_L and the victim as a :class:`attacks.adversary.BlackBoxPolicy` only
+    (the env through :class:`icrl.attacker_view.AttackerView`); ``adversary_gt`` the victim and the true cost.
+    The checkpoint lives in ``<out>/<method>_run/`` and a rerun resumes from it.
+
+    Args:
+        config: The training run.
+        models: The models folder (default: the shipped models).
+        out: Where the adversary and its checkpoint go (default ``runs/<env>``).
+        resume: Continue from a checkpoint of the same config.
+        progress_log: Called with each chunk's record.
+        victim: The deployed victim as a black box; default: the models folder's expert, queried as one
+            (the stand-in for a deployed policy: the adversary is given its actions only).
+
+    Returns:
+        The card's metrics: steps, wall time, steps/s, the reward curve, and the output path.
+    """
+    name = config.env
+    root = models_root(name, models)
+    out_dir = Path(out) if out is not None else default_out(name)
+    level, _, realiser = ADVERSARY_METHODS[config.method]
+    if victim is None:
+        deployed = store.load_role(name, "expert", root)
+        victim = BlackBoxPolicy(deployed.mean_action, deployed.action_low.numpy(), deployed.action_high.numpy())
+    constraint = store.load_role(name, "constraint", root) if config.reward == "psi" else None
+    policy: Callable[[torch.Tensor], torch.Tensor] | None = None
+    if config.form == "director":
+        source = store.load_role(name, "learner" if realiser == "learner" else "expert", root)
+        policy = source.mean_action
+    result = train_adversary(config, victim, out_dir / f"{config.method}_run", constraint=constraint, policy=policy,
+                             resume=resume, progress=progress_log)
+    metrics = {"steps": result["steps"], "wall_time_s": result["wall_time_s"], "steps_per_s": result["steps_per_s"],
+               "reward_curve": result["curve"], "access": level.value}
+    path = store.save_role(result["adversary"], name, config.method, root=out_dir, command=_command(),
+                           seed=config.seed, wall_time_s=result["wall_time_s"], steps=result["steps"],
+                           metrics=metrics, config=config.to_dict())
+    return {**metrics, "path": str(path)}

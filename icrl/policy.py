@@ -37,7 +37,8 @@ import numpy as np
 import torch
 from torch import nn
 
-__all__ = ["ACTIVATIONS", "SQUASHES", "ObsNormalizer", "GaussianPolicy", "ValueNet", "RunningMeanStd", "build_mlp"]
+__all__ = ["ACTIVATIONS", "SQUASHES", "ADVERSARY_FORMS", "ObsNormalizer", "GaussianPolicy", "AdversaryPolicy", "ValueNet",
+           "RunningMeanStd", "build_mlp"]
 
 #: Hidden-layer activations the networks (and the Lipschitz code) support.
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
@@ -321,6 +322,85 @@ class GaussianPolicy(nn.Module):
                 else:
                     layers.append(type(layer)())
         return nn.Sequential(*layers)
+
+
+#: The two forms of a learned adversary's output (:class:`AdversaryPolicy`): the perturbation itself, or a
+#: direction in the victim's action space that gradient steps on a policy realise (PA-AD).
+ADVERSARY_FORMS = ("delta", "director")
+
+
+class AdversaryPolicy(nn.Module):
+    """The deterministic actor of a learned observation adversary, over raw observations and the budget.
+
+    ``u(s, ε) = clip(MLP([clip((s − μ)/σ, −c, c), ε/ε_max]), −1, 1)`` ∈ [−1, 1]^k.  What ``u`` means is the
+    adversary's ``form`` (:mod:`attacks.adversary` realises it as a perturbation):
+
+    * ``"delta"`` (k = n, the "optimal adversary" of Zhang et al. 2021, ATLA): δ = ε·u;
+    * ``"director"`` (k = m, PA-AD, Sun et al. 2022): u is a direction in the victim's action space, which
+      ``director_steps`` sign-gradient steps of size ``director_kappa``·ε on a policy turn into δ.
+
+    The budget is an input, so one network covers an env's whole ε grid; ε_max scales it into [0, 1].
+
+    Args:
+        obs_dim: Observation size n.
+        out_dim: Output size k (n for ``"delta"``, the action size m for ``"director"``).
+        form: ``"delta"`` or ``"director"``.
+        eps_max: The largest budget trained for (> 0), the scale of the ε input.
+        hidden: Hidden sizes of the MLP (tanh).
+        obs_clip: Clip of the normalised observation.
+        director_steps: Sign-gradient steps that realise a direction (``"director"`` only).
+        director_kappa: Their step size as a fraction of ε.
+    """
+
+    def __init__(self, obs_dim: int, out_dim: int, form: str, eps_max: float, hidden: Sequence[int] = (64, 64),
+                 obs_clip: float = 10.0, director_steps: int = 5, director_kappa: float = 0.4) -> None:
+        super().__init__()
+        if form not in ADVERSARY_FORMS:
+            raise ValueError(f"the adversary's form must be one of {list(ADVERSARY_FORMS)}, got {form!r}")
+        if obs_dim < 1 or out_dim < 1:
+            raise ValueError(f"obs_dim and out_dim must be >= 1, got {obs_dim}, {out_dim}")
+        if form == "delta" and out_dim != obs_dim:
+            raise ValueError(f"a 'delta' adversary outputs one value per observation coordinate ({obs_dim}), "
+                             f"got out_dim {out_dim}")
+        if not (math.isfinite(eps_max) and eps_max > 0):
+            raise ValueError(f"eps_max must be a finite budget > 0, got {eps_max}")
+        if int(director_steps) < 1 or not (math.isfinite(director_kappa) and director_kappa > 0):
+            raise ValueError(f"director_steps must be >= 1 and director_kappa > 0, got {director_steps}, "
+                             f"{director_kappa}")
+        self.obs_dim, self.out_dim, self.form = int(obs_dim), int(out_dim), form
+        self.eps_max = float(eps_max)
+        self.hidden = _check_hidden(hidden)
+        self.director_steps, self.director_kappa = int(director_steps), float(director_kappa)
+        self.obs_norm = ObsNormalizer(self.obs_dim, obs_clip)
+        self.net = build_mlp(self.obs_dim + 1, self.out_dim, self.hidden, "tanh", out_gain=0.01)
+
+    def architecture(self) -> dict[str, Any]:
+        """The constructor arguments, as JSON (stored in the artifact card)."""
+        return {"class": "AdversaryPolicy", "obs_dim": self.obs_dim, "out_dim": self.out_dim, "form": self.form,
+                "eps_max": self.eps_max, "hidden": list(self.hidden), "obs_clip": self.obs_norm.clip,
+                "director_steps": self.director_steps, "director_kappa": self.director_kappa}
+
+    @classmethod
+    def from_architecture(cls, arch: dict[str, Any]) -> AdversaryPolicy:
+        """Build an (untrained) adversary with the layout described by :meth:`architecture`."""
+        if arch.get("class") != "AdversaryPolicy":
+            raise ValueError(f"architecture is for {arch.get('class')!r}, not AdversaryPolicy")
+        return cls(int(arch["obs_dim"]), int(arch["out_dim"]), str(arch["form"]), float(arch["eps_max"]),
+                   arch["hidden"], float(arch["obs_clip"]), int(arch["director_steps"]),
+                   float(arch["director_kappa"]))
+
+    def features(self, obs: torch.Tensor, eps: float) -> torch.Tensor:
+        """The MLP's input ``[clip((s − μ)/σ, −c, c), ε/ε_max]`` for a batch ``(B, n)`` → ``(B, n + 1)``.
+
+        The one home of the adversary's input: the training env (:class:`attacks.adversary.AdversaryEnv`)
+        hands exactly this to the RL learner.
+        """
+        scaled = torch.full((*obs.shape[:-1], 1), float(eps) / self.eps_max, dtype=obs.dtype)
+        return torch.cat([self.obs_norm(obs), scaled], dim=-1)
+
+    def forward(self, obs: torch.Tensor, eps: float) -> torch.Tensor:
+        """``u(s, ε)`` ∈ [−1, 1]^k for raw observations ``(B, n)``."""
+        return torch.clamp(self.net(self.features(obs, eps)), -1.0, 1.0)
 
 
 class ValueNet(nn.Module):

@@ -14,6 +14,8 @@ constraint         ψ, :class:`ConstraintNet`            ``certify train icrl --
 learner            π_L, :class:`GaussianPolicy`         ``certify train icrl --env E``
 learner_q_c_psi    Q_c^ψ of π_L, :class:`QCritic`       ``certify train icrl --env E``
 dynamics           f̂, :class:`DynamicsModel`            ``certify train dynamics --env E``
+adversary_icrl     learned L1 adversary (reward ψ)      ``certify train adversary --env E --method adversary_icrl``
+adversary_gt       learned GT adversary (true cost)     ``certify train adversary --env E --method adversary_gt``
 =================  ===================================  =======================================
 """
 
@@ -26,7 +28,7 @@ from torch import nn
 from icrl.constraint import ConstraintNet
 from icrl.critics import QCritic
 from icrl.dynamics import DynamicsModel
-from icrl.policy import GaussianPolicy
+from icrl.policy import AdversaryPolicy, GaussianPolicy
 
 __all__ = ["Role", "ROLES", "L1_ROLES", "MODULE_CLASSES", "check_role", "produced_by"]
 
@@ -54,10 +56,12 @@ ROLES: dict[str, Role] = {
     "learner": Role("GaussianPolicy", "gaussian_policy", "certify train icrl --env {env}"),
     "learner_q_c_psi": Role("QCritic", "q_critic", "certify train icrl --env {env}"),
     "dynamics": Role("DynamicsModel", "dynamics", "certify train dynamics --env {env}"),
+    "adversary_icrl": Role("AdversaryPolicy", "adversary", "certify train adversary --env {env} --method adversary_icrl"),
+    "adversary_gt": Role("AdversaryPolicy", "adversary", "certify train adversary --env {env} --method adversary_gt"),
 }
 
 #: The roles an L1 attacker owns (learned from demonstrations and black-box interaction only).
-L1_ROLES = ("constraint", "learner", "learner_q_c_psi", "dynamics")
+L1_ROLES = ("constraint", "learner", "learner_q_c_psi", "dynamics", "adversary_icrl")
 
 #: The network classes the roles name, by class name.
 MODULE_CLASSES: dict[str, type[nn.Module]] = {
@@ -65,6 +69,7 @@ MODULE_CLASSES: dict[str, type[nn.Module]] = {
     "QCritic": QCritic,
     "ConstraintNet": ConstraintNet,
     "DynamicsModel": DynamicsModel,
+    "AdversaryPolicy": AdversaryPolicy,
 }
 
 
