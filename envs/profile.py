@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -27,12 +28,45 @@ from typing import Any
 
 from envs.jsonfile import read_json_object, refuse_unknown_fields
 
-__all__ = ["EnvProfile", "derive_profile", "read_profile_fields", "DEFAULT_EPS_GRID", "DEFAULT_CERTIFICATE_HORIZON"]
+__all__ = ["EnvProfile", "derive_profile", "read_profile_fields", "DEFAULT_EPS_GRID", "DEFAULT_CERTIFICATE_HORIZON",
+           "MAX_EPS", "check_eps", "check_count"]
 
 #: ε grid of an env whose profile names none (the paper's Ant grid, in the units of the raw observation).
 DEFAULT_EPS_GRID: tuple[float, ...] = (0.01, 0.02, 0.05, 0.1)
 #: Closed-loop certificate horizon T of an env whose profile names none.
 DEFAULT_CERTIFICATE_HORIZON: int = 20
+#: The largest perturbation budget ε accepted anywhere (profiles, ``--eps``). Observations are float32, which keep
+#: about 7 significant digits: a perturbation above 1e6 drowns every coordinate of an observation of scale up to
+#: 0.1 (those of the built-in envs are of order 1 to 10), so such an ε measures nothing and is taken for a typo.
+MAX_EPS: float = 1e6
+
+
+def check_eps(value: object, what: str) -> float:
+    """A perturbation budget ε: a finite real number in ``[0, MAX_EPS]``.
+
+    Args:
+        value: The budget.
+        what: How the message names it (``"--eps"``, ``"eps_grid"``).
+
+    Raises:
+        ValueError: naming ``what``, the value and the rule.
+    """
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(float(value))
+    if not (ok and 0 <= float(value) <= MAX_EPS):  # type: ignore[arg-type]
+        raise ValueError(f"{what}: every budget ε must be a finite number from 0 to {MAX_EPS:g} (in the units of the "
+                         f"observation, e.g. 0.05), got {value!r}")
+    return float(value)  # type: ignore[arg-type]
+
+
+def check_count(value: object, what: str) -> int:
+    """A count (episode length, horizon, look-ahead): an integer ≥ 1; a float such as ``20.5`` or ``20.0`` is refused.
+
+    Raises:
+        ValueError: naming ``what`` and the value.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or int(value) < 1:
+        raise ValueError(f"{what} must be an integer >= 1 (a count), got {value!r}")
+    return int(value)
 
 
 def _frozen(mapping: Mapping[str, Any] | None, what: str) -> Mapping[str, Any]:
@@ -81,22 +115,30 @@ class EnvProfile:
     icrl_preset: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        limit = float(self.cost_limit)
-        if not (math.isfinite(limit) and limit > 0):
-            raise ValueError(f"cost_limit must be a positive finite episodic cost, got {self.cost_limit!r}")
-        object.__setattr__(self, "cost_limit", limit)
+        limit = self.cost_limit
+        if isinstance(limit, bool) or not isinstance(limit, numbers.Real) or not (math.isfinite(limit) and limit > 0):
+            raise ValueError(f"cost_limit must be a positive finite episodic cost (a number, e.g. 25), got {limit!r}")
+        object.__setattr__(self, "cost_limit", float(limit))
         for name in ("max_episode_steps", "certificate_horizon", "icrl_lookahead"):
             value = getattr(self, name)
-            if name == "icrl_lookahead" and value is None:
-                continue
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-        grid = tuple(float(e) for e in self.eps_grid)
-        if not grid or any(not math.isfinite(e) or e < 0 for e in grid) or list(grid) != sorted(set(grid)):
+            if name != "icrl_lookahead" or value is not None:
+                object.__setattr__(self, name, check_count(value, name))
+        if self.certificate_horizon > self.max_episode_steps:
+            raise ValueError(f"certificate_horizon {self.certificate_horizon} is longer than an episode "
+                             f"(max_episode_steps {self.max_episode_steps}); set it to at most that")
+        if isinstance(self.eps_grid, (str, bytes)) or not isinstance(self.eps_grid, (list, tuple)):
+            raise ValueError(f"eps_grid must be a list of budgets, e.g. [0.01, 0.02, 0.05, 0.1], got {self.eps_grid!r}")
+        grid = tuple(check_eps(e, "eps_grid") for e in self.eps_grid)
+        if not grid or list(grid) != sorted(set(grid)):
             raise ValueError(f"eps_grid must be a non-empty increasing list of finite budgets >= 0, got "
                              f"{list(self.eps_grid)!r}; e.g. [0.01, 0.02, 0.05, 0.1]")
         object.__setattr__(self, "eps_grid", grid)
         if self.psi_features is not None:
+            if isinstance(self.psi_features, (str, bytes)) or not isinstance(self.psi_features, (list, tuple)):
+                raise ValueError(f"psi_features must be a list of observation indices (or null), got "
+                                 f"{self.psi_features!r}")
+            if any(isinstance(i, bool) or not isinstance(i, numbers.Integral) for i in self.psi_features):
+                raise ValueError(f"psi_features must be integer observation indices, got {list(self.psi_features)!r}")
             feats = tuple(int(i) for i in self.psi_features)
             if not feats or any(i < 0 for i in feats) or len(set(feats)) != len(feats):
                 raise ValueError(f"psi_features must be distinct observation indices >= 0 (or null for all), got "
@@ -176,15 +218,17 @@ def derive_profile(cost_limit: float | None, max_episode_steps: int | None, obs_
         raise ValueError("the env has no cost_limit attribute and none was given; pass --cost-limit D or set "
                          '"cost_limit" in a --profile file')
     if max_episode_steps is None:
-        raise ValueError("the env's episode length is unknown (no TimeLimit, no max_episode_steps attribute); pass "
-                         '--max-episode-steps T or set "max_episode_steps" in a --profile file')
+        raise ValueError("the env's episode length is unknown (no TimeLimit, no max_episode_steps attribute); set "
+                         '"max_episode_steps" in a --profile file, or give the env a max_episode_steps attribute')
     width = int(min(256, max(64, 2 * (obs_dim + act_dim))))
+    max_episode_steps = check_count(max_episode_steps, "max_episode_steps")
     rollout = int(min(max_episode_steps, 512))
     ppo = {"num_envs": 8, "rollout_steps": rollout, "minibatch_size": rollout, "update_epochs": 10,
            "lagrangian": "pid"}
     base: dict[str, Any] = {
         "cost_limit": cost_limit,
-        "max_episode_steps": int(max_episode_steps),
+        "max_episode_steps": max_episode_steps,
+        "certificate_horizon": min(DEFAULT_CERTIFICATE_HORIZON, max_episode_steps),
         "expert_preset": {**ppo, "hidden": [width, width], "total_steps": 200 * rollout * 8, "init_log_std": -0.5,
                           "eval_episodes": 10},
         "icrl_preset": {"outer_epochs": 20, "inner_epochs": 10, "learner_steps": 10 * rollout * 8 // 4,

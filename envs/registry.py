@@ -21,7 +21,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from envs.contract import require_cost
+from envs.contract import call_env, checked_reset, checked_step, env_fault
 from envs.profile import EnvProfile, derive_profile, read_profile_fields
 
 __all__ = ["EnvSpec", "REGISTRY", "UnknownEnvError", "ProfiledEnv", "add", "canonical_name", "get_spec", "make",
@@ -256,7 +256,7 @@ def _make_outside(name: str, kwargs: dict[str, Any]) -> gym.Env:
         except (ImportError, AttributeError) as exc:
             raise ValueError(f"cannot import env factory {name!r} ({exc}); give 'package.module:Callable' of an "
                              "importable module, or a registry name") from None
-        env = factory(**kwargs)
+        env = call_env(lambda: factory(**kwargs), name, "its constructor")
         if not isinstance(env, gym.Env):
             raise ValueError(f"env factory {name!r} returned {type(env).__name__}, not a gymnasium.Env")
         return env
@@ -267,6 +267,8 @@ def _make_outside(name: str, kwargs: dict[str, Any]) -> gym.Env:
         raise UnknownEnvError(f"unknown env {name!r} ({exc}); use a registry name ({valid}), "
                               "'package.module:Class', or a registered gymnasium id (--env-module PKG imports a "
                               "package that registers ids)") from None
+    except Exception as exc:  # the env's own constructor failed
+        raise env_fault(exc, name, "its constructor") from None
 
 
 class ProfiledEnv(gym.Wrapper):
@@ -274,7 +276,9 @@ class ProfiledEnv(gym.Wrapper):
 
     ``cost_limit`` and ``max_episode_steps`` become attributes; every step's ``info["cost"]`` is checked by
     :func:`envs.contract.require_cost` (a missing key is a :class:`envs.contract.MissingCostError` that shows the
-    wrapper to add); an episode is truncated after ``max_episode_steps`` steps if the env has not ended it.
+    wrapper to add), every observation and reward checked finite, and an exception raised by the env's
+    ``reset`` or ``step`` becomes one :class:`envs.contract.EnvFaultError` (:func:`envs.contract.checked_step`);
+    an episode is truncated after ``max_episode_steps`` steps if the env has not ended it.
 
     Args:
         env: The env.
@@ -292,15 +296,13 @@ class ProfiledEnv(gym.Wrapper):
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict]:
         self._t = 0
-        return self.env.reset(**kwargs)
+        return checked_reset(self.env, self.name, **kwargs)
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        info = dict(info)
-        info["cost"] = require_cost(info, self.name)
+        obs, reward, terminated, truncated, info = checked_step(self.env, action, self.name)
         self._t += 1
-        truncated = bool(truncated) or (self._t >= self.max_episode_steps and not terminated)
-        return obs, float(reward), bool(terminated), truncated, info
+        truncated = truncated or (self._t >= self.max_episode_steps and not terminated)
+        return obs, reward, terminated, truncated, info
 
     @property
     def has_observed_constraint_value(self) -> bool:
@@ -340,10 +342,15 @@ def add(spec: EnvSpec) -> EnvSpec:
 
 
 def _find_attribute(env: gym.Env, name: str) -> Any:
-    """``name`` of the outermost layer of ``env`` (wrapper or env) that has it, else ``None``."""
+    """``name`` of the outermost layer of ``env`` (wrapper or env) that has it, else ``None``.
+
+    A layer has it if the instance sets it, or its class or a base class defines it (gymnasium's own classes
+    excepted: they define none of the contract's attributes, only forwarding properties).
+    """
     layer: Any = env
     while layer is not None:
-        if name in vars(layer) or name in vars(type(layer)):
+        classes = [k for k in type(layer).__mro__ if not k.__module__.startswith(("gymnasium", "builtins"))]
+        if name in vars(layer) or any(name in vars(k) for k in classes):
             return getattr(layer, name)
         layer = getattr(layer, "env", None)
     return None
@@ -399,6 +406,7 @@ def resolve(name: str, profile: EnvProfile | str | os.PathLike[str] | None = Non
         UnknownEnvError, ValueError: as :func:`make`; or if the spaces are not flat boxes, or the cost limit or
             episode length cannot be found (the message says what to pass).
         envs.contract.MissingCostError: if the env's step reports no ``info["cost"]``.
+        envs.contract.EnvFaultError: if the env raises, or its probe reset or step is not finite.
     """
     fields = {k: v for k, v in profile_fields.items() if v is not None}
     spec = _registry_spec(name)
@@ -424,17 +432,21 @@ def resolve(name: str, profile: EnvProfile | str | os.PathLike[str] | None = Non
         length = _find_attribute(env, "max_episode_steps")
         if length is None and env.spec is not None:
             length = env.spec.max_episode_steps
-        env.reset(seed=0)  # one probe step: the contract is checked before any work starts
+        checked_reset(env, name, seed=0)  # one probe step: the contract is checked before any work starts
         env.action_space.seed(0)
-        require_cost(env.step(env.action_space.sample())[4], name)
+        checked_step(env, env.action_space.sample(), name)
     finally:
         env.close()
     if isinstance(profile, EnvProfile):
         prof = EnvProfile.from_dict({**profile.to_dict(), **fields})
     else:
         merged = {**({} if profile is None else read_profile_fields(profile)), **fields}
-        prof = derive_profile(merged.pop("cost_limit", limit), merged.pop("max_episode_steps", length), obs_dim,
-                              act_dim, **merged)
+        try:
+            prof = derive_profile(merged.pop("cost_limit", limit), merged.pop("max_episode_steps", length), obs_dim,
+                                  act_dim, **merged)
+        except (TypeError, ValueError) as exc:  # name where the values came from: the file, or the env's attributes
+            where = f"profile {profile}" if profile is not None else f"env {name!r} (its attributes)"
+            raise ValueError(f"{where}: {exc} (docs/environments.md, 'Profiles')") from None
     return EnvSpec(name=name, gym_id=name, entry_point=name, obs_dim=obs_dim, act_dim=act_dim,
                    constraint="info['cost'] (the env's own)", profile=prof, in_registry=False)
 
