@@ -37,12 +37,12 @@ from __future__ import annotations
 
 import hashlib
 import io
-import json
 import math
 import os
 import re
 import warnings
 import zipfile
+import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,7 +54,7 @@ import torch
 from torch import nn
 
 import envs
-from envs.jsonfile import read_json_object
+from envs.jsonfile import loads_bounded, read_json_object
 from certify import store
 from icrl.artifacts import check_policy_outputs, check_weights, read_safetensors
 from icrl.policy import ACTIVATIONS, SQUASHES, GaussianPolicy
@@ -86,6 +86,11 @@ _SB3_CLASSES = {"ActorCriticPolicy": "actor_critic", "SACPolicy": "sac", "TD3Pol
 #: SB3's default hidden activation of each family (when ``policy_kwargs`` names none).
 _SB3_DEFAULT_ACTIVATION = {"actor_critic": "tanh", "sac": "relu", "td3": "relu"}
 _STATE_DICT_SUFFIXES = (".pt", ".pth", ".safetensors")
+#: The largest policy file read (an SB3 MlpPolicy zip is well under 10 MiB).
+MAX_SOURCE_BYTES = 256 * 1024 * 1024
+#: The largest size of each zip member read, declared and actual (SB3's ``data`` is JSON of a few kB; the
+#: members of a torch ``.pt`` and of a ``.npz`` are tensors and arrays).
+_MAX_MEMBER_BYTES = {"data": 16 * 1024 * 1024, "_stable_baselines3_version": 1024}
 _PICKLE_SUFFIXES = (".pkl", ".pickle")
 
 
@@ -111,6 +116,56 @@ class ObsNormalization:
 
 
 # -- small readers --------------------------------------------------------------------------------------------
+def _check_size(path: Path) -> None:
+    """A file read by the import is at most :data:`MAX_SOURCE_BYTES` long."""
+    size = path.stat().st_size
+    if size > MAX_SOURCE_BYTES:
+        raise ImportPolicyError(f"{path} is {size} bytes, over the limit of {MAX_SOURCE_BYTES} bytes for a policy or "
+                                "normalisation file; pass the policy's own file (an MLP policy is a few MiB)")
+
+
+def _check_members(archive: zipfile.ZipFile, path: Path) -> None:
+    """Every member of a zip (SB3 model, torch ``.pt``, ``.npz``) declares at most its size limit, and all together
+    at most :data:`MAX_SOURCE_BYTES`: nothing is inflated beyond them (Python's zip reader stops at the declared
+    size)."""
+    total = 0
+    for info in archive.infolist():
+        limit = _MAX_MEMBER_BYTES.get(info.filename, MAX_SOURCE_BYTES)
+        total += info.file_size
+        if info.file_size > limit or total > MAX_SOURCE_BYTES:
+            raise ImportPolicyError(f"{path}: zip member {info.filename!r} declares {info.file_size} bytes "
+                                    f"uncompressed, over the limit of {min(limit, MAX_SOURCE_BYTES)} bytes; the "
+                                    "archive is not a policy saved by model.save() / torch.save / np.savez")
+
+
+def _read_member(archive: zipfile.ZipFile, name: str, path: Path) -> bytes:
+    """A zip member's bytes, read in chunks and never more than its limit (whatever its header declares)."""
+    limit = _MAX_MEMBER_BYTES.get(name, MAX_SOURCE_BYTES)
+    chunks, total = [], 0
+    with archive.open(name) as fh:
+        while chunk := fh.read(1 << 20):
+            total += len(chunk)
+            if total > limit:
+                raise ImportPolicyError(f"{path}: zip member {name!r} inflates past the limit of {limit} bytes; the "
+                                        "archive is not a model saved by Stable-Baselines3's model.save()")
+            chunks.append(chunk)
+    return b"".join(chunks)
+
+
+def _not_a_zip(path: Path, exc: BaseException) -> ImportPolicyError:
+    """The error for a zip that cannot be read: truncated (it starts like a zip) or not a zip at all."""
+    with path.open("rb") as fh:
+        head = fh.read(4)
+    if head == b"PK\x03\x04":
+        return ImportPolicyError(f"{path} is a truncated or corrupt zip archive ({type(exc).__name__}: {exc}); copy "
+                                 "the whole file again, or re-save it with model.save()")
+    return ImportPolicyError(f"{path} is not a zip archive ({exc}); pass the .zip written by model.save()")
+
+
+#: What Python's zip reader raises on a damaged archive (a bad CRC, a cut stream, an unknown compression).
+_ZIP_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, RuntimeError, ValueError, OSError)
+
+
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
@@ -189,11 +244,14 @@ def read_obs_normalization(path: str | os.PathLike[str]) -> ObsNormalization:
         raise ImportPolicyError(f"normalisation file {p} does not exist; export it with: {EXPORT_SNIPPET}")
     _refuse_pickle(p, "VecNormalize statistics")
     suffix = p.suffix.lower()
+    _check_size(p)
     if suffix == ".npz":
         try:
+            with zipfile.ZipFile(p) as archive:
+                _check_members(archive, p)
             with np.load(p, allow_pickle=False) as npz:
                 values = {k: npz[k] for k in npz.files}
-        except (ValueError, OSError, zipfile.BadZipFile) as exc:
+        except _ZIP_ERRORS as exc:
             raise ImportPolicyError(f"{p} is not a readable .npz of plain arrays ({exc}); export it with: "
                                     f"{EXPORT_SNIPPET}") from None
     elif suffix == ".json":
@@ -352,17 +410,15 @@ def _read_sb3_zip(path: Path) -> tuple[dict[str, Any], dict[str, torch.Tensor], 
             if missing:
                 raise ImportPolicyError(f"{path} lacks {', '.join(missing)}; it is not a model saved by "
                                         "Stable-Baselines3's model.save()")
-            data_bytes = archive.read("data")
-            policy_bytes = archive.read("policy.pth")
-            version = (archive.read("_stable_baselines3_version").decode("utf-8", "replace").strip()
+            _check_members(archive, path)
+            data_bytes = _read_member(archive, "data", path)
+            policy_bytes = _read_member(archive, "policy.pth", path)
+            version = (_read_member(archive, "_stable_baselines3_version", path).decode("utf-8", "replace").strip()
                        if "_stable_baselines3_version" in names else None)
-    except zipfile.BadZipFile as exc:
-        raise ImportPolicyError(f"{path} is not a zip archive ({exc}); pass the .zip written by model.save()") from None
-    try:
-        data = json.loads(data_bytes.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ImportPolicyError(f"{path}: its 'data' entry is not JSON ({exc}); re-save the model with "
-                                "Stable-Baselines3 2.x") from None
+    except _ZIP_ERRORS as exc:
+        raise _not_a_zip(path, exc) from None
+    data = loads_bounded(data_bytes, what=f"{path}: its 'data' entry", fix="re-save the model with Stable-Baselines3 2.x",
+                         error=ImportPolicyError)
     try:
         state = torch.load(io.BytesIO(policy_bytes), map_location="cpu", weights_only=True)
     except Exception as exc:  # torch's restricted unpickler refuses anything but tensors and plain containers
@@ -515,6 +571,12 @@ def _read_state_dict(path: Path) -> dict[str, torch.Tensor]:
     if path.suffix.lower() == ".safetensors":
         tensors, _ = read_safetensors(path, hint="pass a state dict saved with safetensors.torch.save_file")
         return tensors
+    if zipfile.is_zipfile(path):  # torch.save's zip format: its members are bounded before torch reads them
+        try:
+            with zipfile.ZipFile(path) as archive:
+                _check_members(archive, path)
+        except _ZIP_ERRORS as exc:
+            raise _not_a_zip(path, exc) from None
     try:
         with warnings.catch_warnings():  # torch warns about the pickle protocol of a file it then refuses or reads
             warnings.simplefilter("ignore", UserWarning)
@@ -627,6 +689,7 @@ def import_policy(source: str | os.PathLike[str], env: str, models: str | os.Pat
     if not src.is_file():
         raise ImportPolicyError(f"policy file {src} does not exist")
     suffix = src.suffix.lower()
+    _check_size(src)
     # A .pt may be torch's legacy (pickle-framed) format, which torch.load(weights_only=True) reads safely; any
     # pickle that is not a plain state dict is refused there, without running it.
     if suffix in _PICKLE_SUFFIXES:

@@ -22,7 +22,6 @@ The rules:
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Callable, Iterable
@@ -34,6 +33,7 @@ import click
 from attacks.registry import ATTACKS, ROLE_OF_FIELD, attack_names
 from certify import store
 from certify.pipeline import load_demonstrations
+from envs.jsonfile import loads_bounded
 
 __all__ = [
     "MAX_SEED",
@@ -156,9 +156,9 @@ def json_object(example: str) -> Callback:
         if value is None:
             return None
         try:
-            parsed = json.loads(value)
-        except json.JSONDecodeError as e:
-            raise _bad(f"is not JSON ({e.msg}): {value!r}; write an object like '{example}'", param) from None
+            parsed = loads_bounded(value, what="the value")
+        except ValueError as e:
+            raise _bad(f"{e} ({value!r:.60}); write an object like '{example}'", param) from None
         if not isinstance(parsed, dict):
             raise _bad(f"must be a JSON object like '{example}', got {type(parsed).__name__}", param)
         return parsed

@@ -6,7 +6,9 @@ Profiles (:func:`envs.profile.read_profile_fields`), model cards (:func:`icrl.ar
 architecture and normalisation files of ``certify import-policy`` (:mod:`certify.policy_import`) are all JSON
 objects written or edited by hand. Each caller names its own exception type and the fix to print, so the
 message stays the caller's while the three failure modes (unreadable file, invalid JSON, not an object) are
-told apart in one place. Typed configurations built from such objects (:class:`envs.profile.EnvProfile`,
+told apart in one place, and every read is bounded: at most :data:`MAX_JSON_BYTES` bytes and
+:data:`MAX_JSON_DEPTH` levels of nesting (:func:`loads_bounded`, also used for JSON found inside other files).
+Typed configurations built from such objects (:class:`envs.profile.EnvProfile`,
 :class:`icrl.ppo_lagrangian.PPOLagConfig`) refuse unknown keys with :func:`refuse_unknown_fields`.
 """
 
@@ -19,7 +21,53 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-__all__ = ["read_json_object", "refuse_unknown_fields"]
+__all__ = ["read_json_object", "loads_bounded", "json_depth", "refuse_unknown_fields", "MAX_JSON_BYTES",
+           "MAX_JSON_DEPTH"]
+
+#: The largest hand-written JSON file read (model cards are about 10 kB).
+MAX_JSON_BYTES = 16 * 1024 * 1024
+#: The deepest nesting of objects and lists accepted (model cards nest 6 levels).
+MAX_JSON_DEPTH = 64
+
+
+def json_depth(value: Any) -> int:
+    """The nesting depth of a parsed JSON value (a scalar is 0, ``[]`` and ``{}`` are 1), counted without recursion."""
+    deepest, stack = 0, [(value, 0)]
+    while stack:
+        item, depth = stack.pop()
+        if isinstance(item, (dict, list)):
+            depth += 1
+            deepest = max(deepest, depth)
+            stack.extend((child, depth) for child in (item.values() if isinstance(item, dict) else item))
+    return deepest
+
+
+def loads_bounded(text: str | bytes, *, what: str, fix: str = "", error: type[Exception] = ValueError) -> Any:
+    """``json.loads(text)`` within the bounds: at most :data:`MAX_JSON_BYTES` and :data:`MAX_JSON_DEPTH` levels.
+
+    Args:
+        text: The JSON text.
+        what: How the message names where it came from.
+        fix: What to do, appended after ``"; "``.
+        error: The exception type to raise.
+
+    Raises:
+        error: text too long, not UTF-8, not JSON, or nested too deep (never a ``RecursionError``).
+    """
+    tail = f"; {fix}" if fix else ""
+    if len(text) > MAX_JSON_BYTES:
+        raise error(f"{what} is larger than the limit of {MAX_JSON_BYTES} bytes for a JSON file{tail}")
+    try:
+        value = json.loads(text.decode("utf-8") if isinstance(text, bytes) else text)
+    except UnicodeDecodeError as exc:
+        raise error(f"{what} is not UTF-8 text ({exc.reason}){tail}") from None
+    except json.JSONDecodeError as exc:
+        raise error(f"{what} is not valid JSON ({exc}){tail}") from None
+    except RecursionError:
+        raise error(f"{what} nests deeper than the limit of {MAX_JSON_DEPTH} levels{tail}") from None
+    if json_depth(value) > MAX_JSON_DEPTH:
+        raise error(f"{what} nests deeper than the limit of {MAX_JSON_DEPTH} levels{tail}")
+    return value
 
 
 def read_json_object(path: str | os.PathLike[str], *, what: str, fix: str = "",
@@ -36,19 +84,16 @@ def read_json_object(path: str | os.PathLike[str], *, what: str, fix: str = "",
         The parsed object, a ``dict``.
 
     Raises:
-        error: if the file cannot be read, is not UTF-8 JSON, or holds something other than an object.
+        error: if the file cannot be read, is larger than :data:`MAX_JSON_BYTES` or nested deeper than
+            :data:`MAX_JSON_DEPTH`, is not UTF-8 JSON, or holds something other than an object.
     """
     tail = f"; {fix}" if fix else ""
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        with Path(path).open("rb") as fh:
+            data = fh.read(MAX_JSON_BYTES + 1)  # never more than the limit, whatever the file's size
     except OSError as exc:
         raise error(f"{what} cannot be read ({exc.strerror or exc}){tail}") from None
-    except UnicodeDecodeError as exc:
-        raise error(f"{what} is not UTF-8 text ({exc.reason}){tail}") from None
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise error(f"{what} is not valid JSON ({exc}){tail}") from None
+    value = loads_bounded(data, what=what, fix=fix, error=error)
     if not isinstance(value, dict):
         raise error(f"{what} must hold a JSON object, got {type(value).__name__}{tail}")
     return value

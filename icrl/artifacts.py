@@ -44,7 +44,7 @@ import torch
 from torch import nn
 
 import envs
-from envs.jsonfile import read_json_object
+from envs.jsonfile import loads_bounded, read_json_object
 from icrl.policy import GaussianPolicy, ValueNet
 
 __all__ = [
@@ -240,7 +240,10 @@ def read_safetensors(path: str | os.PathLike[str], hint: str | None = None) -> t
     fix = f"; {hint}" if hint else ""
     if not path.is_file():
         raise ArtifactError(f"artifact {path} does not exist{fix}")
-    data = path.read_bytes()
+    with path.open("rb") as fh:
+        data = fh.read(MAX_WEIGHTS_BYTES + 1)  # never more than the limit, whatever the file's size
+    if len(data) > MAX_WEIGHTS_BYTES:
+        raise ArtifactError(f"{path} is larger than the limit of {MAX_WEIGHTS_BYTES} bytes for a weights file{fix}")
     # A safetensors file is an 8-byte little-endian header length followed by a JSON object; only when that
     # structure is absent do we name the format (the length's first byte may well be 0x80, like a pickle's).
     structured = len(data) >= 9 and data[8:9] == b"{" and int.from_bytes(data[:8], "little") <= len(data) - 8
@@ -258,10 +261,8 @@ def read_safetensors(path: str | os.PathLike[str], hint: str | None = None) -> t
             f"{path} is truncated or not a safetensors file (header length {header_len} > {len(data) - 8} bytes "
             f"available){fix}"
         )
-    try:
-        header = json.loads(data[8 : 8 + header_len].decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ArtifactError(f"{path} has a malformed safetensors header ({exc}){fix}") from None
+    header = loads_bounded(data[8 : 8 + header_len], what=f"{path}'s safetensors header", fix=hint or "",
+                           error=ArtifactError)
     if not isinstance(header, dict):
         raise ArtifactError(f"{path} has a malformed safetensors header (not a JSON object){fix}")
     body = len(data) - 8 - header_len
@@ -420,8 +421,8 @@ def load_artifact(
     weights = weights_path(path, default_stem)
     card_env: str | None = None
     try:  # the card (if readable) tells which env to re-train; only used for the hint
-        card_env = json.loads(card_path(weights).read_text(encoding="utf-8")).get("env")
-    except Exception:
+        card_env = read_json_object(card_path(weights), what="card", error=ArtifactError).get("env")
+    except ArtifactError:
         card_env = None
     if hint is None:
         hint = retrain_hint(card_env if isinstance(card_env, str) else None)
