@@ -65,7 +65,7 @@ ADVERSARY_METHODS: dict[str, tuple[AccessLevel, str, str]] = {
 
 # -- the perturbation -----------------------------------------------------------------------------------------------
 
-def realise(adversary: AdversaryPolicy, obs: Tensor, eps: float, u: Tensor,
+def realise(adversary: AdversaryPolicy, obs: Tensor, eps: float | Tensor, u: Tensor,
             policy: Callable[[Tensor], Tensor] | None) -> Tensor:
     """The perturbed observations an adversary's output ``u`` ∈ [−1, 1]^k stands for (before the projection).
 
@@ -77,7 +77,7 @@ def realise(adversary: AdversaryPolicy, obs: Tensor, eps: float, u: Tensor,
     Args:
         adversary: The adversary (its form and director settings).
         obs: Clean observations ``(B, n)``.
-        eps: ℓ∞ budget.
+        eps: ℓ∞ budget: a number, or one per row as a ``(B, 1)`` tensor.
         u: The adversary's output ``(B, k)``.
         policy: The policy a director's steps are taken on (π_L for L1, π_E for GT); unused for ``"delta"``.
 
@@ -237,6 +237,7 @@ class AdversaryEnv(gym.Env[np.ndarray, np.ndarray]):
         self.action_space = gym.spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)
         self.eps = grid[0]
         self._obs = np.zeros(n, dtype=np.float32)
+        self._held: Tensor | None = None
 
     def _features(self) -> np.ndarray:
         with torch.no_grad():
@@ -245,16 +246,35 @@ class AdversaryEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
+        self._held = None
         self.eps = float(self.eps_grid[int(self.np_random.integers(len(self.eps_grid)))])
         task_seed = None if seed is None else int(seed)
         obs, _ = self.task.reset(seed=task_seed)
         self._obs = np.asarray(obs, dtype=np.float32)
         return self._features(), {"eps": self.eps}
 
+    @staticmethod
+    def perceive(batch: Sequence[AdversaryEnv], actions: np.ndarray) -> Tensor:
+        """What the victims of the envs ``batch`` see after their adversaries' ``actions`` ``(B, k)``: each
+        env's observation perturbed (:func:`realise`) and projected into its own ε-ball, in one batch.
+
+        The envs must share one adversary and one director policy (those of a training run).
+        """
+        first = batch[0]
+        u = torch.as_tensor(np.clip(np.asarray(actions, dtype=np.float32).reshape(len(batch), -1), -1.0, 1.0))
+        obs = torch.as_tensor(np.stack([env._obs for env in batch]))
+        eps = torch.tensor([[env.eps] for env in batch], dtype=torch.float32)
+        return project_linf(realise(first.adversary, obs, eps, u, first.policy).detach(), obs, eps)
+
+    def hold(self, seen: Tensor) -> None:
+        """Use ``seen`` (from :meth:`perceive` over a batch holding this env) as the next step's perturbed
+        observation instead of computing it alone (:class:`_BatchedVecEnv`)."""
+        self._held = seen.reshape(1, -1)
+
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
-        u = torch.as_tensor(np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0)[None])
+        seen = self._held if self._held is not None else self.perceive([self], np.asarray(action)[None])
+        self._held = None
         obs = torch.as_tensor(self._obs[None])
-        seen = project_linf(realise(self.adversary, obs, self.eps, u, self.policy).detach(), obs, self.eps)
         victim_action = self.victim(seen)
         next_obs, _, terminated, truncated, info = self.task.step(victim_action[0])
         next_obs = np.asarray(next_obs, dtype=np.float32)
@@ -270,6 +290,22 @@ class AdversaryEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def close(self) -> None:
         self.task.close()
+
+
+def _batched_vec_env(factories: Sequence[Callable[[], AdversaryEnv]]) -> Any:
+    """SB3's ``DummyVecEnv`` over :class:`AdversaryEnv` s, with the perturbations of a step computed for every env
+    in one batch (:meth:`AdversaryEnv.perceive`): a director's gradient steps are the training's main cost, and
+    batching them over the envs divides it.  The results are those of stepping each env alone."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    class _BatchedVecEnv(DummyVecEnv):
+        def step_wait(self) -> Any:
+            seen = AdversaryEnv.perceive(self.envs, self.actions)
+            for i, env in enumerate(self.envs):
+                env.hold(seen[i])
+            return super().step_wait()
+
+    return _BatchedVecEnv(list(factories))
 
 
 # -- training ------------------------------------------------------------------------------------------------------
@@ -450,7 +486,6 @@ def train_adversary(
         ValueError: for a run folder holding another config, or missing models.
     """
     from stable_baselines3 import PPO  # local: a heavy import, needed only to train
-    from stable_baselines3.common.vec_env import DummyVecEnv
 
     level, reward, _ = ADVERSARY_METHODS[config.method]
     if reward == "psi" and constraint is None:
@@ -491,8 +526,8 @@ def train_adversary(
 
     torch.set_num_threads(1)
     _seed_everything(config.seed)
-    vec = DummyVecEnv([lambda: AdversaryEnv(task(), victim, adversary, config.eps, reward, constraint, policy)
-                       for _ in range(config.num_envs)])
+    vec = _batched_vec_env([lambda: AdversaryEnv(task(), victim, adversary, config.eps, reward, constraint, policy)
+                            for _ in range(config.num_envs)])
     model = PPO("MlpPolicy", vec, learning_rate=config.learning_rate, n_steps=config.n_steps,
                 batch_size=config.batch_size, n_epochs=config.n_epochs, gamma=config.gamma,
                 gae_lambda=config.gae_lambda, ent_coef=config.ent_coef, seed=config.seed, device="cpu", verbose=0,

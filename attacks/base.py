@@ -50,8 +50,10 @@ def check_eps(eps: float) -> float:
     return eps
 
 
-def project_linf(adv: Tensor, obs: Tensor, eps: float) -> Tensor:
+def project_linf(adv: Tensor, obs: Tensor, eps: float | Tensor) -> Tensor:
     """Project ``adv`` onto the ℓ∞ ball of radius ``eps`` around ``obs`` (elementwise clip).
+
+    ``eps`` is a number or a tensor broadcast against ``obs`` (one radius per row as ``(B, 1)``).
 
     This is the only place where the budget is enforced; every attack's output passes through it.
     """
@@ -75,9 +77,9 @@ def eval_mode(modules: Iterable[nn.Module]) -> Iterator[None]:
 def sign_gradient_ascent(
     objective: Callable[[Tensor], Tensor],
     obs: Tensor,
-    eps: float,
+    eps: float | Tensor,
     steps: int,
-    step_size: float,
+    step_size: float | Tensor,
     start_noise: Tensor | None = None,
 ) -> Tensor:
     """Projected sign-gradient ascent on ``objective`` over the ℓ∞ ball around ``obs`` (Algorithm 1's loop).
@@ -90,9 +92,9 @@ def sign_gradient_ascent(
     Args:
         objective: Maps a ``(B, n)`` batch of (perturbed) observations to ``(B,)`` values to maximise.
         obs: Clean observations, ``(B, n)``.
-        eps: ℓ∞ budget.
+        eps: ℓ∞ budget (a number, or ``(B, 1)``: one per row).
         steps: Number of iterations (≥ 0).
-        step_size: Absolute step length per iteration (Algorithm 1 uses κ·ε).
+        step_size: Absolute step length per iteration (Algorithm 1 uses κ·ε); shaped like ``eps``.
         start_noise: Optional noise in [−1, 1], shaped like ``obs``, for a random start.
 
     Returns:

@@ -84,6 +84,32 @@ def test_every_step_of_the_training_env_stays_in_the_ball(form: str) -> None:
     env.close()
 
 
+def test_the_batched_vec_env_steps_as_each_env_alone() -> None:
+    from attacks.adversary import _batched_vec_env
+
+    def make() -> AdversaryEnv:
+        return AdversaryEnv(envs.make(ENV, max_episode_steps=15), _victim(), _adversary("director"), (0.05, 0.1, 0.2),
+                            "cost", policy=_policy(2).mean_action)
+
+    vec = _batched_vec_env([make, make, make])
+    alone = [make() for _ in range(3)]
+    vec.seed(7)
+    batched_obs = vec.reset()
+    single_obs = np.stack([env.reset(seed=7 + i)[0] for i, env in enumerate(alone)])
+    np.testing.assert_array_equal(batched_obs, single_obs)
+    rng = np.random.default_rng(1)
+    for _ in range(40):  # past an episode end: the vec env resets by itself, and so do we
+        actions = rng.uniform(-1, 1, size=(3, M)).astype(np.float32)
+        obs, rewards, dones, _ = vec.step(actions)
+        for i, env in enumerate(alone):
+            o, r, te, tr, _ = env.step(actions[i])
+            if te or tr:
+                o, _ = env.reset()
+            np.testing.assert_array_equal(obs[i], o)
+            assert rewards[i] == r and dones[i] == (te or tr)
+    vec.close()
+
+
 @settings(max_examples=25)
 @given(form=st.sampled_from(["delta", "director"]), eps=st.floats(0.0, 0.2), seed=st.integers(0, 50),
        scale=st.floats(0.01, 100.0))
