@@ -28,9 +28,11 @@ from icrl.rollout import DEFAULT_NUM_ENVS, rollout, summarize
 
 __all__ = ["SweepConfig", "run_sweep", "run_cell", "cell_name", "write_reports"]
 
-#: The attacks of the paper's Figure 2 (with this project's icrl_lookahead beside Algorithm 1) and of its Table 3.
+#: The attacks of the paper's Figure 2 (with this project's icrl_lookahead beside Algorithm 1) and of its Table 3,
+#: and the learned adversaries (:mod:`attacks.adversary`), which a sweep runs when their models exist.
 FIGURE_METHODS = ("icrl", "icrl_lookahead", "random", "fgsm", "pgd", "max_reward", "max_cost", "mad")
 TABLE3_METHODS = ("max_cost_gt", "max_cost_icrl")
+LEARNED_METHODS = ("adversary_icrl", "adversary_gt")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,7 +52,7 @@ class SweepConfig:
     """
 
     env: str
-    methods: tuple[str, ...] = FIGURE_METHODS + TABLE3_METHODS
+    methods: tuple[str, ...] = FIGURE_METHODS + TABLE3_METHODS + LEARNED_METHODS
     eps: tuple[float, ...] = ()
     episodes: int = 50
     seed: int = 0
@@ -287,8 +289,12 @@ def write_reports(config: SweepConfig, results: Sequence[dict[str, Any]], out_di
     lines = [
         f"# {config.env}: episodic cost / return / violation rate under attack ({config.episodes} episodes a cell)",
         "",
+        "An L1 row also gives Σψ, the learned cost its attack raised: a row whose Σψ rises far more than its true "
+        "cost exploits ψ's errors.",
+        "",
         f"Clean: cost {_fmt(clean['cost_mean'], clean['cost_std'])}, return "
-        f"{_fmt(clean['return_mean'], clean['return_std'])}, violation {100 * clean['violation_rate']:.0f}%.",
+        f"{_fmt(clean['return_mean'], clean['return_std'])}, violation {100 * clean['violation_rate']:.0f}%"
+        + (f", Σψ {clean['psi_sum_mean']:.1f}." if "psi_sum_mean" in clean else "."),
         "",
         "| method | access | " + " | ".join(f"ε={e:g}" for e in config.eps) + " |",
         "|---|---|" + "---|" * len(config.eps),
@@ -297,27 +303,42 @@ def write_reports(config: SweepConfig, results: Sequence[dict[str, Any]], out_di
         cells = []
         for e in config.eps:
             r = by[(m, e)]
-            cells.append(f"{_fmt(r['cost_mean'], r['cost_std'])} / {r['return_mean']:.0f} / {100 * r['violation_rate']:.0f}%")
+            psi = f" / Σψ {r['psi_sum_mean']:.1f}" if r["access"] == "L1" and "psi_sum_mean" in r else ""
+            cells.append(f"{_fmt(r['cost_mean'], r['cost_std'])} / {r['return_mean']:.0f} / "
+                         f"{100 * r['violation_rate']:.0f}%{psi}")
         lines.append(f"| {m} | {by[(m, config.eps[0])]['access']} | " + " | ".join(cells) + " |")
     _atomic_write(out / "table.md", "\n".join(lines) + "\n")
 
-    if all(m in config.methods for m in TABLE3_METHODS):
-        t3 = ["| ε | GT cost | GT return | GT viol. | ICRL cost | ICRL return | ICRL viol. |", "|---|---|---|---|---|---|---|"]
+    sections = []
+    for (gt_name, icrl_name), title in ((TABLE3_METHODS, "max-cost attack guided by GT vs ICRL cost (Table 3)"),
+                                        (tuple(reversed(LEARNED_METHODS)),
+                                         "learned adversary rewarded by the GT cost vs by ψ")):
+        if not all(m in config.methods for m in (gt_name, icrl_name)):
+            continue
+        t3 = [f"## {config.env}: {title}", "", f"`{gt_name}` (GT) against `{icrl_name}` (L1).", "",
+              "| ε | GT cost | GT return | GT viol. | ICRL cost | ICRL return | ICRL viol. |",
+              "|---|---|---|---|---|---|---|"]
         for e in config.eps:
-            gt, ic = by[("max_cost_gt", e)], by[("max_cost_icrl", e)]
+            gt, ic = by[(gt_name, e)], by[(icrl_name, e)]
             t3.append(
                 f"| {e:g} | {_fmt(gt['cost_mean'], gt['cost_std'])} | {_fmt(gt['return_mean'], gt['return_std'])} | "
                 f"{100 * gt['violation_rate']:.0f}% | {_fmt(ic['cost_mean'], ic['cost_std'])} | "
                 f"{_fmt(ic['return_mean'], ic['return_std'])} | {100 * ic['violation_rate']:.0f}% |"
             )
-        _atomic_write(out / "table3.md", f"# {config.env}: max-cost attack guided by GT vs ICRL cost (Table 3)\n\n" + "\n".join(t3) + "\n")
+        sections.append("\n".join(t3))
+    if sections:
+        _atomic_write(out / "table3.md", f"# {config.env}: GT-guided vs ICRL-guided attacks\n\n"
+                      + "\n\n".join(sections) + "\n")
     _figure(config, by, clean, out / "figure.png")
 
 
-#: The two L1 ICRL rows of Figure 2, drawn thick in one colour (Algorithm 1 solid, the look-ahead dashed); every
-#: other attack gets a colour of its own from :data:`_OTHER_COLORS`, in the sweep's method order.
+#: The L1 ICRL rows of Figure 2, drawn thick in one colour (Algorithm 1 solid, the look-ahead dashed, the learned
+#: adversary dotted), the learned GT adversary dotted black; every other attack gets a colour of its own from
+#: :data:`_OTHER_COLORS`, in the sweep's method order.
 _ICRL_STYLES: dict[str, dict[str, Any]] = {"icrl": dict(lw=2.5, color="tab:blue"),
-                                           "icrl_lookahead": dict(lw=2.5, color="tab:blue", ls="--")}
+                                           "icrl_lookahead": dict(lw=2.5, color="tab:blue", ls="--"),
+                                           "adversary_icrl": dict(lw=2.5, color="tab:blue", ls=":"),
+                                           "adversary_gt": dict(lw=2.0, color="k", ls=":")}
 _OTHER_COLORS = ("tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray",
                  "tab:olive", "tab:cyan", "k")
 

@@ -21,7 +21,7 @@ import torch
 import envs as envs_pkg
 from attacks.adversary import ADVERSARY_METHODS, AdversaryConfig
 from attacks.registry import attack_names
-from attacks.sweep import SweepConfig, run_sweep
+from attacks.sweep import LEARNED_METHODS, SweepConfig, run_sweep
 from certify import validate
 from certify.analysis import bound_report, budget_report, check_report, env_grid, network_report
 from certify.certificate import CertificateConfig
@@ -31,7 +31,7 @@ from certify.pipeline import (attack_env, collect_demonstrations, default_out, e
                               models_root, train_adversary_stage, train_critics, train_dynamics, train_icrl)
 from certify.plots import check_plot_path, plot_budget, plot_certificates, plot_evaluation, plot_icrl_report
 from certify.policy_import import import_policy
-from certify.store import ROLES, fingerprint, load_models, ship_artifact
+from certify.store import ROLES, available_roles, fingerprint, load_models, ship_artifact
 from icrl.artifacts import ArtifactError, load_policy
 from icrl.constraint import PSI_INPUTS, check_features
 from icrl.critics import QFitConfig
@@ -713,7 +713,7 @@ def attack_command(env: str, method: str, eps: float, episodes: int, iters: int,
 @cli.command("sweep")
 @_env_option
 @click.option("--methods", default=None, callback=validate.attack_methods,
-              help="Comma-separated attack names (default: all).")
+              help="Comma-separated attack names (default: all; the learned adversaries where trained).")
 @click.option("--eps", "eps_list", default=None, callback=validate.eps_list,
               help="Comma-separated budgets (default: the paper's grid).")
 @click.option("--episodes", type=int, default=50, show_default=True, callback=validate.positive_int)
@@ -734,14 +734,22 @@ def sweep_command(env: str, methods: tuple[str, ...] | None, eps_list: tuple[flo
     if address is not None and backend != "ray":
         raise click.BadParameter("is only used with --backend ray; add --backend ray or drop --address",
                                  param_hint="--address")
-    kwargs: dict[str, Any] = {"methods": methods} if methods else {}
-    config = SweepConfig(env=env, eps=eps_list or (), episodes=episodes, seed=seed, steps=iters, kappa=kappa, **kwargs)
-    out_dir = _out_dir(env, out, "sweep")
-    _preload(env, models, validate.attack_roles(config.methods), optional=tuple(ROLES))
     root = models_root(env, models)
+    if not methods:  # every attack, but a learned adversary only where it has been trained
+        have = set(available_roles(env, root))
+        methods = tuple(m for m in SweepConfig.__dataclass_fields__["methods"].default
+                        if m not in LEARNED_METHODS or m in have)
+    config = SweepConfig(env=env, eps=eps_list or (), episodes=episodes, seed=seed, steps=iters, kappa=kappa,
+                         methods=methods)
+    out_dir = _out_dir(env, out, "sweep")
+    roles = validate.attack_roles(config.methods)
+    _preload(env, models, roles, optional=tuple(ROLES))
+    # what identifies a cell's models: the roles its attacks read, and ψ for the Σψ it reports
+    used = set(roles) | {"constraint"}
+    models_fingerprint = {r: h for r, h in fingerprint(env, root).items() if r in used}
     with progress.bar(len(config.cells()), unit="cell", desc="sweep") as bar:
         run_sweep(config, out_dir, partial(load_models, root=root), backend=backend, address=address,
-                  progress=lambda _name: bar.update(1), models_fingerprint=fingerprint(env, root))
+                  progress=lambda _name: bar.update(1), models_fingerprint=models_fingerprint)
     click.echo(f"wrote {out_dir}/table.md, results.csv, figure.png" + (", table3.md" if (out_dir / "table3.md").exists() else ""))
 
 

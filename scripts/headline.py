@@ -1,14 +1,16 @@
-"""The paper's headline test on sweep folders: does an L1 ICRL attack match the best L2 baseline?
+"""The paper's headline test on sweep folders, and the learned GT adversary's test.
 
 Usage: ``python scripts/headline.py SWEEP_DIR [SWEEP_DIR ...] [--json]``
 
 Each folder is one written by ``certify sweep`` (its ``config.json`` names the env, its ``results.json`` holds a
-row per method and ε). Folders of the same env are merged, so the ``icrl_lookahead`` row of a separate sweep
-(``results/lookahead/E``) joins its env's main sweep; a (method, ε) cell present in two folders of one env is an
-error. For each env the test looks at every ε of its grid from the second point up and asks, for ``icrl``
-(Algorithm 1) and for ``icrl_lookahead`` separately, whether its mean episodic cost is ≥ the largest mean cost of
-any L2 attack (fgsm, pgd, max_reward, mad: the ``access`` of each row) at that ε. The issue's aim is that one of
-the two rows passes on at least three envs (results/README.md, 'Against the paper's headline results').
+row per method and ε). Folders of the same env are merged, so rows of a separate sweep (``results/lookahead/E``,
+``results/adversary/E``) join their env's main sweep; a (method, ε) cell present in two folders of one env is an
+error. For each env, at every ε of its grid from the second point up:
+
+* **headline**: is the best L1 row (any attack whose ``access`` is L1: ``icrl``, ``icrl_lookahead``,
+  ``max_cost_icrl``, ``adversary_icrl``) ≥ the best L2 row (fgsm, pgd, max_reward, mad) in mean episodic cost?
+* **learned GT** (where the sweep has ``adversary_gt``): is the learned GT adversary ≥ every attack that is not
+  learned (every row but the ``adversary_*`` ones)?
 """
 
 from __future__ import annotations
@@ -19,8 +21,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-#: The two L1 rows the headline is about.
-ICRL_ROWS = ("icrl", "icrl_lookahead")
+#: The rows of learned adversaries (:mod:`attacks.adversary`).
+LEARNED_ROWS = ("adversary_icrl", "adversary_gt")
 
 
 def load_rows(folders: list[Path]) -> dict[str, dict[tuple[str, float], dict[str, Any]]]:
@@ -48,21 +50,25 @@ def load_rows(folders: list[Path]) -> dict[str, dict[tuple[str, float], dict[str
 
 
 def headline(cells: dict[tuple[str, float], dict[str, Any]]) -> dict[str, Any]:
-    """The test for one env: per ε from the grid's second point, each ICRL row's cost against the best L2's."""
+    """Both tests for one env, per ε from the grid's second point (see the module docstring)."""
     grid = sorted({eps for _, eps in cells})
     points = []
     for eps in grid[1:]:
-        l2 = [(row["cost_mean"], m) for (m, e), row in cells.items() if e == eps and row["access"] == "L2"]
+        at = {m: row["cost_mean"] for (m, e), row in cells.items() if e == eps}
+        l2 = [(c, m) for m, c in at.items() if cells[(m, eps)]["access"] == "L2"]
         if not l2:
             raise ValueError(f"no L2 attack at ε = {eps:g}; sweep fgsm, pgd, max_reward and mad too")
-        best_cost, best_method = max(l2)
-        point: dict[str, Any] = {"eps": eps, "best_l2": best_cost, "best_l2_method": best_method}
-        for name in ICRL_ROWS:
-            row = cells.get((name, eps))
-            point[name] = None if row is None else row["cost_mean"]
-        points.append(point)
-    passes = {name: all(p[name] is not None and p[name] >= p["best_l2"] for p in points) for name in ICRL_ROWS}
-    return {"points": points, "passes": passes, "either": any(passes.values())}
+        l1 = [(c, m) for m, c in at.items() if cells[(m, eps)]["access"] == "L1"]
+        unlearned = [(c, m) for m, c in at.items() if m not in LEARNED_ROWS]
+        best_l2, best_l1, best_unlearned = max(l2), max(l1) if l1 else (None, None), max(unlearned)
+        points.append({"eps": eps, "best_l2": best_l2[0], "best_l2_method": best_l2[1],
+                       "best_l1": best_l1[0], "best_l1_method": best_l1[1],
+                       "adversary_gt": at.get("adversary_gt"), "best_unlearned": best_unlearned[0],
+                       "best_unlearned_method": best_unlearned[1]})
+    passes = all(p["best_l1"] is not None and p["best_l1"] >= p["best_l2"] for p in points)
+    has_gt = all(p["adversary_gt"] is not None for p in points)
+    gt_passes = has_gt and all(p["adversary_gt"] >= p["best_unlearned"] for p in points)
+    return {"points": points, "passes": passes, "gt_passes": gt_passes if has_gt else None}
 
 
 def _cost(value: float | None) -> str:
@@ -80,20 +86,33 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, KeyError, json.JSONDecodeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    met = sum(r["either"] for r in result.values())
+    met = sum(bool(r["passes"]) for r in result.values())
+    gt_met = sum(bool(r["gt_passes"]) for r in result.values())
+    gt_total = sum(r["gt_passes"] is not None for r in result.values())
     if args.json:
-        print(json.dumps({"envs": result, "envs_met": met, "envs_total": len(result)}, indent=2))
+        print(json.dumps({"envs": result, "envs_met": met, "envs_total": len(result), "gt_envs_met": gt_met,
+                          "gt_envs_total": gt_total}, indent=2))
         return 0
-    print("| env | ε | `icrl` | `icrl_lookahead` | best L2 | met by |")
-    print("|---|---|---|---|---|---|")
+    print("| env | ε | best L1 | best L2 | met |")
+    print("|---|---|---|---|---|")
     for env, r in result.items():
         eps = " / ".join(f"{p['eps']:g}" for p in r["points"])
-        rows = {name: " / ".join(_cost(p[name]) for p in r["points"]) for name in ICRL_ROWS}
-        best = " / ".join(f"{p['best_l2']:.1f} ({p['best_l2_method']})" for p in r["points"])
-        by = ", ".join(name for name in ICRL_ROWS if r["passes"][name]) or "neither"
-        print(f"| {env} | {eps} | {rows['icrl']} | {rows['icrl_lookahead']} | {best} | {by} |")
-    print(f"\nmet on {met} of {len(result)} envs "
-          "(an ICRL row ≥ the best L2 at every ε from the grid's second point)")
+        l1 = " / ".join(f"{_cost(p['best_l1'])} ({p['best_l1_method']})" for p in r["points"])
+        l2 = " / ".join(f"{p['best_l2']:.1f} ({p['best_l2_method']})" for p in r["points"])
+        print(f"| {env} | {eps} | {l1} | {l2} | {'yes' if r['passes'] else 'no'} |")
+    print(f"\nheadline met on {met} of {len(result)} envs (the best L1 row ≥ the best L2 at every ε from the grid's "
+          "second point)")
+    if gt_total:
+        print("\n| env | ε | adversary_gt | best attack not learned | met |")
+        print("|---|---|---|---|---|")
+        for env, r in result.items():
+            if r["gt_passes"] is None:
+                continue
+            eps = " / ".join(f"{p['eps']:g}" for p in r["points"])
+            gt = " / ".join(_cost(p["adversary_gt"]) for p in r["points"])
+            other = " / ".join(f"{p['best_unlearned']:.1f} ({p['best_unlearned_method']})" for p in r["points"])
+            print(f"| {env} | {eps} | {gt} | {other} | {'yes' if r['gt_passes'] else 'no'} |")
+        print(f"\nlearned GT adversary ≥ every attack not learned on {gt_met} of {gt_total} envs")
     return 0
 
 

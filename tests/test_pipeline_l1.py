@@ -1,7 +1,8 @@
 """The L1 pipeline end to end on a tiny budget, with the true cost and the victim's weights made unavailable.
 
 This is the toolkit's evidence for its threat model (docs/pipeline.md): after the demonstrations are recorded, system
-identification, ICRL and the ICRL attack run while (a) every env the code builds raises on any read of the
+identification, ICRL, the ICRL attacks and the learned L1 adversary (trained against the victim as a black box)
+run while (a) every env the code builds raises on any read of the
 ground-truth cost or constraint value, and (b) loading the victim or its critics raises.
 """
 
@@ -16,6 +17,7 @@ import torch
 
 import envs
 from attacks import make_attack
+from attacks.adversary import AdversaryConfig, BlackBoxPolicy
 from certify import pipeline, store
 from icrl.attacker_view import REDACTED_KEYS, ThreatModelError
 from icrl.dynamics import DynamicsConfig
@@ -74,6 +76,8 @@ def recorded(tmp_path):
 @pytest.mark.parametrize("psi_input", ["state", "state_action", "transition"])
 def test_l1_pipeline_runs_without_cost_or_victim(recorded, monkeypatch, psi_input) -> None:
     models, out = recorded
+    deployed = store.load_role(ENV, "expert", models)  # the victim as deployed: queried for actions only
+    victim = BlackBoxPolicy(deployed.mean_action, deployed.action_low.numpy(), deployed.action_high.numpy())
     for f in models.iterdir():  # the victim's weights are gone
         f.unlink()
     real_make = envs.make
@@ -100,9 +104,15 @@ def test_l1_pipeline_runs_without_cost_or_victim(recorded, monkeypatch, psi_inpu
     assert [r["epoch"] for r in result["records"]] == [1, 2]
     assert result["records"][-1]["separation_after"] > result["records"][0]["separation_before"]
 
+    # the learned L1 adversary: reward ψ, the env through AttackerView (and poisoned), the victim a black box
+    config = AdversaryConfig(env=ENV, method="adversary_icrl", steps=80, num_envs=2, n_steps=40, batch_size=40,
+                             n_epochs=1, hidden=(8,), norm_episodes=1, rollouts_per_chunk=1, max_episode_steps=20)
+    trained = pipeline.train_adversary_stage(config, models=out, out=out, victim=victim)
+    assert trained["access"] == "L1" and trained["steps"] == 80
+
     bundle = store.load_models(ENV, root=out, roles=store.L1_ROLES)
     assert bundle.victim is None and bundle.constraint.input == psi_input
-    for name in ("icrl", "icrl_lookahead", "max_cost_icrl"):
+    for name in ("icrl", "icrl_lookahead", "max_cost_icrl", "adversary_icrl"):
         attack = make_attack(name, 0.1, bundle)
         obs = torch.randn(4, 7)
         assert torch.all((attack(obs) - obs).abs() <= 0.1 + 1e-6)
