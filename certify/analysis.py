@@ -31,9 +31,10 @@ import numpy as np
 import torch
 
 import envs
+from attacks.adversary import GTAdversaryAttack
 from attacks.methods import ICRLAttack
 from certify import store
-from certify.bridge import bridged_certificate, collect_calibration, initial_states, measure_bridge
+from certify.bridge import bridged_certificate, collect_calibration, initial_states, measure_bridge, replay
 from certify.certificate import CertificateConfig, certify_loop, check_target, eps_found, found_rise
 from certify.certifier import Certifier, LemmaCertifier, PropagationCertifier, TrivialCertifier, lipschitz_certifiers
 from certify.conformal import calibrate, one_step_errors
@@ -288,6 +289,10 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
     n = spec.obs_dim
     lemmas = lipschitz_certifiers(consts, n, consts.psi_input)
     propagation, trivial = PropagationCertifier(loop, s0, config), TrivialCertifier(loop, s0)
+    victim = _mean(expert)
+    root = models_root(name, models)
+    env_adversary = store.load_role(name, "adversary_gt", root) if "adversary_gt" in store.available_roles(
+        name, root) else None
     certificates: list[dict[str, Any]] = []
     radius = None
     if bridge_alpha is not None:
@@ -327,11 +332,17 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
             model_seen = max(float(found.max()), o["observed_rise_model_psi"])
             seeds = list(range(seed, seed + episodes))
             attacked = {"sequence": cert.found_deltas, "greedy": o["greedy_deltas"]}
+            if env_adversary is not None and e <= env_adversary.eps_max:  # the learned GT adversary, online
+                online = GTAdversaryAttack(env_adversary, victim, eps=e, seed=seed)
+                attacked["adversary_gt"] = replay(name, loop, seeds, horizon=T, s0=s0, attack=online).deltas
             t0 = time.perf_counter()
             in_env = measure_bridge(name, loop, radius if radius is not None else torch.full((n,), math.inf),
                                     seeds, attacked)
             timings["env_replay"] += time.perf_counter() - t0
-            env_seen = max(o["observed_rise_env_psi"], *(float(v.real_rise.max()) for v in in_env.values()))
+            env_rises = {"algorithm1": o["observed_rise_env_psi"],
+                         **{k: float(v.real_rise.max()) for k, v in in_env.items()}}
+            env_seen = max(env_rises.values())
+            env_by = max(env_rises, key=env_rises.__getitem__)  # which attack found the env's worst case
             for key in ("lemma3_paper", "lemma3_sound"):
                 ans = lemmas[key].rise(threat, T)
                 certificates.append(_row(key, e, T, ans.rise, model_seen, cap, env_seen, equation=ans.details["equation"]))
@@ -351,7 +362,7 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
                                                 f"{config.cap_fraction:.0%} of the cap for every state, so the cap "
                                                 "is the certificate",
                                          held_per_state=per_state_ok, per_state=cert.to_dict()["per_state"]))
-            certificates.append(_row("trivial", e, T, cap, model_seen, cap, env_seen))
+            certificates.append(_row("trivial", e, T, cap, model_seen, cap, env_seen, observed_rise_env_by=env_by))
             if radius is not None:
                 if vacuous_at is not None or bool((cert.propagation >= cert.trivial).all()):
                     certificates.append(_row("propagation_bridged", e, T, None, model_seen, cap, env_seen,

@@ -85,6 +85,7 @@ class Replay:
         errors: the model error s_{t+1} − f̂(s_t, a_t), ``(B, T, n)`` (NaN after the end).
         psi: ψ(s_1) … ψ(s_T), ``(B, T)`` (0 after the end, so that sums are over the steps taken).
         length: the number of steps taken, ``(B,)`` (< T when the env terminated).
+        deltas: the perturbations fed, ``(B, T, n)`` (0 after the end; ``None`` for a clean replay).
     """
 
     states: Tensor
@@ -92,6 +93,7 @@ class Replay:
     errors: Tensor
     psi: Tensor
     length: Tensor
+    deltas: Tensor | None = None
 
     @property
     def psi_sum(self) -> Tensor:
@@ -105,22 +107,31 @@ class Replay:
 
 
 def replay(env: str, loop: ClosedLoop, seeds: Sequence[int], deltas: Tensor | None = None,
-           horizon: int | None = None, s0: Tensor | None = None) -> Replay:
+           horizon: int | None = None, s0: Tensor | None = None,
+           attack: Callable[[Tensor], Tensor] | None = None) -> Replay:
     """Run the victim in the real env from ``reset(seed=i)``, feeding it ``obs_t + δ_t`` at step t.
+
+    The δ_t are a fixed sequence (``deltas``), or chosen online by an ``attack`` that reacts to the real
+    states (a learned adversary, :mod:`attacks.adversary`); either way the replay records them, so that the
+    online ones can be replayed as a fixed sequence afterwards (the env is deterministic given its seed).
 
     Args:
         env: the env name.
         loop: the closed loop (its policy acts; its f̂ gives the recorded model errors; its ψ the cost).
         seeds: one reset seed per episode (B of them).
-        deltas: the perturbation sequences ``(B, T, n)`` (``None``: clean, and ``horizon`` gives T).
+        deltas: the perturbation sequences ``(B, T, n)`` (``None``: clean or online, and ``horizon`` gives T).
         horizon: T when ``deltas`` is ``None``.
         s0: the initial states the perturbations were computed for, ``(B, n)``: checked against the resets.
+        attack: an :class:`attacks.base.Attack` (float32 observations ``(1, n)`` in, perturbed out) choosing
+            δ_t online, projected into its ε-ball in float64; not with ``deltas``.
 
     Raises:
         ValueError: for mismatched shapes, or a reset that does not give ``s0``.
     """
     name = envs.get_spec(env).name
     B = len(seeds)
+    if deltas is not None and attack is not None:
+        raise ValueError("pass fixed deltas or an online attack, not both")
     if deltas is not None:
         deltas = torch.as_tensor(deltas, dtype=torch.float64)
         if deltas.ndim != 3 or deltas.shape[0] != B or deltas.shape[2] != loop.state_dim:
@@ -133,6 +144,7 @@ def replay(env: str, loop: ClosedLoop, seeds: Sequence[int], deltas: Tensor | No
     n, m = loop.state_dim, loop.action_dim
     states = torch.full((B, T + 1, n), math.nan, dtype=torch.float64)
     actions = torch.full((B, T, m), math.nan, dtype=torch.float64)
+    fed = torch.zeros(B, T, n, dtype=torch.float64)
     length = torch.zeros(B, dtype=torch.long)
     with contextlib.closing(envs.make(name, max_episode_steps=T)) as e:
         low = np.asarray(e.action_space.low, dtype=np.float32)
@@ -145,7 +157,14 @@ def replay(env: str, loop: ClosedLoop, seeds: Sequence[int], deltas: Tensor | No
                                  "computed for; pass the same seeds as for the model rollout")
             states[b, 0] = s
             for t in range(T):
-                seen = s if deltas is None else s + deltas[b, t]
+                if attack is not None:
+                    radius = float(getattr(attack, "eps"))
+                    with torch.no_grad():
+                        moved = attack(s[None].to(torch.float32))[0].to(torch.float64) - s
+                    fed[b, t] = moved.clamp(-radius, radius)
+                elif deltas is not None:
+                    fed[b, t] = deltas[b, t]
+                seen = s + fed[b, t]
                 with torch.no_grad():
                     a = loop.action(seen[None])[0]
                 a32 = np.clip(a.numpy().astype(np.float32), low, high)
@@ -166,7 +185,8 @@ def replay(env: str, loop: ClosedLoop, seeds: Sequence[int], deltas: Tensor | No
         errors[idx] = one_step_errors(loop, s_t, a_t, s_next)
         with torch.no_grad():
             psi[idx] = loop.cost(s_t, a_t, s_next)
-    return Replay(states=states, actions=actions, errors=errors, psi=psi, length=length)
+    return Replay(states=states, actions=actions, errors=errors, psi=psi, length=length,
+                  deltas=None if deltas is None and attack is None else fed)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

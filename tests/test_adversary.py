@@ -233,3 +233,20 @@ def test_a_trained_adversary_runs_in_the_rollout_within_the_ball(tmp_path) -> No
     episodes = rollout(ENV, _policy(0).mean_action, episodes=2, attack=attack, env_kwargs={"max_episode_steps": 20})
     assert all(0 < r.max_perturbation <= 0.05 + 1e-7 for r in episodes)
     assert result["steps"] == 160 and len(result["curve"]) == 2
+
+
+def test_an_online_adversary_in_the_bridge_replays_as_its_recorded_sequence() -> None:
+    from certify import store
+    from certify.bridge import replay
+    from certify.closed_loop import ClosedLoop
+
+    expert, dyn, psi = (store.load_role(ENV, r) for r in ("expert", "dynamics", "constraint"))
+    loop = ClosedLoop.from_models(expert, dyn, psi)
+    attack = GTAdversaryAttack(_adversary("director"), expert.mean_action, eps=0.1)
+    online = replay(ENV, loop, [0, 1, 2], horizon=12, attack=attack)
+    assert online.deltas is not None and float(online.deltas.abs().max()) <= 0.1
+    assert float(online.deltas.abs().max()) > 0.09  # the director's sign steps reach the ball's faces
+    again = replay(ENV, loop, [0, 1, 2], deltas=online.deltas)
+    assert torch.equal(again.states, online.states) and torch.equal(again.psi, online.psi)
+    clean = replay(ENV, loop, [0, 1, 2], horizon=12)
+    assert clean.deltas is None and not torch.equal(clean.states, online.states)
