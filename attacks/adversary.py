@@ -40,7 +40,7 @@ import random
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -53,13 +53,22 @@ from icrl.attacker_view import AttackerView
 from icrl.constraint import transition_cost
 from icrl.policy import ADVERSARY_FORMS, AdversaryPolicy, robust_std
 
-__all__ = ["ADVERSARY_METHODS", "AdversaryConfig", "AdversaryEnv", "BlackBoxPolicy", "ICRLAdversaryAttack",
+__all__ = ["ADVERSARY_METHODS", "AdversaryMethod", "AdversaryConfig", "AdversaryEnv", "BlackBoxPolicy", "ICRLAdversaryAttack",
            "GTAdversaryAttack", "realise", "train_adversary", "observation_statistics"]
 
-#: The learned adversaries: method → (access level, reward, the policy a director's steps are taken on).
-ADVERSARY_METHODS: dict[str, tuple[AccessLevel, str, str]] = {
-    "adversary_icrl": (AccessLevel.L1, "psi", "learner"),
-    "adversary_gt": (AccessLevel.GT, "cost", "victim"),
+class AdversaryMethod(NamedTuple):
+    """One learned adversary: its access level, its reward (``"psi"`` or ``"cost"``), and the model role whose
+    policy a director's gradient steps are taken on."""
+
+    access: AccessLevel
+    reward: str
+    director_role: str
+
+
+#: The learned adversaries, by method name.
+ADVERSARY_METHODS: dict[str, AdversaryMethod] = {
+    "adversary_icrl": AdversaryMethod(AccessLevel.L1, "psi", "learner"),
+    "adversary_gt": AdversaryMethod(AccessLevel.GT, "cost", "expert"),
 }
 
 
@@ -397,7 +406,7 @@ class AdversaryConfig:
     @property
     def reward(self) -> str:
         """``"psi"`` or ``"cost"``."""
-        return ADVERSARY_METHODS[self.method][1]
+        return ADVERSARY_METHODS[self.method].reward
 
     def env_kwargs(self) -> dict[str, Any]:
         """Constructor arguments of the task env."""
@@ -487,7 +496,7 @@ def train_adversary(
     """
     from stable_baselines3 import PPO  # local: a heavy import, needed only to train
 
-    level, reward, _ = ADVERSARY_METHODS[config.method]
+    level, reward = ADVERSARY_METHODS[config.method].access, config.reward
     if reward == "psi" and constraint is None:
         raise ValueError("adversary_icrl's reward is ψ; produce it with `certify train icrl --env E`")
     if config.form == "director" and policy is None:
@@ -578,8 +587,6 @@ def train_adversary(
     finally:
         vec.close()
     wall = wall_before + time.perf_counter() - t0
-    if state is not None and start_chunk >= config.chunks:
-        model.policy.load_state_dict(state["policy"])
     steps = config.chunks * config.chunk_steps
     return {"adversary": _export(model, adversary), "curve": curve, "wall_time_s": wall, "steps": steps,
             "steps_per_s": steps / wall if wall > 0 else math.nan}

@@ -618,9 +618,9 @@ def train_adversary_command(env: str, method: str, form: str, steps: int | None,
                             out: str | None) -> None:
     """A learned adversary (SB3 PPO; resumes from <out>/<method>_run if interrupted), saved as <out>/<method>."""
     out_dir = _out_dir(env, out)
-    level, reward, realiser = ADVERSARY_METHODS[method]
-    needed = ("expert",) + (("constraint",) if reward == "psi" else ()) + \
-        ((("learner",) if realiser == "learner" else ()) if form == "director" else ())
+    row = ADVERSARY_METHODS[method]
+    needed = tuple(dict.fromkeys(("expert",) + (("constraint",) if row.reward == "psi" else ())
+                                 + ((row.director_role,) if form == "director" else ())))
     _preload(env, models, needed)
     default_steps = 300_000 if envs_pkg.get_spec(env).profile.max_episode_steps >= 1000 else 200_000
     n_steps = min(1000, envs_pkg.get_spec(env).profile.max_episode_steps * 4)
@@ -636,7 +636,7 @@ def train_adversary_command(env: str, method: str, form: str, steps: int | None,
     if as_json:
         _emit_json(result)
     else:
-        click.echo(f"wrote {result['path']}: {level.value} adversary ({form}), {result['steps']} steps in "
+        click.echo(f"wrote {result['path']}: {row.access.value} adversary ({form}), {result['steps']} steps in "
                    f"{result['wall_time_s']:.0f} s ({result['steps_per_s']:.0f} steps/s), last mean episode reward "
                    f"{result['reward_curve'][-1]['episode_reward_mean']:.2f}")
 

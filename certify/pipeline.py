@@ -436,19 +436,18 @@ def train_adversary_stage(config: AdversaryConfig, models: str | Path | None = N
     name = config.env
     root = models_root(name, models)
     out_dir = Path(out) if out is not None else default_out(name)
-    level, _, realiser = ADVERSARY_METHODS[config.method]
+    method = ADVERSARY_METHODS[config.method]
     if victim is None:
         deployed = store.load_role(name, "expert", root)
         victim = BlackBoxPolicy(deployed.mean_action, deployed.action_low.numpy(), deployed.action_high.numpy())
     constraint = store.load_role(name, "constraint", root) if config.reward == "psi" else None
     policy: Callable[[torch.Tensor], torch.Tensor] | None = None
     if config.form == "director":
-        source = store.load_role(name, "learner" if realiser == "learner" else "expert", root)
-        policy = source.mean_action
+        policy = store.load_role(name, method.director_role, root).mean_action
     result = train_adversary(config, victim, out_dir / f"{config.method}_run", constraint=constraint, policy=policy,
                              resume=resume, progress=progress_log)
     metrics = {"steps": result["steps"], "wall_time_s": result["wall_time_s"], "steps_per_s": result["steps_per_s"],
-               "reward_curve": result["curve"], "access": level.value}
+               "reward_curve": result["curve"], "access": method.access.value}
     path = store.save_role(result["adversary"], name, config.method, root=out_dir, command=_command(),
                            seed=config.seed, wall_time_s=result["wall_time_s"], steps=result["steps"],
                            metrics=metrics, config=config.to_dict())

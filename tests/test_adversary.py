@@ -250,3 +250,22 @@ def test_an_online_adversary_in_the_bridge_replays_as_its_recorded_sequence() ->
     assert torch.equal(again.states, online.states) and torch.equal(again.psi, online.psi)
     clean = replay(ENV, loop, [0, 1, 2], horizon=12)
     assert clean.deltas is None and not torch.equal(clean.states, online.states)
+
+
+def test_the_command_names_what_is_missing_and_writes_nothing(tmp_path) -> None:
+    from click.testing import CliRunner
+
+    from certify import store
+    from certify.cli import cli
+
+    models = tmp_path / "models"
+    store.save_role(_policy(0), ENV, "expert", root=models)  # a victim, but no ψ and no π_L
+    out = tmp_path / "out"
+    result = CliRunner().invoke(cli, ["train", "adversary", "--env", ENV, "--method", "adversary_icrl",
+                                      "--models", str(models), "--out", str(out)])
+    assert result.exit_code == 2
+    assert "certify train icrl --env ball_run" in result.output and "Traceback" not in result.output
+    assert not out.exists() or not any(out.rglob("*.safetensors"))
+    result = CliRunner().invoke(cli, ["train", "adversary", "--env", ENV, "--method", "adversary_gt",
+                                      "--eps", "0,0.1", "--models", str(models), "--out", str(out)])
+    assert result.exit_code == 2 and "budgets > 0" in result.output
