@@ -138,6 +138,16 @@ def _check_members(archive: zipfile.ZipFile, path: Path) -> None:
                                     "archive is not a policy saved by model.save() / torch.save / np.savez")
 
 
+def _check_zip(archive: zipfile.ZipFile, path: Path) -> None:
+    """A zip's members are within their limits (:func:`_check_members`) and match their stored CRC-32 checksums
+    (torch does not check those of a ``.pt``, so a flipped bit in a tensor would otherwise load)."""
+    _check_members(archive, path)
+    bad = archive.testzip()
+    if bad is not None:
+        raise ImportPolicyError(f"{path}: zip member {bad!r} does not match its checksum (CRC-32); the file is corrupt: "
+                                "copy it again, or save it again")
+
+
 def _read_member(archive: zipfile.ZipFile, name: str, path: Path) -> bytes:
     """A zip member's bytes, read in chunks and never more than its limit (whatever its header declares)."""
     limit = _MAX_MEMBER_BYTES.get(name, MAX_SOURCE_BYTES)
@@ -419,6 +429,14 @@ def _read_sb3_zip(path: Path) -> tuple[dict[str, Any], dict[str, torch.Tensor], 
         raise _not_a_zip(path, exc) from None
     data = loads_bounded(data_bytes, what=f"{path}: its 'data' entry", fix="re-save the model with Stable-Baselines3 2.x",
                          error=ImportPolicyError)
+    inner = io.BytesIO(policy_bytes)
+    if zipfile.is_zipfile(inner):  # torch.save's zip format (a legacy pickle-framed file has no checksums)
+        try:
+            with zipfile.ZipFile(inner) as archive:
+                _check_zip(archive, Path(f"{path}: policy.pth"))
+        except _ZIP_ERRORS as exc:
+            raise ImportPolicyError(f"{path}: policy.pth is a truncated or corrupt zip ({type(exc).__name__}: {exc}); "
+                                    "re-save the model with model.save()") from None
     try:
         state = torch.load(io.BytesIO(policy_bytes), map_location="cpu", weights_only=True)
     except Exception as exc:  # torch's restricted unpickler refuses anything but tensors and plain containers
@@ -574,7 +592,7 @@ def _read_state_dict(path: Path) -> dict[str, torch.Tensor]:
     if zipfile.is_zipfile(path):  # torch.save's zip format: its members are bounded before torch reads them
         try:
             with zipfile.ZipFile(path) as archive:
-                _check_members(archive, path)
+                _check_zip(archive, path)
         except _ZIP_ERRORS as exc:
             raise _not_a_zip(path, exc) from None
     try:

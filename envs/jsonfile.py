@@ -21,13 +21,32 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-__all__ = ["read_json_object", "loads_bounded", "json_depth", "refuse_unknown_fields", "MAX_JSON_BYTES",
+__all__ = ["read_json_object", "read_capped", "loads_bounded", "json_depth", "refuse_unknown_fields", "MAX_JSON_BYTES",
            "MAX_JSON_DEPTH"]
 
 #: The largest hand-written JSON file read (model cards are about 10 kB).
 MAX_JSON_BYTES = 16 * 1024 * 1024
 #: The deepest nesting of objects and lists accepted (model cards nest 6 levels).
 MAX_JSON_DEPTH = 64
+
+
+def read_capped(path: str | os.PathLike[str], limit: int) -> bytes | None:
+    """The bytes of ``path``, or ``None`` if it holds more than ``limit`` bytes; never more than that is read or
+    allocated, whatever the file claims or grows to while it is read.
+
+    Raises:
+        OSError: if the file cannot be read.
+    """
+    with Path(path).open("rb") as fh:
+        if os.fstat(fh.fileno()).st_size > limit:
+            return None
+        chunks, total = [], 0
+        while chunk := fh.read(min(1 << 20, limit + 1 - total) or 1):
+            chunks.append(chunk)
+            total += len(chunk)
+            if total > limit:
+                return None
+    return b"".join(chunks)
 
 
 def json_depth(value: Any) -> int:
@@ -89,10 +108,11 @@ def read_json_object(path: str | os.PathLike[str], *, what: str, fix: str = "",
     """
     tail = f"; {fix}" if fix else ""
     try:
-        with Path(path).open("rb") as fh:
-            data = fh.read(MAX_JSON_BYTES + 1)  # never more than the limit, whatever the file's size
+        data = read_capped(path, MAX_JSON_BYTES)
     except OSError as exc:
         raise error(f"{what} cannot be read ({exc.strerror or exc}){tail}") from None
+    if data is None:
+        raise error(f"{what} is larger than the limit of {MAX_JSON_BYTES} bytes for a JSON file{tail}")
     value = loads_bounded(data, what=what, fix=fix, error=error)
     if not isinstance(value, dict):
         raise error(f"{what} must hold a JSON object, got {type(value).__name__}{tail}")

@@ -44,7 +44,7 @@ import torch
 from torch import nn
 
 import envs
-from envs.jsonfile import loads_bounded, read_json_object
+from envs.jsonfile import loads_bounded, read_capped, read_json_object
 from icrl.policy import GaussianPolicy, ValueNet
 
 __all__ = [
@@ -240,9 +240,8 @@ def read_safetensors(path: str | os.PathLike[str], hint: str | None = None) -> t
     fix = f"; {hint}" if hint else ""
     if not path.is_file():
         raise ArtifactError(f"artifact {path} does not exist{fix}")
-    with path.open("rb") as fh:
-        data = fh.read(MAX_WEIGHTS_BYTES + 1)  # never more than the limit, whatever the file's size
-    if len(data) > MAX_WEIGHTS_BYTES:
+    data = read_capped(path, MAX_WEIGHTS_BYTES)
+    if data is None:
         raise ArtifactError(f"{path} is larger than the limit of {MAX_WEIGHTS_BYTES} bytes for a weights file{fix}")
     # A safetensors file is an 8-byte little-endian header length followed by a JSON object; only when that
     # structure is absent do we name the format (the length's first byte may well be 0x80, like a pickle's).
@@ -393,6 +392,11 @@ def read_card(path: str | os.PathLike[str], hint: str | None = None) -> dict[str
     missing = [k for k in _REQUIRED_CARD_KEYS if k not in card]
     if missing:
         raise ArtifactError(f"the card {card_file} lacks {', '.join(missing)}{fix}")
+    types = {"kind": str, "env": str, "architecture": dict, "tensors": dict, "sha256": str}
+    wrong = [k for k, t in types.items() if not isinstance(card[k], t)]
+    if wrong:
+        raise ArtifactError(f"the card {card_file} has a malformed {wrong[0]!r} (a {type(card[wrong[0]]).__name__}, "
+                            f"expected a {types[wrong[0]].__name__}){fix}")
     if card["format"] != FORMAT or card["format_version"] != FORMAT_VERSION:
         raise ArtifactError(
             f"the card {card_file} is format {card['format']!r} v{card['format_version']}, expected {FORMAT!r} "
@@ -465,9 +469,18 @@ def build_in_file_dtype(factory: Callable[[], nn.Module], tensors: Mapping[str, 
 
     The module's parameters and buffers then have the dtypes the file was written with, whatever the
     caller's default dtype (e.g. after ``torch.set_default_dtype(torch.float64)``); buffers a module
-    creates with an explicit dtype keep it.
+    creates with an explicit dtype keep it. The module is first built on torch's ``meta`` device (no memory),
+    and only built for real if it holds no more numbers than ``tensors``.
+
+    Raises:
+        ValueError: if the module described is larger than the file's tensors.
     """
     with _default_dtype(file_dtype(tensors, prefix)):
+        with torch.device("meta"):  # first without memory: a card may describe a network far larger than its file
+            sizes = [v.numel() for v in factory().state_dict().values()]
+        held = sum(v.numel() for k, v in tensors.items() if k.startswith(prefix))
+        if sum(sizes) > held:
+            raise ValueError(f"it describes a network of {sum(sizes)} numbers, the file holds {held}")
         return factory()
 
 
