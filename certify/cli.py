@@ -606,7 +606,7 @@ def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | N
               help="delta: the RL action is δ itself; director: a direction in the victim's action space, realised "
                    "by sign-gradient steps on π_L (adversary_icrl) or π_E (adversary_gt) (PA-AD).")
 @click.option("--steps", type=int, default=None, callback=validate.positive_int,
-              help="PPO env steps (default: 300000 for the Ant envs, 200000 otherwise).")
+              help="PPO env steps (default: 300000 for envs of 1000-step episodes, as the Ant envs, else 100000).")
 @click.option("--eps", "eps_list", default=None, callback=validate.eps_list,
               help="Budgets an episode draws from (default: the env's grid); the adversary covers them all.")
 @click.option("--num-envs", type=int, default=4, show_default=True, callback=validate.positive_int)
@@ -622,7 +622,7 @@ def train_adversary_command(env: str, method: str, form: str, steps: int | None,
     needed = tuple(dict.fromkeys(("expert",) + (("constraint",) if row.reward == "psi" else ())
                                  + ((row.director_role,) if form == "director" else ())))
     _preload(env, models, needed)
-    default_steps = 300_000 if envs_pkg.get_spec(env).profile.max_episode_steps >= 1000 else 200_000
+    default_steps = 300_000 if envs_pkg.get_spec(env).profile.max_episode_steps >= 1000 else 100_000
     n_steps = min(1000, envs_pkg.get_spec(env).profile.max_episode_steps * 4)
     config = AdversaryConfig(env=env, method=method, form=form, steps=steps or default_steps, eps=eps_list or (),
                              seed=seed, num_envs=num_envs, n_steps=n_steps, batch_size=n_steps * num_envs // 16)
