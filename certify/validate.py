@@ -10,7 +10,8 @@ The rules:
 * seeds: integers in ``[0, MAX_SEED]`` (gymnasium refuses negative seeds; offsets are added to a seed);
 * counts (episodes, env steps ``--steps``, attack iterations ``--iters``, epochs, episode lengths ``--horizon``, the
   attack's look-ahead ``--lookahead``, states): integers ≥ 1 (:func:`positive_int`);
-* ε: a finite number ≥ 0 (:func:`eps_value`); an ε list: one or more of them, comma-separated
+* ε: a finite number from 0 to ``envs.profile.MAX_EPS`` = 1e6 (:func:`eps_value`; above it a float32
+  observation no longer holds the observation beside the perturbation); an ε list: one or more of them, comma-separated
   (:func:`eps_list`: an empty or blank list is an error, not the default grid);
 * real-valued settings: finite, within their range (:func:`finite_float`); η a probability in (0, 1);
 * paths: a ``--models`` folder exists (:func:`models_folder`) and every model file a command reads loads with
@@ -34,6 +35,7 @@ from attacks.registry import ATTACKS, ROLE_OF_FIELD, attack_names
 from certify import store
 from certify.pipeline import load_demonstrations
 from envs.jsonfile import loads_bounded
+from envs.profile import MAX_EPS
 
 __all__ = [
     "MAX_SEED",
@@ -119,8 +121,8 @@ def finite_float(low: float | None = None, high: float | None = None, *, low_ope
     return check
 
 
-#: ε, the ℓ∞ budget of a perturbation.
-eps_value = finite_float(0.0, example="0.05")
+#: ε, the ℓ∞ budget of a perturbation: at most :data:`envs.profile.MAX_EPS` (the one rule, shared with profiles).
+eps_value = finite_float(0.0, MAX_EPS, example="0.05")
 
 
 def parse_eps_list(text: str, param: click.Parameter | None = None, hint: str | None = None) -> tuple[float, ...]:
@@ -140,8 +142,8 @@ def parse_eps_list(text: str, param: click.Parameter | None = None, hint: str | 
             v = float(item)
         except ValueError:
             raise _bad(f"{item!r} is not a number; write the budgets like 0.01,0.05", param, hint) from None
-        if not (math.isfinite(v) and v >= 0):
-            raise _bad(f"every budget must be a finite number >= 0, got {item}", param, hint)
+        if not (math.isfinite(v) and 0 <= v <= MAX_EPS):
+            raise _bad(f"every budget must be a finite number from 0 to {MAX_EPS:g}, got {item}", param, hint)
         values.append(v)
     return tuple(values)
 
