@@ -10,7 +10,7 @@ from certify.store import ROLES, load_models, load_role, role_path, save_role
 from icrl.constraint import ConstraintNet
 from icrl.critics import QCritic
 from icrl.dynamics import DynamicsModel
-from icrl.policy import GaussianPolicy
+from icrl.policy import AdversaryPolicy, GaussianPolicy
 
 ENV = "ball_run"
 N, M = 7, 2
@@ -25,6 +25,8 @@ def _module(role: str) -> torch.nn.Module:
         return QCritic(N, M, (8,))
     if cls == "ConstraintNet":
         return ConstraintNet(N, (8,))
+    if cls == "AdversaryPolicy":
+        return AdversaryPolicy(N, M, "director", eps_max=0.2, hidden=(8,))
     return DynamicsModel(N, M, (8,))
 
 
