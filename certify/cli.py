@@ -824,6 +824,7 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
                   upper_bound: str, strict_sdp: bool, seed: int,
                   models: str | None, as_json: bool) -> None:
     """Certificates of the episodic cost rise, per ε and T, beside the worst rise found (on f̂ and in the env)."""
+    validate.check_horizons(env, horizons)
     if plot_path is not None:
         check_plot_path(plot_path)
     if bridge_alpha is not None and not (0 < bridge_alpha < 1):
@@ -881,6 +882,7 @@ def budget_command(env: str, target_cost: float, horizon: int | None, verify: bo
                    alpha_steps: int, upper_bound: str, strict_sdp: bool, seed: int, models: str | None,
                    as_json: bool) -> None:
     """ε*(C) from each certificate: below ε* the rise of the episodic ψ-cost stays ≤ C."""
+    validate.check_horizons(env, horizon)
     _preload(env, models, _CERTIFIED_ROLES)
     horizon = horizon or _default_horizon(env)
     config = CertificateConfig(alpha_steps=alpha_steps, seed=seed)
@@ -926,6 +928,7 @@ def budget_command(env: str, target_cost: float, horizon: int | None, verify: bo
 def check_command(env: str, eps_list: tuple[float, ...] | None, horizon: int | None, episodes: int, eta: float,
                   upper_bound: str, strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
     """Whether the paper's theorems' conditions hold on the trained models (Theorem 1, Lemmas 1–3)."""
+    validate.check_horizons(env, horizon)
     eps = eps_list or env_grid(env)
     horizon = horizon or _default_horizon(env)
     _preload(env, models, (*_CERTIFIED_ROLES, "learner"))

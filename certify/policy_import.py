@@ -209,6 +209,18 @@ def _vector(value: Any, name: str, where: str, size: int | None = None) -> np.nd
     return arr
 
 
+def _scalar(value: Any, name: str, where: str) -> float:
+    """A single number (a 0-d array or a plain number), or an :class:`ImportPolicyError` naming ``where``."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ImportPolicyError(f"{where}: {name} must be a number, got {value!r:.80}") from None
+    if arr.ndim != 0:
+        raise ImportPolicyError(f"{where}: {name} must be a single number, got an array of shape {list(arr.shape)}; "
+                                f"save it as a scalar (e.g. {name}=float(x))")
+    return float(arr)
+
+
 def _normalization_from_mapping(values: Mapping[str, Any], where: str) -> ObsNormalization:
     """Build an :class:`ObsNormalization` from ``mean``, ``var`` or ``std``, optional ``clip``, ``epsilon``."""
     allowed = {"mean", "var", "std", "clip", "epsilon"}
@@ -219,9 +231,9 @@ def _normalization_from_mapping(values: Mapping[str, Any], where: str) -> ObsNor
         raise ImportPolicyError(f"{where}: needs 'mean' and exactly one of 'var' or 'std' (VecNormalize: "
                                 "mean=vn.obs_rms.mean, var=vn.obs_rms.var)")
     mean = _vector(values["mean"], "mean", where)
-    epsilon = float(np.asarray(values.get("epsilon", 1e-8), dtype=np.float64))
+    epsilon = _scalar(values.get("epsilon", 1e-8), "epsilon", where)
     clip_value = values.get("clip", 10.0)
-    clip = math.inf if clip_value is None else float(np.asarray(clip_value, dtype=np.float64))
+    clip = math.inf if clip_value is None else _scalar(clip_value, "clip", where)
     if not (math.isfinite(epsilon) and epsilon >= 0):
         raise ImportPolicyError(f"{where}: epsilon must be a finite number >= 0, got {epsilon}")
     if not clip > 0:
@@ -261,6 +273,8 @@ def read_obs_normalization(path: str | os.PathLike[str]) -> ObsNormalization:
                 _check_members(archive, p)
             with np.load(p, allow_pickle=False) as npz:
                 values = {k: npz[k] for k in npz.files}
+        except ImportPolicyError:  # a member over its limit: already one line naming it
+            raise
         except _ZIP_ERRORS as exc:
             raise ImportPolicyError(f"{p} is not a readable .npz of plain arrays ({exc}); export it with: "
                                     f"{EXPORT_SNIPPET}") from None
@@ -425,6 +439,8 @@ def _read_sb3_zip(path: Path) -> tuple[dict[str, Any], dict[str, torch.Tensor], 
             policy_bytes = _read_member(archive, "policy.pth", path)
             version = (_read_member(archive, "_stable_baselines3_version", path).decode("utf-8", "replace").strip()
                        if "_stable_baselines3_version" in names else None)
+    except ImportPolicyError:  # a member over its limit: already one line naming it
+        raise
     except _ZIP_ERRORS as exc:
         raise _not_a_zip(path, exc) from None
     data = loads_bounded(data_bytes, what=f"{path}: its 'data' entry", fix="re-save the model with Stable-Baselines3 2.x",
@@ -434,6 +450,8 @@ def _read_sb3_zip(path: Path) -> tuple[dict[str, Any], dict[str, torch.Tensor], 
         try:
             with zipfile.ZipFile(inner) as archive:
                 _check_zip(archive, Path(f"{path}: policy.pth"))
+        except ImportPolicyError:  # a member over its limit: already one line naming it
+            raise
         except _ZIP_ERRORS as exc:
             raise ImportPolicyError(f"{path}: policy.pth is a truncated or corrupt zip ({type(exc).__name__}: {exc}); "
                                     "re-save the model with model.save()") from None
@@ -593,6 +611,8 @@ def _read_state_dict(path: Path) -> dict[str, torch.Tensor]:
         try:
             with zipfile.ZipFile(path) as archive:
                 _check_zip(archive, path)
+        except ImportPolicyError:  # a member over its limit: already one line naming it
+            raise
         except _ZIP_ERRORS as exc:
             raise _not_a_zip(path, exc) from None
     try:

@@ -139,16 +139,16 @@ def load_role(env: str, role: str, root: str | os.PathLike[str] | None = None) -
     cls_name, kind, command = ROLES[role]
     if not path.is_file():
         raise ArtifactError(f"no {role} model for {env!r} at {path}; produce it with `{command.format(env=env)}`")
-    if kind == "gaussian_policy":
-        return load_policy(path, env=env)
     hint = f"re-run `{command.format(env=env)}`"
+    if kind == "gaussian_policy":
+        return load_policy(path, env=env, hint=hint)
     tensors, card = load_artifact(path, kind=kind, hint=hint)
     try:
         module = build_in_file_dtype(lambda: MODULE_CLASSES[cls_name].from_architecture(card["architecture"]), tensors)
     except (KeyError, TypeError, ValueError) as exc:
         raise ArtifactError(f"{path}: the card's architecture is invalid ({exc}); {hint}") from None
     module.load_state_dict(check_layout(module, tensors, path, hint))
-    check_env(card, env, module.obs_dim, path)
+    check_env(card, env, module.obs_dim, path, hint)
     return module.eval()
 
 

@@ -10,6 +10,8 @@ The rules:
 * seeds: integers in ``[0, MAX_SEED]`` (gymnasium refuses negative seeds; offsets are added to a seed);
 * counts (episodes, env steps ``--steps``, attack iterations ``--iters``, epochs, episode lengths ``--horizon``, the
   attack's look-ahead ``--lookahead``, states): integers ≥ 1 (:func:`positive_int`);
+* a certificate's horizon T (``--horizon`` of bound, budget and check): at most the env's episode length, its
+  profile's ``max_episode_steps`` (:func:`check_horizons`, called once the env is resolved);
 * ε: a finite number from 0 to ``envs.profile.MAX_EPS`` = 1e6 (:func:`eps_value`; above it a float32
   observation no longer holds the observation beside the perturbation); an ε list: one or more of them, comma-separated
   (:func:`eps_list`: an empty or blank list is an error, not the default grid);
@@ -31,6 +33,7 @@ from typing import Any
 
 import click
 
+import envs
 from attacks.registry import ATTACKS, ROLE_OF_FIELD, attack_names
 from certify import store
 from certify.pipeline import load_demonstrations
@@ -46,6 +49,8 @@ __all__ = [
     "eps_value",
     "eps_list",
     "parse_eps_list",
+    "horizon_list",
+    "check_horizons",
     "models_folder",
     "out_folder",
     "check_out_folder",
@@ -186,6 +191,32 @@ def horizon_list(_ctx: click.Context | None, param: click.Parameter | None,
         raise _bad(f"must be an integer >= 1 (or a comma-separated list of them), got {value!r}; "
                    "e.g. --horizon 5,10,20", param)
     return values
+
+
+def check_horizons(env: str, horizons: int | Iterable[int] | None, hint: str = "--horizon") -> None:
+    """Certificate horizons T fit in an episode of ``env``: each at most its profile's ``max_episode_steps``.
+
+    A certificate over T steps bounds the cost of an episode's first T steps; past the episode's end there are
+    no steps to certify.  Called by a command once its env is resolved (the limit is the env's).
+
+    Args:
+        env: the env's short name (resolved, so :func:`envs.get_spec` finds it).
+        horizons: one horizon, several, or ``None`` (the command's default, the profile's certificate_horizon,
+            which the profile already keeps within an episode).
+        hint: the option the horizons came from, named in the message.
+
+    Raises:
+        click.BadParameter: naming the option, the longest horizon given, the episode length and the fix.
+    """
+    if horizons is None:
+        return
+    values = (horizons,) if isinstance(horizons, int) else tuple(horizons)
+    limit = envs.get_spec(env).profile.max_episode_steps
+    too_long = [t for t in values if t > limit]
+    if too_long:
+        raise _bad(f"T = {max(too_long)} is longer than an episode of {env} ({limit} steps, its profile's "
+                   f"max_episode_steps); pass a horizon of at most {limit}, e.g. --horizon {min(limit, 20)}",
+                   None, hint)
 
 
 def models_folder(_ctx: click.Context | None, param: click.Parameter | None, value: str | None) -> str | None:

@@ -585,14 +585,29 @@ def check_policy_outputs(policy: GaussianPolicy, where: str, fix: str, error: ty
                     f"±100): its weights or normalisation overflow float32; {fix}")
 
 
-def check_env(card: dict[str, Any], env: str | None, obs_dim: int, weights: Path) -> str:
-    """Check the card's env against ``env`` (if given) and the network's input size against the env's."""
+def check_env(card: dict[str, Any], env: str | None, obs_dim: int, weights: Path, hint: str | None = None) -> str:
+    """Check the card's env against ``env`` (if given) and the network's input size against the env's.
+
+    Args:
+        card: The artifact's card.
+        env: The env the artifact will run on (``None``: the card's).
+        obs_dim: The network's input size.
+        weights: The weights file, named in the messages.
+        hint: How to produce the artifact for ``env``, e.g. "re-run `certify train dynamics --env ball_run`"
+            (:func:`icrl.roles.produced_by` of its role); default: re-train the env's expert.
+
+    Returns:
+        The env's canonical name.
+
+    Raises:
+        ArtifactError: the card names another env, or the network's input size is not the env's.
+    """
     card_env = envs.canonical_name(str(card["env"]))
     target = card_env if env is None else envs.canonical_name(env)
     if env is not None and target != card_env:
         raise ArtifactError(
             f"{weights} was trained on {card_env!r}, not {target!r}; load the artifact of {target!r} or "
-            f"re-run `certify train expert --env {target}`"
+            f"{hint or f're-run `certify train expert --env {target}`'}"
         )
     try:
         env_obs = envs.observation_size(target)
@@ -601,7 +616,7 @@ def check_env(card: dict[str, Any], env: str | None, obs_dim: int, weights: Path
     if env_obs != obs_dim:
         raise ArtifactError(
             f"{weights} takes {obs_dim}-dim observations but env {target!r} has {env_obs}; the env changed since "
-            f"training: {retrain_hint(target)}"
+            f"training: {hint or retrain_hint(target)}"
         )
     return target
 
@@ -624,12 +639,14 @@ def save_policy(policy: nn.Module, path: str | os.PathLike[str], *, env: str, **
     )
 
 
-def load_policy(path: str | os.PathLike[str], *, env: str | None = None) -> Any:
+def load_policy(path: str | os.PathLike[str], *, env: str | None = None, hint: str | None = None) -> Any:
     """Load a policy saved by :func:`save_policy`, after every check (see the module docstring).
 
     Args:
         path: Weights file, card, stem, or directory holding ``policy.safetensors``.
         env: The env it will run on (default: the card's); its observation size must match.
+        hint: How to re-create the file, for error messages (default: re-train the card's env's expert); a
+            role's loader passes the command of its role.
 
     Returns:
         The :class:`icrl.policy.GaussianPolicy`, in eval mode.
@@ -638,14 +655,15 @@ def load_policy(path: str | os.PathLike[str], *, env: str | None = None) -> Any:
         ArtifactError: on any failed check.
     """
     weights = weights_path(path, "policy")
-    tensors, card = load_artifact(weights, kind="gaussian_policy")
-    hint = retrain_hint(str(card["env"]))
+    tensors, card = load_artifact(weights, kind="gaussian_policy", hint=hint)
+    given_hint = hint
+    hint = hint or retrain_hint(str(card["env"]))
     try:
         policy = build_in_file_dtype(lambda: GaussianPolicy.from_architecture(card["architecture"]), tensors)
     except (KeyError, TypeError, ValueError) as exc:
         raise ArtifactError(f"{weights}: the card's architecture is invalid ({exc}); {hint}") from None
     state = check_layout(policy, tensors, weights, hint)
-    check_env(card, env, policy.obs_dim, weights)
+    check_env(card, env, policy.obs_dim, weights, given_hint)
     policy.load_state_dict(state)
     check_policy_outputs(policy, str(weights), hint)
     return policy.eval()

@@ -4,13 +4,21 @@ One table of cases across every command, run in one process with click's runner.
 validation (an option's callback, or the up-front checks of paths and model files), so none of them runs a
 rollout, a solver or a training step; and each must leave the file system as it found it.  The working
 directory is the test's own empty folder, so a command that wrote its default ``runs/<env>`` would be caught.
+
+Hostile inputs are rows too: envs that break the safe-env contract (``tests/hostile_envs.py``: raising in their
+constructor, ``reset`` or ``step``, non-finite observations, rewards or costs), a profile's non-integer episode
+length, JSON files and option values nested past the depth limit, an oversized or truncated zip, an array where a
+normalisation file holds a number, horizons longer than an episode, and models of another env.
 """
 
 from __future__ import annotations
 
+import io
 import shutil
+import zipfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -18,6 +26,10 @@ from certify.store import models_dir
 from certify.cli import cli
 
 ENV = "ball_run"
+#: The module of the contract-breaking envs (``--env tests.hostile_envs:Class``).
+HOSTILE = "tests.hostile_envs"
+#: JSON nested far past ``envs.jsonfile.MAX_JSON_DEPTH`` (a plain ``json.loads`` would end in RecursionError).
+DEEP_JSON = "[" * 100_000 + "]" * 100_000
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +63,35 @@ def folders(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     for suffix in (".safetensors", ".json"):
         (out["no_learner"] / f"learner{suffix}").unlink()
     out["trunc_expert_file"] = out["trunc_expert"] / "expert.safetensors"
+    for role, name in (("dynamics", "foreign_dyn"), ("learner", "foreign_learner")):  # one file of Ball-Circle's
+        out[name] = copy(name)
+        for suffix in (".safetensors", ".json"):
+            shutil.copyfile(models_dir("ball_circle") / f"{role}{suffix}", out[name] / f"{role}{suffix}")
+    out["expert_file"] = out["good"] / "expert.safetensors"
+    out["half_profile"] = root / "half_profile.json"
+    out["half_profile"].write_text('{"max_episode_steps": 20.5}\n')
+    out["deep_json"] = root / "deep.json"
+    out["deep_json"].write_text(DEEP_JSON)
+    out["deep_object"] = root / "deep_object.json"
+    out["deep_object"].write_text('{"mean": ' + '{"a": ' * 200 + "0" + "}" * 201)
+    out["big_zip"] = root / "big.zip"  # a 'data' member inflating past its 16 MiB limit, from a ~20 KiB file
+    out["big_zip"].write_bytes(_zip({"data": b"0" * (17 * 1024 * 1024), "policy.pth": b"x"}))
+    whole = _zip({"data": b'{"policy_class": 1}' * 500, "policy.pth": bytes(range(256)) * 40})
+    out["cut_zip"] = root / "cut.zip"  # an SB3-like zip cut in half
+    out["cut_zip"].write_bytes(whole[: len(whole) // 2])
+    out["array_eps"] = root / "array_eps.npz"  # VecNormalize statistics with epsilon saved as an array
+    np.savez(out["array_eps"], mean=np.zeros(7), var=np.ones(7), epsilon=np.ones(7))
+    out["array_clip"] = root / "array_clip.json"
+    out["array_clip"].write_text('{"mean": [0, 0, 0, 0, 0, 0, 0], "var": [1, 1, 1, 1, 1, 1, 1], "clip": [5, 5]}')
     return out
+
+
+def _zip(members: dict[str, bytes]) -> bytes:
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
+        for name, data in members.items():
+            archive.writestr(name, data)
+    return buffer.getvalue()
 
 
 #: (command line with {folder} placeholders, a phrase the one error line must contain)
@@ -161,6 +201,43 @@ CASES: list[tuple[str, str]] = [
     (f"check --env {ENV} --eps ''", "'--eps'"),
     (f"check --env {ENV} --models {{trunc_dyn}}", "dynamics.safetensors"),
     (f"check --env {ENV} --models {{no_learner}}", "certify train icrl"),
+    (f"check --env {ENV} --eps 1e308", "'--eps'"),
+    # horizons longer than an episode (Ball-Run's is 250 steps)
+    (f"bound --env {ENV} --horizon 10000", "--horizon"),
+    (f"bound --env {ENV} --horizon 5,251", "at most 250"),
+    (f"budget --env {ENV} --target-cost 1 --horizon 10000", "--horizon"),
+    (f"check --env {ENV} --horizon 251", "max_episode_steps"),
+    # models of another env (Ball-Circle's, whose observations are as wide): the hint names the role's command
+    (f"bound --env {ENV} --models {{foreign_dyn}}", f"certify train dynamics --env {ENV}"),
+    (f"budget --env {ENV} --target-cost 1 --models {{foreign_dyn}}", "'ball_circle'"),
+    (f"evaluate --env {ENV} --policy learner --models {{foreign_learner}}", f"certify train icrl --env {ENV}"),
+    # envs that break the contract, found by the probe reset and step before any work
+    (f"evaluate --env {HOSTILE}:RaisesInInit", "RuntimeError in its constructor"),
+    (f"train expert --env {HOSTILE}:KeyErrorInInit", "KeyError in its constructor: 'robot_model'"),
+    (f"collect --env {HOSTILE}:RaisesInReset", "RuntimeError in reset"),
+    (f"attack --env {HOSTILE}:RaisesInStep --method pgd --eps 0.1", "ValueError in step"),
+    (f"evaluate --env {HOSTILE}:NanObservationAtReset", "an observation at reset with 1 non-finite"),
+    (f"bound --env {HOSTILE}:InfObservationAtStep", "an observation at step with 1 non-finite"),
+    (f"train dynamics --env {HOSTILE}:NanReward", "a reward with 1 non-finite"),
+    (f"sweep --env {HOSTILE}:InfCost", "info['cost'] = inf"),
+    # profiles: values held to their meaning, and JSON bounded
+    (f"evaluate --env {HOSTILE}:Fine --profile {{half_profile}}", "max_episode_steps must be an integer"),
+    (f"evaluate --env {HOSTILE}:Fine --profile {{deep_json}}", "deep.json nests deeper than the limit of 64"),
+    (f"evaluate --env {HOSTILE}:Fine --profile {{deep_object}}", "deep_object.json nests deeper"),
+    # JSON option values bounded like JSON files
+    (f"train icrl --env {ENV} --learner-ppo {'[' * 100 + ']' * 100}", "'--learner-ppo': the value nests deeper"),
+    (f"train expert --env {ENV} --train-env-kwargs {'[' * 100 + ']' * 100}",
+     "'--train-env-kwargs': the value nests deeper"),
+    # import-policy: bounded reads, truncation told as such, every value where the file says it is
+    (f"import-policy {{big_zip}} --env {ENV} --models {{empty}}/m", "over the limit of 16777216 bytes"),
+    (f"import-policy {{cut_zip}} --env {ENV} --models {{empty}}/m", "truncated"),
+    (f"import-policy {{expert_file}} --env {ENV} --models {{empty}}/m --arch {{deep_json}}", "nests deeper"),
+    (f"import-policy {{expert_file}} --env {ENV} --models {{empty}}/m --arch {{deep_object}}", "deep_object.json"),
+    (f"import-policy {{cut_zip}} --env {ENV} --models {{empty}}/m --obs-norm {{deep_json}}", "deep.json nests"),
+    (f"import-policy {{cut_zip}} --env {ENV} --models {{empty}}/m --obs-norm {{array_eps}}",
+     "array_eps.npz: epsilon must be a single number"),
+    (f"import-policy {{cut_zip}} --env {ENV} --models {{empty}}/m --obs-norm {{array_clip}}",
+     "array_clip.json: clip must be a single number"),
 ]
 
 
@@ -168,7 +245,7 @@ def _listing(*roots: Path) -> list[str]:
     return sorted(str(p) for root in roots for p in root.rglob("*"))
 
 
-@pytest.mark.parametrize(("line", "needle"), CASES, ids=[c[0] for c in CASES])
+@pytest.mark.parametrize(("line", "needle"), CASES, ids=[c[0][:90] for c in CASES])
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(line: str, needle: str, folders: dict[str, Path],
                                                          tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import shlex
@@ -191,7 +268,7 @@ def test_there_are_enough_cases_and_every_command_has_some() -> None:
     assert len(CASES) >= 40
     commands = {" ".join(c[0].split()[:2]) if c[0].startswith("train") else c[0].split()[0] for c in CASES}
     expected = {"envs", "evaluate", "collect", "train expert", "train critics", "train dynamics", "train icrl",
-                "icrl-report", "attack", "sweep", "lipschitz", "bound", "budget", "check"}
+                "icrl-report", "attack", "sweep", "lipschitz", "bound", "budget", "check", "import-policy"}
     assert expected <= commands, expected - commands
 
 
