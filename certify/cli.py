@@ -802,8 +802,8 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
 @click.option("--eps", "eps_list", default=None, callback=validate.eps_list,
               help="Comma-separated budgets (default: the env's grid).")
 @click.option("--horizon", "horizons", default=None, callback=validate.horizon_list,
-              help="Comma-separated episode lengths T of the certificates, e.g. 5,10,20,50 (default: the env "
-                   "profile's certificate_horizon, 20 for the built-in envs).")
+              help="Comma-separated episode lengths T of the certificates, e.g. 5,10,20,50, each at most the env's "
+                   "max_episode_steps (default: the env profile's certificate_horizon, 20 for the built-in envs).")
 @click.option("--episodes", type=int, default=8, show_default=True, callback=validate.positive_int,
               help="Initial states reset(seed=seed+i) certified and attacked.")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
@@ -870,7 +870,8 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
 @click.option("--target-cost", type=float, required=True, callback=validate.finite_float(0.0, low_open=True, example="1.0"),
               help="Target increase C > 0 of the episodic ψ-cost.")
 @click.option("--horizon", type=int, default=None, callback=validate.positive_int,
-              help="Episode length T of the certificates (default: the env profile's certificate_horizon).")
+              help="Episode length T of the certificates, at most the env's max_episode_steps (default: the env "
+                   "profile's certificate_horizon).")
 @click.option("--verify", is_flag=True,
               help="Attack at ε*/2, ε*, 2ε* and find ε_found(C), the least ε at which the sequence attack reaches C.")
 @click.option("--episodes", type=int, default=8, show_default=True, callback=validate.positive_int)
@@ -918,7 +919,8 @@ def budget_command(env: str, target_cost: float, horizon: int | None, verify: bo
 @click.option("--eps", "eps_list", default=None, callback=validate.eps_list,
               help="Comma-separated budgets (default: the env's grid).")
 @click.option("--horizon", type=int, default=None, callback=validate.positive_int,
-              help="Episode length T of the certificates (default: the env profile's certificate_horizon).")
+              help="Episode length T of the certificates, at most the env's max_episode_steps (default: the env "
+                   "profile's certificate_horizon).")
 @click.option("--episodes", type=int, default=8, show_default=True, callback=validate.positive_int)
 @click.option("--eta", type=float, default=0.5, show_default=True,
               callback=validate.finite_float(0.0, 1.0, low_open=True, high_open=True, example="0.5"),

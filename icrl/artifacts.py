@@ -13,8 +13,9 @@ Every artifact is two files with the same stem::
 well-formed safetensors file (a pickle/``torch.save`` file or a truncated file is refused, with the file
 named and the fix given); the card exists and is a valid card of the expected kind; the weights' SHA-256
 equals the card's. :func:`load_policy`/:func:`load_critics` then check that tensor names and shapes match the
-architecture in the card and that the network's input size matches the env's observation size. Every
-failure raises :class:`ArtifactError`.
+architecture in the card, that the card's env is the one asked for and that the network's input size matches
+the env's observation size (:func:`check_env`; a caller that knows the file's role passes the command producing
+it, so a model of another env is told the right fix). Every failure raises :class:`ArtifactError`.
 
 Where an env's artifacts are shipped, and which role each one plays, is :mod:`certify.store`'s business (with
 the roles table in :mod:`icrl.roles`); this module only knows files.
