@@ -12,18 +12,14 @@ give the same weights (the batched path is checked against the plain one in test
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
-from pathlib import Path
 
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-import envs  # noqa: E402
-from attacks import adversary  # noqa: E402
-from attacks.adversary import AdversaryConfig, BlackBoxPolicy, train_adversary  # noqa: E402
-from certify import store  # noqa: E402
+import envs
+from attacks import adversary
+from attacks.adversary import AdversaryConfig, BlackBoxPolicy, train_adversary
+from certify import store
 
 
 def _plain(factories):  # type: ignore[no-untyped-def]

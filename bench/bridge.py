@@ -18,15 +18,13 @@ import sys
 import time
 from pathlib import Path
 
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import torch
 
-import torch  # noqa: E402
-
-from certify import store  # noqa: E402
-from certify.bridge import bridged_certificate, collect_calibration, initial_states, measure_bridge  # noqa: E402
-from certify.closed_loop import ClosedLoop  # noqa: E402
-from certify.conformal import calibrate, one_step_errors  # noqa: E402
-from certify.sequence_attack import greedy_perturbations, sequence_attack  # noqa: E402
+from certify import store
+from certify.bridge import bridged_certificate, collect_calibration, initial_states, measure_bridge
+from certify.closed_loop import ClosedLoop
+from certify.conformal import calibrate, one_step_errors
+from certify.sequence_attack import greedy_perturbations, sequence_attack
 
 
 def _floats(text: str) -> list[float]:

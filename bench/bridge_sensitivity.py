@@ -17,14 +17,12 @@ import sys
 import time
 from pathlib import Path
 
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import torch
 
-import torch  # noqa: E402
-
-from certify import store  # noqa: E402
-from certify.bridge import bridged_certificate, collect_calibration, initial_states  # noqa: E402
-from certify.closed_loop import ClosedLoop  # noqa: E402
-from certify.conformal import calibrate, one_step_errors  # noqa: E402
+from certify import store
+from certify.bridge import bridged_certificate, collect_calibration, initial_states
+from certify.closed_loop import ClosedLoop
+from certify.conformal import calibrate, one_step_errors
 
 
 def main() -> None:

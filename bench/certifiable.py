@@ -26,25 +26,22 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import numpy as np
+import torch
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-
-import envs  # noqa: E402
-from certify import store  # noqa: E402
-from certify.certificate import CertificateConfig, eps_found, eps_star  # noqa: E402
-from certify.closed_loop import ClosedLoop  # noqa: E402
-from certify.pipeline import load_demonstrations  # noqa: E402
-from certify.propagation.crown import crown_bounds, upper_bound  # noqa: E402
-from certify.propagation.loop import unrolled_graph  # noqa: E402
-from certify.sequence_attack import sequence_attack  # noqa: E402
-from icrl.dynamics import bound_width_penalty, residual_jacobian, rollout_error  # noqa: E402
-from icrl.policy import robust_std  # noqa: E402
+import envs
+from certify import store
+from certify.certificate import CertificateConfig, eps_found, eps_star
+from certify.closed_loop import ClosedLoop
+from certify.pipeline import load_demonstrations
+from certify.propagation.crown import crown_bounds, upper_bound
+from certify.propagation.loop import unrolled_graph
+from certify.sequence_attack import sequence_attack
+from icrl.dynamics import bound_width_penalty, residual_jacobian, rollout_error
+from icrl.policy import robust_std
 
 
 def initial_states(env: str, count: int) -> torch.Tensor:

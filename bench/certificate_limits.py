@@ -21,22 +21,17 @@ The numbers are quoted in ``docs/certificates.md``.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
-# bench/attacks.py would shadow the attacks package
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import torch
 
-import torch  # noqa: E402
-
-from certify import store  # noqa: E402
-from certify.bridge import initial_states  # noqa: E402
-from certify.closed_loop import ClosedLoop  # noqa: E402
-from certify.propagation.crown import Bounds, crown_bounds, ibp_bounds, upper_bound  # noqa: E402
-from certify.propagation.graph import Graph  # noqa: E402
-from certify.propagation.loop import unrolled_graph  # noqa: E402
-from certify.sequence_attack import sequence_attack  # noqa: E402
+from certify import store
+from certify.bridge import initial_states
+from certify.closed_loop import ClosedLoop
+from certify.propagation.crown import Bounds, crown_bounds, ibp_bounds, upper_bound
+from certify.propagation.graph import Graph
+from certify.propagation.loop import unrolled_graph
+from certify.sequence_attack import sequence_attack
 
 
 def sampled_ranges(graph: Graph, deltas: list[torch.Tensor], inputs: list[int]) -> Bounds:

@@ -18,18 +18,14 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import time
-from pathlib import Path
 
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import torch
 
-import torch  # noqa: E402
-
-from certify import store  # noqa: E402
-from certify.bridge import initial_states  # noqa: E402
-from certify.certificate import CertificateConfig, found_rise, propagation_rise  # noqa: E402
-from certify.closed_loop import ClosedLoop  # noqa: E402
+from certify import store
+from certify.bridge import initial_states
+from certify.certificate import CertificateConfig, found_rise, propagation_rise
+from certify.closed_loop import ClosedLoop
 
 
 def main() -> None:

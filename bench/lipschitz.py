@@ -37,16 +37,12 @@ import argparse
 import importlib
 import math
 import os
-import sys
 import time
-from pathlib import Path
 
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import torch
+from torch import nn
 
-import torch  # noqa: E402
-from torch import nn  # noqa: E402
-
-from certify.lipschitz import (  # noqa: E402
+from certify.lipschitz import (
     LipschitzResult,
     ascent_lower_bound,
     data_lower_bound,

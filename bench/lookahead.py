@@ -15,19 +15,15 @@ gives its profile's ``icrl_lookahead`` (docs/pipeline.md). The victim and the tr
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import torch
 
-import torch  # noqa: E402
-
-import envs  # noqa: E402
-from attacks.lookahead import learned_loop_rise  # noqa: E402
-from attacks.registry import make_attack  # noqa: E402
-from certify import store  # noqa: E402
-from certify.bridge import initial_states  # noqa: E402
+import envs
+from attacks.lookahead import learned_loop_rise
+from attacks.registry import make_attack
+from certify import store
+from certify.bridge import initial_states
 
 
 def main() -> None:

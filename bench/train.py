@@ -11,17 +11,13 @@ extrapolated from the measured rate.
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
-from pathlib import Path
 
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-import envs  # noqa: E402
-from icrl.ppo_lagrangian import PPOLagConfig, expert_preset, train  # noqa: E402
+import envs
+from icrl.ppo_lagrangian import PPOLagConfig, expert_preset, train
 
 
 def env_rate(name: str, steps: int) -> float:

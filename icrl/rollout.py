@@ -28,7 +28,7 @@ from icrl.constraint import transition_cost
 __all__ = ["ObservationAttack", "EpisodeResult", "rollout", "summarize", "episode_generator", "DEFAULT_NUM_ENVS"]
 
 #: Episodes run side by side by default: attacks are batched over them, which amortises their per-call cost
-#: (see bench/attacks.py); results do not depend on it.
+#: (see bench/attack_speed.py); results do not depend on it.
 DEFAULT_NUM_ENVS = 16
 
 

@@ -1,6 +1,6 @@
 """Env throughput: steps/s of each env with random actions, single and vectorised, measured in one run.
 
-Usage: ``python bench/envs.py [--steps 2000] [--num-envs 4] [--envs ant_velocity ball_run ...]``
+Usage: ``python bench/env_speed.py [--steps 2000] [--num-envs 4] [--envs ant_velocity ball_run ...]``
 
 Prints, per env, steps/s of one env, of a ``SyncVectorEnv`` and of an ``AsyncVectorEnv`` (one subprocess per
 env) of ``--num-envs`` copies, and each vectorised rate as a ratio to the single-env rate.  Throughput on
@@ -10,19 +10,13 @@ these shared machines is noisy: compare the ratios within one run, not absolute 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
 
-# Run as `python bench/envs.py`, this file's folder comes first on sys.path and its name would shadow the
-# `envs` package; drop that folder so `import envs` finds the package.
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import gymnasium as gym
+import numpy as np
 
-import gymnasium as gym  # noqa: E402
-import numpy as np  # noqa: E402
-
-import envs  # noqa: E402
+import envs
 
 
 def _single(name: str, steps: int, seed: int) -> float:

@@ -1,6 +1,6 @@
 """Attacked vs clean rollout throughput, per attack, measured side by side in one run.
 
-Usage: ``python bench/attacks.py [--env ball_run] [--episodes 8] [--iters 10] [--models DIR]``
+Usage: ``python bench/attack_speed.py [--env ball_run] [--episodes 8] [--iters 10] [--models DIR]``
 
 For each attack the same episodes are run clean and attacked (``n = --iters`` iterations for the iterative
 attacks) and the ratio attacked/clean env-steps per second is printed; the issue's aim is ≥ 0.5 for ``icrl``
@@ -12,20 +12,16 @@ Clean and attacked runs alternate per attack so that machine noise hits both ali
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import torch
 
-import torch  # noqa: E402
-
-import envs  # noqa: E402
-from attacks import Models, attack_names, make_attack, rollout  # noqa: E402
-from icrl.constraint import ConstraintNet  # noqa: E402
-from icrl.critics import QCritic  # noqa: E402
-from icrl.dynamics import DynamicsModel  # noqa: E402
-from icrl.policy import GaussianPolicy  # noqa: E402
+import envs
+from attacks import Models, attack_names, make_attack, rollout
+from icrl.constraint import ConstraintNet
+from icrl.critics import QCritic
+from icrl.dynamics import DynamicsModel
+from icrl.policy import GaussianPolicy
 
 
 class _Mean(torch.nn.Module):
