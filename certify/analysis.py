@@ -301,6 +301,7 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
                            horizon=max(horizons))
     timings = {"constants": t_consts, "one_step_attack": 0.0, "algorithm1": 0.0, "propagation": 0.0,
                "sequence_attack": 0.0, "env_replay": 0.0, "bridge": 0.0}
+    env_found_by: dict[tuple[float, int], str] = {}  # (ε, T) → the attack that found the env's worst rise
     bar = progress.bar(len(threats) * (1 + len(horizons)), unit="cell", desc="bound")
     for threat in threats:  # one step: Lemma 2 against the one-step ICRL attack at demonstration states (cap 1)
         bar.update(1)
@@ -342,7 +343,7 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
             env_rises = {"algorithm1": o["observed_rise_env_psi"],
                          **{k: float(v.real_rise.max()) for k, v in in_env.items()}}
             env_seen = max(env_rises.values())
-            env_by = max(env_rises, key=env_rises.__getitem__)  # which attack found the env's worst case
+            env_found_by[(e, T)] = max(env_rises, key=env_rises.__getitem__)
             for key in ("lemma3_paper", "lemma3_sound"):
                 ans = lemmas[key].rise(threat, T)
                 certificates.append(_row(key, e, T, ans.rise, model_seen, cap, env_seen, equation=ans.details["equation"]))
@@ -362,7 +363,7 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
                                                 f"{config.cap_fraction:.0%} of the cap for every state, so the cap "
                                                 "is the certificate",
                                          held_per_state=per_state_ok, per_state=cert.to_dict()["per_state"]))
-            certificates.append(_row("trivial", e, T, cap, model_seen, cap, env_seen, observed_rise_env_by=env_by))
+            certificates.append(_row("trivial", e, T, cap, model_seen, cap, env_seen))
             if radius is not None:
                 if vacuous_at is not None or bool((cert.propagation >= cert.trivial).all()):
                     certificates.append(_row("propagation_bridged", e, T, None, model_seen, cap, env_seen,
@@ -385,6 +386,9 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
                                "clean_lower": br.clean_lower.tolist(),
                                **{f"real_rise_{k}": v.tolist() for k, v in real.items()}}))
     bar.close()
+    for row in certificates:  # every row with an env-side rise names the attack that found it
+        if "observed_rise_env" in row:
+            row["observed_rise_env_by"] = env_found_by[(row["eps"], row["horizon"])]
     return {
         "env": name, "horizons": list(horizons), "eps": list(eps), "episodes": episodes, "seed": seed,
         "threat": "linf", "constants_norm": "l2", "radius_factor": math.sqrt(n), "constants": consts.to_dict(),
