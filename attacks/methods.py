@@ -141,10 +141,12 @@ class ICRLAttack(Attack):
         )
 
 
-#: H of :class:`ICRLLookaheadAttack` where the env's profile names none (its ``icrl_lookahead``), chosen on L1
-#: quantities only: the H whose rise of Σψ in the attacker's own model of the loop (f̂ ∘ π_L, ψ) is the largest
-#: share of each env's best, on average over the four built-in envs (``bench/lookahead.py``; docs/pipeline.md,
-#: "The look-ahead attack").
+#: H of :class:`ICRLLookaheadAttack` where the env's profile names none (its ``icrl_lookahead``). The rule
+#: behind it reads L1 quantities only: the H whose rise of Σψ in the attacker's own model of
+#: the loop (f̂ ∘ π_L, ψ) is the largest share of each env's best, on average over the four built-in envs
+#: (``bench/lookahead.py``). On the shipped models that rule gives H = 10 among the look-aheads
+#: (``results/lookahead/bench.txt``); the default is kept at 20 because the Pendulum worked example's
+#: ``icrl_lookahead`` row depends on it (docs/pipeline.md, "The look-ahead attack"; CHANGELOG.md).
 DEFAULT_LOOKAHEAD = 20
 
 

@@ -3,7 +3,7 @@
 Usage: ``python bench/attack_speed.py [--env ball_run] [--episodes 8] [--iters 10] [--models DIR]``
 
 For each attack the same episodes are run clean and attacked (``n = --iters`` iterations for the iterative
-attacks) and the ratio attacked/clean env-steps per second is printed; the issue's aim is ≥ 0.5 for ``icrl``
+attacks) and the ratio attacked/clean env-steps per second is printed; the aim is ≥ 0.5 for ``icrl``
 at n = 10.  Without ``--models`` the networks are freshly initialised with the shipped architectures
 (throughput does not depend on the weights); with it, the trained models in DIR (as `certify/store.py`).
 Clean and attacked runs alternate per attack so that machine noise hits both alike.

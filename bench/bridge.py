@@ -1,4 +1,4 @@
-"""Measure the bridge to the real env on the shipped models (issue 13, item 4).
+"""Measure the bridge to the real env on the shipped models (docs/bridge.md).
 
     python bench/bridge.py --env ball_circle --eps 0.01,0.05 --horizons 5,20 --out results/bridge/ball_circle.json
     python bench/bridge.py --env ant_velocity --eps 0.01 --horizons 5 --out results/bridge/ant_velocity.json

@@ -16,10 +16,10 @@ candidate it prints:
 * per (T, ε), summed over the initial states ``reset(seed=0..k−1)``: the certified rise (backward CROWN on
   the unrolled loop, every intermediate bound from its own pass, minus the nominal Σψ; not capped), the
   rise the sequence attack finds, their ratio, and the trivial cap;
-* with ``--budget-horizon T``: the budget criterion of issue 13 at horizon T, C = ``--budget-fraction`` of the
+* with ``--budget-horizon T``: the budget criterion (docs/certificates.md) at horizon T, C = ``--budget-fraction`` of the
   mean trivial cap over the initial states: ε*(C) (:func:`certify.certificate.eps_star`, the certificate ≤ C
   for every state), ε_found(C) (:func:`certify.certificate.eps_found`, the sequence attack reaches C on some
-  state) and their ratio (the issue aims for ≥ ⅓).
+  state) and their ratio (the aim is ≥ ⅓).
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ For each env: the shipped models' loop, ``--states`` initial states ``reset(seed
 * the sequence attack (6 starts × 60 sign steps) with 1 torch thread and with 2.
 
 It prints the wall times, their medians and the ratios (2 threads ÷ 1 thread for each; certificate ÷ attack).  The
-issue's aim is one certificate (T = 20, 8 states) in ≤ 60 s on 2 cores for the Ant envs.
+aim is one certificate (T = 20, 8 states) in ≤ 60 s on 2 cores for the Ant envs.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """LipSDP solve time and tightness by network size and method, measured side by side in one run; and
-``certify lipschitz`` on an env's shipped networks, today's ℓ∞ path beside the screened one.
+``certify lipschitz`` on an env's shipped networks, the default path beside the one without its speed-ups.
 
 Usage: ``python bench/lipschitz.py [--sizes 2x64 2x128 2x256 3x256] [--outputs 1 30]
 [--input 30] [--timeout 60] [--reference-sizes 2x16 2x32]``, or
@@ -7,18 +7,15 @@ Usage: ``python bench/lipschitz.py [--sizes 2x64 2x128 2x256 3x256] [--outputs 1
 
 ``--command ENV`` runs what ``certify lipschitz --env ENV`` runs (:func:`certify.analysis.network_report`)
 on two paths, alternated ``--repeats`` times in one process (so both see the same machine load): ``now``
-(the defaults) and ``before`` (issue 17 items 4--5 undone: the interior point's step lengths by the dense
+(the defaults) and ``before`` (the three speed-ups undone: the interior point's step lengths by the dense
 generalized eigensolver instead of Lanczos, :func:`certify.lipschitz.estimate` on one thread instead of
 two, ``torch.optim.Adam`` in the ascent, whose first use imports ``torch._dynamo``; only the first
 ``before`` run pays that import).  It prints each run's wall and CPU time (all threads) and the
 before/now ratios per pair, then per network, norm, block and method both values and times and their
 ratio, and each network's certified ÷ best lower bound.  ``--exhaustive`` adds one run of the path before
 the row screening (every ℓ∞ output row solved, ~10 min on 2 cores).
-Measured (issue 17, ant_velocity, 2 cores shared with other work, load average 5.5--6.2, two pairs):
-before/now wall 1.19x and 1.59x, CPU 1.21x and 1.48x (before 107.5 / 122.3 s wall, now 90.1 / 76.9 s),
-every value identical (now/before = 1.000000).  Under that load the process got about one core (wall ≈
-CPU), so the two threads could not show their gain; see docs/lipschitz.md.
-Earlier (before the screening): every ℓ∞ row solved 1880 s wall / 786 s CPU, screened 189 s / 95 s.
+The measured ratios (ant_velocity, 2 shared cores) are in CHANGELOG.md ("Lipschitz bounds: faster
+interior point, hand-written Adam, two threads" and "Lipschitz bounds: ℓ∞ output rows screened").
 
 Without ``--command``: for each tanh MLP (PyTorch default initialisation, fixed seed) it prints, per method, the solve
 time, the certified value and the ratios certified/lower and certified/product (lower = the best
@@ -99,7 +96,7 @@ class _TorchAdam:
         self.opt.step()
 
 
-#: The paths :func:`_report` can run: ``now`` (the defaults), ``before`` (issue 17 items 4--5 undone: dense
+#: The paths :func:`_report` can run: ``now`` (the defaults), ``before`` (the three speed-ups undone: dense
 #: generalized-eigensolver step lengths, one thread, ``torch.optim.Adam``), ``exhaustive`` (``before`` and,
 #: further back, every ℓ∞ output row solved to optimality).
 PATHS = ("now", "before", "exhaustive")

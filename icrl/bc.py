@@ -1,4 +1,4 @@
-"""Behaviour cloning: a warm start for the ICRL learner from the demonstrations (allowed by the issue).
+"""Behaviour cloning: a warm start for the ICRL learner from the demonstrations.
 
 The Gaussian policy's mean is regressed onto the demonstrated actions (MSE), with the observation
 normalisation set from the demonstrations, so the learner starts near the expert's behaviour and PPO only

@@ -230,7 +230,7 @@ def _sym(a: np.ndarray) -> np.ndarray:
 
 
 #: How :func:`_interior_point` finds its step lengths: ``"lanczos"`` (default) or ``"eigh"`` (the dense
-#: generalized eigensolver, the path before issue 17; kept for comparison).
+#: generalized eigensolver, slower; kept for comparison, ``bench/lipschitz.py``'s ``before`` path).
 STEP_METHODS: tuple[str, ...] = ("lanczos", "eigh")
 #: Relative accuracy of the Lanczos step lengths (a Ritz value a little above ``λ_min`` only lengthens the
 #: step by that fraction, and the step taken is at most 0.99 of it and re-checked by Cholesky).
@@ -454,7 +454,7 @@ def fast_lipsdp(
             bound below it (e.g. to show that an output row is not the largest); the result is
             certified as usual.
         step: how the interior point finds its step lengths (:data:`STEP_METHODS`: ``"lanczos"``, or the
-            dense ``"eigh"`` of the path before issue 17); the certified value is that of the final
+            slower dense ``"eigh"``); the certified value is that of the final
             multipliers either way.
 
     Returns:
