@@ -1,10 +1,10 @@
 """The docs and the code's comments state what the code does now, not the lab notebook of how it got there.
 
 Reference text — ``docs/*.md``, the README, and every ``.py`` file of the four packages and of ``bench/`` —
-holds no numbered work periods ("session 7"), issue numbers ("issue 16", "#16"), commit hashes, "for now" or
-"What changed" sections. History worth keeping lives in ``CHANGELOG.md`` (not checked here) and the numbers
-in ``results/``. Checksums, hex colours and identifiers are fine: a hex word counts as a commit hash only
-next to the word "commit".
+holds no numbered work periods ("session 7"), issue numbers ("issue 16", "#16"), commit hashes, "for now",
+"What changed" or "Before and now" sections, or notes of where a text was moved from. History worth keeping
+lives in ``CHANGELOG.md`` (not checked here) and the numbers in ``results/``. Checksums, hex colours and
+identifiers are fine: a hex word counts as a commit hash only next to the word "commit".
 
 The README has its own test so that it can be run apart.
 """
@@ -30,6 +30,8 @@ RULES: tuple[tuple[str, re.Pattern[str]], ...] = (
                                re.IGNORECASE)),
     ("'for now'", re.compile(r"\bfor now\b", re.IGNORECASE)),
     ("'What changed' section", re.compile(r"\bwhat changed\b", re.IGNORECASE)),
+    ("'Before and now' section", re.compile(r"\bbefore and now\b", re.IGNORECASE)),
+    ("note of a move", re.compile(r"\bmoved here from\b", re.IGNORECASE)),
 )
 
 
@@ -77,6 +79,8 @@ def test_the_changelog_is_not_checked() -> None:
         "(2ed7fc7a commit)",
         "Pinned for now.",
         "## What changed",
+        "## Before and now, side by side",
+        "<!-- (moved here from the README) -->",
     ],
 )
 def test_the_check_finds_each_kind_of_note(line: str) -> None:
