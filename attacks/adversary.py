@@ -305,7 +305,7 @@ def _batched_vec_env(factories: Sequence[Callable[[], AdversaryEnv]]) -> Any:
     """SB3's ``DummyVecEnv`` over :class:`AdversaryEnv` s, with the perturbations of a step computed for every env
     in one batch (:meth:`AdversaryEnv.perceive`): a director's gradient steps are the training's main cost, and
     batching them over the envs divides it.  The results are those of stepping each env alone."""
-    from stable_baselines3.common.vec_env import DummyVecEnv
+    from stable_baselines3.common.vec_env import DummyVecEnv  # local: a heavy import, needed only to train
 
     class _BatchedVecEnv(DummyVecEnv):
         def step_wait(self) -> Any:

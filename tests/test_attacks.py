@@ -12,6 +12,7 @@ from torch import nn
 from attacks import Models, attack_names, make_attack, rollout, summarize
 from attacks.base import AccessLevel, project_linf
 from attacks.methods import ICRLAttack
+from icrl.policy import AdversaryPolicy
 from tests.analytic import Linear, PointMass1D, QLinear, StateActionLinear
 
 N, M = 5, 2
@@ -45,6 +46,8 @@ def _models(seed: int = 0) -> Models:
         dynamics=Dyn(),
         learner=mlp(N, M),
         learner_q_c_psi=QLinear(N, M, 3),
+        adversary_icrl=AdversaryPolicy(N, M, "director", eps_max=2.0, hidden=(16,)),
+        adversary_gt=AdversaryPolicy(N, N, "delta", eps_max=2.0, hidden=(16,)),
     )
 
 
