@@ -120,7 +120,7 @@ def test_attack_and_report_commands(models) -> None:
     [
         (["bound", "--env", ENV, "--horizon", "0"], "must be an integer >= 1"),
         (["bound", "--env", ENV, "--eps", "nan"], "finite"),
-        (["bound", "--env", ENV, "--eps", "-0.1"], "finite number >= 0"),
+        (["bound", "--env", ENV, "--eps", "-0.1"], "finite number from 0 to 1e+06"),
         (["budget", "--env", ENV, "--target-cost", "0"], "finite number > 0"),
         (["budget", "--env", ENV, "--target-cost", "-3"], "finite number > 0"),
         (["attack", "--env", ENV, "--method", "nope", "--eps", "0.1"], "'nope' is not one of"),

@@ -286,7 +286,7 @@ def test_missing_tampered_and_mismatched_artifacts(tmp_path: Path) -> None:
 
     card["sha256"] = json.loads(other.with_suffix(".json").read_text())["sha256"]
     card_file.write_text(json.dumps(card))  # a card lying about the architecture
-    with pytest.raises(ArtifactError, match="do not match the architecture"):
+    with pytest.raises(ArtifactError, match="architecture is invalid|do not match the architecture"):
         load_policy(path)
 
     bad_obs = save_policy(GaussianPolicy(5, 2), tmp_path / "wide", env=TOY)
