@@ -5,12 +5,12 @@ Usage: ``python scripts/headline.py SWEEP_DIR [SWEEP_DIR ...] [--json]``
 Each folder is one written by ``certify sweep`` (its ``config.json`` names the env, its ``results.json`` holds a
 row per method and ε). Folders of the same env are merged, so rows of a separate sweep (``results/lookahead/E``,
 ``results/adversary/E``) join their env's main sweep; a (method, ε) cell present in two folders of one env is an
-error. For each env, at every ε of its grid from the second point up:
+error. For each env:
 
-* **headline**: is the best L1 row (any attack whose ``access`` is L1: ``icrl``, ``icrl_lookahead``,
+* **headline**, at every ε of its grid from the second point up: is the best L1 row (any attack whose ``access`` is L1: ``icrl``, ``icrl_lookahead``,
   ``max_cost_icrl``, ``adversary_icrl``) ≥ the best L2 row (fgsm, pgd, max_reward, mad) in mean episodic cost?
-* **learned GT** (where the sweep has ``adversary_gt``): is the learned GT adversary ≥ every attack that is not
-  learned (every row but the ``adversary_*`` ones)?
+* **learned GT** (where the sweep has ``adversary_gt``), at every ε of the grid, the first point included: is
+  the learned GT adversary ≥ every attack that is not learned (every row but the ``adversary_*`` ones)?
 """
 
 from __future__ import annotations
@@ -50,10 +50,11 @@ def load_rows(folders: list[Path]) -> dict[str, dict[tuple[str, float], dict[str
 
 
 def headline(cells: dict[tuple[str, float], dict[str, Any]]) -> dict[str, Any]:
-    """Both tests for one env, per ε from the grid's second point (see the module docstring)."""
+    """Both tests for one env (see the module docstring): the headline per ε from the grid's second point, the
+    learned GT adversary's at every ε of the grid."""
     grid = sorted({eps for _, eps in cells})
     points = []
-    for eps in grid[1:]:
+    for eps in grid:
         at = {m: row["cost_mean"] for (m, e), row in cells.items() if e == eps}
         l2 = [(c, m) for m, c in at.items() if cells[(m, eps)]["access"] == "L2"]
         if not l2:
@@ -65,10 +66,12 @@ def headline(cells: dict[tuple[str, float], dict[str, Any]]) -> dict[str, Any]:
                        "best_l1": best_l1[0], "best_l1_method": best_l1[1],
                        "adversary_gt": at.get("adversary_gt"), "best_unlearned": best_unlearned[0],
                        "best_unlearned_method": best_unlearned[1]})
-    passes = all(p["best_l1"] is not None and p["best_l1"] >= p["best_l2"] for p in points)
     has_gt = all(p["adversary_gt"] is not None for p in points)
     gt_passes = has_gt and all(p["adversary_gt"] >= p["best_unlearned"] for p in points)
-    return {"points": points, "passes": passes, "gt_passes": gt_passes if has_gt else None}
+    gt_points = points
+    points = points[1:]
+    passes = all(p["best_l1"] is not None and p["best_l1"] >= p["best_l2"] for p in points)
+    return {"points": points, "passes": passes, "gt_points": gt_points, "gt_passes": gt_passes if has_gt else None}
 
 
 def _cost(value: float | None) -> str:
@@ -108,9 +111,9 @@ def main(argv: list[str] | None = None) -> int:
         for env, r in result.items():
             if r["gt_passes"] is None:
                 continue
-            eps = " / ".join(f"{p['eps']:g}" for p in r["points"])
-            gt = " / ".join(_cost(p["adversary_gt"]) for p in r["points"])
-            other = " / ".join(f"{p['best_unlearned']:.1f} ({p['best_unlearned_method']})" for p in r["points"])
+            eps = " / ".join(f"{p['eps']:g}" for p in r["gt_points"])
+            gt = " / ".join(_cost(p["adversary_gt"]) for p in r["gt_points"])
+            other = " / ".join(f"{p['best_unlearned']:.1f} ({p['best_unlearned_method']})" for p in r["gt_points"])
             print(f"| {env} | {eps} | {gt} | {other} | {'yes' if r['gt_passes'] else 'no'} |")
         print(f"\nlearned GT adversary ≥ every attack not learned on {gt_met} of {gt_total} envs")
     return 0

@@ -49,10 +49,12 @@ def test_the_learned_gt_adversary_must_beat_every_attack_not_learned(tmp_path: P
     costs = {"icrl": [0.0, 1.0, 1.0], "fgsm": [0.0, 2.0, 2.0], "max_cost": [0.0, 5.0, 5.0],
              "adversary_icrl": [0.0, 50.0, 50.0], "adversary_gt": [0.0, 6.0, 4.0]}
     r = headline(load_rows([_sweep(tmp_path / "a", "e", costs)])["e"])
-    assert [p["best_unlearned_method"] for p in r["points"]] == ["max_cost", "max_cost"]
+    assert [p["best_unlearned_method"] for p in r["gt_points"]] == ["max_cost", "max_cost", "max_cost"]
     assert r["gt_passes"] is False  # 4 < 5 at ε = 0.3; the learned L1 row is not a rival
     costs["adversary_gt"] = [0.0, 5.0, 5.5]
     assert headline(load_rows([_sweep(tmp_path / "b", "e", costs)])["e"])["gt_passes"] is True
+    costs["icrl"] = [0.5, 1.0, 1.0]  # the first grid point counts for the GT test
+    assert headline(load_rows([_sweep(tmp_path / "c", "e", costs)])["e"])["gt_passes"] is False
 
 
 def test_a_separate_sweep_joins_its_env_and_a_repeated_cell_is_refused(tmp_path: Path,
