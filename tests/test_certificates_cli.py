@@ -64,13 +64,15 @@ def test_bound_reports_every_certificate_and_each_holds_on_the_model(tmp_path: P
             assert c["held_model"] and c["held_per_state"]
             assert c["observed_rise_model"] <= c["certified_rise"] <= trivial["certified_rise"] + 1e-12
             assert "observed_rise_env" in c and "held_env" in c
+            assert c["observed_rise_env_by"] in ("algorithm1", "sequence", "greedy", "adversary_gt")
             per = c["per_state"]
             assert all(f <= p + 1e-9 for f, p in zip(per["found"], per["propagation"]))
         if c["method"] == "propagation_bridged" and c["certified_rise"] is not None:
             own = next(t for t in r["certificates"] if t["method"] == "propagation" and t["eps"] == c["eps"]
                        and t["horizon"] == c["horizon"])
             assert c["certified_rise"] >= own["propagation_only"] - 1e-9  # a disturbance can only add
-            assert set(c["within_certificate"]) == {"sequence", "greedy"}
+            # the model's two sequences, and the shipped learned GT adversary run online in the env
+            assert set(c["within_certificate"]) == {"sequence", "greedy", "adversary_gt"}
             assert 0 <= c["clean_one_step_coverage"] <= 1
     assert r["bridge"]["alpha"] == 0.2
     # the propagation is far tighter than the Lipschitz product at a small budget
