@@ -440,6 +440,11 @@ def observation_statistics(task_factory: Callable[[], gym.Env], victim: BlackBox
     return data.mean(axis=0), robust_std(data.std(axis=0))
 
 
+def _without_steps(config_json: str) -> dict[str, Any]:
+    """A saved config without its ``steps``: what identifies a run across totals."""
+    return {k: v for k, v in json.loads(config_json).items() if k != "steps"}
+
+
 def _seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % 2**32)
@@ -484,7 +489,8 @@ def train_adversary(
         policy: The policy a director's steps are taken on: π_L (``adversary_icrl``) or π_E (``adversary_gt``).
         make_task: Factory of the task env (default: ``envs.make(config.env)``, seen through
             :class:`AttackerView` for the L1 adversary).
-        resume: Continue from a checkpoint of the same config in ``run_dir``.
+        resume: Continue from a checkpoint of the same config in ``run_dir`` (``steps`` may differ: a longer run
+            trains on from it, a run already at ``steps`` is exported as it is).
         progress: Called after each chunk with its record.
 
     Returns:
@@ -492,7 +498,8 @@ def train_adversary(
         episodes), ``wall_time_s`` (this process's training time), ``steps``, ``steps_per_s``.
 
     Raises:
-        ValueError: for a run folder holding another config, or missing models.
+        ValueError: for a run folder holding another config (but for ``steps``), one that has trained more steps
+            than ``config.steps``, or missing models.
     """
     from stable_baselines3 import PPO  # local: a heavy import, needed only to train
 
@@ -512,7 +519,11 @@ def train_adversary(
     run.mkdir(parents=True, exist_ok=True)
     config_json = json.dumps(config.to_dict(), indent=2, sort_keys=True)
     config_path, ckpt_path = run / "config.json", run / "checkpoint.pt"
-    if resume and config_path.exists() and config_path.read_text() != config_json and ckpt_path.exists():
+    # a run's identity is its config but for the number of steps: the chunks trained so far are the same for any
+    # total (no schedule depends on it), so a run resumes to train longer, or is exported where it stands
+    same_run = resume and ckpt_path.exists() and config_path.exists() and _without_steps(
+        config_path.read_text()) == _without_steps(config_json)
+    if resume and config_path.exists() and ckpt_path.exists() and not same_run:
         raise ValueError(f"{run} holds an adversary run with another configuration; pass --fresh or another --out")
 
     probe = task()
@@ -523,8 +534,12 @@ def train_adversary(
                                 max(config.eps), config.hidden, director_steps=config.director_steps,
                                 director_kappa=config.director_kappa)
     state: dict[str, Any] | None = None
-    if resume and ckpt_path.exists() and config_path.exists() and config_path.read_text() == config_json:
+    if same_run:
         state = torch.load(ckpt_path, weights_only=True)
+        if int(state["chunk"]) > config.chunks:
+            raise ValueError(f"{run} has trained {int(state['chunk']) * config.chunk_steps} steps already, more than "
+                             f"--steps {config.steps}; pass --steps {int(state['chunk']) * config.chunk_steps} or more, "
+                             "or --fresh")
         adversary.obs_norm.set(state["obs_mean"], state["obs_std"])
     else:
         mean, std = observation_statistics(task, victim, config.norm_episodes, config.seed + 10_000)

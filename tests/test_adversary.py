@@ -196,6 +196,17 @@ def test_resume_after_a_kill_gives_the_same_weights(tmp_path) -> None:
         assert torch.equal(value, again["adversary"].state_dict()[key]), key
 
 
+def test_a_longer_run_continues_a_shorter_one_exactly(tmp_path) -> None:
+    short = train_adversary(_config(steps=80), _victim(), tmp_path / "a", policy=_policy(2).mean_action)
+    longer = train_adversary(_config(steps=240), _victim(), tmp_path / "a", policy=_policy(2).mean_action)
+    straight = train_adversary(_config(steps=240), _victim(), tmp_path / "b", policy=_policy(2).mean_action)
+    assert longer["curve"][:len(short["curve"])] == short["curve"] and longer["curve"] == straight["curve"]
+    for key, value in straight["adversary"].state_dict().items():
+        assert torch.equal(value, longer["adversary"].state_dict()[key]), key
+    with pytest.raises(ValueError, match="has trained 240 steps already"):
+        train_adversary(_config(steps=80), _victim(), tmp_path / "a", policy=_policy(2).mean_action)
+
+
 def test_a_run_folder_of_another_config_is_refused(tmp_path) -> None:
     train_adversary(_config(steps=80), _victim(), tmp_path, policy=_policy(2).mean_action)
     with pytest.raises(ValueError, match="another configuration"):
