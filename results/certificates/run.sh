@@ -11,8 +11,8 @@ declare -A grid=([ant_velocity]=0.01,0.02,0.05,0.1 [ant_position]=0.01,0.02,0.05
                  [ball_run]=0.05,0.1,0.15,0.2 [ball_circle]=0.05,0.1,0.15,0.2)
 # 10% and 50% of the mean trivial cap Σ(1 − ψ^nom) over the 8 initial states at T = 20 (printed by
 # `python -c "..."` in results/certificates/README.md)
-declare -A c10=([ant_velocity]=0.686 [ant_position]=0.910 [ball_run]=1.564 [ball_circle]=0.832)
-declare -A c50=([ant_velocity]=3.429 [ant_position]=4.551 [ball_run]=7.822 [ball_circle]=4.160)
+declare -A c10=([ant_velocity]=0.686 [ant_position]=0.910 [ball_run]=1.564 [ball_circle]=0.801)
+declare -A c50=([ant_velocity]=3.429 [ant_position]=4.551 [ball_run]=7.822 [ball_circle]=4.004)
 for env in $envs; do
   if [[ $part == all || $part == bound ]]; then
     certify bound --env "$env" --eps "0.0001,0.001,${grid[$env]}" --horizon 5,10,20 --episodes 8 \
