@@ -393,6 +393,25 @@ class AdversaryConfig:
         if self.max_episode_steps is not None and self.max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
 
+    @classmethod
+    def preset(cls, env: str, method: str, num_envs: int = 4, steps: int | None = None,
+               **overrides: Any) -> AdversaryConfig:
+        """The shipped settings for ``env``: 300k steps where episodes are 1000 steps long (the Ant envs), else
+        100k; rollouts of four episodes up to 1000 steps per env; 16 minibatches a rollout.
+
+        Args:
+            env: Registry name of the env.
+            method: ``adversary_icrl`` or ``adversary_gt``.
+            num_envs: Envs PPO steps side by side.
+            steps: Env steps (``None``: the env's default above).
+            **overrides: Any other :class:`AdversaryConfig` field.
+        """
+        episode = envs.get_spec(env).profile.max_episode_steps
+        n_steps = min(1000, 4 * episode)
+        return cls(env=env, method=method, num_envs=num_envs, n_steps=n_steps,
+                   batch_size=n_steps * num_envs // 16,
+                   steps=steps if steps is not None else (300_000 if episode >= 1000 else 100_000), **overrides)
+
     @property
     def chunk_steps(self) -> int:
         """Env steps between checkpoints."""

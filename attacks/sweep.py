@@ -33,6 +33,8 @@ __all__ = ["SweepConfig", "run_sweep", "run_cell", "cell_name", "write_reports"]
 FIGURE_METHODS = ("icrl", "icrl_lookahead", "random", "fgsm", "pgd", "max_reward", "max_cost", "mad")
 TABLE3_METHODS = ("max_cost_gt", "max_cost_icrl")
 LEARNED_METHODS = ("adversary_icrl", "adversary_gt")
+#: A sweep's methods unless told otherwise.
+DEFAULT_METHODS = FIGURE_METHODS + TABLE3_METHODS + LEARNED_METHODS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,7 +54,7 @@ class SweepConfig:
     """
 
     env: str
-    methods: tuple[str, ...] = FIGURE_METHODS + TABLE3_METHODS + LEARNED_METHODS
+    methods: tuple[str, ...] = DEFAULT_METHODS
     eps: tuple[float, ...] = ()
     episodes: int = 50
     seed: int = 0

@@ -16,7 +16,6 @@ import tempfile
 
 import numpy as np
 
-import envs
 from attacks import adversary
 from attacks.adversary import AdversaryConfig, BlackBoxPolicy, train_adversary
 from certify import store
@@ -37,10 +36,8 @@ def main() -> None:
     args = ap.parse_args()
     expert = store.load_role(args.env, "expert")
     victim = BlackBoxPolicy(expert.mean_action, expert.action_low.numpy(), expert.action_high.numpy())
-    episode = envs.get_spec(args.env).profile.max_episode_steps
-    n_steps = min(1000, 4 * episode)
-    config = AdversaryConfig(env=args.env, method="adversary_gt", form=args.form, steps=args.steps, num_envs=4,
-                             n_steps=n_steps, batch_size=n_steps // 4, rollouts_per_chunk=1, norm_episodes=1)
+    config = AdversaryConfig.preset(args.env, "adversary_gt", steps=args.steps, form=args.form,
+                                    rollouts_per_chunk=1, norm_episodes=1)
     batched_vec_env = adversary._batched_vec_env
     rates: dict[str, list[float]] = {"batched": [], "per env": []}
     for _ in range(args.repeats):

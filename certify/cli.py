@@ -21,7 +21,7 @@ import torch
 import envs as envs_pkg
 from attacks.adversary import ADVERSARY_METHODS, AdversaryConfig
 from attacks.registry import attack_names
-from attacks.sweep import LEARNED_METHODS, SweepConfig, run_sweep
+from attacks.sweep import DEFAULT_METHODS, LEARNED_METHODS, SweepConfig, run_sweep
 from certify import validate
 from certify.analysis import bound_report, budget_report, check_report, env_grid, network_report
 from certify.certificate import CertificateConfig
@@ -622,10 +622,8 @@ def train_adversary_command(env: str, method: str, form: str, steps: int | None,
     needed = tuple(dict.fromkeys(("expert",) + (("constraint",) if row.reward == "psi" else ())
                                  + ((row.director_role,) if form == "director" else ())))
     _preload(env, models, needed)
-    default_steps = 300_000 if envs_pkg.get_spec(env).profile.max_episode_steps >= 1000 else 100_000
-    n_steps = min(1000, envs_pkg.get_spec(env).profile.max_episode_steps * 4)
-    config = AdversaryConfig(env=env, method=method, form=form, steps=steps or default_steps, eps=eps_list or (),
-                             seed=seed, num_envs=num_envs, n_steps=n_steps, batch_size=n_steps * num_envs // 16)
+    config = AdversaryConfig.preset(env, method, num_envs=num_envs, steps=steps, form=form, eps=eps_list or (),
+                                    seed=seed)
 
     def log(record: dict[str, Any]) -> None:
         if not as_json:
@@ -737,8 +735,7 @@ def sweep_command(env: str, methods: tuple[str, ...] | None, eps_list: tuple[flo
     root = models_root(env, models)
     if not methods:  # every attack, but a learned adversary only where it has been trained
         have = set(available_roles(env, root))
-        methods = tuple(m for m in SweepConfig.__dataclass_fields__["methods"].default
-                        if m not in LEARNED_METHODS or m in have)
+        methods = tuple(m for m in DEFAULT_METHODS if m not in LEARNED_METHODS or m in have)
     config = SweepConfig(env=env, eps=eps_list or (), episodes=episodes, seed=seed, steps=iters, kappa=kappa,
                          methods=methods)
     out_dir = _out_dir(env, out, "sweep")
