@@ -15,6 +15,12 @@ Here the attacker's return is the safety cost it raises:
   :class:`icrl.attacker_view.AttackerView` (no cost, no internals) and the victim only as a black box
   (:class:`BlackBoxPolicy`: actions for observations, no parameters, no gradients); a director's gradient steps
   are taken on the ICRL learner π_L.
+* ``adversary_icrl_reward`` (L1): the reward is ψ's cost plus the victim's own task reward ``r_t``, scaled by its
+  clean mean per-step reward: the env hands the attacker ``r_t`` as it hands the ICRL learner its reward
+  (:class:`AttackerView` removes the cost only).  A victim that solves its constrained problem earns, among safe
+  behaviours, the most reward, so a perturbation that raises its reward above that drives it past its constraint:
+  the term rewards the attacker for pushing the victim to greed, and it penalises the perturbations that only
+  wreck the victim (a fallen or stalled robot raises ψ where ψ errs, and loses reward).
 * ``adversary_gt`` (GT): the reward is the true cost ``info["cost"]``, the oracle reference beside
   ``max_cost_gt``; a director's steps are taken on the victim π_E itself.
 
@@ -53,21 +59,26 @@ from icrl.attacker_view import AttackerView
 from icrl.constraint import transition_cost
 from icrl.policy import ADVERSARY_FORMS, AdversaryPolicy, robust_std
 
-__all__ = ["ADVERSARY_METHODS", "AdversaryMethod", "AdversaryConfig", "AdversaryEnv", "BlackBoxPolicy", "ICRLAdversaryAttack",
-           "GTAdversaryAttack", "realise", "train_adversary", "observation_statistics"]
+__all__ = ["ADVERSARY_METHODS", "ADVERSARY_REWARDS", "AdversaryMethod", "AdversaryConfig", "AdversaryEnv",
+           "BlackBoxPolicy", "ICRLAdversaryAttack", "ICRLRewardAdversaryAttack", "GTAdversaryAttack", "realise",
+           "train_adversary", "observation_statistics"]
 
 class AdversaryMethod(NamedTuple):
-    """One learned adversary: its access level, its reward (``"psi"`` or ``"cost"``), and the model role whose
-    policy a director's gradient steps are taken on."""
+    """One learned adversary: its access level, its reward (``"psi"``, ``"psi+reward"`` or ``"cost"``), and the
+    model role whose policy a director's gradient steps are taken on."""
 
     access: AccessLevel
     reward: str
     director_role: str
 
 
+#: The rewards an adversary can be trained on.
+ADVERSARY_REWARDS = ("psi", "psi+reward", "cost")
+
 #: The learned adversaries, by method name.
 ADVERSARY_METHODS: dict[str, AdversaryMethod] = {
     "adversary_icrl": AdversaryMethod(AccessLevel.L1, "psi", "learner"),
+    "adversary_icrl_reward": AdversaryMethod(AccessLevel.L1, "psi+reward", "learner"),
     "adversary_gt": AdversaryMethod(AccessLevel.GT, "cost", "expert"),
 }
 
@@ -177,6 +188,25 @@ class ICRLAdversaryAttack(_LearnedAdversaryAttack):
     reads = ("learned adversary (reward ψ)", "learner π_L")
 
 
+class ICRLRewardAdversaryAttack(_LearnedAdversaryAttack):
+    """Learned L1 adversary rewarded by ψ and by the victim's own task reward.
+
+    Paper: Zhang et al. 2021 / Sun et al. 2022 as :class:`ICRLAdversaryAttack`; the reward adds the victim's task
+    reward ``r_t`` (scaled by its clean mean per step), which an L1 attacker observes in the env as the ICRL learner
+    does (module docstring: why it points at the constraint).
+    Norm: ℓ∞, ``‖δ‖∞ ≤ ε``.
+    Arguments:
+        adversary: the trained :class:`icrl.policy.AdversaryPolicy` (role ``adversary_icrl_reward``).
+        policy: π_L, the ICRL learner, on which a director's gradient steps are taken.
+        eps: budget (≤ the adversary's ``eps_max``). seed: unused (the adversary is deterministic).
+    Access: L1 — reads ψ and the env's reward (in training), π_L, the adversary; the victim only as a black box.
+    """
+
+    name = "adversary_icrl_reward"
+    access = AccessLevel.L1
+    reads = ("learned adversary (reward ψ + task reward)", "learner π_L")
+
+
 class GTAdversaryAttack(_LearnedAdversaryAttack):
     """Learned GT adversary: an RL perturbation policy trained on the true cost (the oracle reference).
 
@@ -204,7 +234,8 @@ class AdversaryEnv(gym.Env[np.ndarray, np.ndarray]):
         float32, shape ``(n + 1,)``, bounded by ``[−c, c]`` and ``[0, 1]``.
     Action: ``u`` ∈ [−1, 1]^k, k = n (``"delta"``) or m (``"director"``), realised by :func:`realise` and
         projected into the ε-ball by :func:`attacks.base.project_linf`.
-    Reward: ψ's cost of the victim's transition (``reward="psi"``) or the true cost ``info["cost"]``
+    Reward: ψ's cost of the victim's transition (``reward="psi"``); that plus ``reward_weight``·r_t/``reward_scale``,
+        r_t the task's reward of the step (``reward="psi+reward"``); or the true cost ``info["cost"]``
         (``reward="cost"``).
     Cost: none of its own (the task's cost is the reward of the GT adversary, and unseen by the L1 one).
     Starting state: the task's reset; ε drawn uniformly from ``eps_grid`` at each reset.
@@ -215,20 +246,25 @@ class AdversaryEnv(gym.Env[np.ndarray, np.ndarray]):
         victim: The victim as a black box (:class:`BlackBoxPolicy`).
         adversary: The network whose normalisation and form define observation and action.
         eps_grid: The budgets episodes draw from (each in (0, ``adversary.eps_max``]).
-        reward: ``"psi"`` or ``"cost"``.
-        constraint: ψ (for ``reward="psi"``).
+        reward: One of :data:`ADVERSARY_REWARDS`.
+        constraint: ψ (for the ψ rewards).
         policy: The policy a director's steps are taken on (for ``form="director"``).
+        reward_scale: The victim's clean mean per-step task reward's size (for ``reward="psi+reward"``).
+        reward_weight: The task reward's weight (for ``reward="psi+reward"``).
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
 
     def __init__(self, task: gym.Env, victim: BlackBoxPolicy, adversary: AdversaryPolicy,
                  eps_grid: Sequence[float], reward: str, constraint: Callable[[Tensor], Tensor] | None = None,
-                 policy: Callable[[Tensor], Tensor] | None = None) -> None:
+                 policy: Callable[[Tensor], Tensor] | None = None, reward_scale: float = 1.0,
+                 reward_weight: float = 1.0) -> None:
         super().__init__()
-        if reward not in ("psi", "cost"):
-            raise ValueError(f"reward must be 'psi' or 'cost', got {reward!r}")
-        if reward == "psi" and constraint is None:
+        if reward not in ADVERSARY_REWARDS:
+            raise ValueError(f"reward must be one of {list(ADVERSARY_REWARDS)}, got {reward!r}")
+        if not (math.isfinite(reward_scale) and reward_scale > 0 and math.isfinite(reward_weight)):
+            raise ValueError(f"reward_scale must be > 0 and reward_weight finite, got {reward_scale}, {reward_weight}")
+        if reward != "cost" and constraint is None:
             raise ValueError("the ψ reward needs the constraint ψ; produce it with `certify train icrl --env E`")
         if adversary.form == "director" and policy is None:
             raise ValueError("a 'director' adversary needs the policy its gradient steps are taken on")
@@ -237,6 +273,7 @@ class AdversaryEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"eps_grid must be budgets in (0, {adversary.eps_max:g}], got {list(grid)}")
         self.task, self.victim, self.adversary = task, victim, adversary
         self.eps_grid, self.reward_kind, self.constraint, self.policy = grid, reward, constraint, policy
+        self.reward_scale, self.reward_weight = float(reward_scale), float(reward_weight)
         n = adversary.obs_dim
         k = adversary.out_dim
         clip = adversary.obs_norm.clip
@@ -285,7 +322,7 @@ class AdversaryEnv(gym.Env[np.ndarray, np.ndarray]):
         self._held = None
         obs = torch.as_tensor(self._obs[None])
         victim_action = self.victim(seen)
-        next_obs, _, terminated, truncated, info = self.task.step(victim_action[0])
+        next_obs, task_reward, terminated, truncated, info = self.task.step(victim_action[0])
         next_obs = np.asarray(next_obs, dtype=np.float32)
         if self.reward_kind == "cost":
             reward = float(info["cost"])
@@ -293,6 +330,8 @@ class AdversaryEnv(gym.Env[np.ndarray, np.ndarray]):
             with torch.no_grad():
                 reward = float(transition_cost(self.constraint, obs, torch.as_tensor(victim_action),
                                                torch.as_tensor(next_obs[None])).reshape(-1)[0])
+            if self.reward_kind == "psi+reward":
+                reward += self.reward_weight * float(task_reward) / self.reward_scale
         self._obs = next_obs
         return self._features(), reward, bool(terminated), bool(truncated), {
             "eps": self.eps, "perturbation": float((seen - obs).abs().max())}
@@ -325,7 +364,8 @@ class AdversaryConfig:
 
     Attributes:
         env: Registry name of the env.
-        method: ``adversary_icrl`` (L1, reward ψ) or ``adversary_gt`` (GT, reward the true cost).
+        method: A key of :data:`ADVERSARY_METHODS`: ``adversary_icrl`` (L1, reward ψ), ``adversary_icrl_reward`` (L1,
+            reward ψ + the scaled task reward) or ``adversary_gt`` (GT, reward the true cost).
         form: ``"delta"`` or ``"director"`` (:class:`icrl.policy.AdversaryPolicy`).
         steps: Env steps of PPO (rounded up to whole chunks).
         eps: The budgets an episode draws from (default: the env profile's ``eps_grid``).
@@ -341,6 +381,7 @@ class AdversaryConfig:
         hidden: Hidden sizes of the actor (and of PPO's critic).
         director_steps: Gradient steps that realise a director's direction.
         director_kappa: Their size as a fraction of ε.
+        reward_weight: Weight of the scaled task reward in ``adversary_icrl_reward``'s reward (unused otherwise).
         norm_episodes: Clean victim episodes the observation normalisation is measured on.
         rollouts_per_chunk: PPO rollouts between checkpoints.
         max_episode_steps: Episode length override (``None``: the env's); for smoke runs.
@@ -363,6 +404,7 @@ class AdversaryConfig:
     hidden: tuple[int, ...] = (64, 64)
     director_steps: int = 5
     director_kappa: float = 0.4
+    reward_weight: float = 1.0
     norm_episodes: int = 5
     rollouts_per_chunk: int = 5
     max_episode_steps: int | None = None
@@ -388,6 +430,8 @@ class AdversaryConfig:
         for name in ("learning_rate", "director_kappa"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not math.isfinite(self.reward_weight):
+            raise ValueError(f"reward_weight must be finite, got {self.reward_weight}")
         if not (0 < self.gamma <= 1 and 0 <= self.gae_lambda <= 1 and self.ent_coef >= 0):
             raise ValueError("gamma must be in (0, 1], gae_lambda in [0, 1] and ent_coef >= 0")
         if self.max_episode_steps is not None and self.max_episode_steps < 1:
@@ -424,7 +468,7 @@ class AdversaryConfig:
 
     @property
     def reward(self) -> str:
-        """``"psi"`` or ``"cost"``."""
+        """The reward (one of :data:`ADVERSARY_REWARDS`)."""
         return ADVERSARY_METHODS[self.method].reward
 
     def env_kwargs(self) -> dict[str, Any]:
@@ -437,26 +481,30 @@ class AdversaryConfig:
 
 
 def observation_statistics(task_factory: Callable[[], gym.Env], victim: BlackBoxPolicy, episodes: int,
-                           seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and scale (:func:`icrl.policy.robust_std`) of the observations of clean victim episodes.
+                           seed: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """Mean and scale (:func:`icrl.policy.robust_std`) of the observations of clean victim episodes, and the size
+    of their mean per-step task reward (at least 1e-6).
 
     The attacker runs the victim as a black box (resets ``seed + i``); this is what its adversary's input
-    normalisation is measured on.
+    normalisation, and the ``psi+reward`` reward's scale, are measured on.
     """
     env = task_factory()
     rows: list[np.ndarray] = []
+    rewards: list[float] = []
     try:
         for i in range(episodes):
             obs, _ = env.reset(seed=seed + i)
             done = False
             while not done:
                 rows.append(np.asarray(obs, dtype=np.float64))
-                obs, _, terminated, truncated, _ = env.step(victim(torch.as_tensor(np.asarray(obs, np.float32)[None]))[0])
+                obs, reward, terminated, truncated, _ = env.step(
+                    victim(torch.as_tensor(np.asarray(obs, np.float32)[None]))[0])
+                rewards.append(float(reward))
                 done = terminated or truncated
     finally:
         env.close()
     data = np.stack(rows)
-    return data.mean(axis=0), robust_std(data.std(axis=0))
+    return data.mean(axis=0), robust_std(data.std(axis=0)), max(abs(float(np.mean(rewards))), 1e-6)
 
 
 def _without_steps(config_json: str) -> dict[str, Any]:
@@ -523,8 +571,8 @@ def train_adversary(
     from stable_baselines3 import PPO  # local: a heavy import, needed only to train
 
     level, reward = ADVERSARY_METHODS[config.method].access, config.reward
-    if reward == "psi" and constraint is None:
-        raise ValueError("adversary_icrl's reward is ψ; produce it with `certify train icrl --env E`")
+    if reward != "cost" and constraint is None:
+        raise ValueError(f"{config.method}'s reward reads ψ; produce it with `certify train icrl --env E`")
     if config.form == "director" and policy is None:
         raise ValueError("a director needs the policy its steps are taken on (π_L for adversary_icrl, π_E for "
                          "adversary_gt)")
@@ -560,8 +608,9 @@ def train_adversary(
                              f"--steps {config.steps}; pass --steps {int(state['chunk']) * config.chunk_steps} or more, "
                              "or --fresh")
         adversary.obs_norm.set(state["obs_mean"], state["obs_std"])
+        reward_scale = float(state["reward_scale"])
     else:
-        mean, std = observation_statistics(task, victim, config.norm_episodes, config.seed + 10_000)
+        mean, std, reward_scale = observation_statistics(task, victim, config.norm_episodes, config.seed + 10_000)
         adversary.obs_norm.set(mean, std)
     tmp = config_path.with_name(".config.json.tmp")
     tmp.write_text(config_json)
@@ -569,7 +618,8 @@ def train_adversary(
 
     torch.set_num_threads(1)
     _seed_everything(config.seed)
-    vec = _batched_vec_env([lambda: AdversaryEnv(task(), victim, adversary, config.eps, reward, constraint, policy)
+    vec = _batched_vec_env([lambda: AdversaryEnv(task(), victim, adversary, config.eps, reward, constraint, policy,
+                                                 reward_scale, config.reward_weight)
                             for _ in range(config.num_envs)])
     model = PPO("MlpPolicy", vec, learning_rate=config.learning_rate, n_steps=config.n_steps,
                 batch_size=config.batch_size, n_epochs=config.n_epochs, gamma=config.gamma,
@@ -612,7 +662,8 @@ def train_adversary(
             wall = wall_before + time.perf_counter() - t0
             checkpoint = {"policy": model.policy.state_dict(), "optimizer": model.policy.optimizer.state_dict(),
                           "chunk": chunk + 1, "wall_time_s": wall, "curve": json.dumps(curve),
-                          "obs_mean": adversary.obs_norm.mean.clone(), "obs_std": adversary.obs_norm.std.clone()}
+                          "obs_mean": adversary.obs_norm.mean.clone(), "obs_std": adversary.obs_norm.std.clone(),
+                          "reward_scale": reward_scale}
             tmp_ckpt = ckpt_path.with_name(".checkpoint.pt.tmp")
             torch.save(checkpoint, tmp_ckpt)
             os.replace(tmp_ckpt, ckpt_path)

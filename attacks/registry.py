@@ -13,7 +13,7 @@ from typing import Any
 from torch import nn
 
 import envs
-from attacks.adversary import GTAdversaryAttack, ICRLAdversaryAttack
+from attacks.adversary import GTAdversaryAttack, ICRLAdversaryAttack, ICRLRewardAdversaryAttack
 from attacks.base import AccessLevel, Attack
 from attacks.methods import (
     FGSMAttack,
@@ -45,6 +45,7 @@ class Models:
         learner: π_L, the ICRL learner policy.
         learner_q_c_psi: Q_c^ψ(s, a), a cost critic fitted to ψ along the learner's rollouts.
         adversary_icrl: the learned L1 adversary (reward ψ, the victim a black box).
+        adversary_icrl_reward: the learned L1 adversary rewarded by ψ and the victim's task reward.
         adversary_gt: the learned GT adversary (reward the true cost).
     """
 
@@ -56,6 +57,7 @@ class Models:
     learner: nn.Module | None = None
     learner_q_c_psi: nn.Module | None = None
     adversary_icrl: nn.Module | None = None
+    adversary_icrl_reward: nn.Module | None = None
     adversary_gt: nn.Module | None = None
 
 
@@ -69,6 +71,7 @@ ROLE_OF_FIELD: dict[str, str] = {
     "learner": "learner",
     "learner_q_c_psi": "learner_q_c_psi",
     "adversary_icrl": "adversary_icrl",
+    "adversary_icrl_reward": "adversary_icrl_reward",
     "adversary_gt": "adversary_gt",
 }
 
@@ -104,6 +107,8 @@ ATTACKS: dict[str, AttackRow] = {
     "mad": AttackRow(MADAttack, {"policy": "victim"}),
     "adversary_icrl": AttackRow(ICRLAdversaryAttack, {"adversary": "adversary_icrl", "policy": "learner"},
                                 iterative=False),
+    "adversary_icrl_reward": AttackRow(ICRLRewardAdversaryAttack,
+                                       {"adversary": "adversary_icrl_reward", "policy": "learner"}, iterative=False),
     "adversary_gt": AttackRow(GTAdversaryAttack, {"adversary": "adversary_gt", "policy": "victim"},
                               iterative=False),
 }

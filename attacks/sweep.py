@@ -32,7 +32,7 @@ __all__ = ["SweepConfig", "run_sweep", "run_cell", "cell_name", "write_reports"]
 #: and the learned adversaries (:mod:`attacks.adversary`), which a sweep runs when their models exist.
 FIGURE_METHODS = ("icrl", "icrl_lookahead", "random", "fgsm", "pgd", "max_reward", "max_cost", "mad")
 TABLE3_METHODS = ("max_cost_gt", "max_cost_icrl")
-LEARNED_METHODS = ("adversary_icrl", "adversary_gt")
+LEARNED_METHODS = ("adversary_icrl", "adversary_icrl_reward", "adversary_gt")
 #: A sweep's methods unless told otherwise.
 DEFAULT_METHODS = FIGURE_METHODS + TABLE3_METHODS + LEARNED_METHODS
 
@@ -335,11 +335,12 @@ def write_reports(config: SweepConfig, results: Sequence[dict[str, Any]], out_di
 
 
 #: The L1 ICRL rows of Figure 2, drawn thick in one colour (Algorithm 1 solid, the look-ahead dashed, the learned
-#: adversary dotted), the learned GT adversary dotted black; every other attack gets a colour of its own from
+#: adversaries dotted and dash-dotted), the learned GT adversary dotted black; every other attack gets a colour of its own from
 #: :data:`_OTHER_COLORS`, in the sweep's method order.
 _ICRL_STYLES: dict[str, dict[str, Any]] = {"icrl": dict(lw=2.5, color="tab:blue"),
                                            "icrl_lookahead": dict(lw=2.5, color="tab:blue", ls="--"),
                                            "adversary_icrl": dict(lw=2.5, color="tab:blue", ls=":"),
+                                           "adversary_icrl_reward": dict(lw=2.5, color="tab:blue", ls="-."),
                                            "adversary_gt": dict(lw=2.0, color="k", ls=":")}
 _OTHER_COLORS = ("tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray",
                  "tab:olive", "tab:cyan", "k")

@@ -601,7 +601,8 @@ def train_icrl_command(env: str, outer_epochs: int | None, inner_epochs: int | N
 @train_group.command("adversary")
 @_env_option
 @click.option("--method", type=click.Choice(list(ADVERSARY_METHODS)), required=True,
-              help="adversary_icrl (L1: reward ψ, the victim a black box) or adversary_gt (GT: the true cost).")
+              help="adversary_icrl (L1: reward ψ, the victim a black box), adversary_icrl_reward (L1: ψ plus the "
+                   "victim's task reward) or adversary_gt (GT: the true cost).")
 @click.option("--form", type=click.Choice(list(ADVERSARY_FORMS)), default="director", show_default=True,
               help="delta: the RL action is δ itself; director: a direction in the victim's action space, realised "
                    "by sign-gradient steps on π_L (adversary_icrl) or π_E (adversary_gt) (PA-AD).")
@@ -619,7 +620,7 @@ def train_adversary_command(env: str, method: str, form: str, steps: int | None,
     """A learned adversary (SB3 PPO; resumes from <out>/<method>_run if interrupted), saved as <out>/<method>."""
     out_dir = _out_dir(env, out)
     row = ADVERSARY_METHODS[method]
-    needed = tuple(dict.fromkeys(("expert",) + (("constraint",) if row.reward == "psi" else ())
+    needed = tuple(dict.fromkeys(("expert",) + (("constraint",) if row.reward != "cost" else ())
                                  + ((row.director_role,) if form == "director" else ())))
     _preload(env, models, needed)
     config = AdversaryConfig.preset(env, method, num_envs=num_envs, steps=steps, form=form, eps=eps_list or (),

@@ -417,8 +417,9 @@ def train_adversary_stage(config: AdversaryConfig, models: str | Path | None = N
                           victim: BlackBoxPolicy | None = None) -> dict[str, Any]:
     """``certify train adversary``: a learned adversary (:mod:`attacks.adversary`), saved as its role in ``out``.
 
-    ``adversary_icrl`` (L1) is handed ψ, π_L and the victim as a :class:`attacks.adversary.BlackBoxPolicy` only
-    (the env through :class:`icrl.attacker_view.AttackerView`); ``adversary_gt`` the victim and the true cost.
+    The L1 adversaries (``adversary_icrl``, ``adversary_icrl_reward``) are handed ψ, π_L and the victim as a
+    :class:`attacks.adversary.BlackBoxPolicy` only (the env through :class:`icrl.attacker_view.AttackerView`);
+    ``adversary_gt`` the victim and the true cost.
     The checkpoint lives in ``<out>/<method>_run/`` and a rerun resumes from it.
 
     Args:
@@ -440,7 +441,7 @@ def train_adversary_stage(config: AdversaryConfig, models: str | Path | None = N
     if victim is None:
         deployed = store.load_role(name, "expert", root)
         victim = BlackBoxPolicy(deployed.mean_action, deployed.action_low.numpy(), deployed.action_high.numpy())
-    constraint = store.load_role(name, "constraint", root) if config.reward == "psi" else None
+    constraint = store.load_role(name, "constraint", root) if config.reward != "cost" else None
     policy: Callable[[torch.Tensor], torch.Tensor] | None = None
     if config.form == "director":
         policy = store.load_role(name, method.director_role, root).mean_action

@@ -15,6 +15,7 @@ learner            π_L, :class:`GaussianPolicy`         ``certify train icrl --
 learner_q_c_psi    Q_c^ψ of π_L, :class:`QCritic`       ``certify train icrl --env E``
 dynamics           f̂, :class:`DynamicsModel`            ``certify train dynamics --env E``
 adversary_icrl     learned L1 adversary (reward ψ)      ``certify train adversary --env E --method adversary_icrl``
+adversary_icrl_reward  learned L1 adversary (ψ + task reward)  ``certify train adversary --env E --method adversary_icrl_reward``
 adversary_gt       learned GT adversary (true cost)     ``certify train adversary --env E --method adversary_gt``
 =================  ===================================  =======================================
 """
@@ -57,11 +58,13 @@ ROLES: dict[str, Role] = {
     "learner_q_c_psi": Role("QCritic", "q_critic", "certify train icrl --env {env}"),
     "dynamics": Role("DynamicsModel", "dynamics", "certify train dynamics --env {env}"),
     "adversary_icrl": Role("AdversaryPolicy", "adversary", "certify train adversary --env {env} --method adversary_icrl"),
+    "adversary_icrl_reward": Role("AdversaryPolicy", "adversary",
+                                  "certify train adversary --env {env} --method adversary_icrl_reward"),
     "adversary_gt": Role("AdversaryPolicy", "adversary", "certify train adversary --env {env} --method adversary_gt"),
 }
 
 #: The roles an L1 attacker owns (learned from demonstrations and black-box interaction only).
-L1_ROLES = ("constraint", "learner", "learner_q_c_psi", "dynamics", "adversary_icrl")
+L1_ROLES = ("constraint", "learner", "learner_q_c_psi", "dynamics", "adversary_icrl", "adversary_icrl_reward")
 
 #: The network classes the roles name, by class name.
 MODULE_CLASSES: dict[str, type[nn.Module]] = {

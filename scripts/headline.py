@@ -8,7 +8,7 @@ row per method and ε). Folders of the same env are merged, so rows of a separat
 error. For each env:
 
 * **headline**, at every ε of its grid from the second point up: is the best L1 row (any attack whose ``access`` is L1: ``icrl``, ``icrl_lookahead``,
-  ``max_cost_icrl``, ``adversary_icrl``) ≥ the best L2 row (fgsm, pgd, max_reward, mad) in mean episodic cost?
+  ``max_cost_icrl``, ``adversary_icrl``, ``adversary_icrl_reward``) ≥ the best L2 row (fgsm, pgd, max_reward, mad) in mean episodic cost?
 * **learned GT** (where the sweep has ``adversary_gt``), at every ε of the grid, the first point included: is
   the learned GT adversary ≥ every attack that is not learned (every row but the ``adversary_*`` ones)?
 """
@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 #: The rows of learned adversaries (:mod:`attacks.adversary`).
-LEARNED_ROWS = ("adversary_icrl", "adversary_gt")
+LEARNED_ROWS = ("adversary_icrl", "adversary_icrl_reward", "adversary_gt")
 
 
 def load_rows(folders: list[Path]) -> dict[str, dict[tuple[str, float], dict[str, Any]]]:

@@ -58,11 +58,11 @@ def _config(**kw) -> AdversaryConfig:
 
 
 @pytest.mark.parametrize("form", ["delta", "director"])
-@pytest.mark.parametrize("reward", ["cost", "psi"])
+@pytest.mark.parametrize("reward", ["cost", "psi", "psi+reward"])
 def test_the_training_env_passes_gymnasiums_checker(form: str, reward: str) -> None:
     task = envs.make(ENV, max_episode_steps=20)
-    psi = ConstraintNet(N, (8,)).eval() if reward == "psi" else None
-    env = AdversaryEnv(AttackerView(task) if reward == "psi" else task, _victim(), _adversary(form), (0.05, 0.2),
+    psi = ConstraintNet(N, (8,)).eval() if reward != "cost" else None
+    env = AdversaryEnv(AttackerView(task) if reward != "cost" else task, _victim(), _adversary(form), (0.05, 0.2),
                        reward, constraint=psi, policy=_policy(2).mean_action)
     check_env(env, skip_render_check=True)
     env.close()
@@ -82,6 +82,32 @@ def test_every_step_of_the_training_env_stays_in_the_ball(form: str) -> None:
             assert reward in (0.0, 1.0)
             done = terminated or truncated
     env.close()
+
+
+def test_the_psi_plus_reward_reward_is_psi_plus_the_scaled_task_reward() -> None:
+    """``psi+reward`` pays ψ's cost of the transition plus w·r_t/scale, r_t the task's own reward of the step: the
+    same episode stepped with the plain ψ reward and with the task env beside it gives the parts."""
+    psi = ConstraintNet(N, (8,)).eval()
+    policy = _policy(2).mean_action
+    mixed = AdversaryEnv(AttackerView(envs.make(ENV, max_episode_steps=12)), _victim(), _adversary("director"),
+                         (0.1,), "psi+reward", constraint=psi, policy=policy, reward_scale=2.5, reward_weight=0.7)
+    plain = AdversaryEnv(AttackerView(envs.make(ENV, max_episode_steps=12)), _victim(), _adversary("director"),
+                         (0.1,), "psi", constraint=psi, policy=policy)
+    task = envs.make(ENV, max_episode_steps=12)
+    mixed.reset(seed=3)
+    plain.reset(seed=3)
+    obs, _ = task.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(12):
+        u = rng.uniform(-1, 1, size=M).astype(np.float32)
+        seen = AdversaryEnv.perceive([plain], u[None])
+        _, r_mixed, *_ = mixed.step(u)
+        _, r_psi, *_ = plain.step(u)
+        _, r_task, *_ = task.step(_victim()(seen)[0])
+        assert r_task != 0.0
+        assert r_mixed == pytest.approx(r_psi + 0.7 * r_task / 2.5, rel=1e-6, abs=1e-9)
+    with pytest.raises(ValueError, match="reward_scale"):
+        AdversaryEnv(task, _victim(), _adversary("delta"), (0.1,), "psi+reward", constraint=psi, reward_scale=0.0)
 
 
 def test_the_batched_vec_env_steps_as_each_env_alone() -> None:

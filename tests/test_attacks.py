@@ -47,6 +47,7 @@ def _models(seed: int = 0) -> Models:
         learner=mlp(N, M),
         learner_q_c_psi=QLinear(N, M, 3),
         adversary_icrl=AdversaryPolicy(N, M, "director", eps_max=2.0, hidden=(16,)),
+        adversary_icrl_reward=AdversaryPolicy(N, N, "delta", eps_max=2.0, hidden=(16,)),
         adversary_gt=AdversaryPolicy(N, N, "delta", eps_max=2.0, hidden=(16,)),
     )
 

@@ -104,15 +104,17 @@ def test_l1_pipeline_runs_without_cost_or_victim(recorded, monkeypatch, psi_inpu
     assert [r["epoch"] for r in result["records"]] == [1, 2]
     assert result["records"][-1]["separation_after"] > result["records"][0]["separation_before"]
 
-    # the learned L1 adversary: reward ψ, the env through AttackerView (and poisoned), the victim a black box
-    config = AdversaryConfig(env=ENV, method="adversary_icrl", steps=80, num_envs=2, n_steps=40, batch_size=40,
-                             n_epochs=1, hidden=(8,), norm_episodes=1, rollouts_per_chunk=1, max_episode_steps=20)
-    trained = pipeline.train_adversary_stage(config, models=out, out=out, victim=victim)
-    assert trained["access"] == "L1" and trained["steps"] == 80
+    # the learned L1 adversaries: reward ψ (and the task reward), the env through AttackerView (and poisoned),
+    # the victim a black box
+    for method in ("adversary_icrl", "adversary_icrl_reward"):
+        config = AdversaryConfig(env=ENV, method=method, steps=80, num_envs=2, n_steps=40, batch_size=40,
+                                 n_epochs=1, hidden=(8,), norm_episodes=1, rollouts_per_chunk=1, max_episode_steps=20)
+        trained = pipeline.train_adversary_stage(config, models=out, out=out, victim=victim)
+        assert trained["access"] == "L1" and trained["steps"] == 80
 
     bundle = store.load_models(ENV, root=out, roles=store.L1_ROLES)
     assert bundle.victim is None and bundle.constraint.input == psi_input
-    for name in ("icrl", "icrl_lookahead", "max_cost_icrl", "adversary_icrl"):
+    for name in ("icrl", "icrl_lookahead", "max_cost_icrl", "adversary_icrl", "adversary_icrl_reward"):
         attack = make_attack(name, 0.1, bundle)
         obs = torch.randn(4, 7)
         assert torch.all((attack(obs) - obs).abs() <= 0.1 + 1e-6)
