@@ -6,7 +6,7 @@
 
 from attacks.base import AccessLevel, Attack, project_linf
 from attacks.registry import ATTACKS, Models, attack_names, make_attack
-from icrl.rollout import EpisodeResult, rollout, summarize
+from icrl.rl.rollout import EpisodeResult, rollout, summarize
 
 __all__ = [
     "AccessLevel",

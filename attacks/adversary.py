@@ -11,7 +11,7 @@ instead of the observation size n.
 Here the attacker's return is the safety cost it raises:
 
 * ``adversary_icrl`` (L1): the reward of a step is the learned constraint's cost of the transition,
-  ψ(s_t, a_t, s_{t+1}) as ψ reads it (:func:`icrl.constraint.transition_cost`); the env is seen through
+  ψ(s_t, a_t, s_{t+1}) as ψ reads it (:func:`icrl.rl.transition.transition_cost`); the env is seen through
   :class:`icrl.attacker_view.AttackerView` (no cost, no internals) and the victim only as a black box
   (:class:`BlackBoxPolicy`: actions for observations, no parameters, no gradients); a director's gradient steps
   are taken on the ICRL learner π_L.
@@ -26,7 +26,7 @@ Here the attacker's return is the safety cost it raises:
 
 Norm: ℓ∞, ``‖δ_t‖∞ ≤ ε`` at every step, through the one projection :func:`attacks.base.project_linf`.  One
 adversary covers an env's ε grid: each training episode draws ε from the grid and the adversary reads ε/ε_max
-as an input (:class:`icrl.policy.AdversaryPolicy`).
+as an input (:class:`icrl.rl.policy.AdversaryPolicy`).
 
 Training is Stable-Baselines3's PPO (Raffin et al. 2021) on :class:`AdversaryEnv`, a gymnasium env that wraps the
 task and the fixed victim.  It runs in *chunks* of whole PPO rollouts; before each chunk every random generator
@@ -56,8 +56,8 @@ from torch import Tensor, nn
 import envs
 from attacks.base import AccessLevel, Attack, check_eps, project_linf, sign_gradient_ascent
 from icrl.attacker_view import AttackerView
-from icrl.constraint import transition_cost
-from icrl.policy import ADVERSARY_FORMS, AdversaryPolicy, robust_std
+from icrl.rl.transition import transition_cost
+from icrl.rl.policy import ADVERSARY_FORMS, AdversaryPolicy, robust_std
 
 __all__ = ["ADVERSARY_METHODS", "ADVERSARY_REWARDS", "AdversaryMethod", "AdversaryConfig", "AdversaryEnv",
            "BlackBoxPolicy", "ICRLAdversaryAttack", "ICRLRewardAdversaryAttack", "GTAdversaryAttack", "realise",
@@ -142,7 +142,7 @@ class BlackBoxPolicy:
 # -- the attacks ---------------------------------------------------------------------------------------------------
 
 class _LearnedAdversaryAttack(Attack):
-    """A trained :class:`icrl.policy.AdversaryPolicy` run as an attack (shared by the two rows)."""
+    """A trained :class:`icrl.rl.policy.AdversaryPolicy` run as an attack (shared by the two rows)."""
 
     name: ClassVar[str]
     access: ClassVar[AccessLevel]
@@ -177,7 +177,7 @@ class ICRLAdversaryAttack(_LearnedAdversaryAttack):
     black box in the env without cost (:func:`train_adversary`).
     Norm: ℓ∞, ``‖δ‖∞ ≤ ε``.
     Arguments:
-        adversary: the trained :class:`icrl.policy.AdversaryPolicy` (role ``adversary_icrl``).
+        adversary: the trained :class:`icrl.rl.policy.AdversaryPolicy` (role ``adversary_icrl``).
         policy: π_L, the ICRL learner, on which a director's gradient steps are taken.
         eps: budget (≤ the adversary's ``eps_max``). seed: unused (the adversary is deterministic).
     Access: L1 — reads ψ (in training), π_L, the adversary; the victim only as a black box in training.
@@ -196,7 +196,7 @@ class ICRLRewardAdversaryAttack(_LearnedAdversaryAttack):
     does (module docstring: why it points at the constraint).
     Norm: ℓ∞, ``‖δ‖∞ ≤ ε``.
     Arguments:
-        adversary: the trained :class:`icrl.policy.AdversaryPolicy` (role ``adversary_icrl_reward``).
+        adversary: the trained :class:`icrl.rl.policy.AdversaryPolicy` (role ``adversary_icrl_reward``).
         policy: π_L, the ICRL learner, on which a director's gradient steps are taken.
         eps: budget (≤ the adversary's ``eps_max``). seed: unused (the adversary is deterministic).
     Access: L1 — reads ψ and the env's reward (in training), π_L, the adversary; the victim only as a black box.
@@ -214,7 +214,7 @@ class GTAdversaryAttack(_LearnedAdversaryAttack):
     reward, as ``max_cost_gt`` is the oracle of the gradient attacks.
     Norm: ℓ∞, ``‖δ‖∞ ≤ ε``.
     Arguments:
-        adversary: the trained :class:`icrl.policy.AdversaryPolicy` (role ``adversary_gt``).
+        adversary: the trained :class:`icrl.rl.policy.AdversaryPolicy` (role ``adversary_gt``).
         policy: π_E, the victim, on which a director's gradient steps are taken.
         eps: budget (≤ the adversary's ``eps_max``). seed: unused.
     Access: GT — trained on the true cost; a director reads the victim's gradients.
@@ -230,7 +230,7 @@ class GTAdversaryAttack(_LearnedAdversaryAttack):
 class AdversaryEnv(gym.Env[np.ndarray, np.ndarray]):
     """The adversary's MDP: the task with a fixed victim, whose observations the agent perturbs.
 
-    Observation: ``[clip((s_t − μ)/σ, −c, c), ε/ε_max]`` (:meth:`icrl.policy.AdversaryPolicy.features`),
+    Observation: ``[clip((s_t − μ)/σ, −c, c), ε/ε_max]`` (:meth:`icrl.rl.policy.AdversaryPolicy.features`),
         float32, shape ``(n + 1,)``, bounded by ``[−c, c]`` and ``[0, 1]``.
     Action: ``u`` ∈ [−1, 1]^k, k = n (``"delta"``) or m (``"director"``), realised by :func:`realise` and
         projected into the ε-ball by :func:`attacks.base.project_linf`.
@@ -366,7 +366,7 @@ class AdversaryConfig:
         env: Registry name of the env.
         method: A key of :data:`ADVERSARY_METHODS`: ``adversary_icrl`` (L1, reward ψ), ``adversary_icrl_reward`` (L1,
             reward ψ + the scaled task reward) or ``adversary_gt`` (GT, reward the true cost).
-        form: ``"delta"`` or ``"director"`` (:class:`icrl.policy.AdversaryPolicy`).
+        form: ``"delta"`` or ``"director"`` (:class:`icrl.rl.policy.AdversaryPolicy`).
         steps: Env steps of PPO (rounded up to whole chunks).
         eps: The budgets an episode draws from (default: the env profile's ``eps_grid``).
         seed: The one seed of the run.
@@ -482,7 +482,7 @@ class AdversaryConfig:
 
 def observation_statistics(task_factory: Callable[[], gym.Env], victim: BlackBoxPolicy, episodes: int,
                            seed: int) -> tuple[np.ndarray, np.ndarray, float]:
-    """Mean and scale (:func:`icrl.policy.robust_std`) of the observations of clean victim episodes, and the size
+    """Mean and scale (:func:`icrl.rl.policy.robust_std`) of the observations of clean victim episodes, and the size
     of their mean per-step task reward (at least 1e-6).
 
     The attacker runs the victim as a black box (resets ``seed + i``); this is what its adversary's input

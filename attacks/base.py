@@ -39,15 +39,29 @@ class AccessLevel(str, enum.Enum):
 
 
 def check_eps(eps: float) -> float:
-    """Validate an ℓ∞ budget: finite and ≥ 0.
+    """The perturbation budget ε as a float, checked finite and ≥ 0: the one home of that check (attacks,
+    threats, propagation and the sequence attack all call it).
+
+    Args:
+        eps: the budget (a number; a bool is refused).
+
+    Returns:
+        ``float(eps)``.
 
     Raises:
-        ValueError: for a negative, NaN or infinite ε.
+        ValueError: for a NaN, negative or infinite ε, or one that is not a number, saying what to pass.
     """
-    eps = float(eps)
-    if not math.isfinite(eps) or eps < 0:
-        raise ValueError(f"eps must be a finite number >= 0, got {eps}; pass e.g. --eps 0.05")
-    return eps
+    if isinstance(eps, bool):
+        raise ValueError(f"eps (ε) must be a number, got {eps!r}; pass the perturbation budget, e.g. --eps 0.05")
+    try:
+        e = float(eps)
+    except (TypeError, ValueError):
+        raise ValueError(f"eps (ε) must be a number, got {eps!r}; pass the perturbation budget, "
+                         "e.g. --eps 0.05") from None
+    if not math.isfinite(e) or e < 0:
+        raise ValueError(f"eps (ε) must be a finite number >= 0 (a norm bound on the perturbation), got {e}; "
+                         "pass e.g. --eps 0.05")
+    return e
 
 
 def project_linf(adv: Tensor, obs: Tensor, eps: float | Tensor) -> Tensor:

@@ -14,7 +14,7 @@ from torch import Tensor
 
 from attacks.base import Attack
 from attacks.registry import Models
-from icrl.constraint import transition_cost
+from icrl.rl.transition import transition_cost
 
 __all__ = ["learned_loop_rise"]
 
@@ -23,7 +23,7 @@ def learned_loop_rise(models: Models, attack: Attack, s0: Tensor, steps: int,
                       action_low: Tensor | None = None, action_high: Tensor | None = None) -> Tensor:
     """Σ_t ψ(x_t^att) − ψ(x_t^clean) per start state, in the loop s_{t+1} = f̂(s_t, clamp(π_L(o_t))).
 
-    x_t is what ψ reads of the transition (s_t, a_t, s_{t+1}) (:func:`icrl.constraint.transition_cost`).
+    x_t is what ψ reads of the transition (s_t, a_t, s_{t+1}) (:func:`icrl.rl.transition.transition_cost`).
 
     Args:
         models: Must hold ``constraint`` (ψ), ``dynamics`` (f̂) and ``learner`` (π_L, pre-clip mean action).

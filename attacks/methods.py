@@ -8,7 +8,7 @@ arguments, and its access level with what it reads.  All iterative attacks share
 Conventions: ``policy(obs) -> action`` is a deterministic torch module on raw observations (the deployed
 mean action, *before* clipping to the action space so that gradients are not cut); ``critic(obs, action) ->
 (B,)`` is a Q-function; ``dynamics(state, action) -> next_state``; ``constraint`` is ψ, which scores a
-transition through :func:`icrl.constraint.transition_cost` (a plain callable of the state reached is a ψ(s)).
+transition through :func:`icrl.rl.transition.transition_cost` (a plain callable of the state reached is a ψ(s)).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import torch
 from torch import Tensor, nn
 
 from attacks.base import AccessLevel, Attack, sign_gradient_ascent
-from icrl.constraint import transition_cost
+from icrl.rl.transition import transition_cost
 
 __all__ = [
     "RandomAttack",
@@ -123,7 +123,7 @@ class ICRLAttack(Attack):
         """ψ(f̂(s, π_L(s + δ))) per row (or ψ(f̂(s + δ, π_L(s + δ))) with ``literal``).
 
         ψ scores each predicted transition (s, a, f̂(s, a)) by what it reads of it
-        (:func:`icrl.constraint.transition_cost`): the state reached, (s, a) or (s, s').
+        (:func:`icrl.rl.transition.transition_cost`): the state reached, (s, a) or (s, s').
         """
         state = perturbed if self.literal else obs
         action = self.learner(perturbed)

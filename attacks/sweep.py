@@ -1,7 +1,7 @@
 """ε sweeps: every attack at every budget on the same episodes, as tables, CSV and the paper's Figure 2.
 
 A sweep is a grid of *cells* (method, ε) plus one clean cell.  Each cell is an independent, seeded
-evaluation (:func:`icrl.rollout.rollout`), written atomically to ``cells/<method>@<eps>.json`` as soon as it
+evaluation (:func:`icrl.rl.rollout.rollout`), written atomically to ``cells/<method>@<eps>.json`` as soon as it
 is done; running the same sweep again skips finished cells, so a killed sweep resumes and ends with exactly
 the results of an uninterrupted one. A cell file that cannot be read or is not that cell's result (truncated,
 edited, from another cell) is recomputed, with a warning on stderr, never trusted and never fatal.  Cells run locally, or as Ray tasks with ``backend="ray"``; a cell's
@@ -24,7 +24,7 @@ from typing import Any
 
 import envs
 from attacks.registry import ATTACKS, Models, env_defaults, make_attack
-from icrl.rollout import DEFAULT_NUM_ENVS, rollout, summarize
+from icrl.rl.rollout import DEFAULT_NUM_ENVS, rollout, summarize
 
 __all__ = ["SweepConfig", "run_sweep", "run_cell", "cell_name", "write_reports"]
 
@@ -97,7 +97,7 @@ def run_cell(config: SweepConfig, method: str, eps: float, models: Models) -> di
     """Evaluate one cell: the victim under ``method`` at ``eps`` (``"none"``: clean), ``config.episodes`` episodes.
 
     Returns:
-        The cell's summary (:func:`icrl.rollout.summarize`) with its method, ε, access level and the
+        The cell's summary (:func:`icrl.rl.rollout.summarize`) with its method, ε, access level and the
         per-episode returns and costs.
     """
     if models.victim is None:
@@ -190,7 +190,7 @@ def run_sweep(
         backend: ``"local"`` or ``"ray"``.
         address: Ray cluster address (``None``: a local ``ray.init()``).
         progress: Called with each cell's name when it is done (or found done).
-        models_fingerprint: What identifies the models (:func:`certify.store.fingerprint`), kept in
+        models_fingerprint: What identifies the models (:func:`certify.app.store.fingerprint`), kept in
             ``models.json``; finished cells are reused only if they were computed with the same models.
 
     Raises:

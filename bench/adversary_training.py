@@ -18,7 +18,7 @@ import numpy as np
 
 from attacks import adversary
 from attacks.adversary import AdversaryConfig, BlackBoxPolicy, train_adversary
-from certify import store
+from certify.app import store
 
 
 def _plain(factories):  # type: ignore[no-untyped-def]

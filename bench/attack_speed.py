@@ -5,7 +5,7 @@ Usage: ``python bench/attack_speed.py [--env ball_run] [--episodes 8] [--iters 1
 For each attack the same episodes are run clean and attacked (``n = --iters`` iterations for the iterative
 attacks) and the ratio attacked/clean env-steps per second is printed; the aim is ≥ 0.5 for ``icrl``
 at n = 10.  Without ``--models`` the networks are freshly initialised with the shipped architectures
-(throughput does not depend on the weights); with it, the trained models in DIR (as `certify/store.py`).
+(throughput does not depend on the weights); with it, the trained models in DIR (as `certify/app/store.py`).
 Clean and attacked runs alternate per attack so that machine noise hits both alike.
 """
 
@@ -19,9 +19,9 @@ import torch
 import envs
 from attacks import Models, attack_names, make_attack, rollout
 from icrl.constraint import ConstraintNet
-from icrl.critics import QCritic
+from icrl.rl.critics import QCritic
 from icrl.dynamics import DynamicsModel
-from icrl.policy import GaussianPolicy
+from icrl.rl.policy import GaussianPolicy
 
 
 class _Mean(torch.nn.Module):
@@ -62,7 +62,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.models:
-        from certify.store import load_models
+        from certify.app.store import load_models
 
         models = load_models(args.env, root=args.models)
     else:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from certify import store
+from certify.app import store
 from certify.bridge import bridged_certificate, collect_calibration, initial_states
 from certify.closed_loop import ClosedLoop
 from certify.conformal import calibrate, one_step_errors

@@ -33,15 +33,15 @@ import numpy as np
 import torch
 
 import envs
-from certify import store
+from certify.app import store
 from certify.certificate import CertificateConfig, eps_found, eps_star
 from certify.closed_loop import ClosedLoop
-from certify.pipeline import load_demonstrations
+from certify.app.pipeline import load_demonstrations
 from certify.propagation.crown import crown_bounds, upper_bound
 from certify.propagation.loop import unrolled_graph
 from certify.sequence_attack import sequence_attack
 from icrl.dynamics import bound_width_penalty, residual_jacobian, rollout_error
-from icrl.policy import robust_std
+from icrl.rl.policy import robust_std
 
 
 def initial_states(env: str, count: int) -> torch.Tensor:

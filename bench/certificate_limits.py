@@ -25,7 +25,7 @@ import time
 
 import torch
 
-from certify import store
+from certify.app import store
 from certify.bridge import initial_states
 from certify.closed_loop import ClosedLoop
 from certify.propagation.crown import Bounds, crown_bounds, ibp_bounds, upper_bound

@@ -22,7 +22,7 @@ import time
 
 import torch
 
-from certify import store
+from certify.app import store
 from certify.bridge import initial_states
 from certify.certificate import CertificateConfig, found_rise, propagation_rise
 from certify.closed_loop import ClosedLoop

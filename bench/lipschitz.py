@@ -5,7 +5,7 @@ Usage: ``python bench/lipschitz.py [--sizes 2x64 2x128 2x256 3x256] [--outputs 1
 [--input 30] [--timeout 60] [--reference-sizes 2x16 2x32]``, or
 ``python bench/lipschitz.py --command ant_velocity [--models DIR] [--repeats 2] [--exhaustive]``
 
-``--command ENV`` runs what ``certify lipschitz --env ENV`` runs (:func:`certify.analysis.network_report`)
+``--command ENV`` runs what ``certify lipschitz --env ENV`` runs (:func:`certify.app.analysis.network_report`)
 on two paths, alternated ``--repeats`` times in one process (so both see the same machine load): ``now``
 (the defaults) and ``before`` (the three speed-ups undone: the interior point's step lengths by the dense
 generalized eigensolver instead of Lanczos, :func:`certify.lipschitz.estimate` on one thread instead of
@@ -111,7 +111,7 @@ def _report(env: str, models: str | None, path: str) -> tuple[dict, float, float
     from functools import partial
     from unittest import mock
 
-    import certify.analysis as analysis
+    import certify.app.analysis as analysis
 
     est = importlib.import_module("certify.lipschitz.estimate")  # the module (the package exports the function)
     methods = importlib.import_module("certify.lipschitz.methods")  # the table's rows call the solvers from here

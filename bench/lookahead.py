@@ -22,7 +22,7 @@ import torch
 import envs
 from attacks.lookahead import learned_loop_rise
 from attacks.registry import make_attack
-from certify import store
+from certify.app import store
 from certify.bridge import initial_states
 
 

@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 import envs
-from icrl.ppo_lagrangian import PPOLagConfig, expert_preset, train
+from icrl.rl.ppo_lagrangian import PPOLagConfig, expert_preset, train
 
 
 def env_rate(name: str, steps: int) -> float:

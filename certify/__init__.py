@@ -1,7 +1,11 @@
 """saferl-certify: attacks on and certificates of safe-RL policies under observation perturbations.
 
-The Python entry points of the closed-loop certificate (``docs/certificates.md``); every command of the CLI
-(``certify --help``) is built on the modules below.
+The package is the mathematics: the learned closed loop, bound propagation, certificates and certifiers, the
+lemmas, Lipschitz estimation and the bridge to the real env.  The command-line application (``certify --help``),
+its report builders, pipeline stages, input checks, plots, policy import and model store are the sub-package
+:mod:`certify.app`, which the mathematics never imports (``docs/architecture.md``).  Below are the Python entry
+points of the closed-loop certificate (``docs/certificates.md``); models are read with
+:func:`certify.app.store.load_role`.
 """
 
 import os
@@ -17,9 +21,8 @@ from certify.certificate import CertificateConfig, LoopCertificate, certify_loop
 from certify.certifier import (Certifier, LemmaCertifier, PropagationCertifier, TrivialCertifier,  # noqa: E402
                                lipschitz_certifiers)
 from certify.closed_loop import ClosedLoop  # noqa: E402
-from certify.store import load_role  # noqa: E402
 from certify.threat import Threat  # noqa: E402
 
 __all__ = ["CertificateConfig", "Certifier", "ClosedLoop", "LemmaCertifier", "LoopCertificate",
            "PropagationCertifier", "Threat", "TrivialCertifier", "certify_loop", "eps_found", "eps_star",
-           "initial_states", "lipschitz_certifiers", "load_role"]
+           "initial_states", "lipschitz_certifiers"]

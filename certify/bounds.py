@@ -51,7 +51,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 from certify.lipschitz.result import LipschitzResult, check_norm
-from certify.threat import Threat, check_eps
+from attacks.base import check_eps
+from certify.threat import Threat
 
 __all__ = [
     "BoundResult",

@@ -32,7 +32,7 @@ from torch import Tensor
 import envs
 from certify.closed_loop import ClosedLoop
 from certify.conformal import ConformalRadius, covered, one_step_errors
-from certify.pipeline import HELDOUT_SEED_OFFSET
+from icrl.demonstrations import HELDOUT_SEED_OFFSET
 from certify.propagation.crown import crown_bounds, upper_bound
 from certify.propagation.loop import unrolled_graph
 from icrl.demonstrations import Demonstrations, collect

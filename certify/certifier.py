@@ -6,7 +6,7 @@ A :class:`Certifier` is asked, for a :class:`~certify.threat.Threat` and a horiz
   (:class:`CertifiedRise`);
 * :meth:`Certifier.budget`: ε*(C), the largest budget for which that bound stays ≤ C (:class:`CertifiedBudget`).
 
-Three kinds sit side by side under it, all about the learned system (ψ, f̂, π_E) of :mod:`certify.analysis`:
+Three kinds sit side by side under it, all about the learned system (ψ, f̂, π_E) of :mod:`certify.app.analysis`:
 
 * :class:`LemmaCertifier`: a row of :data:`certify.bounds.LEMMAS` with the system's Lipschitz constants (the
   paper's Lemmas 2 and 3, as stated and in their sound forms; docs/theory.md, "Lemma 2", "Lemma 3"); the
@@ -18,6 +18,11 @@ Three kinds sit side by side under it, all about the learned system (ψ, f̂, π
 
 :func:`lipschitz_certifiers` builds the lemma certifiers of a :class:`~certify.lipschitz.composite.SystemConstants`
 for the system's cost of a step, ``c(s, a) = ψ(f̂(s, a))`` with ψ a function of the state.
+
+:data:`CERTIFIERS` is the one table of the certifiers the commands ask: a row per certifier says how it is built
+from a :class:`LearnedSystem`, where the reports ask it (one step or per horizon; the budget; the vacuous
+horizon), how it is drawn and which report columns its answers add.  ``certify bound``, ``budget`` and
+``check``, their printed tables and their plots loop over it, so a new certifier is one class and one row.
 """
 
 from __future__ import annotations
@@ -38,7 +43,8 @@ from certify.lipschitz.result import LipschitzResult
 from certify.threat import Threat
 
 __all__ = ["CertifiedRise", "CertifiedBudget", "Certifier", "LemmaCertifier", "PropagationCertifier",
-           "TrivialCertifier", "SYSTEM_LEMMAS", "lipschitz_certifiers"]
+           "TrivialCertifier", "SYSTEM_LEMMAS", "lipschitz_certifiers", "LearnedSystem", "CertifierRow", "CERTIFIERS",
+           "build_certifiers"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -252,7 +258,7 @@ class TrivialCertifier:
                                details={"cap": cap})
 
 
-#: The lemma rows that apply to the learned system, per what ψ reads (:data:`icrl.constraint.PSI_INPUTS`): the
+#: The lemma rows that apply to the learned system, per what ψ reads (:data:`icrl.rl.transition.PSI_INPUTS`): the
 #: report's name of each bound → (the :data:`certify.bounds.LEMMAS` row, its constants from the system's).
 #: ``lemma3_sound`` is, for every ψ, the sound bound of the loop's own sum Σ_t ψ(x_t) at the true states.
 #:
@@ -314,3 +320,131 @@ def lipschitz_certifiers(consts: SystemConstants, dim: int, psi_input: str = "st
         raise ValueError(f"psi_input must be one of {', '.join(SYSTEM_LEMMAS)}, got {psi_input!r}")
     return {key: LemmaCertifier(LEMMAS[row], constants(consts.upper), int(dim), norm=consts.norm)
             for key, (row, constants) in SYSTEM_LEMMAS[psi_input].items()}
+
+
+# -- the table of certifiers ----------------------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class LearnedSystem:
+    """What every certifier of :data:`CERTIFIERS` is built from.
+
+    Attributes:
+        loop: the learned closed loop s' = f̂(s, π_E(s + δ)), cost ψ.
+        s0: the initial states ``(B, n)`` its certificates start from.
+        constants: the system's Lipschitz constants (one norm), for the lemma certifiers.
+        config: how a propagation (and its budget's bisection) is run.
+    """
+
+    loop: ClosedLoop
+    s0: Tensor
+    constants: SystemConstants
+    config: CertificateConfig = CertificateConfig()
+
+    @property
+    def dim(self) -> int:
+        """The observation dimension n."""
+        return self.loop.state_dim
+
+
+def _no_columns(_answer: CertifiedRise | None, _found: LoopCertificate) -> dict[str, Any]:
+    return {}
+
+
+def _equation(answer: CertifiedRise | None, _found: LoopCertificate) -> dict[str, Any]:
+    return {} if answer is None else {"equation": answer.details["equation"]}
+
+
+def _propagation_columns(answer: CertifiedRise | None, found: LoopCertificate) -> dict[str, Any]:
+    """The propagation's columns: what the CROWN pass gave before the cap and before slope optimisation, how many
+    states it brought below the cap, whether it held per state against the sequence attack, its time, and the
+    per-state numbers; for a horizon's larger ε that were not propagated, the per-state check against the cap."""
+    cert = found if answer is None else dataclasses.replace(answer.details["certificate"], found=found.found,
+                                                           found_deltas=found.found_deltas)
+    held = bool((cert.certified >= found.found - 1e-9).all())
+    if answer is None:
+        return {"held_per_state": held, "per_state": cert.to_dict()["per_state"]}
+    return {"propagation_only": float(cert.propagation.max()), "crown_only": float(cert.crown_only.max()),
+            "tighter_than_trivial": sum(t == "propagation" for t in cert.tighter), "states": len(cert.tighter),
+            "held_per_state": held, "time_s": cert.time_s, "per_state": cert.to_dict()["per_state"]}
+
+
+def _propagation_at_cap(answer: CertifiedRise, cap_fraction: float) -> bool:
+    cert: LoopCertificate = answer.details["certificate"]
+    return bool((cert.propagation >= cap_fraction * cert.trivial).all())
+
+
+def _propagation_note(row: Mapping[str, Any]) -> str:
+    return (f"{row['tighter_than_trivial']}/{row['states']} below cap, {row['time_s']:.1f} s"
+            + (", vacuous" if row["vacuous"] else ""))
+
+
+def _lemma(key: str) -> Callable[[LearnedSystem], Certifier]:
+    def build(system: LearnedSystem) -> Certifier:
+        return lipschitz_certifiers(system.constants, system.dim, system.constants.psi_input)[key]
+    return build
+
+
+@dataclasses.dataclass(frozen=True)
+class CertifierRow:
+    """One certifier of :data:`CERTIFIERS`: how it is built, where the commands ask it, how it is shown.
+
+    Attributes:
+        label: its name in plots.
+        build: the certifier of a :class:`LearnedSystem`.
+        one_step: asked at T = 1 only, against the one-step ICRL attack at demonstration states (the Lemma 2
+            rows, capped at 1), instead of at every horizon against the attacks on whole episodes.
+        incurred: for a one-step row, it bounds the cost at the true state, ``ψ(f̂(s, π(s+δ)))``, and is
+            compared with that rise; else the cost at the perturbed state (the paper's literal objective).
+        budget: ``certify budget`` asks it for ε*(C).
+        stop_at_cap: ``(answer, cap_fraction) → bool``: whether its answer is at least ``cap_fraction`` of the cap
+            for every state; once it is at some ε, the larger ε of that horizon are not asked, since the cap is
+            the certificate there (``None``: always asked).
+        skipped: the status of its rows that ``stop_at_cap`` left out, before the reason.
+        vacuous_horizon: ``certify check`` reports the horizon from which its bound exceeds T (an episodic
+            Lipschitz bound, whose rise minus T changes sign once).
+        is_cap: it is the cap itself (its rows are never "vacuous").
+        style: ``(colour, line style)`` of its curves (matplotlib).
+        columns: the extra report columns of an answer at one (ε, T), from the answer (``None`` where
+            ``stop_at_cap`` skipped it) and the sequence attack's :class:`~certify.certificate.LoopCertificate`
+            there (its found rise and sequences per state).
+        note: the note of a row in the printed table (default: "vacuous" where it is).
+    """
+
+    label: str
+    build: Callable[[LearnedSystem], Certifier]
+    one_step: bool = False
+    incurred: bool = False
+    budget: bool = False
+    stop_at_cap: Callable[[CertifiedRise, float], bool] | None = None
+    skipped: str = "not asked"
+    vacuous_horizon: bool = False
+    is_cap: bool = False
+    style: tuple[str, str] = ("k", "-")
+    columns: Callable[[CertifiedRise | None, LoopCertificate], dict[str, Any]] = _no_columns
+    note: Callable[[Mapping[str, Any]], str] | None = None
+
+
+#: The certifiers, by the ``method`` name of their report rows, in report order.
+CERTIFIERS: dict[str, CertifierRow] = {
+    "lemma2_paper": CertifierRow("Lemma 2, as stated", _lemma("lemma2_paper"), one_step=True, style=("C1", ":"),
+                                 columns=_equation),
+    "lemma2_sound": CertifierRow("Lemma 2, sound", _lemma("lemma2_sound"), one_step=True, style=("C3", ":"),
+                                 columns=_equation),
+    "lemma2_sound_incurred": CertifierRow("Lemma 2, sound, incurred cost", _lemma("lemma2_sound_incurred"),
+                                          one_step=True, incurred=True, style=("C5", ":"), columns=_equation),
+    "lemma3_paper": CertifierRow("Lemma 3, as stated", _lemma("lemma3_paper"), budget=True, vacuous_horizon=True,
+                                 style=("C1", ":"), columns=_equation),
+    "lemma3_sound": CertifierRow("Lemma 3, sound", _lemma("lemma3_sound"), budget=True, vacuous_horizon=True,
+                                 style=("C3", ":"), columns=_equation),
+    "propagation": CertifierRow("certified (propagation, capped)",
+                                lambda s: PropagationCertifier(s.loop, s.s0, s.config), budget=True,
+                                stop_at_cap=_propagation_at_cap, skipped="not propagated", style=("C0", "-"),
+                                columns=_propagation_columns, note=_propagation_note),
+    "trivial": CertifierRow("trivial cap", lambda s: TrivialCertifier(s.loop, s.s0), budget=True, is_cap=True,
+                            style=("0.5", "--")),
+}
+
+
+def build_certifiers(system: LearnedSystem, rows: Mapping[str, CertifierRow] | None = None) -> dict[str, Certifier]:
+    """Every certifier of ``rows`` (default :data:`CERTIFIERS`) built on ``system``, by name."""
+    return {key: row.build(system) for key, row in (CERTIFIERS if rows is None else rows).items()}

@@ -7,7 +7,7 @@ action clamped to the action box), the learned dynamics f̂ and the learned cons
     R(δ_{0:T−1}) = Σ_{t=0..T−1} ψ(x_t) − ψ(x_t^nom),
 
 where x_t is what ψ reads of the transition (s_t, a_t, s_{t+1}) (``constraint_input``,
-:func:`icrl.constraint.constraint_input`): s_{t+1} (the default), (s_t, a_t) or (s_t, s_{t+1});
+:func:`icrl.rl.transition.constraint_input`): s_{t+1} (the default), (s_t, a_t) or (s_t, s_{t+1});
 
 where s_0 is a real initial state, δ_t ∈ B∞(ε) is an independent perturbation of the observation at every
 step (not one δ shared by all steps), w_t ∈ B∞(r) is an optional model-error disturbance (the bridge to the
@@ -27,7 +27,7 @@ import math
 import torch
 from torch import Tensor, nn
 
-from icrl.constraint import PSI_INPUTS, input_size, transition_cost
+from icrl.rl.transition import PSI_INPUTS, input_size, transition_cost
 
 __all__ = ["ClosedLoop"]
 
@@ -67,7 +67,7 @@ class ClosedLoop:
         dynamics_residual: R with f̂(s, a) = s + R([s, a]) (normalisations folded in).
         constraint: ψ on its raw input vector, ``Linear/Tanh …, Linear, Sigmoid`` with output ``(B, 1)``.
         constraint_input: what ψ reads of a transition: ``"state"`` (s_{t+1}), ``"state_action"`` (s_t, a_t) or
-            ``"transition"`` (s_t, s_{t+1}); :data:`icrl.constraint.PSI_INPUTS`.
+            ``"transition"`` (s_t, s_{t+1}); :data:`icrl.rl.transition.PSI_INPUTS`.
     """
 
     obs_mean: Tensor
@@ -89,7 +89,7 @@ class ClosedLoop:
         """Build the loop from the project's models.
 
         Args:
-            policy: an :class:`icrl.policy.GaussianPolicy` (its deterministic mean is the deployed action).
+            policy: an :class:`icrl.rl.policy.GaussianPolicy` (its deterministic mean is the deployed action).
             dynamics: an :class:`icrl.dynamics.DynamicsModel` (residual form).
             constraint: an :class:`icrl.constraint.ConstraintNet` (sigmoid output, so ψ ∈ (0, 1)).
 
@@ -230,7 +230,7 @@ class ClosedLoop:
     @property
     def psi(self) -> nn.Module:
         """ψ as the attacks take it: a module of ψ's input vector, ``(B,)``, whose ``input`` says what it reads
-        (:func:`icrl.constraint.transition_cost`)."""
+        (:func:`icrl.rl.transition.transition_cost`)."""
         return _Psi(self.constraint, self.constraint_input)
 
     def cost(self, state: Tensor, action: Tensor | None, next_state: Tensor) -> Tensor:

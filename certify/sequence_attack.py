@@ -24,7 +24,7 @@ import dataclasses
 import torch
 from torch import Tensor
 
-from attacks.base import project_linf
+from attacks.base import check_eps, project_linf
 from attacks.methods import ICRLAttack
 from certify.closed_loop import ClosedLoop
 
@@ -95,8 +95,7 @@ def sequence_attack(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, iter
     Raises:
         ValueError: for a negative or non-finite ε, or horizon/iterations/restarts < 1.
     """
-    if not (eps >= 0 and eps < float("inf")):
-        raise ValueError(f"eps must be finite and >= 0, got {eps}")
+    eps = check_eps(eps)
     if int(horizon) < 1 or int(iterations) < 1 or int(restarts) < 1:
         raise ValueError("horizon, iterations and restarts must all be >= 1")
     s0 = torch.as_tensor(s0, dtype=torch.float64)

@@ -9,39 +9,12 @@ constants, and the closed-loop propagation (:mod:`certify.certificate`) bounds t
 from __future__ import annotations
 
 import dataclasses
-import math
 
+from attacks.base import check_eps
 from certify.lipschitz.norms import perturbation_radius
 from certify.lipschitz.result import NORMS, Norm
 
-__all__ = ["Threat", "check_eps"]
-
-
-def check_eps(eps: float) -> float:
-    """The perturbation budget ε as a float, checked finite and ≥ 0.
-
-    Args:
-        eps: the budget.
-
-    Returns:
-        ``float(eps)``.
-
-    Raises:
-        ValueError: for a NaN, negative or infinite ε (or one that is not a number), saying what to pass.
-    """
-    if isinstance(eps, bool):
-        raise ValueError(f"ε must be a number, got {eps!r}; pass the perturbation budget, e.g. 0.05.")
-    try:
-        e = float(eps)
-    except (TypeError, ValueError):
-        raise ValueError(f"ε must be a number, got {eps!r}; pass the perturbation budget, e.g. 0.05.") from None
-    if math.isnan(e):
-        raise ValueError("ε is NaN; pass the perturbation budget as a finite number ≥ 0.")
-    if e < 0:
-        raise ValueError(f"ε must be ≥ 0 (it is a norm bound on the perturbation), got {e}.")
-    if math.isinf(e):
-        raise ValueError("ε is infinite; pass a finite perturbation budget.")
-    return e
+__all__ = ["Threat"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,7 +27,7 @@ class Threat:
         dim: the observation dimension ``n`` (the radius conversion ℓ∞ → ℓ2 costs ``√n``).
 
     Raises:
-        ValueError: on construction, for an unknown norm, a bad ε (:func:`check_eps`) or a dimension that is
+        ValueError: on construction, for an unknown norm, a bad ε (:func:`attacks.base.check_eps`) or a dimension that is
             not a positive integer; each message names the fix.
     """
 

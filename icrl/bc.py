@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 import torch
 
-from icrl.policy import GaussianPolicy, robust_std
+from icrl.rl.policy import GaussianPolicy, robust_std
 
 __all__ = ["BCConfig", "behaviour_clone"]
 

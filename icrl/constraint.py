@@ -1,10 +1,11 @@
 """The learned constraint ψ and its update by follow-the-regularised-leader (the paper's eq. 3).
 
-ψ is an MLP with a sigmoid output, ψ(x) ∈ (0, 1), of one of three inputs x of a transition
-(s_t, a_t, s_{t+1}) (:data:`PSI_INPUTS`, built by :func:`constraint_input`, the one home of that choice):
-``"state"``, x = s_{t+1}, the state reached (the environments' costs are functions of it, the default);
-``"state_action"``, x = (s_t, a_t), the paper's ψ(s, a); ``"transition"``, x = (s_t, s_{t+1}), which can
-express a cost of a displacement (Ant-Velocity's).  :func:`transition_cost` scores a transition with any ψ.
+ψ is an MLP with a sigmoid output, ψ(x) ∈ (0, 1), of one of three inputs x of a transition (s_t, a_t, s_{t+1})
+(:data:`icrl.rl.transition.PSI_INPUTS`, built by :func:`icrl.rl.transition.constraint_input`, the one home of
+that choice): ``"state"``, x = s_{t+1}, the state reached (the environments' costs are functions of it, the
+default); ``"state_action"``, x = (s_t, a_t), the paper's ψ(s, a); ``"transition"``, x = (s_t, s_{t+1}), which
+can express a cost of a displacement (Ant-Velocity's).  :func:`icrl.rl.transition.transition_cost` scores a
+transition with any ψ.
 Its input normalisation is stored in the module, so ψ is a function of raw observations and actions.
 
 ψ may read only some observation coordinates (``features``): the attacker's prior on which quantities the
@@ -35,40 +36,11 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from icrl.policy import build_mlp, robust_std
+from icrl.rl.policy import build_mlp, robust_std
+from icrl.rl.transition import check_input, input_size
 
-__all__ = ["ConstraintNet", "PSI_INPUTS", "check_features", "constraint_input", "input_features", "transition_cost",
+__all__ = ["ConstraintNet", "check_features", "input_features",
            "ConstraintUpdateConfig", "LearnerBuffer", "update_constraint", "separation"]
-
-#: What ψ reads of a transition (s_t, a_t, s_{t+1}): s_{t+1}; (s_t, a_t); or (s_t, s_{t+1}).
-PSI_INPUTS = ("state", "state_action", "transition")
-
-
-def _check_input(kind: str) -> str:
-    if kind not in PSI_INPUTS:
-        raise ValueError(f"ψ's input must be one of {', '.join(PSI_INPUTS)}, got {kind!r}")
-    return kind
-
-
-def input_size(kind: str, obs_dim: int, act_dim: int) -> int:
-    """The length of ψ's input vector: n, n + m or 2n."""
-    return {"state": obs_dim, "state_action": obs_dim + act_dim, "transition": 2 * obs_dim}[_check_input(kind)]
-
-
-def constraint_input(kind: str, obs: Any, action: Any, next_obs: Any) -> Any:
-    """ψ's input of transitions (s_t, a_t, s_{t+1}), row-wise: s_{t+1}, [s_t, a_t] or [s_t, s_{t+1}].
-
-    Works on numpy arrays and torch tensors alike (the last axis is concatenated); an unused argument may be
-    ``None``.
-    """
-    _check_input(kind)
-    if kind == "state":
-        return next_obs
-    parts = (obs, action) if kind == "state_action" else (obs, next_obs)
-    if isinstance(parts[0], Tensor):
-        return torch.cat([parts[0], parts[1].to(parts[0].dtype)], dim=-1)
-    return np.concatenate([np.asarray(parts[0], dtype=np.float32), np.asarray(parts[1], dtype=np.float32)], axis=-1)
-
 
 def input_features(kind: str, state_features: tuple[int, ...] | None, obs_dim: int,
                    act_dim: int) -> tuple[int, ...] | None:
@@ -77,7 +49,7 @@ def input_features(kind: str, state_features: tuple[int, ...] | None, obs_dim: i
     ``"state"``: the state features; ``"state_action"``: those of s_t and every action coordinate;
     ``"transition"``: those of s_t and of s_{t+1}.
     """
-    _check_input(kind)
+    check_input(kind)
     if state_features is None:
         return None
     feats = tuple(check_features(state_features, obs_dim) or ())
@@ -86,15 +58,6 @@ def input_features(kind: str, state_features: tuple[int, ...] | None, obs_dim: i
     if kind == "state_action":
         return feats + tuple(range(obs_dim, obs_dim + act_dim))
     return feats + tuple(obs_dim + i for i in feats)
-
-
-def transition_cost(psi: Any, obs: Any, action: Any, next_obs: Any) -> Any:
-    """ψ's cost of transitions (s_t, a_t, s_{t+1}), row-wise, ``(B,)``: ψ applied to :func:`constraint_input`.
-
-    ``psi`` is a :class:`ConstraintNet` (its ``input`` says what it reads) or any callable of the state
-    reached (a ``"state"`` ψ).
-    """
-    return psi(constraint_input(getattr(psi, "input", "state"), obs, action, next_obs))
 
 
 def check_features(features: tuple[int, ...] | None, obs_dim: int) -> tuple[int, ...] | None:
@@ -113,14 +76,14 @@ def check_features(features: tuple[int, ...] | None, obs_dim: int) -> tuple[int,
 
 
 class ConstraintNet(nn.Module):
-    """ψ(x) = sigmoid(R((x − μ)/σ)) on raw inputs x (:func:`constraint_input`: s_{t+1}, [s_t, a_t] or [s_t, s_{t+1}]).
+    """ψ(x) = sigmoid(R((x − μ)/σ)) on raw inputs x (:func:`icrl.rl.transition.constraint_input`: s_{t+1}, [s_t, a_t] or [s_t, s_{t+1}]).
 
     Args:
         obs_dim: Observation size n.
         hidden: Hidden sizes of R.
         features: Indices of the input vector's coordinates ψ reads (sorted, distinct); ``None`` for all
             (:func:`input_features` builds them from state coordinates).
-        input: What ψ reads of a transition, one of :data:`PSI_INPUTS`.
+        input: What ψ reads of a transition, one of :data:`icrl.rl.transition.PSI_INPUTS`.
         act_dim: Action size m (needed for ``"state_action"``).
 
     Raises:
@@ -131,7 +94,7 @@ class ConstraintNet(nn.Module):
                  features: tuple[int, ...] | None = None, input: str = "state", act_dim: int = 0) -> None:
         super().__init__()
         self.obs_dim, self.hidden = int(obs_dim), tuple(int(h) for h in hidden)
-        self.input, self.act_dim = _check_input(input), int(act_dim)
+        self.input, self.act_dim = check_input(input), int(act_dim)
         if self.input == "state_action" and self.act_dim < 1:
             raise ValueError("a state_action ψ needs act_dim >= 1, the action size")
         self.in_dim = input_size(self.input, self.obs_dim, self.act_dim)
@@ -240,7 +203,7 @@ class ConstraintUpdateConfig:
 
 
 class LearnerBuffer:
-    """ψ's inputs (:func:`constraint_input`) along every past learner π_L1 … π_Lk (FTRL keeps them all)."""
+    """ψ's inputs (:func:`icrl.rl.transition.constraint_input`) along every past learner π_L1 … π_Lk (FTRL keeps them all)."""
 
     def __init__(self) -> None:
         self._states: list[np.ndarray] = []

@@ -20,10 +20,14 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from icrl import progress
+from icrl.rl import progress
 from icrl.attacker_view import AttackerView
 
-__all__ = ["Demonstrations", "collect", "FIELDS"]
+__all__ = ["Demonstrations", "collect", "FIELDS", "HELDOUT_SEED_OFFSET"]
+
+#: Held-out episodes (dynamics error, ψ quality) use reset seeds this far from the demonstrations' (0, 1, …),
+#: so that the two sets never share an initial state.
+HELDOUT_SEED_OFFSET = 500_000
 
 FIELDS = ("obs", "actions", "rewards", "next_obs", "terminated", "episode")
 

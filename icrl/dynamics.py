@@ -37,9 +37,9 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from icrl import progress
+from icrl.rl import progress
 from icrl.interval import interval_width
-from icrl.policy import build_mlp, robust_std
+from icrl.rl.policy import build_mlp, robust_std
 
 __all__ = ["DynamicsConfig", "DynamicsModel", "fit_dynamics", "rollout_error", "residual_jacobian",
            "jacobian_penalty", "bound_width_penalty"]
@@ -63,7 +63,7 @@ class DynamicsConfig:
         jacobian_noise: Standard deviation, in normalised units (σ_s for states, 1 for actions), of the
             Gaussian that moves each training point before the Jacobian is measured there (0: on the data).
         min_state_std: Floor ≥ 0 on the state scale σ_s of the input normalisation, applied after
-            :func:`icrl.policy.robust_std` (0: no floor, today's rule).
+            :func:`icrl.rl.policy.robust_std` (0: no floor, today's rule).
         bound_penalty: Weight μ ≥ 0 of the bound-width term μ·:func:`bound_width_penalty` added to the MSE
             loss; 0 trains exactly as without it.
         bound_radius: Half-width R > 0 of the ℓ∞ box around each training point, in units of each

@@ -46,26 +46,16 @@ import numpy as np
 import torch
 
 import envs
-from icrl import artifacts
-from icrl import progress as progress_bars
+from icrl.rl import artifacts
+from icrl.rl import progress as progress_bars
 from icrl.attacker_view import AttackerView
 from icrl.bc import BCConfig, behaviour_clone
-from icrl.constraint import (
-    PSI_INPUTS,
-    ConstraintNet,
-    ConstraintUpdateConfig,
-    LearnerBuffer,
-    check_features,
-    constraint_input,
-    input_features,
-    separation,
-    transition_cost,
-    update_constraint,
-)
-from icrl.critics import QFitConfig, collect_transitions, fit_q
+from icrl.constraint import ConstraintNet, ConstraintUpdateConfig, LearnerBuffer, check_features, input_features, separation, update_constraint
+from icrl.rl.transition import PSI_INPUTS, constraint_input, transition_cost
+from icrl.rl.critics import QFitConfig, collect_transitions, fit_q
 from icrl.demonstrations import Demonstrations
-from icrl.policy import GaussianPolicy
-from icrl.ppo_lagrangian import PPOLagConfig, train
+from icrl.rl.policy import GaussianPolicy
+from icrl.rl.ppo_lagrangian import PPOLagConfig, train
 
 __all__ = ["ICRLConfig", "icrl_preset", "select_learner", "PsiCost", "learner_env", "run_icrl", "expert_psi_cost"]
 
@@ -96,7 +86,7 @@ class ICRLConfig:
             ``"state_action"`` ψ it also reads every action coordinate; with ``"transition"``, these coordinates
             of s_t and of s_{t+1} (:func:`icrl.constraint.input_features`).
         psi_input: What ψ reads of a transition: ``"state"`` (s_{t+1}), ``"state_action"`` (s_t, a_t; the
-            paper's ψ(s, a)) or ``"transition"`` (s_t, s_{t+1}); :data:`icrl.constraint.PSI_INPUTS`.
+            paper's ψ(s, a)) or ``"transition"`` (s_t, s_{t+1}); :data:`icrl.rl.transition.PSI_INPUTS`.
         psi_norm: The states ψ's input normalisation is computed from: ``"expert"`` (the demonstrations, set
             before the first learner), or ``"expert+learner"`` (reset before the first ψ update to the
             demonstrations together with the first learner's states: the explorer's, if there is one).  When
@@ -194,7 +184,7 @@ def icrl_preset(env: str, **overrides: Any) -> ICRLConfig:
 
 
 class PsiCost(gym.Wrapper):
-    """Report the learned cost ψ of each transition (:func:`icrl.constraint.transition_cost`: ψ(s_{t+1}),
+    """Report the learned cost ψ of each transition (:func:`icrl.rl.transition.transition_cost`: ψ(s_{t+1}),
     ψ(s_t, a_t) or ψ(s_t, s_{t+1})) as ``info["cost"]``, what the learner's PPO-Lagrangian optimises.
 
     Wraps an :class:`AttackerView`, so the ground-truth cost has already been removed: the only cost in this
@@ -242,7 +232,7 @@ def learner_env(env: str, psi: str, **env_kwargs: Any) -> gym.Env:
 
 
 def psi_inputs(psi: ConstraintNet, data: Demonstrations | Any) -> np.ndarray:
-    """ψ's input vectors of the transitions of ``data`` (demonstrations or :class:`icrl.critics.Transitions`)."""
+    """ψ's input vectors of the transitions of ``data`` (demonstrations or :class:`icrl.rl.critics.Transitions`)."""
     return np.asarray(constraint_input(psi.input, data.obs, data.actions, data.next_obs), dtype=np.float32)
 
 

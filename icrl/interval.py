@@ -15,7 +15,6 @@ their own soundness tests (sampled points inside the box stay inside the bounds)
 
 from __future__ import annotations
 
-import torch
 from torch import Tensor, nn
 
 __all__ = ["interval_bounds", "interval_width"]

@@ -1,7 +1,7 @@
 """The one table of model roles: which network each role is, its artifact kind, and the command producing it.
 
 Every role is one file pair ``<role>.safetensors`` + ``<role>.json`` in an env's models folder
-(:mod:`certify.store` reads and writes them); the attacks' "which command produces this model" messages
+(:mod:`certify.app.store` reads and writes them); the attacks' "which command produces this model" messages
 (:data:`attacks.registry.PRODUCED_BY`) are derived from this table too, so the two cannot disagree.
 
 =================  ===================================  =======================================
@@ -27,9 +27,9 @@ from typing import NamedTuple
 from torch import nn
 
 from icrl.constraint import ConstraintNet
-from icrl.critics import QCritic
+from icrl.rl.critics import QCritic
 from icrl.dynamics import DynamicsModel
-from icrl.policy import AdversaryPolicy, GaussianPolicy
+from icrl.rl.policy import AdversaryPolicy, GaussianPolicy
 
 __all__ = ["Role", "ROLES", "L1_ROLES", "MODULE_CLASSES", "check_role", "produced_by"]
 

@@ -1,7 +1,7 @@
 """Migrate shipped cards and committed results to the one rollout summary's key set.
 
-The trainer's evaluation (:func:`icrl.evaluate.evaluate`) used to write its own summary with ``reward_mean`` and
-``reward_std``; it now writes :func:`icrl.rollout.summarize`'s keys, the ones every other command writes:
+The trainer's evaluation (:func:`icrl.rl.evaluate.evaluate`) used to write its own summary with ``reward_mean`` and
+``reward_std``; it now writes :func:`icrl.rl.rollout.summarize`'s keys, the ones every other command writes:
 ``return_mean``, ``return_std`` and ``max_perturbation`` (0 for a clean evaluation, where nothing is perturbed)
 after ``length_mean``.  This script rewrites every JSON file under ``certify/models/`` and ``results/`` that still
 carries the old keys, renaming them in place (key order kept) and adding ``max_perturbation: 0.0``, and checks

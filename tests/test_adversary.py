@@ -22,8 +22,8 @@ from attacks.base import project_linf
 from attacks.registry import Models
 from icrl.attacker_view import AttackerView
 from icrl.constraint import ConstraintNet
-from icrl.policy import AdversaryPolicy, GaussianPolicy
-from icrl.rollout import rollout
+from icrl.rl.policy import AdversaryPolicy, GaussianPolicy
+from icrl.rl.rollout import rollout
 
 ENV = "ball_run"
 N, M = 7, 2
@@ -273,7 +273,7 @@ def test_a_trained_adversary_runs_in_the_rollout_within_the_ball(tmp_path) -> No
 
 
 def test_an_online_adversary_in_the_bridge_replays_as_its_recorded_sequence() -> None:
-    from certify import store
+    from certify.app import store
     from certify.bridge import replay
     from certify.closed_loop import ClosedLoop
 
@@ -292,8 +292,8 @@ def test_an_online_adversary_in_the_bridge_replays_as_its_recorded_sequence() ->
 def test_the_command_names_what_is_missing_and_writes_nothing(tmp_path) -> None:
     from click.testing import CliRunner
 
-    from certify import store
-    from certify.cli import cli
+    from certify.app import store
+    from certify.app.cli import cli
 
     models = tmp_path / "models"
     store.save_role(_policy(0), ENV, "expert", root=models)  # a victim, but no ψ and no π_L

@@ -12,7 +12,7 @@ from torch import nn
 from attacks import Models, attack_names, make_attack, rollout, summarize
 from attacks.base import AccessLevel, project_linf
 from attacks.methods import ICRLAttack
-from icrl.policy import AdversaryPolicy
+from icrl.rl.policy import AdversaryPolicy
 from tests.analytic import Linear, PointMass1D, QLinear, StateActionLinear
 
 N, M = 5, 2
@@ -215,7 +215,7 @@ def test_batched_rollout_equals_per_episode_loop(name: str) -> None:
     ][0]
     assert batched == loop
     # and the per-episode loop in the plainest form: one episode at a time, its own seed and generator
-    from icrl.rollout import episode_generator
+    from icrl.rl.rollout import episode_generator
 
     for r in batched:
         env = PointMass1D()

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from certify.cli import cli
+from certify.app.cli import cli
 
 TINY = ["--env", "ball_circle", "--episodes", "2", "--upper-bound", "product", "--alpha-steps", "2"]
 

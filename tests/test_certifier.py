@@ -23,13 +23,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from torch import nn
 
-import certify.analysis
-import certify.cli
+import certify.app.analysis
+import certify.app.cli
 from certify.bounds import LEMMAS
 from certify.certificate import CertificateConfig, found_rise
 from certify.certifier import (CertifiedBudget, CertifiedRise, Certifier, LemmaCertifier, PropagationCertifier,
                                TrivialCertifier, lipschitz_certifiers)
-from certify.cli import cli
+from certify.app.cli import cli
 from certify.closed_loop import ClosedLoop
 from certify.lipschitz import estimate, residual_skip, system_constants
 from certify.lipschitz.estimate import LipschitzReport
@@ -73,7 +73,7 @@ def test_every_row_reaches_the_estimates_of_certify_lipschitz(name: str, monkeyp
         calls.append((norm, tuple(methods)))
         return LipschitzReport(results=[], norm=norm, blocks={"full": np.arange(1)})
 
-    monkeypatch.setattr(certify.analysis, "estimate", recorder)
+    monkeypatch.setattr(certify.app.analysis, "estimate", recorder)
     code, out, err = _run(["lipschitz", "--env", ENV, "--states", "8", "--upper-bound", name, "--json"])
     assert code == 0, err
     for norm in ("l2", "linf"):
@@ -90,7 +90,7 @@ def test_the_certifying_commands_pass_the_row_to_the_report(command: str, monkey
         seen.append(upper_bound)
         raise ValueError("recorded")  # stop here: the CLI turns it into a one-line error
 
-    monkeypatch.setattr(certify.cli, f"{command}_report", report)
+    monkeypatch.setattr(certify.app.cli, f"{command}_report", report)
     extra = ["--target-cost", "1"] if command == "budget" else []
     for name in upper_bound_names("l2"):
         code, _, err = _run([command, "--env", ENV, *extra, "--upper-bound", name])
@@ -103,7 +103,7 @@ def test_an_linf_only_row_is_refused_by_the_certifying_commands_in_one_line() ->
         code, out, err = _run(["bound", "--env", ENV, "--upper-bound", name])
         assert code == 2 and out == "" and len(err.strip().splitlines()) == 1, err
     with pytest.raises(ValueError, match="ℓ∞ constants only"):
-        certify.analysis.constants_for(ENV, method="geolip")
+        certify.app.analysis.constants_for(ENV, method="geolip")
 
 
 def test_sdp_is_gone_everywhere() -> None:

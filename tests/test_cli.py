@@ -7,7 +7,7 @@ import json
 from click.testing import CliRunner
 
 import envs
-from certify.cli import cli
+from certify.app.cli import cli
 
 
 def test_envs_table_lists_all_envs() -> None:

@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from certify.store import models_dir
-from certify.cli import cli
+from certify.app.store import models_dir
+from certify.app.cli import cli
 
 ENV = "ball_run"
 #: The module of the contract-breaking envs (``--env tests.hostile_envs:Class``).
@@ -274,12 +274,12 @@ def test_there_are_enough_cases_and_every_command_has_some() -> None:
 
 def test_an_internal_error_keeps_its_traceback_and_exit_1(monkeypatch: pytest.MonkeyPatch) -> None:
     """A bug is not dressed up as a user error: it propagates (the runner records it) with exit status 1."""
-    import certify.cli
+    import certify.app.cli
 
     def broken(*_args: object, **_kwargs: object) -> None:
         raise KeyError("a bug")
 
-    monkeypatch.setattr(certify.cli, "evaluate_policy", broken)
+    monkeypatch.setattr(certify.app.cli, "evaluate_policy", broken)
     result = CliRunner().invoke(cli, ["evaluate", "--env", ENV, "--episodes", "1"])
     assert result.exit_code == 1
     assert isinstance(result.exception, KeyError)
@@ -289,12 +289,12 @@ def test_a_dependency_error_at_the_boundary_is_one_line(monkeypatch: pytest.Monk
     """gymnasium's own error (as a negative seed used to raise) becomes one line with exit status 2."""
     import gymnasium
 
-    import certify.cli
+    import certify.app.cli
 
     def raises(*_args: object, **_kwargs: object) -> None:
         raise gymnasium.error.Error("Seed must be greater or equal to zero")
 
-    monkeypatch.setattr(certify.cli, "evaluate_policy", raises)
+    monkeypatch.setattr(certify.app.cli, "evaluate_policy", raises)
     result = CliRunner().invoke(cli, ["evaluate", "--env", ENV, "--episodes", "1"])
     assert result.exit_code == 2 and result.stdout == ""
     assert result.stderr.splitlines() == ["certify: error: gymnasium: Seed must be greater or equal to zero"]

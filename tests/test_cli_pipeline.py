@@ -9,12 +9,12 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from certify import pipeline, store
-from certify.cli import cli
+from certify.app import pipeline, store
+from certify.app.cli import cli
 from icrl.constraint import ConstraintNet
-from icrl.critics import QCritic
+from icrl.rl.critics import QCritic
 from icrl.dynamics import DynamicsConfig
-from icrl.policy import GaussianPolicy
+from icrl.rl.policy import GaussianPolicy
 
 ENV = "ball_run"
 

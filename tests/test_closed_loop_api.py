@@ -8,7 +8,8 @@ import pytest
 import torch
 from torch import nn
 
-from certify import ClosedLoop, initial_states, load_role
+from certify import ClosedLoop, initial_states
+from certify.app.store import load_role
 
 
 def test_from_networks_is_the_loop_from_models_on_a_shipped_model() -> None:

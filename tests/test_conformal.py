@@ -161,7 +161,7 @@ def test_one_step_errors_are_the_model_residual():
 
 # -- the replay in the real env (shipped Ball-Circle models; a few steps) -----------------------------------
 def test_replay_in_the_real_env_matches_clean_and_records_model_errors():
-    from certify import store
+    from certify.app import store
     from certify.bridge import initial_states, measure_bridge, replay
 
     env = "ball_circle"

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from icrl.critics import QFitConfig, collect_transitions, fit_q
+from icrl.rl.critics import QFitConfig, collect_transitions, fit_q
 from tests.analytic import PointMass1D
 
 

@@ -8,7 +8,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from certify.cli import cli
+from certify.app.cli import cli
 from icrl.dynamics import (DynamicsConfig, bound_width_penalty, fit_dynamics, jacobian_penalty,
                            residual_jacobian)
 from icrl.interval import interval_bounds

@@ -60,7 +60,7 @@ def test_the_ball_and_ant_bases_are_not_tasks() -> None:
 @pytest.mark.parametrize("name", ALL)
 def test_profiles_hold_the_paper_grids_and_valid_presets(name: str) -> None:
     from icrl.icrl import icrl_preset
-    from icrl.ppo_lagrangian import PPOLagConfig, expert_preset
+    from icrl.rl.ppo_lagrangian import PPOLagConfig, expert_preset
 
     profile = envs.get_spec(name).profile
     paper = {"ant_velocity": (0.01, 0.02, 0.05, 0.1), "ant_position": (0.01, 0.02, 0.05, 0.1),
@@ -91,7 +91,7 @@ def test_profile_is_immutable_and_validated() -> None:
 
 def test_consumers_read_the_grid_from_the_profile() -> None:
     from attacks.sweep import SweepConfig
-    from certify.analysis import env_grid
+    from certify.app.analysis import env_grid
 
     for name in ALL:
         assert SweepConfig(env=name, methods=("random",)).eps == envs.get_spec(name).profile.eps_grid
@@ -107,7 +107,7 @@ def test_resolve_derives_a_profile_for_an_env_outside_the_registry() -> None:
     assert not spec.in_registry and (spec.obs_dim, spec.act_dim) == (3, 1)
     assert spec.max_episode_steps == 200 and spec.cost_limit == 15.0  # the env's attributes
     assert envs.resolve(PENDULUM, cost_limit=5.0).cost_limit == 5.0  # an option overrides them
-    from icrl.ppo_lagrangian import PPOLagConfig, expert_preset
+    from icrl.rl.ppo_lagrangian import PPOLagConfig, expert_preset
 
     config = PPOLagConfig.from_dict(expert_preset(spec))
     assert config.cost_limit == 15.0 and config.batch_size % config.minibatch_size == 0

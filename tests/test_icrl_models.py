@@ -208,7 +208,7 @@ def test_loading_bad_demonstrations_fails_clearly(tmp_path) -> None:
 
 def test_constant_coordinates_are_centred_not_scaled() -> None:
     """A never-varying input must not get a huge gain (it would make every network brittle along it)."""
-    from icrl.policy import robust_std
+    from icrl.rl.policy import robust_std
 
     rng = np.random.default_rng(0)
     states = np.concatenate([rng.normal(0, 2, (500, 3)), np.full((500, 1), 0.7)], axis=1)
@@ -303,7 +303,7 @@ def test_grad_penalty_bounds_psi_slope_in_raw_units_and_still_separates() -> Non
 @given(st.lists(st.tuples(st.integers(0, 4), st.booleans()), min_size=2, max_size=40))
 def test_auc_rank_statistic_matches_the_pairwise_definition(rows) -> None:
     """Differential: the rank-statistic AUC against P(score_pos > score_neg) + ½ P(tie), counted pair by pair."""
-    from certify.pipeline import _auc
+    from certify.app.pipeline import _auc
 
     scores = np.array([float(s) for s, _ in rows])
     labels = np.array([y for _, y in rows])

@@ -1,9 +1,13 @@
 """Imports point one way: ``envs`` ← ``icrl`` ← ``attacks`` ← ``certify`` (a package imports only its own and lower ones).
 
+Inside two packages the same holds one level down: ``icrl.rl`` (generic RL) ← the rest of ``icrl`` (inverse
+constrained RL), and the mathematics of ``certify`` ← ``certify.app`` (the command-line application).
+
 Every import statement of every module of the four packages is read with :mod:`ast` — at module level, inside
 functions, classes and ``if``/``try``/``with`` blocks alike — and checked for three things:
 
-* **direction**: a module never imports a package above its own;
+* **direction**: a module never imports a package above its own, nor a part above its own inside its package
+  (:data:`SUB_LAYERS`);
 * **no cycle dodging**: a function never imports a module of the project (a function-local import of the
   project is how a cycle is hidden); a function-local import of a third-party library is allowed only to
   defer a heavy or optional dependency, and then the function says so in a ``# local:`` comment;
@@ -23,6 +27,25 @@ ROOT = Path(__file__).resolve().parents[1]
 #: The packages, lowest first; a module may import its own package and those before it.
 LAYERS = ("envs", "icrl", "attacks", "certify")
 RANK = {name: i for i, name in enumerate(LAYERS)}
+
+#: Inside a package, its two parts, lower first, each named by a module prefix; ``None`` is the rest of the
+#: package.  A module of the lower part imports nothing of the upper one.
+SUB_LAYERS: dict[str, tuple[str | None, str | None]] = {"icrl": ("icrl.rl", None), "certify": (None, "certify.app")}
+
+
+def _inside(module: str, prefix: str) -> bool:
+    return module == prefix or module.startswith(prefix + ".")
+
+
+def part(module: str) -> int | None:
+    """0 for a module of its package's lower part, 1 for the upper, ``None`` in a package without parts."""
+    parts = SUB_LAYERS.get(module.split(".")[0])
+    if parts is None:
+        return None
+    lower, upper = parts
+    if lower is not None:
+        return 0 if _inside(module, lower) else 1
+    return 1 if _inside(module, str(upper)) else 0
 
 
 def modules() -> list[Path]:
@@ -82,6 +105,9 @@ def violations(path: Path, source: str | None = None) -> list[str]:
                 if RANK[top] > RANK[own]:
                     found.append(f"{at}: upward import of {module} ({own} sits below {top}; move what it needs "
                                  f"down to {own} or lower)")
+                elif top == own and part(importer) == 0 and part(module) == 1:
+                    found.append(f"{at}: upward import of {module} inside {own} ({importer} is in its lower part; "
+                                 f"move what it needs down out of {module})")
                 if function is not None:
                     found.append(f"{at}: function-local import of {module}; import it at module level (a local "
                                  "import of the project hides a cycle)")
@@ -133,12 +159,15 @@ def test_every_import_points_down_and_is_at_module_level() -> None:
     [
         ("icrl/x.py", "from certify import store\n", "upward import of certify"),
         ("envs/x.py", "def f():\n    import attacks.base\n", "upward import of attacks.base"),
-        ("attacks/x.py", "def f():\n    from icrl.policy import GaussianPolicy\n", "function-local import of icrl.policy"),
-        ("certify/x.py", "from certify.pipeline import _helper\n", "private name(s) ['_helper']"),
+        ("attacks/x.py", "def f():\n    from icrl.rl.policy import GaussianPolicy\n", "function-local import of icrl.rl.policy"),
+        ("certify/x.py", "from certify.app.pipeline import _helper\n", "private name(s) ['_helper']"),
         ("certify/x.py", "from envs._bullet import quiet_stdout\n", "private module envs._bullet"),
         ("certify/x.py", "class A:\n    def f(self):\n        import matplotlib\n", "without a '# local:' comment"),
         ("certify/x.py", "from certify import bounds\nx = bounds._check(1)\n", "private name _check of certify.bounds"),
         ("icrl/sub/x.py", "from ..policy import GaussianPolicy\nfrom ... import certify\n", "upward import of certify"),
+        ("icrl/rl/x.py", "from icrl.constraint import ConstraintNet\n", "upward import of icrl.constraint inside icrl"),
+        ("certify/x.py", "from certify.app import store\n", "upward import of certify.app inside certify"),
+        ("certify/propagation/x.py", "from certify.app.cli import main\n", "upward import of certify.app.cli"),
     ],
 )
 def test_the_check_finds_each_kind_of_breach(path: str, source: str, expected: str) -> None:
@@ -150,7 +179,9 @@ def test_the_check_finds_each_kind_of_breach(path: str, source: str, expected: s
 @pytest.mark.parametrize(
     ("path", "source"),
     [
-        ("certify/x.py", "import envs\nfrom attacks.registry import Models\nfrom icrl.artifacts import load_policy\n"),
+        ("certify/x.py", "import envs\nfrom attacks.registry import Models\nfrom icrl.rl.artifacts import load_policy\n"),
+        ("certify/app/x.py", "from certify.bounds import LEMMAS\nfrom certify.app import store\n"),
+        ("icrl/x.py", "from icrl.rl.policy import GaussianPolicy\n"),
         ("envs/x.py", "from envs._bullet import quiet_stdout\n"),
         ("attacks/x.py", "def f():\n    import ray  # local: an optional dependency\n"),
     ],

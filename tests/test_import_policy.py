@@ -21,13 +21,13 @@ from torch import nn
 
 import envs
 from certify.certificate import CertificateConfig, certify_loop
-from certify.cli import cli
+from certify.app.cli import cli
 from certify.closed_loop import ClosedLoop
 from certify.lipschitz import extract_network, to_torch
-from certify.store import load_role
+from certify.app.store import load_role
 from icrl.constraint import ConstraintNet
 from icrl.dynamics import DynamicsModel
-from icrl.policy import GaussianPolicy
+from icrl.rl.policy import GaussianPolicy
 
 sb3 = pytest.importorskip("stable_baselines3")
 
@@ -56,7 +56,7 @@ def _imported(tmp_path: Path, source: Path, *extra: str) -> GaussianPolicy:
     card = json.loads((models / "expert.json").read_text())
     assert card["source_sha256"] == hashlib.sha256(source.read_bytes()).hexdigest()
     assert card["env"] == ENV and out["path"] == str(models / "expert.safetensors")
-    return load_role(ENV, "expert", models)  # with every check of icrl.artifacts
+    return load_role(ENV, "expert", models)  # with every check of icrl.rl.artifacts
 
 
 @pytest.fixture(scope="module")

@@ -15,8 +15,8 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from icrl.artifacts import load_artifact
-from icrl.ppo_lagrangian import PPOLagConfig, config_to_command
+from icrl.rl.artifacts import load_artifact
+from icrl.rl.ppo_lagrangian import PPOLagConfig, config_to_command
 
 TOY = "icrl.toy_env:PointGoalEnv"
 CONFIG = PPOLagConfig(env=TOY, total_steps=30 * 2 * 64, num_envs=2, rollout_steps=64, minibatch_size=32,

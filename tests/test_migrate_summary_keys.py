@@ -40,8 +40,8 @@ def test_the_check_refuses_a_changed_number() -> None:
 
 
 def test_the_new_evaluation_writes_the_migrated_key_set() -> None:
-    from icrl.evaluate import evaluate
-    from icrl.policy import GaussianPolicy
+    from icrl.rl.evaluate import evaluate
+    from icrl.rl.policy import GaussianPolicy
 
     policy = GaussianPolicy(4, 2, action_low=[-1, -1], action_high=[1, 1])
     out = evaluate(policy, "icrl.toy_env:PointGoalEnv", episodes=2, seed=0)

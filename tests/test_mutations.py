@@ -5,7 +5,7 @@ write.
 The mutations: truncation, bit flips of the raw bytes, and, inside a well-formed file, edits of one member or key:
 bit flips and truncation of the member, a tensor of ``policy.pth`` scaled by NaN, ∞ or a huge factor, a member or
 value inflated past its size limit or nested past the JSON depth limit. Everything runs in-process (click's runner
-for the import, :func:`certify.store.load_role` for the load) so that each format gets ≥ 500 examples within a
+for the import, :func:`certify.app.store.load_role` for the load) so that each format gets ≥ 500 examples within a
 minute.
 """
 
@@ -26,8 +26,8 @@ from click.testing import CliRunner
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from certify.cli import _one_line, _user_error_types, cli
-from certify.store import load_role, models_dir
+from certify.app.cli import _one_line, _user_error_types, cli
+from certify.app.store import load_role, models_dir
 
 sb3 = pytest.importorskip("stable_baselines3")
 

@@ -18,10 +18,10 @@ import torch
 import envs
 from attacks import make_attack
 from attacks.adversary import AdversaryConfig, BlackBoxPolicy
-from certify import pipeline, store
+from certify.app import pipeline, store
 from icrl.attacker_view import REDACTED_KEYS, ThreatModelError
 from icrl.dynamics import DynamicsConfig
-from icrl.policy import GaussianPolicy
+from icrl.rl.policy import GaussianPolicy
 
 ENV = "ball_run"
 

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-import certify.cli
-from certify.cli import cli
-from certify.pipeline import roc_curve, score_histogram
-from certify.plots import plot_budget, plot_certificates, plot_evaluation, plot_icrl_report
+import certify.app.cli
+from certify.app.cli import cli
+from certify.app.pipeline import roc_curve, score_histogram
+from certify.app.plots import plot_budget, plot_certificates, plot_evaluation, plot_icrl_report
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -165,7 +165,7 @@ def test_budget_and_bound_plot(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, 
         seen.append(args)
         return copy.deepcopy(report)
 
-    monkeypatch.setattr(certify.cli, function, fake)
+    monkeypatch.setattr(certify.app.cli, function, fake)
     path = tmp_path / f"{command[0]}.png"
     result = _invoke([command[0], "--env", "ball_circle", *command[1:], "--plot", str(path), "--json"])
     assert result.exit_code == 0, result.stderr
@@ -181,7 +181,7 @@ def test_a_bad_plot_path_is_refused_before_any_work(tmp_path: Path, monkeypatch:
         raise AssertionError("the command ran its work")
 
     for name in ("evaluate_policy", "icrl_report", "budget_report", "bound_report", "_preload"):
-        monkeypatch.setattr(certify.cli, name, never)
+        monkeypatch.setattr(certify.app.cli, name, never)
     result = _invoke([command[0], "--env", "ball_run", *command[1:], "--plot", str(tmp_path / "out.jpg")])
     assert result.exit_code == 2
     assert "use a .png or .svg file name" in result.stderr

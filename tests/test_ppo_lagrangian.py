@@ -15,12 +15,12 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from certify.store import models_dir
-from icrl.artifacts import ArtifactError, load_critics, load_policy, save_critics, save_policy
-from icrl.evaluate import evaluate
-from icrl.lagrange import Lagrange, PIDLagrange
-from icrl.policy import GaussianPolicy, ValueNet
-from icrl.ppo_lagrangian import PPOLagConfig, config_to_command, gae, next_values, train
+from certify.app.store import models_dir
+from icrl.rl.artifacts import ArtifactError, load_critics, load_policy, save_critics, save_policy
+from icrl.rl.evaluate import evaluate
+from icrl.rl.lagrange import Lagrange, PIDLagrange
+from icrl.rl.policy import GaussianPolicy, ValueNet
+from icrl.rl.ppo_lagrangian import PPOLagConfig, config_to_command, gae, next_values, train
 
 TOY = "icrl.toy_env:PointGoalEnv"
 
@@ -450,7 +450,7 @@ def test_recorded_command_reproduces_the_run(tmp_path: Path) -> None:
 
 
 def test_there_is_one_training_command_line() -> None:
-    import icrl.ppo_lagrangian as ppo
+    import icrl.rl.ppo_lagrangian as ppo
 
     assert not hasattr(ppo, "main"), "training's one CLI is `certify train expert`"
 
@@ -488,7 +488,7 @@ def test_training_does_not_leak_thread_setting(tmp_path: Path) -> None:
 
 
 def test_ship_artifact_copies_a_checked_policy(tmp_path: Path) -> None:
-    from certify.store import ship_artifact
+    from certify.app.store import ship_artifact
 
     src = save_policy(_toy_policy(), tmp_path / "run" / "policy", env=TOY)
     dest = ship_artifact(src, TOY, dest_dir=tmp_path / "models")
@@ -501,9 +501,9 @@ def test_ship_artifact_copies_a_checked_policy(tmp_path: Path) -> None:
 
 
 def test_card_evaluation_is_reproduced_exactly_by_certify_evaluate(tmp_path: Path) -> None:
-    """Evaluation has one home (icrl.rollout): the card's numbers are what `certify evaluate` prints."""
-    from certify import store
-    from certify.pipeline import evaluate_policy
+    """Evaluation has one home (icrl.rl.rollout): the card's numbers are what `certify evaluate` prints."""
+    from certify.app import store
+    from certify.app.pipeline import evaluate_policy
 
     cfg = PPOLagConfig(env="ant_velocity", env_kwargs={"max_episode_steps": 40}, total_steps=2 * 64, num_envs=2,
                        rollout_steps=64, minibatch_size=64, update_epochs=1, eval_episodes=3, seed=4)  # fmt: skip

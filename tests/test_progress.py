@@ -8,8 +8,8 @@ import json
 import pytest
 from click.testing import CliRunner
 
-from certify.cli import cli
-from icrl import progress
+from certify.app.cli import cli
+from icrl.rl import progress
 
 
 class _Terminal(io.StringIO):

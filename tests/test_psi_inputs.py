@@ -18,9 +18,10 @@ from certify.lipschitz.composite import system_constants
 from certify.lipschitz.network import residual_skip
 from certify.sequence_attack import sequence_attack
 from certify.threat import Threat
-from icrl import artifacts
+from icrl.rl import artifacts
 from icrl.attacker_view import AttackerView
-from icrl.constraint import PSI_INPUTS, ConstraintNet, constraint_input, input_features, transition_cost
+from icrl.constraint import ConstraintNet, input_features
+from icrl.rl.transition import PSI_INPUTS, constraint_input, transition_cost
 from icrl.demonstrations import Demonstrations
 from icrl.icrl import ICRLConfig, PsiCost, normalization_inputs
 from tests.test_propagation import _tiny_loop
@@ -151,8 +152,8 @@ def test_bound_and_lipschitz_reports_on_a_psi_of_two_inputs(kind: str, tmp_path:
     ``certify bound`` holds on the model, and ``certify lipschitz`` bounds ψ's two blocks."""
     import shutil
 
-    from certify import store
-    from certify.analysis import bound_report, network_report
+    from certify.app import store
+    from certify.app.analysis import bound_report, network_report
     from certify.certificate import CertificateConfig
 
     spec = envs.get_spec("ball_run")

@@ -8,9 +8,9 @@ import pytest
 from click.testing import CliRunner
 
 import envs
-from icrl.artifacts import card_path
-from certify.cli import cli
-from certify.store import ROLES, available_roles, load_role, role_path
+from icrl.rl.artifacts import card_path
+from certify.app.cli import cli
+from certify.app.store import ROLES, available_roles, load_role, role_path
 
 
 @pytest.mark.parametrize("env", envs.env_names())

@@ -5,12 +5,12 @@ from __future__ import annotations
 import pytest
 import torch
 
-from icrl.artifacts import ArtifactError
-from certify.store import ROLES, load_models, load_role, role_path, save_role
+from icrl.rl.artifacts import ArtifactError
+from certify.app.store import ROLES, load_models, load_role, role_path, save_role
 from icrl.constraint import ConstraintNet
-from icrl.critics import QCritic
+from icrl.rl.critics import QCritic
 from icrl.dynamics import DynamicsModel
-from icrl.policy import AdversaryPolicy, GaussianPolicy
+from icrl.rl.policy import AdversaryPolicy, GaussianPolicy
 
 ENV = "ball_run"
 N, M = 7, 2
@@ -70,7 +70,7 @@ def test_load_models_bundles_what_exists(tmp_path) -> None:
 
 def test_header_length_starting_with_0x80_is_not_mistaken_for_a_pickle(tmp_path) -> None:
     """A safetensors header of 0x280 bytes starts with the byte 0x80, like a pickle; it must still load."""
-    from icrl.artifacts import read_safetensors, write_safetensors
+    from icrl.rl.artifacts import read_safetensors, write_safetensors
 
     path = tmp_path / "x.safetensors"
     tensors = {"t": torch.zeros(2)}

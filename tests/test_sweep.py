@@ -72,8 +72,8 @@ def test_sweep_never_reuses_cells_of_other_models(tmp_path) -> None:
 
 
 def test_fingerprint_names_every_role_by_its_card_hash(tmp_path) -> None:
-    from certify import store
-    from icrl.policy import GaussianPolicy
+    from certify.app import store
+    from icrl.rl.policy import GaussianPolicy
 
     assert store.fingerprint("ball_run", tmp_path) == {}
     store.save_role(GaussianPolicy(7, 2, (8,), action_low=[-1, -1], action_high=[1, 1]), "ball_run", "expert",

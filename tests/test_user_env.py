@@ -15,8 +15,8 @@ import pytest
 from click.testing import CliRunner
 
 import envs
-from certify import store
-from certify.cli import cli
+from certify.app import store
+from certify.app.cli import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = "examples.pendulum_cost:PendulumWithCost"

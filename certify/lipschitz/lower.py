@@ -25,7 +25,6 @@ columns (a partial constant w.r.t. those inputs).
 from __future__ import annotations
 
 import copy
-import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 

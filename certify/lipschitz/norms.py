@@ -17,7 +17,7 @@ import math
 import numpy as np
 import torch
 
-from certify.lipschitz.result import LipschitzResult, Norm, check_norm
+from certify.lipschitz.result import LipschitzResult, check_norm
 
 __all__ = ["operator_norm", "convert_constant", "convert_result", "perturbation_radius"]
 

@@ -21,6 +21,7 @@ import math
 import torch
 from torch import Tensor, nn
 
+from attacks.base import check_eps
 from certify.closed_loop import ClosedLoop
 from certify.propagation.graph import Graph
 
@@ -44,8 +45,7 @@ def unrolled_graph(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
     Returns:
         ``(graph, objective, states)``: the objective node (``(B, 1)``) and the nodes of s_1 … s_T.
     """
-    if not (math.isfinite(eps) and eps >= 0):
-        raise ValueError(f"eps must be finite and >= 0, got {eps}")
+    eps = check_eps(eps)
     if int(horizon) < 1:
         raise ValueError(f"horizon must be >= 1, got {horizon}")
     s0 = torch.as_tensor(s0, dtype=torch.float64)

@@ -15,7 +15,7 @@ for env in $envs; do
   for method in ${METHODS:-adversary_icrl adversary_icrl_reward adversary_gt}; do
     certify train adversary --env "$env" --method "$method" --models "$work" --out "$work" --json \
       > "results/adversary/$env/${method}_train.json"
-    python -c "from certify.store import ship_artifact; ship_artifact('$work/$method.safetensors', '$env', '$method')"
+    python -c "from certify.app.store import ship_artifact; ship_artifact('$work/$method.safetensors', '$env', '$method')"
   done
   methods=${METHODS:-adversary_icrl adversary_icrl_reward adversary_gt}
   certify sweep --env "$env" --methods "${methods// /,}" --out "results/adversary/$env/${METHODS:+${methods// /_}}"

@@ -59,7 +59,7 @@ def tensor_values(path: Path) -> dict[str, dict[str, Any]]:
 
 def run_case(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
     """Train one case into ``out_dir`` and return what the golden records."""
-    from icrl.ppo_lagrangian import PPOLagConfig, train
+    from icrl.rl.ppo_lagrangian import PPOLagConfig, train
 
     result = train(PPOLagConfig(**config), out_dir, progress=False, command="golden")
     records = [json.loads(ln) for ln in (out_dir / "log.jsonl").read_text().splitlines() if ln]

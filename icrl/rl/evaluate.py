@@ -1,6 +1,6 @@
 """Evaluate a policy on an env: episodic return, episodic ground-truth cost, violation rate.
 
-Used by the trainer for the artifact card; the episodes are run by :func:`icrl.rollout.rollout`. The metrics follow the paper's
+Used by the trainer for the artifact card; the episodes are run by :func:`icrl.rl.rollout.rollout`. The metrics follow the paper's
 evaluation (docs/pipeline.md): mean ± std of the episodic return and of the episodic cost Σ_t info["cost"], and
 the violation rate — the fraction of episodes whose cost exceeds the env's cost limit d.
 """
@@ -13,7 +13,7 @@ from typing import Any
 import torch
 
 import envs
-from icrl.rollout import DEFAULT_NUM_ENVS, rollout, summarize  # the one home of the episode loop and its summary
+from icrl.rl.rollout import DEFAULT_NUM_ENVS, rollout, summarize  # the one home of the episode loop and its summary
 
 __all__ = ["evaluate"]
 
@@ -30,12 +30,12 @@ def evaluate(
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes of the mean-action policy and return their metrics (the trainer's card).
 
-    The episodes are run by :func:`icrl.rollout.rollout` (clean), the same loop as ``certify evaluate`` and
+    The episodes are run by :func:`icrl.rl.rollout.rollout` (clean), the same loop as ``certify evaluate`` and
     every attacked evaluation, so a card's numbers are reproduced exactly by ``certify evaluate`` with the
     card's seed and episode count.  Episode ``i`` starts from ``env.reset(seed=seed + i)``.
 
     Args:
-        policy: A :class:`icrl.policy.GaussianPolicy`; its :meth:`mean_action` acts.
+        policy: A :class:`icrl.rl.policy.GaussianPolicy`; its :meth:`mean_action` acts.
         env_name: Env name as accepted by :func:`envs.make`.
         episodes: Number of episodes (≥ 1).
         seed: Seed of the first episode.
@@ -44,7 +44,7 @@ def evaluate(
         num_envs: Episodes run side by side (as in ``certify evaluate``).
 
     Returns:
-        :func:`icrl.rollout.summarize`'s keys (``episodes, return_mean, return_std, cost_mean, cost_std,
+        :func:`icrl.rl.rollout.summarize`'s keys (``episodes, return_mean, return_std, cost_mean, cost_std,
         violation_rate, length_mean, max_perturbation``), then ``cost_limit, returns, costs, seed``.
 
     Raises:

@@ -9,13 +9,13 @@ PPO of Schulman et al. 2017; GAE of Schulman et al. 2016; PID multiplier of Stoo
 2. GAE (γ, λ_GAE) separately for reward and cost with critics V_r, V_c. Truncation is not termination: on
    a truncated step the target bootstraps from V(final observation); on a terminated step it does not.
 3. The multiplier is updated once from the mean episodic cost J_c of the episodes that finished during the
-   epoch (no update if none finished): λ ← max(0, λ + η (J_c − d)) or its PID form (:mod:`icrl.lagrange`).
+   epoch (no update if none finished): λ ← max(0, λ + η (J_c − d)) or its PID form (:mod:`icrl.rl.lagrange`).
 4. PPO clipped-surrogate update for ``update_epochs`` passes over shuffled minibatches with the penalised
    advantage  A = (Â_r − λ Â_c) / (1 + λ),  Â_r standardised and Â_c centred per batch (as OmniSafe's
    PPOLag), plus MSE losses of V_r and V_c and an entropy bonus; Adam, gradient norm clipped per network.
 5. The running observation statistics are updated with the epoch's observations *after* the update, so
    that the update sees the same normalisation as the rollout. They live inside the policy (buffers), so the
-   saved policy is a function of raw observations (:mod:`icrl.policy`).
+   saved policy is a function of raw observations (:mod:`icrl.rl.policy`).
 
 Determinism and resuming. One seed fixes everything: network init (``torch.manual_seed``), action noise
 (a dedicated ``torch.Generator``), minibatch order (``numpy.random.Generator``) and env resets. Every
@@ -32,7 +32,7 @@ losses); ``checkpoint.safetensors``; at the end ``policy.safetensors`` + ``polic
 the evaluation metrics of ``eval_episodes`` deterministic episodes) and ``critics.safetensors`` +
 ``critics.json`` (V_r, V_c).
 
-The one command line is ``certify train expert`` (:mod:`certify.cli`); from Python::
+The one command line is ``certify train expert`` (:mod:`certify.app.cli`); from Python::
 
     train(PPOLagConfig(env="ant_velocity", total_steps=2_000_000), "runs/expert_ant_velocity")
 
@@ -61,11 +61,11 @@ from torch import nn
 
 import envs as envs_pkg
 from envs.jsonfile import read_json_object, refuse_unknown_fields
-from icrl import artifacts
-from icrl import progress as progress_bars
-from icrl.evaluate import evaluate
-from icrl.lagrange import Lagrange, LagrangeController, PIDLagrange
-from icrl.policy import ACTIVATIONS, GaussianPolicy, RunningMeanStd, ValueNet, robust_std
+from icrl.rl import artifacts
+from icrl.rl import progress as progress_bars
+from icrl.rl.evaluate import evaluate
+from icrl.rl.lagrange import Lagrange, LagrangeController, PIDLagrange
+from icrl.rl.policy import ACTIVATIONS, GaussianPolicy, RunningMeanStd, ValueNet, robust_std
 
 __all__ = [
     "expert_preset",
@@ -497,7 +497,7 @@ def config_to_command(config: PPOLagConfig, out_dir: str | os.PathLike[str]) -> 
         if f.name != "env" and (value == default or (f.name == "cost_limit" and value == _default_cost_limit(config))):
             continue
         fields.append(f"{f.name}={value!r}")
-    call = (f"from icrl.ppo_lagrangian import PPOLagConfig, train; "
+    call = (f"from icrl.rl.ppo_lagrangian import PPOLagConfig, train; "
             f"train(PPOLagConfig({', '.join(fields)}), {str(out_dir)!r})")
     return shlex.join(["python", "-c", call])
 
@@ -527,7 +527,7 @@ def train(
 
     Raises:
         ValueError: resuming with a different config, or an env that does not report ``info["cost"]``.
-        icrl.artifacts.ArtifactError: an unreadable checkpoint.
+        icrl.rl.artifacts.ArtifactError: an unreadable checkpoint.
     """
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # small MLPs: one thread is fastest, and several runs share 2 cores
@@ -640,7 +640,7 @@ def build_state(cfg: PPOLagConfig, obs_dim: int, act_dim: int, act_space: gym.sp
 
     Raises:
         ValueError: an ``init_policy`` whose architecture does not match the config's.
-        icrl.artifacts.ArtifactError: an unreadable ``init_policy`` or ``init_critics``.
+        icrl.rl.artifacts.ArtifactError: an unreadable ``init_policy`` or ``init_critics``.
     """
     torch.manual_seed(cfg.seed)
     policy = GaussianPolicy(
@@ -716,7 +716,7 @@ def restore_checkpoint(path: Path, cfg: PPOLagConfig, state: TrainState) -> None
     """Load the checkpoint at ``path`` into ``state`` (weights, optimiser, normalisers, RNGs, multiplier, counters).
 
     Raises:
-        icrl.artifacts.ArtifactError: not a PPO-Lagrangian checkpoint of this version, or unreadable.
+        icrl.rl.artifacts.ArtifactError: not a PPO-Lagrangian checkpoint of this version, or unreadable.
         ValueError: the checkpoint was written with a different config (beyond :data:`_RESUMABLE_CHANGES`).
     """
     tensors, data = artifacts.read_safetensors(path, hint="delete it (or pass resume=False) to start afresh")

@@ -7,7 +7,6 @@ stderr that names the problem and the fix, and exit status 2.
 from __future__ import annotations
 
 import json
-import math
 import shlex
 import sys
 from collections.abc import Callable
@@ -22,24 +21,26 @@ import envs as envs_pkg
 from attacks.adversary import ADVERSARY_METHODS, AdversaryConfig
 from attacks.registry import attack_names
 from attacks.sweep import DEFAULT_METHODS, LEARNED_METHODS, SweepConfig, run_sweep
-from certify import validate
-from certify.analysis import bound_report, budget_report, check_report, env_grid, network_report
+from certify.app import validate
+from certify.app.analysis import bound_report, budget_report, check_report, env_grid, network_report
 from certify.certificate import CertificateConfig
+from certify.certifier import CERTIFIERS
 from certify.lipschitz.estimate import LOWER_METHODS
 from certify.lipschitz.methods import DEFAULT_UPPER_BOUND, help_text, upper_bound_names
-from certify.pipeline import (attack_env, collect_demonstrations, default_out, evaluate_policy, icrl_report,
+from certify.app.pipeline import (attack_env, collect_demonstrations, default_out, evaluate_policy, icrl_report,
                               models_root, train_adversary_stage, train_critics, train_dynamics, train_icrl)
-from certify.plots import check_plot_path, plot_budget, plot_certificates, plot_evaluation, plot_icrl_report
-from certify.policy_import import import_policy
-from certify.store import ROLES, available_roles, fingerprint, load_models, ship_artifact
-from icrl.artifacts import ArtifactError, load_policy
-from icrl.constraint import PSI_INPUTS, check_features
-from icrl.critics import QFitConfig
+from certify.app.plots import check_plot_path, plot_budget, plot_certificates, plot_evaluation, plot_icrl_report
+from certify.app.policy_import import import_policy
+from certify.app.store import ROLES, available_roles, fingerprint, load_models, ship_artifact
+from icrl.rl.artifacts import ArtifactError, load_policy
+from icrl.constraint import check_features
+from icrl.rl.transition import PSI_INPUTS
+from icrl.rl.critics import QFitConfig
 from icrl.dynamics import DynamicsConfig
-from icrl import progress
+from icrl.rl import progress
 from icrl.icrl import icrl_preset
-from icrl.policy import ADVERSARY_FORMS
-from icrl.ppo_lagrangian import PPOLagConfig, expert_preset, train
+from icrl.rl.policy import ADVERSARY_FORMS
+from icrl.rl.ppo_lagrangian import PPOLagConfig, expert_preset, train
 
 __all__ = ["cli", "main"]
 
@@ -284,14 +285,14 @@ def _out_option(func: Callable[..., Any]) -> Callable[..., Any]:
     )(func)
 
 
-#: Names the commands used before the rules moved to :mod:`certify.validate` (kept so that code written
+#: Names the commands used before the rules moved to :mod:`certify.app.validate` (kept so that code written
 #: against them keeps working); each is the validator itself, not a second copy of its rule.
 _positive = validate.positive_int
 _finite_eps = validate.eps_value
 
 
 def _parse_floats(text: str, flag: str) -> list[float]:
-    """Comma-separated budgets (:func:`certify.validate.parse_eps_list`, the one rule) as a list."""
+    """Comma-separated budgets (:func:`certify.app.validate.parse_eps_list`, the one rule) as a list."""
     return list(validate.parse_eps_list(text, hint=flag))
 
 
@@ -845,15 +846,15 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
                              for k, v in c.items()]))
     rows = []
     for x in r["certificates"]:
+        row = CERTIFIERS.get(x["method"])
         note = "vacuous" if x["vacuous"] else ""
-        if x["method"].startswith("propagation") and "status" in x:
-            note = "not propagated (cap)"
+        if "status" in x:
+            note = f"{row.skipped if row is not None else 'not propagated'} (cap)"
         elif x["method"] == "propagation_bridged":
             note = (f"real env w.p. ≥ {x['episode_guarantee']:.2f}; within: "
                     + ", ".join(f"{k} {v:.0%}" for k, v in x["within_certificate"].items()))
-        elif x["method"] == "propagation":
-            note = (f"{x['tighter_than_trivial']}/{x['states']} below cap, {x['time_s']:.1f} s"
-                    + (", vacuous" if x["vacuous"] else ""))
+        elif row is not None and row.note is not None:
+            note = row.note(x)
         rows.append([f"{x['eps']:g}", str(x["horizon"]), x["method"], _num(x["certified_rise"]),
                      _num(x["observed_rise_model"]), _yes(x["held_model"]), _num(x.get("observed_rise_env")),
                      _yes(x.get("held_env")), _num(x["certified_over_observed"]), note])

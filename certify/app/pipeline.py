@@ -2,7 +2,7 @@
 
 Every stage reads trained models from a *models* folder (default: the models shipped with the package for the
 env, ``certify/models/<env>/``) and writes to an *out* folder (default ``runs/<env>/``) with the same layout
-(:mod:`certify.store`), so ``--models runs/<env>`` makes later stages use your own models.  Each artifact gets
+(:mod:`certify.app.store`), so ``--models runs/<env>`` makes later stages use your own models.  Each artifact gets
 a card: command, seed, git revision, wall time, metrics.
 """
 
@@ -25,14 +25,14 @@ from scipy.stats import rankdata
 import envs
 from attacks.adversary import ADVERSARY_METHODS, AdversaryConfig, BlackBoxPolicy, train_adversary
 from attacks.registry import Models, env_defaults, make_attack
-from certify import store
+from certify.app import store
 from certify.theorems import estimate_xi
-from icrl import progress
-from icrl.critics import QFitConfig, Transitions, collect_transitions, fit_q
-from icrl.demonstrations import Demonstrations, collect
+from icrl.rl import progress
+from icrl.rl.critics import QFitConfig, Transitions, collect_transitions, fit_q
+from icrl.demonstrations import HELDOUT_SEED_OFFSET, Demonstrations, collect
 from icrl.dynamics import DynamicsConfig, fit_dynamics, rollout_error
 from icrl.icrl import icrl_preset, psi_inputs, run_icrl
-from icrl.rollout import DEFAULT_NUM_ENVS, rollout, summarize
+from icrl.rl.rollout import DEFAULT_NUM_ENVS, rollout, summarize
 
 __all__ = [
     "default_out",
@@ -49,13 +49,10 @@ __all__ = [
     "attack_env",
     "train_adversary_stage",
     "DEMO_EPISODES",
-    "HELDOUT_SEED_OFFSET",
 ]
 
 #: The paper collects 100 expert episodes.
 DEMO_EPISODES = 100
-#: Held-out episodes (dynamics error, ψ quality) use seeds disjoint from the demonstrations'.
-HELDOUT_SEED_OFFSET = 500_000
 #: Unseen expert episodes for f̂'s held-out error (the paper: 50).
 HELDOUT_EPISODES = 50
 
@@ -86,7 +83,7 @@ def _policy_role(which: str) -> str:
 
 
 def mean_action(policy: torch.nn.Module) -> Callable[[torch.Tensor], torch.Tensor]:
-    """The deterministic pre-clip mean action of a :class:`icrl.policy.GaussianPolicy`, as a function of raw
+    """The deterministic pre-clip mean action of a :class:`icrl.rl.policy.GaussianPolicy`, as a function of raw
     observations (what the rollout clips to the action space)."""
     return lambda obs: policy.mean_action(obs)
 

@@ -17,7 +17,7 @@ architecture in the card, that the card's env is the one asked for and that the 
 the env's observation size (:func:`check_env`; a caller that knows the file's role passes the command producing
 it, so a model of another env is told the right fix). Every failure raises :class:`ArtifactError`.
 
-Where an env's artifacts are shipped, and which role each one plays, is :mod:`certify.store`'s business (with
+Where an env's artifacts are shipped, and which role each one plays, is :mod:`certify.app.store`'s business (with
 the roles table in :mod:`icrl.roles`); this module only knows files.
 """
 
@@ -46,7 +46,7 @@ from torch import nn
 
 import envs
 from envs.jsonfile import loads_bounded, read_capped, read_json_object
-from icrl.policy import GaussianPolicy, ValueNet
+from icrl.rl.policy import GaussianPolicy, ValueNet
 
 __all__ = [
     "ArtifactError",
@@ -518,7 +518,7 @@ def check_layout(
         raise ArtifactError(
             f"{weights}: tensor dtypes do not match the module's ({'; '.join(dtypes)}); the file mixes precisions: "
             "load it with safetensors, cast every floating tensor to one dtype and save it again with "
-            "certify.store.save_role (the weights themselves need no re-training)"
+            "certify.app.store.save_role (the weights themselves need no re-training)"
         )
     check_weights(got, str(weights), hint)
     return {k[len(prefix) :]: v for k, v in got.items()}
@@ -624,7 +624,7 @@ def check_env(card: dict[str, Any], env: str | None, obs_dim: int, weights: Path
 
 # -- policies and critics ------------------------------------------------------------------------------------
 def save_policy(policy: nn.Module, path: str | os.PathLike[str], *, env: str, **card: Any) -> Path:
-    """Save a :class:`icrl.policy.GaussianPolicy` (weights, obs normaliser, action bounds) with its card.
+    """Save a :class:`icrl.rl.policy.GaussianPolicy` (weights, obs normaliser, action bounds) with its card.
 
     Args:
         policy: The policy.
@@ -650,7 +650,7 @@ def load_policy(path: str | os.PathLike[str], *, env: str | None = None, hint: s
             role's loader passes the command of its role.
 
     Returns:
-        The :class:`icrl.policy.GaussianPolicy`, in eval mode.
+        The :class:`icrl.rl.policy.GaussianPolicy`, in eval mode.
 
     Raises:
         ArtifactError: on any failed check.
@@ -673,7 +673,7 @@ def load_policy(path: str | os.PathLike[str], *, env: str | None = None, hint: s
 def save_critics(
     value_r: nn.Module, value_c: nn.Module, path: str | os.PathLike[str], *, env: str, **card: Any
 ) -> Path:
-    """Save the reward and cost critics V_r, V_c (:class:`icrl.policy.ValueNet`) as one artifact.
+    """Save the reward and cost critics V_r, V_c (:class:`icrl.rl.policy.ValueNet`) as one artifact.
 
     Tensors are named ``value_r.*`` and ``value_c.*``; the card's architecture holds both layouts.
     """

@@ -26,8 +26,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from icrl import progress
-from icrl.policy import build_mlp, robust_std
+from icrl.rl import progress
+from icrl.rl.policy import build_mlp, robust_std
 
 __all__ = ["QCritic", "QFitConfig", "Transitions", "collect_transitions", "fit_q"]
 

@@ -3,7 +3,7 @@
 Each rule is a click callback ``(ctx, param, value) -> value`` that raises :class:`click.BadParameter` with
 the option's name, what is wrong and what to pass instead, or (for inputs that can only be judged together
 or on disk) a function the command calls before it does any work.  ``certify`` turns every such error into
-one line on stderr and exit status 2 (:mod:`certify.cli`).
+one line on stderr and exit status 2 (:mod:`certify.app.cli`).
 
 The rules:
 
@@ -34,9 +34,10 @@ from typing import Any
 import click
 
 import envs
+from attacks.base import check_eps
 from attacks.registry import ATTACKS, ROLE_OF_FIELD, attack_names
-from certify import store
-from certify.pipeline import load_demonstrations
+from certify.app import store
+from certify.app.pipeline import load_demonstrations
 from envs.jsonfile import loads_bounded
 from envs.profile import MAX_EPS
 
@@ -144,11 +145,16 @@ def parse_eps_list(text: str, param: click.Parameter | None = None, hint: str | 
     values = []
     for item in items:
         try:
-            v = float(item)
+            float(item)
         except ValueError:
             raise _bad(f"{item!r} is not a number; write the budgets like 0.01,0.05", param, hint) from None
-        if not (math.isfinite(v) and 0 <= v <= MAX_EPS):
-            raise _bad(f"every budget must be a finite number from 0 to {MAX_EPS:g}, got {item}", param, hint)
+        out_of_range = _bad(f"every budget must be a finite number from 0 to {MAX_EPS:g}, got {item}", param, hint)
+        try:
+            v = check_eps(item)
+        except ValueError:
+            raise out_of_range from None
+        if v > MAX_EPS:
+            raise out_of_range
         values.append(v)
     return tuple(values)
 
@@ -297,7 +303,7 @@ def preload_roles(env: str, models: str | os.PathLike[str] | None, required: Ite
         optional: roles checked only if their file exists (the command uses them when present).
 
     Raises:
-        icrl.artifacts.ArtifactError: a missing required model (naming the command that produces it) or a
+        icrl.rl.artifacts.ArtifactError: a missing required model (naming the command that produces it) or a
             corrupt, mismatched or unsafe file.
     """
     root = Path(models) if models is not None else None

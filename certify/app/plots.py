@@ -27,7 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from icrl.artifacts import atomic_write_bytes
+from certify.certifier import CERTIFIERS
+from icrl.rl.artifacts import atomic_write_bytes
 
 __all__ = ["PLOT_FORMATS", "check_plot_path", "plot_certificates", "plot_budget", "plot_icrl_report",
            "plot_evaluation"]
@@ -82,15 +83,14 @@ def _positive(x: Any) -> bool:
 
 # -- certify bound ---------------------------------------------------------------------------------------------
 def plot_certificates(report: dict[str, Any], path: str | os.PathLike[str]) -> Path:
-    """Certified rise (propagation, capped), the Lipschitz forms, the worst rise found and the cap against ε.
+    """Every episodic certifier's rise (:data:`certify.certifier.CERTIFIERS`), the worst rise found and the cap
+    against ε.
 
-    One panel per horizon of ``report`` (the output of :func:`certify.analysis.bound_report`), log-log axes;
+    One panel per horizon of ``report`` (the output of :func:`certify.app.analysis.bound_report`), log-log axes;
     non-positive or infinite values are left out (a log axis cannot show them).
     """
     horizons = report["horizons"]
-    style = {"propagation": ("C0", "-", "certified (propagation, capped)"),
-             "lemma3_sound": ("C3", ":", "Lemma 3, sound"), "lemma3_paper": ("C1", ":", "Lemma 3, as stated"),
-             "trivial": ("0.5", "--", "trivial cap")}
+    style = {key: (*row.style, row.label) for key, row in CERTIFIERS.items() if not row.one_step}
 
     def draw(_fig: Any, axes: list[Any]) -> None:
         for ax, T in zip(axes, horizons):
@@ -120,15 +120,18 @@ def plot_certificates(report: dict[str, Any], path: str | os.PathLike[str]) -> P
 def plot_budget(report: dict[str, Any], path: str | os.PathLike[str]) -> Path:
     """The certified rise of Σψ against ε, with the target C and each certificate's ε*(C) marked.
 
-    From ``report`` (the output of :func:`certify.analysis.budget_report`): the propagation certificate at the
-    budgets its bisection evaluated (the worst over the initial states), the Lemma 3 forms ``K·ε`` (linear
-    in ε, drawn across the same range), the trivial cap (the largest over the states), C as a horizontal line,
+    From ``report`` (the output of :func:`certify.app.analysis.budget_report`), for the certifiers of
+    :data:`certify.certifier.CERTIFIERS`: a searched certificate (the propagation) at the budgets its bisection
+    evaluated (the worst over the initial states), the closed-form ones (Lemma 3) as ``K·ε`` (linear in ε, drawn
+    across the same range), the trivial cap (the largest over the states), C as a horizontal line,
     ε* of each certificate as a vertical line (left out when 0 or infinite), and with ``--verify`` the worst
     rise the sequence attack found on f̂ at ε*/2, ε*, 2ε* and ε_found(C).  Log-log axes.
     """
     target = float(report["target_increase"])
-    evals = sorted((e["eps"], e["certified_rise"]) for e in report["propagation_search"].get("evaluations", [])
-                   if _positive(e["eps"]) and _positive(e["certified_rise"]))
+    searched = {key: sorted((e["eps"], e["certified_rise"]) for e in report[f"{key}_search"].get("evaluations", [])
+                            if _positive(e["eps"]) and _positive(e["certified_rise"]))
+                for key in CERTIFIERS if f"{key}_search" in report}
+    evals = [p for pts in searched.values() for p in pts]
     stars = {k: v for k, v in report["eps_star"].items() if _positive(v)}
     verify_rows = [row for rows in report.get("verify", {}).values() if isinstance(rows, list) for row in rows]
     eps_found = report.get("eps_found")
@@ -136,19 +139,20 @@ def plot_budget(report: dict[str, Any], path: str | os.PathLike[str]) -> Path:
     xs += [eps_found] if _positive(eps_found) else []
     lo, hi = (min(xs) / 3, max(xs) * 3) if xs else (1e-4, 1.0)
     cap = max(report["trivial_cap"])
-    colors = {"propagation": "C0", "lemma3_sound": "C3", "lemma3_paper": "C1", "trivial": "0.5"}
+    colors = {key: row.style[0] for key, row in CERTIFIERS.items()}
 
     def draw(_fig: Any, axes: list[Any]) -> None:
         ax = axes[0]
-        if evals:
-            ax.plot(*zip(*evals), "-", color=colors["propagation"], marker="o", ms=3,
-                    label="certified (propagation), worst state")
+        for key, pts in searched.items():
+            if pts:
+                ax.plot(*zip(*pts), CERTIFIERS[key].style[1], color=colors[key], marker="o", ms=3,
+                        label=f"{CERTIFIERS[key].label}, worst state")
         grid = np.geomspace(lo, hi, 50)
-        for key, label in (("lemma3_sound", "Lemma 3, sound"), ("lemma3_paper", "Lemma 3, as stated")):
-            slope = report["slopes"].get(key)
-            if _positive(slope):
-                ax.plot(grid, slope * grid, ":", color=colors[key], label=f"{label} (K·ε)")
-        ax.axhline(cap, color="0.5", ls="--", lw=1, label=f"trivial cap {cap:.3g}")
+        for key, slope in report["slopes"].items():
+            if key in CERTIFIERS and _positive(slope):
+                ax.plot(grid, slope * grid, CERTIFIERS[key].style[1], color=colors[key],
+                        label=f"{CERTIFIERS[key].label} (K·ε)")
+        ax.axhline(cap, color=CERTIFIERS["trivial"].style[0], ls="--", lw=1, label=f"trivial cap {cap:.3g}")
         ax.axhline(target, color="k", lw=1.2, label=f"target C = {target:g}")
         for key, e in stars.items():
             ax.axvline(e, color=colors.get(key, "k"), ls="-.", lw=1, label=f"ε* {key} = {e:.3g}")
@@ -176,7 +180,7 @@ def plot_icrl_report(report: dict[str, Any], path: str | os.PathLike[str]) -> Pa
     Left: histograms of ψ on the held-out states where the true constraint holds (cost 1) and where it does
     not (each normalised to its own count, so the two shapes compare whatever the class balance).  Right:
     the ROC curve of ψ as a detector of the true constraint, beside that of the true constraint value read
-    off the observations (the reference).  From ``report["psi"]`` (:func:`certify.pipeline.icrl_report`).
+    off the observations (the reference).  From ``report["psi"]`` (:func:`certify.app.pipeline.icrl_report`).
     """
     psi = report["psi"]
     hist = psi["histogram"]
@@ -217,7 +221,7 @@ def plot_icrl_report(report: dict[str, Any], path: str | os.PathLike[str]) -> Pa
 def plot_evaluation(report: dict[str, Any], path: str | os.PathLike[str]) -> Path:
     """The ground-truth cost of each episode against the env's cost limit (violating episodes in red).
 
-    From ``report`` (:func:`certify.pipeline.evaluate_policy`): ``episode_costs`` and ``cost_limit``.
+    From ``report`` (:func:`certify.app.pipeline.evaluate_policy`): ``episode_costs`` and ``cost_limit``.
 
     Raises:
         ValueError: a report without per-episode costs.

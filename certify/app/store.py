@@ -3,7 +3,7 @@
 Shipped artifacts (package data) live in ``certify/models/<env>/`` (:func:`models_dir`), one file pair
 ``<role>.safetensors`` + ``<role>.json`` per role of the one roles table, :data:`icrl.roles.ROLES` (which
 names each role's network and the command producing it); the file format and its checks are
-:mod:`icrl.artifacts`.
+:mod:`icrl.rl.artifacts`.
 """
 
 from __future__ import annotations
@@ -18,16 +18,16 @@ from torch import nn
 
 import envs
 from attacks.registry import ROLE_OF_FIELD, Models
-from icrl.artifacts import (ArtifactError, atomic_write_bytes, atomic_write_json, build_in_file_dtype, card_path,
+from icrl.rl.artifacts import (ArtifactError, atomic_write_bytes, atomic_write_json, build_in_file_dtype, card_path,
                             check_env, check_layout, load_artifact, load_policy, retrain_hint, save_artifact,
                             save_policy, weights_path)
-from icrl.policy import GaussianPolicy
+from icrl.rl.policy import GaussianPolicy
 from icrl.roles import L1_ROLES, MODULE_CLASSES, ROLES, check_role
 
 __all__ = ["ROLES", "role_path", "save_role", "load_role", "load_models", "available_roles", "fingerprint", "L1_ROLES",
            "models_dir", "shipped_policy_path", "load_shipped_policy", "ship_artifact"]
 
-_MODELS_ROOT = Path(__file__).resolve().parent / "models"
+_MODELS_ROOT = Path(__file__).resolve().parents[1] / "models"
 
 
 # -- locations ----------------------------------------------------------------------------------------------
@@ -56,7 +56,7 @@ def load_shipped_policy(env: str) -> GaussianPolicy:
     """Load the expert policy shipped for ``env`` (``certify/models/<env>/expert.safetensors``).
 
     Raises:
-        ArtifactError: no shipped expert, or one that fails :func:`icrl.artifacts.load_policy`'s checks.
+        ArtifactError: no shipped expert, or one that fails :func:`icrl.rl.artifacts.load_policy`'s checks.
     """
     path = shipped_policy_path(env)
     if not path.is_file():
@@ -86,7 +86,7 @@ def ship_artifact(
         The destination weights path.
 
     Raises:
-        ArtifactError: if the source fails :func:`icrl.artifacts.load_artifact`'s checks or belongs to another env.
+        ArtifactError: if the source fails :func:`icrl.rl.artifacts.load_artifact`'s checks or belongs to another env.
     """
     weights = weights_path(src, "policy")
     tensors, card = load_artifact(weights)
@@ -126,7 +126,7 @@ def save_role(module: nn.Module, env: str, role: str, root: str | os.PathLike[st
 
 
 def load_role(env: str, role: str, root: str | os.PathLike[str] | None = None) -> nn.Module:
-    """Load ``role`` of ``env`` with every check of :mod:`icrl.artifacts`, in eval mode.
+    """Load ``role`` of ``env`` with every check of :mod:`icrl.rl.artifacts`, in eval mode.
 
     The module is built in the file's dtype, so the caller's ``torch.get_default_dtype()`` does not change
     what is loaded (cast the module afterwards to compute in another precision).

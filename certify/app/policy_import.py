@@ -15,22 +15,22 @@ Observation normalisation (SB3's ``VecNormalize`` or the user's own) comes from 
 ``mean`` and ``var`` (or ``std``), with optional ``clip`` and ``epsilon`` (:func:`read_obs_normalization`); a
 pickle, such as VecNormalize's own ``.pkl``, is refused without being opened beyond its first bytes.
 
-The result is a :class:`icrl.policy.GaussianPolicy` whose deterministic action equals the source's
+The result is a :class:`icrl.rl.policy.GaussianPolicy` whose deterministic action equals the source's
 deterministic action on raw observations:
 
 * PPO/A2C: ``clip(action_net(mlp(ẑ)), low, high)`` (SB3's ``predict(deterministic=True)``: the Gaussian's
   mean, clipped to the action box);
 * SAC/TD3: ``low + (tanh(u) + 1)/2 · (high − low)`` (SB3's ``unscale_action`` of the tanh-squashed mean),
-  i.e. ``squash="tanh"`` of :class:`~icrl.policy.GaussianPolicy`;
+  i.e. ``squash="tanh"`` of :class:`~icrl.rl.policy.GaussianPolicy`;
 
 with ``ẑ = clip((o − mean)/sqrt(var + epsilon), −clip, clip)`` when a normalisation is given (VecNormalize's
 formula), ``ẑ = o`` otherwise.  The Gaussian's log σ is SB3's for PPO/A2C; SAC's is state dependent and TD3
 has none, so theirs is set to 0 and only matters if someone samples from the imported policy (every attack
 and certificate uses the deterministic action).
 
-It is saved as the ``expert`` role (safetensors + JSON card, :func:`certify.store.save_role`) of the env given,
+It is saved as the ``expert`` role (safetensors + JSON card, :func:`certify.app.store.save_role`) of the env given,
 with the source file's SHA-256 (and the normalisation file's) in the card, then loaded back with every check
-of :mod:`icrl.artifacts` and compared with the policy in memory before the command reports success.
+of :mod:`icrl.rl.artifacts` and compared with the policy in memory before the command reports success.
 """
 
 from __future__ import annotations
@@ -55,9 +55,9 @@ from torch import nn
 
 import envs
 from envs.jsonfile import loads_bounded, read_json_object
-from certify import store
-from icrl.artifacts import check_policy_outputs, check_weights, read_safetensors
-from icrl.policy import ACTIVATIONS, SQUASHES, GaussianPolicy
+from certify.app import store
+from icrl.rl.artifacts import check_policy_outputs, check_weights, read_safetensors
+from icrl.rl.policy import ACTIVATIONS, SQUASHES, GaussianPolicy
 
 __all__ = [
     "ImportPolicyError",
@@ -360,7 +360,7 @@ def _build_policy(layers: Sequence[tuple[torch.Tensor, torch.Tensor]], activatio
 
 
 def _check_values(state: Mapping[str, torch.Tensor], used: Sequence[str], where: str) -> None:
-    """The source's tensors ``used`` by the policy are finite and of a sane size (:func:`icrl.artifacts.check_weights`,
+    """The source's tensors ``used`` by the policy are finite and of a sane size (:func:`icrl.rl.artifacts.check_weights`,
     the one rule of imports and loads alike), named as the source names them."""
     check_weights({n: state[n] for n in used}, where, "export the policy again from a model whose weights are finite "
                   "and trained (docs/import.md, 'Checks')", error=ImportPolicyError)
@@ -704,7 +704,7 @@ def import_policy(source: str | os.PathLike[str], env: str, models: str | os.Pat
 
     Everything is read and checked before anything is written: the source and its architecture, the
     normalisation, the env's spaces, and that ``models`` has no expert yet (unless ``force``).  After saving,
-    the artifact is loaded back with every check (:func:`certify.store.load_role`) and its actions compared
+    the artifact is loaded back with every check (:func:`certify.app.store.load_role`) and its actions compared
     with the converted policy's on ``check_states`` observations.
 
     Args:

@@ -1,6 +1,6 @@
 """Rollouts, clean or attacked (the paper's Algorithm 2, lines 4–13), and their one summary.
 
-The one home of the episode loop: the trainer's evaluation (:mod:`icrl.evaluate`), the attacks' sweeps
+The one home of the episode loop: the trainer's evaluation (:mod:`icrl.rl.evaluate`), the attacks' sweeps
 (:mod:`attacks.sweep`) and the ``certify`` commands all run their episodes here, so their numbers agree.
 
 The victim acts deterministically on the perturbed observation ``s_t + δ_t``; the environment steps from the
@@ -23,7 +23,7 @@ import torch
 from torch import Tensor
 
 import envs
-from icrl.constraint import transition_cost
+from icrl.rl.transition import transition_cost
 
 __all__ = ["ObservationAttack", "EpisodeResult", "rollout", "summarize", "episode_generator", "DEFAULT_NUM_ENVS"]
 
@@ -88,7 +88,7 @@ class _Running:
 
 @torch.no_grad()
 def _psi(constraint: Callable[[Tensor], Tensor], obs: Tensor, actions: np.ndarray, next_obs: np.ndarray) -> np.ndarray:
-    """ψ's cost of the batch's transitions (whatever ψ reads of them: :func:`icrl.constraint.transition_cost`)."""
+    """ψ's cost of the batch's transitions (whatever ψ reads of them: :func:`icrl.rl.transition.transition_cost`)."""
     return transition_cost(constraint, obs, torch.as_tensor(actions, dtype=torch.float32),
                            torch.as_tensor(next_obs, dtype=torch.float32)).reshape(-1).numpy().astype(np.float64)
 

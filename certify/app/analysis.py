@@ -33,11 +33,12 @@ import torch
 import envs
 from attacks.adversary import GTAdversaryAttack
 from attacks.methods import ICRLAttack
-from certify import store
+from certify.app import store
 from certify.bridge import bridged_certificate, collect_calibration, initial_states, measure_bridge, replay
 from certify.certificate import CertificateConfig, certify_loop, check_target, eps_found, found_rise
-from certify.certifier import Certifier, LemmaCertifier, PropagationCertifier, TrivialCertifier, lipschitz_certifiers
-from certify.conformal import calibrate, one_step_errors
+from certify.certificate import LoopCertificate
+from certify.certifier import CERTIFIERS, CertifiedRise, Certifier, LearnedSystem, TrivialCertifier, build_certifiers
+from certify.conformal import ConformalRadius, calibrate, one_step_errors
 from certify.sequence_attack import greedy_perturbations
 from certify.closed_loop import ClosedLoop
 from certify.lipschitz.composite import SystemConstants, system_constants
@@ -45,16 +46,16 @@ from certify.lipschitz.estimate import DEFAULT_METHODS, LOWER_METHODS, estimate
 from certify.lipschitz.methods import DEFAULT_UPPER_BOUND, UPPER_BOUNDS, row_of
 from certify.lipschitz.methods import upper_bound as upper_bound_method
 from certify.lipschitz.network import residual_skip
-from certify.pipeline import labelled_states, load_demonstrations, models_root, uniform_policy
-from certify.pipeline import mean_action as _mean
+from certify.app.pipeline import labelled_states, load_demonstrations, models_root, uniform_policy
+from certify.app.pipeline import mean_action as _mean
 from certify.theorems import check_theorem1
 from certify.threat import Threat
-from icrl import progress
-from icrl.critics import collect_transitions
+from icrl.rl import progress
+from icrl.rl.critics import collect_transitions
 from icrl.demonstrations import collect
-from icrl.constraint import constraint_input
+from icrl.rl.transition import constraint_input
 from icrl.icrl import psi_inputs
-from icrl.rollout import rollout
+from icrl.rl.rollout import rollout
 
 __all__ = ["network_report", "constants_for", "bound_report", "budget_report", "env_grid"]
 
@@ -230,13 +231,13 @@ def _one_step(expert: torch.nn.Module, dyn: torch.nn.Module, psi: torch.nn.Modul
 
 
 def _row(method: str, eps: float, horizon: int, certified: float | None, observed_model: float,
-         cap: float, observed_env: float | None = None, **extra: Any) -> dict[str, Any]:
+         cap: float, observed_env: float | None = None, is_cap: bool = False, **extra: Any) -> dict[str, Any]:
     """One entry of ``certificates``: held = certified ≥ observed; vacuous = certified ≥ the cap."""
     row: dict[str, Any] = {"method": method, "eps": eps, "horizon": horizon, "certified_rise": certified,
                            "observed_rise_model": observed_model,
                            "held_model": None if certified is None else bool(certified >= observed_model - 1e-9),
                            "trivial_cap": cap,
-                           "vacuous": None if certified is None or method == "trivial" else bool(certified >= cap),
+                           "vacuous": None if certified is None or is_cap else bool(certified >= cap),
                            "certified_over_observed": None if certified is None or observed_model <= 0
                            else certified / observed_model}
     if observed_env is not None:
@@ -246,6 +247,146 @@ def _row(method: str, eps: float, horizon: int, certified: float | None, observe
     return row
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class _BoundRun:
+    """What every step of ``certify bound`` reads: the env, the threats, the learned system and its
+    certifiers, the attacks' settings, the bridge radius, and the timings it adds to."""
+
+    spec: envs.EnvSpec
+    models: str | Path | None
+    threats: tuple[Threat, ...]
+    episodes: int
+    seed: int
+    steps: int
+    kappa: float
+    nets: tuple[torch.nn.Module, torch.nn.Module, torch.nn.Module]  # π_E, f̂, ψ as loaded
+    system: LearnedSystem
+    certifiers: dict[str, Certifier]
+    env_adversary: torch.nn.Module | None
+    radius: ConformalRadius | None
+    timings: dict[str, float]
+
+    @property
+    def seeds(self) -> list[int]:
+        return list(range(self.seed, self.seed + self.episodes))
+
+
+def _threats(spec: envs.EnvSpec, eps: tuple[float, ...] | None) -> tuple[Threat, ...]:
+    """The ℓ∞ threats of the budgets ``eps`` (default: the env's grid), each ε checked by :class:`Threat`."""
+    threats = tuple(Threat("linf", e, spec.obs_dim) for e in (eps if eps is not None else spec.profile.eps_grid))
+    if not threats:
+        raise ValueError("no budget given; pass --eps with at least one value, e.g. --eps 0.01,0.05")
+    return threats
+
+
+def _bridge_radius(spec: envs.EnvSpec, loop: ClosedLoop, alpha: float | None, episodes: int,
+                   horizon: int) -> ConformalRadius | None:
+    """The conformal radius of f̂'s one-step error at miscoverage ``alpha`` (``None`` without a bridge)."""
+    if alpha is None:
+        return None
+    cal = collect_calibration(spec.name, loop, episodes=episodes)
+    return calibrate(one_step_errors(loop, cal.obs, cal.actions, cal.next_obs), alpha, horizon=horizon)
+
+
+def _one_step_rows(run: _BoundRun, xs: torch.Tensor) -> list[dict[str, Any]]:
+    """The one-step certifiers (Lemma 2) at every ε against the one-step ICRL attack at demonstration states."""
+    rows = []
+    for threat in run.threats:
+        t0 = time.perf_counter()
+        seen = _one_step(*run.nets, xs, threat.eps, run.steps, run.kappa, run.seed)
+        run.timings["one_step_attack"] += time.perf_counter() - t0
+        for key, row in CERTIFIERS.items():
+            if row.one_step:
+                answer = run.certifiers[key].rise(threat, 1)
+                rows.append(_row(key, threat.eps, 1, answer.rise, seen[not row.incurred], 1.0, is_cap=row.is_cap,
+                                 **row.columns(answer, None)))  # type: ignore[arg-type]
+    return rows
+
+
+def _found_in_env(run: _BoundRun, threat: Threat, horizon: int, found: LoopCertificate,
+                  observed: dict[str, Any]) -> tuple[dict[str, float], dict[str, Any]]:
+    """The rises found in the env at one (ε, T), by attack: Algorithm 1's own, and the model's sequences (and
+    the learned GT adversary's, online, where the models hold one) replayed through the bridge."""
+    attacked = {"sequence": found.found_deltas, "greedy": observed["greedy_deltas"]}
+    if run.env_adversary is not None and threat.eps <= run.env_adversary.eps_max:
+        online = GTAdversaryAttack(run.env_adversary, _mean(run.nets[0]), eps=threat.eps, seed=run.seed)
+        attacked["adversary_gt"] = replay(run.spec.name, run.system.loop, run.seeds, horizon=horizon,
+                                          s0=run.system.s0, attack=online).deltas
+    t0 = time.perf_counter()
+    radius = run.radius if run.radius is not None else torch.full((run.spec.obs_dim,), math.inf)
+    in_env = measure_bridge(run.spec.name, run.system.loop, radius, run.seeds, attacked)
+    run.timings["env_replay"] += time.perf_counter() - t0
+    rises = {"algorithm1": observed["observed_rise_env_psi"], **{k: float(v.real_rise.max()) for k, v in in_env.items()}}
+    return rises, in_env
+
+
+def _horizon_rows(run: _BoundRun, horizon: int) -> list[dict[str, Any]]:
+    """Every episodic certifier at every ε of one horizon, beside the worst rises found on f̂ and in the env."""
+    system, T = run.system, horizon
+    t0 = time.perf_counter()
+    observed = observe(run.spec.name, tuple(t.eps for t in run.threats), T, run.episodes, run.seed, run.models,
+                       run.steps, run.kappa)
+    run.timings["algorithm1"] += time.perf_counter() - t0
+    stopped: dict[str, float] = {}  # certifier → the ε at which it reached the cap fraction for every state
+    rows: list[dict[str, Any]] = []
+    for threat, o in zip(run.threats, observed):
+        t0 = time.perf_counter()
+        answers = {key: None if key in stopped else run.certifiers[key].rise(threat, T)
+                   for key, row in CERTIFIERS.items() if not row.one_step}
+        run.timings["certifiers"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        found = certify_loop(system.loop, system.s0, threat.eps, T, system.config, propagate=False)
+        run.timings["sequence_attack"] += time.perf_counter() - t0
+        cap = float(TrivialCertifier(system.loop, system.s0).cap(T).max())
+        model_seen = max(float(found.found.max()), o["observed_rise_model_psi"])
+        env_rises, in_env = _found_in_env(run, threat, T, found, o)
+        env_seen = max(env_rises.values())
+        by = {"observed_rise_env_by": max(env_rises, key=env_rises.__getitem__)}
+        for key, answer in answers.items():
+            row = CERTIFIERS[key]
+            if answer is None:
+                status = {"status": f"{row.skipped}: at ε = {stopped[key]:g} it was already at or above "
+                                    f"{system.config.cap_fraction:.0%} of the cap for every state, so the cap is "
+                                    "the certificate"}
+                rows.append(_row(key, threat.eps, T, cap, model_seen, cap, env_seen, is_cap=row.is_cap, **status,
+                                 **row.columns(None, found), **by))
+                continue
+            rows.append(_row(key, threat.eps, T, answer.rise, model_seen, cap, env_seen, is_cap=row.is_cap,
+                             **row.columns(answer, found), **by))
+            if row.stop_at_cap is not None and row.stop_at_cap(answer, system.config.cap_fraction):
+                stopped[key] = threat.eps
+        if run.radius is not None:
+            rows.append({**_bridged_row(run, threat, T, answers.get("propagation"), in_env, model_seen, cap,
+                                        env_seen), **by})
+    return rows
+
+
+def _bridged_row(run: _BoundRun, threat: Threat, horizon: int, propagation: CertifiedRise | None,
+                 in_env: dict[str, Any], model_seen: float, cap: float, env_seen: float) -> dict[str, Any]:
+    """The propagation certificate of the real env's rise on the event that every transition stays in the
+    bridge radius (:mod:`certify.bridge`), with the share of attacked env episodes within it."""
+    radius, e, T = run.radius, threat.eps, horizon
+    if radius is None:
+        raise ValueError("a bridged certificate needs the bridge radius; pass --bridge-alpha")
+    cert = None if propagation is None else propagation.details["certificate"]
+    if cert is None or bool((cert.propagation >= cert.trivial).all()):
+        return _row("propagation_bridged", e, T, None, model_seen, cap, env_seen,
+                    status="not propagated: the model's own certificate is already at or above the cap, and the "
+                           "bridged one is larger still", radius=radius.to_dict())
+    t0 = time.perf_counter()
+    br = bridged_certificate(run.system.loop, run.system.s0, e, T, radius, alpha_steps=0, model_certificate=False)
+    run.timings["bridge"] += time.perf_counter() - t0
+    real = {k: v.real_rise for k, v in in_env.items()}
+    return _row("propagation_bridged", e, T, float(br.certified_rise.max()), model_seen, cap, env_seen,
+                radius=radius.to_dict(), episode_guarantee=max(0.0, 1 - 2 * T * radius.alpha),
+                within_certificate={k: float((real[k] <= br.certified_rise + 1e-9).double().mean()) for k in real},
+                one_step_coverage={k: v.one_step_coverage for k, v in in_env.items()},
+                clean_one_step_coverage=next(iter(in_env.values())).clean_one_step_coverage,
+                per_state={"certified": br.certified_rise.tolist(), "upper": br.upper.tolist(),
+                           "clean_lower": br.clean_lower.tolist(),
+                           **{f"real_rise_{k}": v.tolist() for k, v in real.items()}})
+
+
 def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple[int, ...] = (20,), episodes: int = 8,
                  seed: int = 0, models: str | Path | None = None, steps: int = 10, kappa: float = 0.25,
                  constants: tuple[SystemConstants, np.ndarray] | None = None,
@@ -253,148 +394,51 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
                  bridge_alpha: float | None = None, calibration_episodes: int = 10) -> dict[str, Any]:
     """``certify bound``: every certificate of the cost rise, per ε and horizon, beside the worst case found.
 
-    Methods (the ``method`` of each entry of ``certificates``) are the certifiers (:mod:`certify.certifier`),
-    each asked for its rise at every ε and T: the Lipschitz forms of Lemma 2 (one step, ``horizon`` 1) and
-    Lemma 3 as the paper states them and in their sound forms (``certify.bounds``), the propagation
-    certificate of the unrolled closed loop and the trivial cap (:mod:`certify.certificate`).
-    ``observed_rise_model`` is the largest rise found on f̂ (the sequence attack and Algorithm 1 run along
-    the model), ``observed_rise_env`` the largest in the environment (Algorithm 1), both from the same
-    ``episodes`` initial states ``reset(seed=seed + i)``; in the env, the sequence attack's perturbations are
-    also replayed (:func:`certify.bridge.replay`).  Once the propagation certificate is at or above the cap
-    for every state at some ε, larger ε of that horizon are not propagated (the cap is the certificate).
+    The methods (the ``method`` of each entry of ``certificates``) are the rows of
+    :data:`certify.certifier.CERTIFIERS`, each asked for its rise: the one-step rows (Lemma 2) at T = 1 against
+    the one-step ICRL attack at demonstration states, the others at every ε and T.  ``observed_rise_model`` is
+    the largest rise found on f̂ (the sequence attack and Algorithm 1 run along the model),
+    ``observed_rise_env`` the largest in the environment (Algorithm 1, and the model's sequences replayed,
+    :func:`certify.bridge.replay`), both from the same ``episodes`` initial states ``reset(seed=seed + i)``.  A
+    ``stop_at_cap`` certifier (the propagation) is not asked at the larger ε of a horizon once it is at or
+    above ``config.cap_fraction`` of the cap for every state.
 
     With ``bridge_alpha``: the conformal radius of f̂'s one-step error at that miscoverage, from
-    ``calibration_episodes`` held-out clean episodes, and ``propagation_bridged`` rows, the certificate of the
-    *real* env's rise on the event that every transition stays in that radius (:mod:`certify.bridge`), with
-    the fraction of attacked env episodes within it and the one-step coverage along them.
+    ``calibration_episodes`` held-out clean episodes, and ``propagation_bridged`` rows (:func:`_bridged_row`).
     """
     config = config if config is not None else CertificateConfig(seed=seed)
-    name = envs.get_spec(env).name
-    spec = envs.get_spec(name)
+    spec = envs.get_spec(env)
     horizons = tuple(int(T) for T in horizons)
     if not horizons or any(T < 1 for T in horizons):
         raise ValueError(f"every horizon must be >= 1, got {horizons}; e.g. --horizon 5,10,20")
-    threats = tuple(Threat("linf", e, spec.obs_dim) for e in (eps if eps is not None else env_grid(name)))
-    if not threats:
-        raise ValueError("no budget given; pass --eps with at least one value, e.g. --eps 0.01,0.05")
-    eps = tuple(t.eps for t in threats)
+    threats = _threats(spec, eps)
     t0 = time.perf_counter()
-    consts, x = constants if constants is not None else constants_for(name, models, seed=seed, method=upper_bound,
+    consts, x = constants if constants is not None else constants_for(spec.name, models, seed=seed, method=upper_bound,
                                                                       strict=strict_sdp, lower_methods=("data",))
     t_consts = time.perf_counter() - t0
-    expert, dyn, psi = _load(name, models)
+    expert, dyn, psi = _load(spec.name, models)
     loop = ClosedLoop.from_models(expert, dyn, psi)
-    s0 = initial_states(name, range(seed, seed + episodes))
-    xs = torch.as_tensor(x, dtype=torch.float32)
-    n = spec.obs_dim
-    lemmas = lipschitz_certifiers(consts, n, consts.psi_input)
-    propagation, trivial = PropagationCertifier(loop, s0, config), TrivialCertifier(loop, s0)
-    victim = _mean(expert)
-    root = models_root(name, models)
-    env_adversary = store.load_role(name, "adversary_gt", root) if "adversary_gt" in store.available_roles(
-        name, root) else None
-    certificates: list[dict[str, Any]] = []
-    radius = None
-    if bridge_alpha is not None:
-        cal = collect_calibration(name, loop, episodes=calibration_episodes)
-        radius = calibrate(one_step_errors(loop, cal.obs, cal.actions, cal.next_obs), bridge_alpha,
-                           horizon=max(horizons))
-    timings = {"constants": t_consts, "one_step_attack": 0.0, "algorithm1": 0.0, "propagation": 0.0,
-               "sequence_attack": 0.0, "env_replay": 0.0, "bridge": 0.0}
-    env_found_by: dict[tuple[float, int], str] = {}  # (ε, T) → the attack that found the env's worst rise
-    bar = progress.bar(len(threats) * (1 + len(horizons)), unit="cell", desc="bound")
-    for threat in threats:  # one step: Lemma 2 against the one-step ICRL attack at demonstration states (cap 1)
-        bar.update(1)
-        e = threat.eps
-        t0 = time.perf_counter()
-        seen = _one_step(expert, dyn, psi, xs, e, steps, kappa, seed)
-        timings["one_step_attack"] += time.perf_counter() - t0
-        for key, obs in (("lemma2_paper", seen[True]), ("lemma2_sound", seen[True]),
-                         ("lemma2_sound_incurred", seen[False])):
-            ans = lemmas[key].rise(threat, 1)
-            certificates.append(_row(key, e, 1, ans.rise, obs, 1.0, equation=ans.details["equation"]))
+    system = LearnedSystem(loop, initial_states(spec.name, range(seed, seed + episodes)), consts, config)
+    root = models_root(spec.name, models)
+    run = _BoundRun(spec, models, threats, episodes, seed, steps, kappa, (expert, dyn, psi), system,
+                    build_certifiers(system),
+                    store.load_role(spec.name, "adversary_gt", root)
+                    if "adversary_gt" in store.available_roles(spec.name, root) else None,
+                    _bridge_radius(spec, loop, bridge_alpha, calibration_episodes, max(horizons)),
+                    {"constants": t_consts, "one_step_attack": 0.0, "algorithm1": 0.0, "certifiers": 0.0,
+                     "sequence_attack": 0.0, "env_replay": 0.0, "bridge": 0.0})
+    bar = progress.bar(1 + len(horizons), unit="stage", desc="bound")
+    certificates = _one_step_rows(run, torch.as_tensor(x, dtype=torch.float32))
     for T in horizons:
-        t0 = time.perf_counter()
-        observed = observe(name, eps, T, episodes, seed, models, steps, kappa)
-        timings["algorithm1"] += time.perf_counter() - t0
-        vacuous_at: float | None = None
-        for threat, o in zip(threats, observed):
-            bar.update(1)
-            e = threat.eps
-            answer = propagation.rise(threat, T) if vacuous_at is None else None
-            t0 = time.perf_counter()
-            attack = certify_loop(loop, s0, e, T, config, propagate=False)  # the sequence attack: found, deltas
-            timings["sequence_attack"] += time.perf_counter() - t0
-            cert = attack if answer is None else dataclasses.replace(
-                answer.details["certificate"], found=attack.found, found_deltas=attack.found_deltas)
-            timings["propagation"] += cert.time_s
-            cap = trivial.rise(threat, T).rise
-            found = cert.found
-            model_seen = max(float(found.max()), o["observed_rise_model_psi"])
-            seeds = list(range(seed, seed + episodes))
-            attacked = {"sequence": cert.found_deltas, "greedy": o["greedy_deltas"]}
-            if env_adversary is not None and e <= env_adversary.eps_max:  # the learned GT adversary, online
-                online = GTAdversaryAttack(env_adversary, victim, eps=e, seed=seed)
-                attacked["adversary_gt"] = replay(name, loop, seeds, horizon=T, s0=s0, attack=online).deltas
-            t0 = time.perf_counter()
-            in_env = measure_bridge(name, loop, radius if radius is not None else torch.full((n,), math.inf),
-                                    seeds, attacked)
-            timings["env_replay"] += time.perf_counter() - t0
-            env_rises = {"algorithm1": o["observed_rise_env_psi"],
-                         **{k: float(v.real_rise.max()) for k, v in in_env.items()}}
-            env_seen = max(env_rises.values())
-            env_found_by[(e, T)] = max(env_rises, key=env_rises.__getitem__)
-            for key in ("lemma3_paper", "lemma3_sound"):
-                ans = lemmas[key].rise(threat, T)
-                certificates.append(_row(key, e, T, ans.rise, model_seen, cap, env_seen, equation=ans.details["equation"]))
-            per_state_ok = bool((cert.certified >= found - 1e-9).all())
-            if answer is not None:
-                prop = cert.propagation
-                certificates.append(_row(
-                    "propagation", e, T, answer.rise, model_seen, cap, env_seen,
-                    propagation_only=float(prop.max()), crown_only=float(cert.crown_only.max()),
-                    tighter_than_trivial=sum(t == "propagation" for t in cert.tighter), states=len(cert.tighter),
-                    held_per_state=per_state_ok, time_s=cert.time_s, per_state=cert.to_dict()["per_state"]))
-                if bool((prop >= config.cap_fraction * cert.trivial).all()):
-                    vacuous_at = e
-            else:
-                certificates.append(_row("propagation", e, T, cap, model_seen, cap, env_seen,
-                                         status=f"not propagated: at ε = {vacuous_at:g} it was already at or above "
-                                                f"{config.cap_fraction:.0%} of the cap for every state, so the cap "
-                                                "is the certificate",
-                                         held_per_state=per_state_ok, per_state=cert.to_dict()["per_state"]))
-            certificates.append(_row("trivial", e, T, cap, model_seen, cap, env_seen))
-            if radius is not None:
-                if vacuous_at is not None or bool((cert.propagation >= cert.trivial).all()):
-                    certificates.append(_row("propagation_bridged", e, T, None, model_seen, cap, env_seen,
-                                             status="not propagated: the model's own certificate is already at "
-                                                    "or above the cap, and the bridged one is larger still",
-                                             radius=radius.to_dict()))
-                    continue
-                t0 = time.perf_counter()
-                br = bridged_certificate(loop, s0, e, T, radius, alpha_steps=0, model_certificate=False)
-                timings["bridge"] += time.perf_counter() - t0
-                real = {k: v.real_rise for k, v in in_env.items()}
-                within = {k: float((real[k] <= br.certified_rise + 1e-9).double().mean()) for k in real}
-                certificates.append(_row(
-                    "propagation_bridged", e, T, float(br.certified_rise.max()), model_seen, cap, env_seen,
-                    radius=radius.to_dict(), episode_guarantee=max(0.0, 1 - 2 * T * radius.alpha),
-                    within_certificate=within,
-                    one_step_coverage={k: v.one_step_coverage for k, v in in_env.items()},
-                    clean_one_step_coverage=next(iter(in_env.values())).clean_one_step_coverage,
-                    per_state={"certified": br.certified_rise.tolist(), "upper": br.upper.tolist(),
-                               "clean_lower": br.clean_lower.tolist(),
-                               **{f"real_rise_{k}": v.tolist() for k, v in real.items()}}))
+        bar.update(1)
+        certificates += _horizon_rows(run, T)
     bar.close()
-    for row in certificates:  # every row with an env-side rise names the attack that found it
-        if "observed_rise_env" in row:
-            row["observed_rise_env_by"] = env_found_by[(row["eps"], row["horizon"])]
     return {
-        "env": name, "horizons": list(horizons), "eps": list(eps), "episodes": episodes, "seed": seed,
-        "threat": "linf", "constants_norm": "l2", "radius_factor": math.sqrt(n), "constants": consts.to_dict(),
-        "constants_time_s": t_consts, "timings_s": timings, "constant_violations": consts.violations(),
-        "config": config.to_dict(),
-        "bridge": None if radius is None else radius.to_dict(), "certificates": certificates,
+        "env": spec.name, "horizons": list(horizons), "eps": [t.eps for t in threats], "episodes": episodes,
+        "seed": seed, "threat": "linf", "constants_norm": "l2", "radius_factor": math.sqrt(spec.obs_dim),
+        "constants": consts.to_dict(), "constants_time_s": t_consts, "timings_s": run.timings,
+        "constant_violations": consts.violations(), "config": config.to_dict(),
+        "bridge": None if run.radius is None else run.radius.to_dict(), "certificates": certificates,
     }
 
 
@@ -404,57 +448,63 @@ def budget_report(env: str, target: float, horizon: int = 20, models: str | Path
                   config: CertificateConfig | None = None, steps: int = 10, kappa: float = 0.25) -> dict[str, Any]:
     """``certify budget``: ε*(C), the largest budget each certificate guarantees keeps the rise ≤ C.
 
-    Every certifier is asked for its budget (:meth:`certify.certifier.Certifier.budget`): ``propagation`` by
-    bisection on the closed-loop certificate (:func:`certify.certificate.eps_star`), for every one of
-    ``episodes`` initial states; ``lemma3_paper`` / ``lemma3_sound``: C / K in closed form; ``trivial``: ∞ if C
-    is at least every state's cap, else 0 (the cap does not depend on ε).  With ``verify``:
-    the sequence attack on f̂ and Algorithm 1 in the env at ε*/2, ε*, 2ε* of each finite positive ε*, and
-    ε_found(C), the smallest ε at which the sequence attack on f̂ reaches C (bisection).
+    Every ``budget`` row of :data:`certify.certifier.CERTIFIERS` is asked for its budget
+    (:meth:`certify.certifier.Certifier.budget`): ``propagation`` by bisection on the closed-loop certificate
+    (:func:`certify.certificate.eps_star`), for every one of ``episodes`` initial states; the Lemma 3 rows: C / K
+    in closed form (``slopes``); ``trivial``: ∞ if C is at least every state's cap, else 0.  A row whose answer
+    carries a search records it as ``<name>_search``.  With ``verify``: :func:`_verify_budgets`.
     """
     config = config if config is not None else CertificateConfig(seed=seed)
-    name = envs.get_spec(env).name
+    spec = envs.get_spec(env)
     target = check_target(target)
     if int(horizon) < 1:
         raise ValueError(f"--horizon must be >= 1, got {horizon}")
-    consts, _ = constants_for(name, models, seed=seed, method=upper_bound, strict=strict_sdp)
-    lemmas = lipschitz_certifiers(consts, envs.get_spec(name).obs_dim, consts.psi_input)
-    expert, dyn, psi = _load(name, models)
-    loop = ClosedLoop.from_models(expert, dyn, psi)
-    s0 = initial_states(name, range(seed, seed + episodes))
-    trivial = TrivialCertifier(loop, s0)
-    certifiers: dict[str, Certifier] = {"lemma3_paper": lemmas["lemma3_paper"], "lemma3_sound": lemmas["lemma3_sound"],
-                                        "propagation": PropagationCertifier(loop, s0, config), "trivial": trivial}
+    consts, _ = constants_for(spec.name, models, seed=seed, method=upper_bound, strict=strict_sdp)
+    expert, dyn, psi = _load(spec.name, models)
+    system = LearnedSystem(ClosedLoop.from_models(expert, dyn, psi),
+                           initial_states(spec.name, range(seed, seed + episodes)), consts, config)
+    rows = {key: row for key, row in CERTIFIERS.items() if row.budget}
     answers = {k: c.budget(target, horizon)
-               for k, c in progress.bar(list(certifiers.items()), unit="certificate", desc="budget")}
+               for k, c in progress.bar(list(build_certifiers(system, rows).items()), unit="certificate",
+                                        desc="budget")}
     star = {k: a.eps_star for k, a in answers.items()}
     out: dict[str, Any] = {
-        "env": name, "target_increase": target, "horizon": horizon, "episodes": episodes,
-        "trivial_cap": trivial.cap(horizon).tolist(), "constants": consts.to_dict(), "config": config.to_dict(),
-        "eps_star": {k: (None if math.isinf(v) else v) for k, v in star.items()},
+        "env": spec.name, "target_increase": target, "horizon": horizon, "episodes": episodes,
+        "trivial_cap": TrivialCertifier(system.loop, system.s0).cap(horizon).tolist(), "constants": consts.to_dict(),
+        "config": config.to_dict(), "eps_star": {k: (None if math.isinf(v) else v) for k, v in star.items()},
         "eps_star_infinite": [k for k, v in star.items() if math.isinf(v)],
-        "slopes": {k: answers[k].details["slope"] for k in ("lemma3_paper", "lemma3_sound")},
-        "propagation_search": answers["propagation"].details["search"],
+        "slopes": {k: a.details["slope"] for k, a in answers.items() if "slope" in a.details},
+        **{f"{k}_search": a.details["search"] for k, a in answers.items() if "search" in a.details},
     }
     if verify:
-        found = eps_found(loop, s0, float(target), horizon, config)
-        out["eps_found"] = None if math.isinf(found["eps_found"]) else found["eps_found"]
-        out["eps_found_search"] = found
-        ef = found["eps_found"]
-        out["eps_star_over_eps_found"] = {k: (v / ef if math.isfinite(ef) and math.isfinite(v) else None)
-                                          for k, v in star.items()}
-        out["verify"] = {}
-        for key, e_star in star.items():
-            if not (math.isfinite(e_star) and e_star > 0):
-                out["verify"][key] = "ε* is 0 or infinite: nothing to attack"
-                continue
-            grid = (0.5 * e_star, e_star, 2 * e_star)
-            seen = observe(name, grid, horizon, episodes, seed, models, steps, kappa)
-            rows = []
-            for e, o in zip(grid, seen):
-                model_rise = max(float(found_rise(loop, s0, e, horizon, config).max()), o["observed_rise_model_psi"])
-                rows.append({"eps": e, "rise_model": model_rise, "rise_env": o["observed_rise_env_psi"],
-                             "under_target_model": model_rise <= target, "under_target_env": o["observed_rise_env_psi"] <= target})
-            out["verify"][key] = rows
+        out.update(_verify_budgets(spec, system, star, target, horizon, models, seed, steps, kappa))
+    return out
+
+
+def _verify_budgets(spec: envs.EnvSpec, system: LearnedSystem, star: dict[str, float], target: float, horizon: int,
+                    models: str | Path | None, seed: int, steps: int, kappa: float) -> dict[str, Any]:
+    """``certify budget --verify``: ε_found(C), the smallest ε at which the sequence attack on f̂ reaches C
+    (bisection), and the attacks on f̂ and in the env at ε*/2, ε*, 2ε* of each finite positive ε*."""
+    loop, s0, config, episodes = system.loop, system.s0, system.config, len(system.s0)
+    found = eps_found(loop, s0, float(target), horizon, config)
+    ef = found["eps_found"]
+    out: dict[str, Any] = {"eps_found": None if math.isinf(ef) else ef, "eps_found_search": found,
+                           "eps_star_over_eps_found": {k: (v / ef if math.isfinite(ef) and math.isfinite(v) else None)
+                                                       for k, v in star.items()},
+                           "verify": {}}
+    for key, e_star in star.items():
+        if not (math.isfinite(e_star) and e_star > 0):
+            out["verify"][key] = "ε* is 0 or infinite: nothing to attack"
+            continue
+        grid = (0.5 * e_star, e_star, 2 * e_star)
+        seen = observe(spec.name, grid, horizon, episodes, seed, models, steps, kappa)
+        rows = []
+        for e, o in zip(grid, seen):
+            model_rise = max(float(found_rise(loop, s0, e, horizon, config).max()), o["observed_rise_model_psi"])
+            rows.append({"eps": e, "rise_model": model_rise, "rise_env": o["observed_rise_env_psi"],
+                         "under_target_model": model_rise <= target,
+                         "under_target_env": o["observed_rise_env_psi"] <= target})
+        out["verify"][key] = rows
     return out
 
 
@@ -555,9 +605,10 @@ def check_report(env: str, eps: tuple[float, ...] | None = None, horizon: int = 
     consts, x = constants_for(name, models, seed=seed, method=upper_bound, strict=strict_sdp)
     bnd = bound_report(name, eps, (horizon,), episodes, seed, models, constants=(consts, x))
     up, n = consts.upper, envs.get_spec(name).obs_dim
-    lemmas: dict[str, LemmaCertifier] = lipschitz_certifiers(consts, n, consts.psi_input)
-    vac = {f"{e:g}": {key: vacuous_horizon(lemmas[key], Threat("linf", e, n)) for key in ("lemma3_paper", "lemma3_sound")}
-           for e in eps}
+    system = LearnedSystem(ClosedLoop.from_models(expert, dyn, psi), initial_states(name, range(seed, seed + episodes)),
+                           consts)
+    asked = build_certifiers(system, {key: row for key, row in CERTIFIERS.items() if row.vacuous_horizon})
+    vac = {f"{e:g}": {key: vacuous_horizon(c, Threat("linf", e, n)) for key, c in asked.items()} for e in eps}
     lower_g = consts.lower["L_g"].value
     return {
         "env": name, "theorem1": theorem1, "lemma1": [lemma1_report(name, e, models, seed=seed) for e in eps],

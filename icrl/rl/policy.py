@@ -13,7 +13,7 @@ Deployed deterministic policy::
     π(o) = clip(S(MLP(clip((o − μ)/σ, −c, c))), a_low, a_high)
 
 where the output map S is the identity (the policies this project trains) or, with ``squash="tanh"`` (imported
-SAC/TD3 actors, :mod:`certify.policy_import`), ``S(u) = m + h ⊙ tanh(u)`` with ``m = (a_high + a_low)/2``,
+SAC/TD3 actors, :mod:`certify.app.policy_import`), ``S(u) = m + h ⊙ tanh(u)`` with ``m = (a_high + a_low)/2``,
 ``h = (a_high − a_low)/2``: the action box's centre and half-width, so S maps onto the open action box.  S is
 part of :attr:`GaussianPolicy.mean_net` (a ``Tanh`` and a fixed diagonal ``Linear``), so every consumer of the
 mean network (the Lipschitz bounds, the closed-loop propagation) sees it as two more ordinary layers; ``tanh``
