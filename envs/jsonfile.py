@@ -2,14 +2,14 @@
 
 Both are the one home of their error handling.
 
-Profiles (:func:`envs.profile.read_profile_fields`), model cards (:func:`icrl.artifacts.read_card`), and the
-architecture and normalisation files of ``certify import-policy`` (:mod:`certify.policy_import`) are all JSON
+Profiles (:func:`envs.profile.read_profile_fields`), model cards (:func:`icrl.rl.artifacts.read_card`), and the
+architecture and normalisation files of ``certify import-policy`` (:mod:`certify.app.policy_import`) are all JSON
 objects written or edited by hand. Each caller names its own exception type and the fix to print, so the
 message stays the caller's while the three failure modes (unreadable file, invalid JSON, not an object) are
 told apart in one place, and every read is bounded: at most :data:`MAX_JSON_BYTES` bytes and
 :data:`MAX_JSON_DEPTH` levels of nesting (:func:`loads_bounded`, also used for JSON found inside other files).
 Typed configurations built from such objects (:class:`envs.profile.EnvProfile`,
-:class:`icrl.ppo_lagrangian.PPOLagConfig`) refuse unknown keys with :func:`refuse_unknown_fields`.
+:class:`icrl.rl.ppo_lagrangian.PPOLagConfig`) refuse unknown keys with :func:`refuse_unknown_fields`.
 """
 
 from __future__ import annotations

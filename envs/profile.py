@@ -7,7 +7,7 @@ A profile sits on the env's registry row (:class:`envs.registry.EnvSpec`) and is
 - the default horizon of the closed-loop certificates (``certify bound/budget/check --horizon``),
 - the attacker's prior on which observation coordinates the constraint concerns (ψ's features),
 - the PPO-Lagrangian settings of the victim (``certify train expert``) and of ICRL (``certify train icrl``),
-  as plain field dicts of :class:`icrl.ppo_lagrangian.PPOLagConfig` and :class:`icrl.icrl.ICRLConfig`
+  as plain field dicts of :class:`icrl.rl.ppo_lagrangian.PPOLagConfig` and :class:`icrl.icrl.ICRLConfig`
   (``envs`` sits below ``icrl`` and does not import it; those classes validate the values).
 
 A profile's fields can also be read from a small JSON file (:func:`read_profile_fields`), for an environment that is
