@@ -570,20 +570,65 @@ def train_adversary(
     """
     from stable_baselines3 import PPO  # local: a heavy import, needed only to train
 
-    level, reward = ADVERSARY_METHODS[config.method].access, config.reward
-    if reward != "cost" and constraint is None:
+    task = _task_factory(config, constraint, policy, make_task)
+    run = Path(run_dir)
+    run.mkdir(parents=True, exist_ok=True)
+    adversary, state, reward_scale = _start_run(config, run, task, victim, resume)
+    torch.set_num_threads(1)
+    _seed_everything(config.seed)
+    vec = _batched_vec_env([lambda: AdversaryEnv(task(), victim, adversary, config.eps, config.reward, constraint,
+                                                 policy, reward_scale, config.reward_weight)
+                            for _ in range(config.num_envs)])
+    model = PPO("MlpPolicy", vec, learning_rate=config.learning_rate, n_steps=config.n_steps,
+                batch_size=config.batch_size, n_epochs=config.n_epochs, gamma=config.gamma,
+                gae_lambda=config.gae_lambda, ent_coef=config.ent_coef, seed=config.seed, device="cpu", verbose=0,
+                policy_kwargs={"net_arch": {"pi": list(config.hidden), "vf": list(config.hidden)},
+                               "activation_fn": nn.Tanh})
+    curve: list[dict[str, Any]] = []
+    start_chunk, wall_before = 0, 0.0
+    if state is not None:
+        model.policy.load_state_dict(state["policy"])
+        model.policy.optimizer.load_state_dict(state["optimizer"])
+        start_chunk, wall_before, curve = int(state["chunk"]), float(state["wall_time_s"]), json.loads(str(state["curve"]))
+    t0 = time.perf_counter()
+    try:
+        for chunk in range(start_chunk, config.chunks):
+            curve.append(_train_chunk(model, vec, config, chunk))
+            _save_checkpoint(run / "checkpoint.pt", model, adversary, reward_scale, chunk + 1,
+                             wall_before + time.perf_counter() - t0, curve)
+            if progress is not None:
+                progress(curve[-1])
+    finally:
+        vec.close()
+    wall = wall_before + time.perf_counter() - t0
+    steps = config.chunks * config.chunk_steps
+    return {"adversary": _export(model, adversary), "curve": curve, "wall_time_s": wall, "steps": steps,
+            "steps_per_s": steps / wall if wall > 0 else math.nan}
+
+
+def _task_factory(config: AdversaryConfig, constraint: Callable[[Tensor], Tensor] | None,
+                  policy: Callable[[Tensor], Tensor] | None,
+                  make_task: Callable[[], gym.Env] | None) -> Callable[[], gym.Env]:
+    """The task env of a run (seen through :class:`AttackerView` by an L1 adversary), after checking that the
+    run has the models its reward and form read."""
+    if config.reward != "cost" and constraint is None:
         raise ValueError(f"{config.method}'s reward reads ψ; produce it with `certify train icrl --env E`")
     if config.form == "director" and policy is None:
-        raise ValueError("a director needs the policy its steps are taken on (π_L for adversary_icrl, π_E for "
+        raise ValueError("a director needs the policy its steps are taken on (π_L for the L1 adversaries, π_E for "
                          "adversary_gt)")
-    kwargs = config.env_kwargs()
+    level, kwargs = ADVERSARY_METHODS[config.method].access, config.env_kwargs()
 
     def task() -> gym.Env:
         env = make_task() if make_task is not None else envs.make(config.env, **kwargs)
         return AttackerView(env) if level is AccessLevel.L1 else env
 
-    run = Path(run_dir)
-    run.mkdir(parents=True, exist_ok=True)
+    return task
+
+
+def _start_run(config: AdversaryConfig, run: Path, task: Callable[[], gym.Env], victim: BlackBoxPolicy,
+               resume: bool) -> tuple[AdversaryPolicy, dict[str, Any] | None, float]:
+    """The adversary network of a run, the checkpoint it resumes from (``None``: a fresh run) and its reward
+    scale; a fresh run measures its normalisation on clean victim episodes.  Writes the run's ``config.json``."""
     config_json = json.dumps(config.to_dict(), indent=2, sort_keys=True)
     config_path, ckpt_path = run / "config.json", run / "checkpoint.pt"
     # a run's identity is its config but for the number of steps: the chunks trained so far are the same for any
@@ -592,7 +637,6 @@ def train_adversary(
         config_path.read_text()) == _without_steps(config_json)
     if resume and config_path.exists() and ckpt_path.exists() and not same_run:
         raise ValueError(f"{run} holds an adversary run with another configuration; pass --fresh or another --out")
-
     probe = task()
     obs_dim = int(np.prod(probe.observation_space.shape))
     act_dim = int(np.prod(probe.action_space.shape))
@@ -615,63 +659,41 @@ def train_adversary(
     tmp = config_path.with_name(".config.json.tmp")
     tmp.write_text(config_json)
     os.replace(tmp, config_path)
+    return adversary, state, reward_scale
 
-    torch.set_num_threads(1)
-    _seed_everything(config.seed)
-    vec = _batched_vec_env([lambda: AdversaryEnv(task(), victim, adversary, config.eps, reward, constraint, policy,
-                                                 reward_scale, config.reward_weight)
-                            for _ in range(config.num_envs)])
-    model = PPO("MlpPolicy", vec, learning_rate=config.learning_rate, n_steps=config.n_steps,
-                batch_size=config.batch_size, n_epochs=config.n_epochs, gamma=config.gamma,
-                gae_lambda=config.gae_lambda, ent_coef=config.ent_coef, seed=config.seed, device="cpu", verbose=0,
-                policy_kwargs={"net_arch": {"pi": list(config.hidden), "vf": list(config.hidden)},
-                               "activation_fn": nn.Tanh})
-    curve: list[dict[str, Any]] = []
-    start_chunk, wall_before = 0, 0.0
-    if state is not None:
-        model.policy.load_state_dict(state["policy"])
-        model.policy.optimizer.load_state_dict(state["optimizer"])
-        start_chunk = int(state["chunk"])
-        wall_before = float(state["wall_time_s"])
-        curve = json.loads(str(state["curve"]))
-    t0 = time.perf_counter()
-    try:
-        for chunk in range(start_chunk, config.chunks):
-            chunk_seed = _chunk_seed(config.seed, chunk)
-            _seed_everything(chunk_seed)
-            vec.seed(chunk_seed % 2**31)
-            model._last_obs = None  # learn() resets the envs (with the seeds just set)
-            model.num_timesteps = chunk * config.chunk_steps
-            returns: list[float] = []
-            episode_sums = np.zeros(config.num_envs)
 
-            def on_step(locals_: dict[str, Any], _globals: dict[str, Any]) -> bool:
-                episode_sums[:] += locals_["rewards"]
-                for i, done in enumerate(locals_["dones"]):
-                    if done:
-                        returns.append(float(episode_sums[i]))
-                        episode_sums[i] = 0.0
-                return True
+def _train_chunk(model: Any, vec: Any, config: AdversaryConfig, chunk: int) -> dict[str, Any]:
+    """One chunk of PPO rollouts, every generator re-seeded from ``(seed, chunk)`` and the envs reset first;
+    returns its record (steps so far, mean episode reward, episodes)."""
+    chunk_seed = _chunk_seed(config.seed, chunk)
+    _seed_everything(chunk_seed)
+    vec.seed(chunk_seed % 2**31)
+    model._last_obs = None  # learn() resets the envs (with the seeds just set)
+    model.num_timesteps = chunk * config.chunk_steps
+    returns: list[float] = []
+    episode_sums = np.zeros(config.num_envs)
 
-            model.learn(total_timesteps=config.chunk_steps, reset_num_timesteps=False, callback=on_step,
-                        progress_bar=False)
-            record = {"chunk": chunk, "steps": (chunk + 1) * config.chunk_steps,
-                      "episode_reward_mean": float(np.mean(returns)) if returns else math.nan,
-                      "episodes": len(returns)}
-            curve.append(record)
-            wall = wall_before + time.perf_counter() - t0
-            checkpoint = {"policy": model.policy.state_dict(), "optimizer": model.policy.optimizer.state_dict(),
-                          "chunk": chunk + 1, "wall_time_s": wall, "curve": json.dumps(curve),
-                          "obs_mean": adversary.obs_norm.mean.clone(), "obs_std": adversary.obs_norm.std.clone(),
-                          "reward_scale": reward_scale}
-            tmp_ckpt = ckpt_path.with_name(".checkpoint.pt.tmp")
-            torch.save(checkpoint, tmp_ckpt)
-            os.replace(tmp_ckpt, ckpt_path)
-            if progress is not None:
-                progress(record)
-    finally:
-        vec.close()
-    wall = wall_before + time.perf_counter() - t0
-    steps = config.chunks * config.chunk_steps
-    return {"adversary": _export(model, adversary), "curve": curve, "wall_time_s": wall, "steps": steps,
-            "steps_per_s": steps / wall if wall > 0 else math.nan}
+    def on_step(locals_: dict[str, Any], _globals: dict[str, Any]) -> bool:
+        episode_sums[:] += locals_["rewards"]
+        for i, done in enumerate(locals_["dones"]):
+            if done:
+                returns.append(float(episode_sums[i]))
+                episode_sums[i] = 0.0
+        return True
+
+    model.learn(total_timesteps=config.chunk_steps, reset_num_timesteps=False, callback=on_step, progress_bar=False)
+    return {"chunk": chunk, "steps": (chunk + 1) * config.chunk_steps,
+            "episode_reward_mean": float(np.mean(returns)) if returns else math.nan, "episodes": len(returns)}
+
+
+def _save_checkpoint(path: Path, model: Any, adversary: AdversaryPolicy, reward_scale: float, chunks: int,
+                     wall_time_s: float, curve: list[dict[str, Any]]) -> None:
+    """Write the checkpoint after ``chunks`` chunks atomically: tensors and numbers only (read back with
+    ``torch.load(weights_only=True)``)."""
+    checkpoint = {"policy": model.policy.state_dict(), "optimizer": model.policy.optimizer.state_dict(),
+                  "chunk": chunks, "wall_time_s": wall_time_s, "curve": json.dumps(curve),
+                  "obs_mean": adversary.obs_norm.mean.clone(), "obs_std": adversary.obs_norm.std.clone(),
+                  "reward_scale": reward_scale}
+    tmp = path.with_name(".checkpoint.pt.tmp")
+    torch.save(checkpoint, tmp)
+    os.replace(tmp, path)

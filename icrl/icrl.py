@@ -50,11 +50,11 @@ from icrl.rl import artifacts
 from icrl.rl import progress as progress_bars
 from icrl.attacker_view import AttackerView
 from icrl.bc import BCConfig, behaviour_clone
-from icrl.constraint import ConstraintNet, ConstraintUpdateConfig, LearnerBuffer, check_features, input_features, separation, update_constraint
+from icrl.constraint import (ConstraintNet, ConstraintUpdateConfig, LearnerBuffer, check_features, input_features,
+                             separation, update_constraint)
 from icrl.rl.transition import PSI_INPUTS, constraint_input, transition_cost
 from icrl.rl.critics import QFitConfig, collect_transitions, fit_q
 from icrl.demonstrations import Demonstrations
-from icrl.rl.policy import GaussianPolicy
 from icrl.rl.ppo_lagrangian import PPOLagConfig, train
 
 __all__ = ["ICRLConfig", "icrl_preset", "select_learner", "PsiCost", "learner_env", "run_icrl", "expert_psi_cost"]
@@ -333,6 +333,47 @@ def run_icrl(
         "q_c_psi_metrics": {...}, "wall_time_s": float}``.
     """
     out = Path(out_dir)
+    run = _start(config, demos, out)
+    first_epoch = 0 if config.explorer_steps > 0 else 1
+    for k in progress_bars.bar(range(run.records[-1]["epoch"] + 1 if run.records else first_epoch,
+                                     config.outer_epochs + 1), unit="outer epoch", desc="ICRL", show=progress):
+        record = _outer_epoch(config, demos, out, run, k, first_epoch, progress)
+        if log is not None:
+            log(record)
+    return _finish(config, demos, out, run)
+
+
+@dataclasses.dataclass
+class _Run:
+    """The state an ICRL run carries from one outer epoch to the next."""
+
+    psi: ConstraintNet
+    psi_path: Path
+    expert_states: np.ndarray  # ψ's inputs along the demonstrations
+    buffer: LearnerBuffer
+    update_cfg: ConstraintUpdateConfig
+    rng: np.random.Generator
+    bc_policy: str | None
+    init_policy: str | None
+    init_critics: str | None = None
+    lambda_init: float = 0.0
+    records: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    start_time: float = 0.0
+
+    @property
+    def log_path(self) -> Path:
+        return self.psi_path.parent / "icrl_log.jsonl"
+
+
+def _plain_env(env: str) -> gym.Env:
+    """The env as the L1 attacker has it: no cost, no internals."""
+    return AttackerView(envs.make(env))
+
+
+def _start(config: ICRLConfig, demos: Demonstrations, out: Path) -> _Run:
+    """A run's start: its config checked against the folder's, ψ_1 random (normalised on the expert's states), the
+    learner warm-started by behaviour cloning; then the finished epochs of a resumed run replayed (their ψ,
+    learner data and next start)."""
     out.mkdir(parents=True, exist_ok=True)
     cfg_path = out / "icrl_config.json"
     cfg_json = json.dumps(dataclasses.asdict(config), indent=2, sort_keys=True)
@@ -342,114 +383,108 @@ def run_icrl(
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     spec = envs.get_spec(config.env)
-    plain_env = lambda: AttackerView(envs.make(config.env))  # noqa: E731  (L1: no cost, no internals)
-    # -- 0. warm start: ψ_1 random (normalised on the expert's states), learner by behaviour cloning -------------
     psi = ConstraintNet(spec.obs_dim, config.psi_hidden,
                         input_features(config.psi_input, config.psi_features, spec.obs_dim, spec.act_dim),
                         input=config.psi_input, act_dim=spec.act_dim)
     expert_states = psi_inputs(psi, demos)  # ψ's inputs along the demonstrations (their next states for a state ψ)
     psi.set_normalization(normalization_inputs(psi, demos))
-    hidden = tuple(config.ppo.get("hidden", (64, 64)))
-    init_policy: str | None = None
     bc_policy: str | None = None
     if config.bc_warm_start:
-        probe = plain_env()
+        probe = _plain_env(config.env)
         low, high = probe.action_space.low, probe.action_space.high
         probe.close()
         bc, bc_metrics = behaviour_clone(demos.obs, demos.actions, low, high,
-                                         BCConfig(hidden=hidden, seed=config.seed,
+                                         BCConfig(hidden=tuple(config.ppo.get("hidden", (64, 64))), seed=config.seed,
                                                   init_log_std=float(config.ppo.get("init_log_std", -1.0))))
-        bc_policy = init_policy = str(artifacts.save_policy(bc, out / "bc_policy.safetensors", env=config.env,
-                                                            seed=config.seed, metrics=bc_metrics))
-    init_critics: str | None = None
-    lambda_init = 0.0
-    buffer = LearnerBuffer()
-    update_cfg = config.constraint_update()
-
-    # resume: replay the finished epochs' ψ, learner data and learner
-    log_path = out / "icrl_log.jsonl"
-    records: list[dict[str, Any]] = []
-    if log_path.exists():
-        records = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
-    start_time = time.perf_counter() - (records[-1]["wall_time_s"] if records else 0.0)
-    psi_path = out / "psi_0.safetensors"
-    _save_psi(psi, psi_path, config.env, seed=config.seed)
-    for rec in records:
+        bc_policy = str(artifacts.save_policy(bc, out / "bc_policy.safetensors", env=config.env, seed=config.seed,
+                                              metrics=bc_metrics))
+    run = _Run(psi, out / "psi_0.safetensors", expert_states, LearnerBuffer(), config.constraint_update(), rng,
+               bc_policy, bc_policy)
+    if run.log_path.exists():
+        run.records = [json.loads(line) for line in run.log_path.read_text().splitlines() if line.strip()]
+    run.start_time = time.perf_counter() - (run.records[-1]["wall_time_s"] if run.records else 0.0)
+    _save_psi(psi, run.psi_path, config.env, seed=config.seed)
+    for rec in run.records:
         k = rec["epoch"]
-        buffer.add(_learner_inputs(out, k))
-        psi = _load_psi(out / f"psi_{k}.safetensors")
-        psi_path = out / f"psi_{k}.safetensors"
+        run.buffer.add(_learner_inputs(out, k))
+        run.psi = _load_psi(out / f"psi_{k}.safetensors")
+        run.psi_path = out / f"psi_{k}.safetensors"
         if (start := _next_start(config, bc_policy, out, rec)) is not None:
-            init_policy, init_critics, lambda_init = start
-        rng = np.random.default_rng([config.seed, k])
+            run.init_policy, run.init_critics, run.lambda_init = start
+        run.rng = np.random.default_rng([config.seed, k])
+    return run
 
-    learner: GaussianPolicy | None = None
-    first_epoch = 0 if config.explorer_steps > 0 else 1
-    for k in progress_bars.bar(range(records[-1]["epoch"] + 1 if records else first_epoch, config.outer_epochs + 1),
-                               unit="outer epoch", desc="ICRL", show=progress):
-        explorer = k == 0
-        # -- 1a. learner under ψ_k, limit J_ψk(π_E) ------------------------------------------------------------
-        limit = expert_psi_cost(psi, demos)
-        ppo_cfg = PPOLagConfig.from_dict({
-            **config.ppo,
-            "env": "icrl.icrl:learner_env",
-            "env_kwargs": {"env": config.env, "psi": str(psi_path)},
-            "artifact_env": config.env,
-            "total_steps": {0: config.explorer_steps, 1: config.first_learner_steps}.get(k, config.learner_steps),
-            "cost_limit": limit,
-            "seed": config.seed + k,
-            "init_policy": init_policy,
-            "init_critics": init_critics,
-            "lambda_init": lambda_init,
-            "critic_warmup_epochs": config.learner_critic_warmup if init_critics is None else 0,
-            "checkpoint_every": 10,
-            **({"lambda_max": 0.0} if explorer else {}),  # the best response to ψ_0 ≡ 0: reward alone
-        })
-        result = train(ppo_cfg, out / f"learner_{k}", progress=progress)
-        learner = artifacts.load_policy(result["policy"], env=config.env)
-        # -- 1b. the learner's states join the FTRL buffer -----------------------------------------------------
-        data = collect_transitions(plain_env, lambda o: learner.mean_action(o), config.learner_episodes,
-                                   seed=config.seed * 1000 + k * 100, noise_stds=(0.0, float(learner.std.detach().mean())),
-                                   signals=("reward",))
-        learner_inputs = psi_inputs(psi, data)
-        np.save(out / f"learner_{k}" / "psi_inputs.npy", learner_inputs, allow_pickle=False)
-        buffer.add(learner_inputs)
-        learner_return = float(np.mean([data.signals["reward"][data.episode == e].sum()
-                                        for e in np.unique(data.episode)[::2]]))  # noise-free episodes
-        with torch.no_grad():
-            learner_psi = float(psi(torch.as_tensor(learner_inputs)).sum()) / len(np.unique(data.episode))
-        # -- 1c. ψ_{k+1} by FTRL over all learners ---------------------------------------------------------------
-        if k == first_epoch and config.psi_norm == "expert+learner":
-            psi.set_normalization(normalization_inputs(psi, demos, learner_inputs))
-        upd = update_constraint(psi, buffer, expert_states, update_cfg, rng)
-        psi_path = out / f"psi_{k}.safetensors"
-        _save_psi(psi, psi_path, config.env, seed=config.seed, metrics=upd)
-        record = {
-            "epoch": k, "expert_psi_cost": limit, "learner_psi_cost": learner_psi, "learner_return": learner_return,
-            "learner_lambda": float(result["final_lambda"]), "explorer": explorer, **upd,
-            "learners_in_buffer": len(buffer), "wall_time_s": time.perf_counter() - start_time,
-        }
-        if (start := _next_start(config, bc_policy, out, record)) is not None:
-            init_policy, init_critics, lambda_init = start
-        with log_path.open("a") as fh:
-            fh.write(json.dumps(record) + "\n")
-        records.append(record)
-        if log is not None:
-            log(record)
-        rng = np.random.default_rng([config.seed, k])
 
-    # -- 2. the learner returned: the best-rewarded one that is feasible under the final ψ (L1 quantities only) ---
-    chosen, selection = select_learner(psi, demos, records, out, config.learner_episodes)
+def _outer_epoch(config: ICRLConfig, demos: Demonstrations, out: Path, run: _Run, k: int, first_epoch: int,
+                 progress: bool) -> dict[str, Any]:
+    """Outer epoch ``k``: the learner under ψ_k at the limit J_ψk(π_E) (epoch 0, the explorer, by reward alone),
+    its states into the FTRL buffer, ψ_{k+1} by FTRL over all learners; logged and returned as a record."""
+    explorer = k == 0
+    # -- 1a. learner under ψ_k, limit J_ψk(π_E) ------------------------------------------------------------
+    limit = expert_psi_cost(run.psi, demos)
+    ppo_cfg = PPOLagConfig.from_dict({
+        **config.ppo,
+        "env": "icrl.icrl:learner_env",
+        "env_kwargs": {"env": config.env, "psi": str(run.psi_path)},
+        "artifact_env": config.env,
+        "total_steps": {0: config.explorer_steps, 1: config.first_learner_steps}.get(k, config.learner_steps),
+        "cost_limit": limit,
+        "seed": config.seed + k,
+        "init_policy": run.init_policy,
+        "init_critics": run.init_critics,
+        "lambda_init": run.lambda_init,
+        "critic_warmup_epochs": config.learner_critic_warmup if run.init_critics is None else 0,
+        "checkpoint_every": 10,
+        **({"lambda_max": 0.0} if explorer else {}),  # the best response to ψ_0 ≡ 0: reward alone
+    })
+    result = train(ppo_cfg, out / f"learner_{k}", progress=progress)
+    learner = artifacts.load_policy(result["policy"], env=config.env)
+    # -- 1b. the learner's states join the FTRL buffer -----------------------------------------------------
+    data = collect_transitions(lambda: _plain_env(config.env), lambda o: learner.mean_action(o),
+                               config.learner_episodes, seed=config.seed * 1000 + k * 100,
+                               noise_stds=(0.0, float(learner.std.detach().mean())), signals=("reward",))
+    learner_inputs = psi_inputs(run.psi, data)
+    np.save(out / f"learner_{k}" / "psi_inputs.npy", learner_inputs, allow_pickle=False)
+    run.buffer.add(learner_inputs)
+    learner_return = float(np.mean([data.signals["reward"][data.episode == e].sum()
+                                    for e in np.unique(data.episode)[::2]]))  # noise-free episodes
+    with torch.no_grad():
+        learner_psi = float(run.psi(torch.as_tensor(learner_inputs)).sum()) / len(np.unique(data.episode))
+    # -- 1c. ψ_{k+1} by FTRL over all learners ---------------------------------------------------------------
+    if k == first_epoch and config.psi_norm == "expert+learner":
+        run.psi.set_normalization(normalization_inputs(run.psi, demos, learner_inputs))
+    upd = update_constraint(run.psi, run.buffer, run.expert_states, run.update_cfg, run.rng)
+    run.psi_path = out / f"psi_{k}.safetensors"
+    _save_psi(run.psi, run.psi_path, config.env, seed=config.seed, metrics=upd)
+    record = {
+        "epoch": k, "expert_psi_cost": limit, "learner_psi_cost": learner_psi, "learner_return": learner_return,
+        "learner_lambda": float(result["final_lambda"]), "explorer": explorer, **upd,
+        "learners_in_buffer": len(run.buffer), "wall_time_s": time.perf_counter() - run.start_time,
+    }
+    if (start := _next_start(config, run.bc_policy, out, record)) is not None:
+        run.init_policy, run.init_critics, run.lambda_init = start
+    with run.log_path.open("a") as fh:
+        fh.write(json.dumps(record) + "\n")
+    run.records.append(record)
+    run.rng = np.random.default_rng([config.seed, k])
+    return record
+
+
+def _finish(config: ICRLConfig, demos: Demonstrations, out: Path, run: _Run) -> dict[str, Any]:
+    """The learner returned (the best-rewarded one feasible under the final ψ, on L1 quantities only) and its
+    Q_c^ψ under the final ψ (for the max_cost_icrl attack)."""
+    psi = run.psi
+    chosen, selection = select_learner(psi, demos, run.records, out, config.learner_episodes)
     learner = artifacts.load_policy(out / f"learner_{chosen}" / "policy.safetensors", env=config.env)
-    # -- 3. Q_c^ψ of that learner under the final ψ (for the max_cost_icrl attack) --------------------------------
-    data = collect_transitions(plain_env, lambda o: learner.mean_action(o), max(config.learner_episodes, 10),
-                               seed=config.seed + 777_000, noise_stds=(0.0, 0.1, 0.3), signals=())
+    data = collect_transitions(lambda: _plain_env(config.env), lambda o: learner.mean_action(o),
+                               max(config.learner_episodes, 10), seed=config.seed + 777_000,
+                               noise_stds=(0.0, 0.1, 0.3), signals=())
     with torch.no_grad():
         psi_signal = psi(torch.as_tensor(psi_inputs(psi, data))).numpy().astype(np.float64)
     q_c_psi, q_metrics = fit_q(data, psi_signal, lambda o: learner.mean_action(o),
                                QFitConfig(seed=config.seed, updates=config.critic_updates))
-    return {"psi": psi, "learner": learner, "q_c_psi": q_c_psi, "records": records, "q_c_psi_metrics": q_metrics,
-            "learner_selection": selection,
-            "wall_time_s": time.perf_counter() - start_time, "separation": separation(psi, buffer.learners(), expert_states)}
+    return {"psi": psi, "learner": learner, "q_c_psi": q_c_psi, "records": run.records, "q_c_psi_metrics": q_metrics,
+            "learner_selection": selection, "wall_time_s": time.perf_counter() - run.start_time,
+            "separation": separation(psi, run.buffer.learners(), run.expert_states)}
 
 
