@@ -32,6 +32,7 @@ from certify.pipeline import (attack_env, collect_demonstrations, default_out, e
 from certify.plots import check_plot_path, plot_budget, plot_certificates, plot_evaluation, plot_icrl_report
 from certify.policy_import import import_policy
 from certify.store import ROLES, available_roles, fingerprint, load_models, ship_artifact
+from certify.vnnlib import CLAMPS, DTYPES, export_vnnlib
 from icrl.artifacts import ArtifactError, load_policy
 from icrl.constraint import PSI_INPUTS, check_features
 from icrl.critics import QFitConfig
@@ -390,7 +391,8 @@ def collect_command(env: str, episodes: int, seed: int, models: str | None, as_j
 @_json_option("Print what was written as JSON.")
 def import_policy_command(source: str, env: str, models: str, arch: str | None, obs_norm: str | None, force: bool,
                           as_json: bool) -> None:
-    """Convert a Stable-Baselines3 .zip or a PyTorch state dict into the expert of --models (docs/import.md)."""
+    """Convert a Stable-Baselines3 .zip, an ONNX graph or a PyTorch state dict into the expert of --models
+    (docs/import.md)."""
     validate.check_out_folder(models, hint="--models")
     command = shlex.join(["certify", "import-policy", source, *_env_args(), "--models", models,
                           *(["--arch", arch] if arch else []), *(["--obs-norm", obs_norm] if obs_norm else []),
@@ -956,6 +958,52 @@ def check_command(env: str, eps_list: tuple[float, ...] | None, horizon: int | N
                      _yes(c.get("held_env")), "-" if vac == "-" else ("never" if vac is None else str(vac))])
     click.echo(format_table(["ε", "bound", "T", "rise bound", "held (f̂)", "held (env)", "Lipschitz form vacuous from T ="],
                             rows))
+
+
+@cli.command("export-vnnlib")
+@_env_option
+@click.option("--eps", type=float, required=True, callback=validate.eps_value, help="ℓ∞ budget ε ≥ 0 of every δ_t.")
+@click.option("--horizon", type=int, default=None, callback=validate.positive_int,
+              help="Episode length T of the unrolled loop, at most the env's max_episode_steps (default: the env "
+                   "profile's certificate_horizon).")
+@click.option("--state", type=int, default=0, show_default=True, callback=validate.nonnegative_int,
+              help="The initial state: the env reset with this seed (the STATE-th initial state of certify bound).")
+@click.option("--out", type=click.Path(file_okay=False), required=True,
+              help="Folder receiving loop.onnx, property.vnnlib, policy.onnx, problem.json, instances.csv and "
+                   "README.md (created if missing).")
+@click.option("--bound", type=float, default=None, callback=validate.finite_float(0.0, low_open=True, example="1.0"),
+              help="B of the property Σψ − nominal ≤ B (default: this toolkit's certificate at ε).")
+@click.option("--dtype", type=click.Choice(list(DTYPES)), default="float32", show_default=True,
+              help="The network's float type (VNN-COMP's tools expect float32).")
+@click.option("--clamp", type=click.Choice(list(CLAMPS)), default="relu", show_default=True,
+              help="How the action box and the observation clip are written: relu (Relu/Add/Sub, read by every "
+                   "piecewise-linear verifier) or minmax (Min/Max/Clip, as the closed loop computes them).")
+@click.option("--force", is_flag=True, help="Replace the files of an earlier export in --out.")
+@_common
+def export_vnnlib_command(env: str, eps: float, horizon: int | None, state: int, out: str, bound: float | None,
+                          dtype: str, clamp: str, force: bool, seed: int, models: str | None, as_json: bool) -> None:
+    """Write the unrolled closed loop of one initial state as ONNX + VNN-LIB, for a complete verifier (docs/vnnlib.md)."""
+    validate.check_horizons(env, horizon)
+    validate.check_out_folder(out, hint="--out")
+    _preload(env, models, _CERTIFIED_ROLES)
+    horizon = horizon or _default_horizon(env)
+    command = shlex.join(["certify", "export-vnnlib", *_env_args(), "--eps", repr(eps), "--horizon", str(horizon),
+                          "--state", str(state), "--out", out, *(["--bound", repr(bound)] if bound is not None else []),
+                          "--dtype", dtype, "--clamp", clamp, "--seed", str(seed),
+                          *(["--models", models] if models else [])])
+    r = export_vnnlib(env, eps, horizon, state, out, models=models, bound=bound, dtype=dtype, clamp=clamp, force=force,
+                      command=command, config=CertificateConfig(seed=seed, threads=1))
+    if as_json:
+        _emit_json(r)
+        return
+    c = r["certificate"]
+    click.echo(f"wrote {r['out']}: {', '.join(r['files'])}")
+    click.echo(f"{r['env']}, state {r['state']}, ε = {r['eps']:g}, T = {r['horizon']}: property Σψ − nominal ≤ B with "
+               f"nominal {r['nominal']:.6g}, B {r['bound']:.6g} ({r['bound_source']}); certificate {c['certified']:.4g}, "
+               f"found {c['found']:.4g}, cap {c['trivial_cap']:.4g}")
+    click.echo(f"checks: onnxruntime vs rollout {r['checks']['max_abs_gap']:.2g} on {r['checks']['sequences']} "
+               f"sequences ({r['dtype']}), policy.onnx re-import {r['checks']['policy_reimport_max_gap']:.2g}; "
+               f"export {r['export_time_s']:.1f} s, total {r['total_time_s']:.1f} s")
 
 
 def main(argv: list[str] | None = None) -> NoReturn:

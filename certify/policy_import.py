@@ -1,6 +1,6 @@
 """Turn a policy trained elsewhere into this project's expert artifact, without running any code from its files.
 
-Two sources are read (``docs/import.md`` is the user's guide):
+Three sources are read (``docs/import.md`` is the user's guide):
 
 * a **Stable-Baselines3** ``.zip`` (``PPO``/``A2C``: ``ActorCriticPolicy``; ``SAC``: ``SACPolicy``; ``TD3``
   and ``DDPG``: ``TD3Policy``; MLP policies on a flat ``Box`` observation and a ``Box`` action).  The zip's
@@ -9,7 +9,9 @@ Two sources are read (``docs/import.md`` is the user's guide):
   there as base64 cloudpickle under ``":serialized:"`` keys; those are never decoded, only the JSON-readable
   fields beside them (class names as strings, ``net_arch``, the spaces' shapes and bounds as text);
 * a plain PyTorch **state dict** (``.pt``/``.pth`` read with ``weights_only=True``, or ``.safetensors``) with an
-  architecture JSON (:func:`read_architecture`, schema in ``docs/import.md``).
+  architecture JSON (:func:`read_architecture`, schema in ``docs/import.md``);
+* an **ONNX** graph of a feed-forward policy (``.onnx``), read by :mod:`certify.onnx_policy` with the ``onnx``
+  package.
 
 Observation normalisation (SB3's ``VecNormalize`` or the user's own) comes from a ``.npz`` or JSON file of
 ``mean`` and ``var`` (or ``std``), with optional ``clip`` and ``epsilon`` (:func:`read_obs_normalization`); a
@@ -56,6 +58,7 @@ from torch import nn
 import envs
 from envs.jsonfile import loads_bounded, read_json_object
 from certify import store
+from certify.onnx_policy import OnnxPolicyError, policy_from_onnx
 from icrl.artifacts import check_policy_outputs, check_weights, read_safetensors
 from icrl.policy import ACTIVATIONS, SQUASHES, GaussianPolicy
 
@@ -708,7 +711,8 @@ def import_policy(source: str | os.PathLike[str], env: str, models: str | os.Pat
     with the converted policy's on ``check_states`` observations.
 
     Args:
-        source: SB3 ``.zip``, or ``.pt``/``.pth``/``.safetensors`` state dict (then ``arch`` is required).
+        source: SB3 ``.zip``, an ONNX graph ``.onnx`` (:mod:`certify.onnx_policy`), or a
+            ``.pt``/``.pth``/``.safetensors`` state dict (then ``arch`` is required).
         env: The env (registry name, gymnasium id or ``module:Class``); the card records its canonical name.
         models: The models folder (created if missing).
         arch: The architecture JSON of a state dict.
@@ -734,13 +738,14 @@ def import_policy(source: str | os.PathLike[str], env: str, models: str | os.Pat
         raise ImportPolicyError(f"{src} is a pickle; refusing to load it (unpickling runs arbitrary code). Pass the "
                                 "SB3 .zip from model.save(), or torch.save(model.state_dict(), 'policy.pt') with "
                                 "--arch (docs/import.md)")
-    if suffix == ".zip" and arch is not None:
-        raise ImportPolicyError("--arch is for a plain state dict; a Stable-Baselines3 .zip carries its architecture")
+    if suffix in (".zip", ".onnx") and arch is not None:
+        raise ImportPolicyError("--arch is for a plain state dict; a Stable-Baselines3 .zip or an ONNX graph carries its "
+                                "architecture")
     if suffix in _STATE_DICT_SUFFIXES and arch is None:
         raise ImportPolicyError(f"{src} is a state dict: pass its architecture JSON with --arch (schema in docs/import.md)")
-    if suffix != ".zip" and suffix not in _STATE_DICT_SUFFIXES:
+    if suffix not in (".zip", ".onnx") and suffix not in _STATE_DICT_SUFFIXES:
         raise ImportPolicyError(f"{src}: unknown policy format {suffix or '(no extension)'}; pass a Stable-Baselines3 "
-                                ".zip or a .pt/.pth/.safetensors state dict with --arch")
+                                ".zip, an .onnx graph, or a .pt/.pth/.safetensors state dict with --arch")
     env_name = envs.canonical_name(env)
     dest = store.role_path(env_name, "expert", models)
     if dest.exists() and not force:
@@ -748,6 +753,12 @@ def import_policy(source: str | os.PathLike[str], env: str, models: str | os.Pat
     norm = read_obs_normalization(obs_norm) if obs_norm is not None else None
     if suffix == ".zip":
         policy, info = policy_from_sb3(src, env_name, norm)
+    elif suffix == ".onnx":  # certify.onnx_policy (docs/import.md, "ONNX")
+        spaces = _env_spaces(env_name)
+        try:
+            policy, info = policy_from_onnx(src, spaces.obs_dim, spaces.act_dim, spaces.low, spaces.high, norm)
+        except OnnxPolicyError as exc:
+            raise ImportPolicyError(str(exc)) from None
     else:
         policy, info = policy_from_state_dict(src, arch, env_name, norm)  # type: ignore[arg-type]
     check_policy_outputs(policy, str(src), "check the weights and the normalisation's std (docs/import.md, "
