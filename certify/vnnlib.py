@@ -376,13 +376,14 @@ def export_vnnlib(env: str, eps: float, horizon: int, state: int, out: str | os.
 
     Args:
         env: The env (its expert, dynamics and constraint are read from ``models``).
-        eps: The ℓ∞ budget ε of every δ_t.
+        eps: The ℓ∞ budget ε > 0 of every δ_t.
         horizon: T.
         state: The initial state: the env's reset with this seed (the ``state``-th initial state of
             ``certify bound --seed 0``).
         out: The folder receiving :data:`EXPORT_FILES` (created if missing).
         models: The models folder (default: the shipped models of ``env``).
-        bound: B of the property (default: the toolkit's certificate at ε); must be > 0.
+        bound: B of the property (default: the toolkit's certificate at ε); must be > 0, since the unsafe region
+            ``Y_0 ≥ nominal + B`` includes its boundary and δ = 0 reaches ``nominal``.
         dtype: ``"float32"`` or ``"float64"`` (:data:`DTYPES`).
         clamp: How clamps are written (:data:`CLAMPS`).
         force: Replace files of a previous export in ``out``.
@@ -402,8 +403,14 @@ def export_vnnlib(env: str, eps: float, horizon: int, state: int, out: str | os.
         eps = check_eps(eps)
     except ValueError as exc:
         raise VnnlibExportError(f"--eps: {exc}") from None
+    if eps == 0:
+        raise VnnlibExportError("--eps must be > 0: at ε = 0 no perturbation is admissible and the rise is 0")
     if dtype not in DTYPES:
         raise VnnlibExportError(f"dtype must be one of {', '.join(DTYPES)}, got {dtype!r}")
+    if clamp not in CLAMPS:
+        raise VnnlibExportError(f"clamp must be one of {', '.join(CLAMPS)}, got {clamp!r}")
+    if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 1:
+        raise VnnlibExportError(f"--horizon must be an integer >= 1, got {horizon}")
     if isinstance(state, bool) or int(state) != state or state < 0:
         raise VnnlibExportError(f"--state must be an integer >= 0 (the reset seed of the initial state), got {state}")
     if bound is not None and not (math.isfinite(bound) and bound > 0):
@@ -423,13 +430,14 @@ def export_vnnlib(env: str, eps: float, horizon: int, state: int, out: str | os.
     expert = store.load_role(env, "expert", root)
     loop = ClosedLoop.from_models(expert, store.load_role(env, "dynamics", root), store.load_role(env, "constraint", root))
     n, T = loop.state_dim, int(horizon)
-    if T < 1:
-        raise VnnlibExportError(f"--horizon must be >= 1, got {horizon}")
     s0 = initial_states(env, [int(state)])
     _, nominal_costs = loop.nominal(s0, T)
     nominal = float(nominal_costs.sum())
     cert = certify_loop(loop, s0, eps, T, config)
     certified = float(cert.certified[0])
+    if bound is None and not certified > 0:
+        raise VnnlibExportError(f"the certificate of the rise at ε = {eps:g} is {certified:g}: the unsafe region "
+                                "Σψ ≥ nominal + B would hold at δ = 0 itself; pass --bound B > 0")
     B = certified if bound is None else float(bound)
     threshold = nominal + B
 

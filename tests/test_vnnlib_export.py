@@ -210,6 +210,7 @@ def _listing(root: Path) -> list[str]:
     (["--bound", "nan"], "--bound"),
     (["--horizon", "5000"], "horizon"),
     (["--eps", "-1"], "--eps"),
+    (["--eps", "0"], "--eps must be > 0"),
     (["--state", "-2"], "--state"),
     (["--dtype", "float16"], "--dtype"),
     (["--models", "{root}/nowhere"], "does not exist"),
