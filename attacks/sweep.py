@@ -312,9 +312,10 @@ def write_reports(config: SweepConfig, results: Sequence[dict[str, Any]], out_di
     _atomic_write(out / "table.md", "\n".join(lines) + "\n")
 
     sections = []
-    for (gt_name, icrl_name), title in ((TABLE3_METHODS, "max-cost attack guided by GT vs ICRL cost (Table 3)"),
-                                        (tuple(reversed(LEARNED_METHODS)),
-                                         "learned adversary rewarded by the GT cost vs by ψ")):
+    pairs = [(TABLE3_METHODS, "max-cost attack guided by GT vs ICRL cost (Table 3)")]
+    pairs += [(("adversary_gt", l1), f"learned adversary rewarded by the GT cost vs by {reward}")
+              for l1, reward in (("adversary_icrl", "ψ"), ("adversary_icrl_reward", "ψ and the task reward"))]
+    for (gt_name, icrl_name), title in pairs:
         if not all(m in config.methods for m in (gt_name, icrl_name)):
             continue
         t3 = [f"## {config.env}: {title}", "", f"`{gt_name}` (GT) against `{icrl_name}` (L1).", "",

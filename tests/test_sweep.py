@@ -10,6 +10,7 @@ from torch import nn
 
 from attacks import Models
 from attacks.sweep import SweepConfig, run_sweep
+from icrl.rl.policy import AdversaryPolicy
 
 
 def _models(env: str = "ant_velocity") -> Models:
@@ -51,6 +52,19 @@ def test_sweep_writes_every_report_and_resumes_identically(tmp_path) -> None:
     run_sweep(config, tmp_path / "a", lambda _env: calls.append(1) or _models())
     assert (tmp_path / "a" / "results.json").read_bytes() == before
     assert calls == [1]  # models loaded once, for the one missing cell
+
+
+def test_a_sweep_of_every_learned_adversary_writes_each_gt_against_l1_table(tmp_path) -> None:
+    n, m = 30, 8
+    models = _models()
+    for name in ("adversary_icrl", "adversary_icrl_reward", "adversary_gt"):
+        setattr(models, name, AdversaryPolicy(n, m, "director", eps_max=0.1, hidden=(8,)))
+    config = SweepConfig(**{**CONFIG, "methods": ("adversary_icrl", "adversary_icrl_reward", "adversary_gt")})
+    run_sweep(config, tmp_path / "s", lambda _env: models)
+    table3 = (tmp_path / "s" / "table3.md").read_text()
+    assert "`adversary_gt` (GT) against `adversary_icrl` (L1)" in table3
+    assert "`adversary_gt` (GT) against `adversary_icrl_reward` (L1)" in table3
+    assert (tmp_path / "s" / "figure.png").exists()
 
 
 def test_sweep_refuses_a_folder_of_another_sweep(tmp_path) -> None:
