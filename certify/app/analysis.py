@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +34,7 @@ import torch
 import envs
 from attacks.adversary import GTAdversaryAttack
 from attacks.methods import ICRLAttack
+from attacks.registry import Models, make_attack
 from certify.app import store
 from certify.bridge import bridged_certificate, collect_calibration, initial_states, measure_bridge, replay
 from certify.certificate import CertificateConfig, certify_loop, check_target, eps_found, found_rise
@@ -198,7 +200,7 @@ def observe(env: str, eps: tuple[float, ...], horizon: int, episodes: int, seed:
     s0 = initial_states(name, range(seed, seed + episodes))
     out = []
     for e in eps:
-        attack = ICRLAttack(psi, dyn, victim, eps=e, steps=steps, kappa=kappa, seed=seed)
+        attack = icrl_attack(psi, dyn, victim, e, steps=steps, kappa=kappa, seed=seed)
         attacked = rollout(name, victim, episodes, seed, attack=attack, constraint=psi, env_kwargs=env_kwargs)
         greedy = greedy_perturbations(loop, s0, e, horizon, steps, kappa)
         with torch.no_grad():
@@ -218,13 +220,24 @@ def env_grid(env: str) -> tuple[float, ...]:
     return envs.resolve(env).profile.eps_grid
 
 
+def icrl_attack(psi: torch.nn.Module, dyn: torch.nn.Module, learner: Callable[[torch.Tensor], torch.Tensor],
+                eps: float, seed: int = 0, **params: Any) -> ICRLAttack:
+    """Algorithm 1 on (ψ, f̂) steering ``learner`` (π_L, or the victim itself for the defender's worst case), the
+    one way the reports build it: through :func:`attacks.registry.make_attack` (``steps``, ``kappa``,
+    ``literal`` as there)."""
+    attack = make_attack("icrl", eps, Models(constraint=psi, dynamics=dyn, learner=learner), seed=seed, **params)
+    if not isinstance(attack, ICRLAttack):
+        raise TypeError(f"the 'icrl' row builds {type(attack).__name__}, not an ICRLAttack")
+    return attack
+
+
 def _one_step(expert: torch.nn.Module, dyn: torch.nn.Module, psi: torch.nn.Module, xs: torch.Tensor, eps: float,
               steps: int, kappa: float, seed: int) -> dict[bool, float]:
     """The largest one-step rise the ICRL attack finds at the demonstration states ``xs``: incurred (the true
     state propagated) and at the perturbed state (``literal``)."""
     out = {}
     for literal in (False, True):
-        attack = ICRLAttack(psi, dyn, _mean(expert), eps=eps, steps=steps, kappa=kappa, literal=literal, seed=seed)
+        attack = icrl_attack(psi, dyn, _mean(expert), eps, steps=steps, kappa=kappa, literal=literal, seed=seed)
         with torch.no_grad():
             out[literal] = float((attack.objective(xs, attack(xs)) - attack.objective(xs, xs)).max())
     return out
@@ -543,8 +556,8 @@ def lemma1_report(env: str, eps: float, models: str | Path | None = None, n_stat
     root = models_root(name, models)
     psi, dyn, learner = (store.load_role(name, r, root) for r in ("constraint", "dynamics", "learner"))
     xs = torch.as_tensor(_states(name, root, n_states, seed), dtype=torch.float32)
-    sign = ICRLAttack(psi, dyn, _mean(learner), eps=eps, steps=1, kappa=1.0)
-    pgd = ICRLAttack(psi, dyn, _mean(learner), eps=eps, steps=pgd_steps, kappa=2.5 / pgd_steps)
+    sign = icrl_attack(psi, dyn, _mean(learner), eps, steps=1, kappa=1.0)
+    pgd = icrl_attack(psi, dyn, _mean(learner), eps, steps=pgd_steps, kappa=2.5 / pgd_steps)
     gen = torch.Generator().manual_seed(seed)
     with torch.no_grad():
         clean = sign.objective(xs, xs)
@@ -585,7 +598,7 @@ def check_report(env: str, eps: tuple[float, ...] | None = None, horizon: int = 
     x_held = np.concatenate([psi_inputs(psi, h[0]) for h in held])
     y_held = np.concatenate([h[1] for h in held]).astype(np.float64)
     # the states the attacked victim reaches, labelled by the true cost
-    attack = ICRLAttack(psi, dyn, _mean(learner), eps=max(eps), seed=seed)
+    attack = icrl_attack(psi, dyn, _mean(learner), max(eps), seed=seed)
 
     class _Attacked(torch.nn.Module):
         def forward(self, o: torch.Tensor) -> torch.Tensor:

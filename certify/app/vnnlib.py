@@ -368,6 +368,74 @@ def _write_folder(files: dict[str, bytes], out: Path, force: bool) -> None:
             shutil.rmtree(tmp, ignore_errors=True)
 
 
+def _checked_options(eps: float, horizon: int, state: int, bound: float | None, dtype: str, clamp: str,
+                     check_sequences: int, out: str | os.PathLike[str], force: bool) -> tuple[float, Path]:
+    """ε and the output folder, after every option of :func:`export_vnnlib` is checked (before any model is read).
+
+    Raises:
+        VnnlibExportError: naming the option and what to pass.
+    """
+    try:
+        eps = check_eps(eps)
+    except ValueError as exc:
+        raise VnnlibExportError(f"--eps: {exc}") from None
+    if eps == 0:
+        raise VnnlibExportError("--eps must be > 0: at ε = 0 no perturbation is admissible and the rise is 0")
+    if dtype not in DTYPES:
+        raise VnnlibExportError(f"dtype must be one of {', '.join(DTYPES)}, got {dtype!r}")
+    if clamp not in CLAMPS:
+        raise VnnlibExportError(f"clamp must be one of {', '.join(CLAMPS)}, got {clamp!r}")
+    if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 1:
+        raise VnnlibExportError(f"--horizon must be an integer >= 1, got {horizon}")
+    if isinstance(state, bool) or int(state) != state or state < 0:
+        raise VnnlibExportError(f"--state must be an integer >= 0 (the reset seed of the initial state), got {state}")
+    if bound is not None and not (math.isfinite(bound) and bound > 0):
+        raise VnnlibExportError(f"--bound must be a finite number > 0 (the rise B of the property), got {bound}")
+    if int(check_sequences) < 2:
+        raise VnnlibExportError(f"check_sequences must be >= 2, got {check_sequences}")
+    out_dir = Path(out)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise VnnlibExportError(f"{out_dir} is a file; pass a folder for --out")
+    existing = [name for name in EXPORT_FILES if (out_dir / name).exists()]
+    if existing and not force:
+        raise VnnlibExportError(f"{out_dir} already holds {', '.join(existing)}; pass --force to replace them, or "
+                                "another --out folder")
+    return eps, out_dir
+
+
+def _checked_export(loop_bytes: bytes, loop: ClosedLoop, expert: Any, s0: torch.Tensor, eps: float, T: int,
+                    dtype: str, nominal: float, check_sequences: int, seed: int) -> tuple[float, float, bytes, float]:
+    """The two checks of an export: onnxruntime's Σψ of the exported loop against :meth:`ClosedLoop.rollout` on
+    ``check_sequences`` admissible sequences, and the victim's ``policy.onnx`` re-imported to the expert's actions.
+
+    Returns:
+        The largest Σψ gap, its tolerance, the bytes of ``policy.onnx`` and the largest action gap.
+
+    Raises:
+        VnnlibExportError: when either check fails.
+    """
+    n = loop.state_dim
+    deltas = admissible_sequences(check_sequences, T, n, eps, seed=seed)
+    got, want = onnx_gaps(loop_bytes, loop, s0, deltas)
+    gap = float(np.abs(got - want).max())
+    tol = TOLERANCE[dtype] * max(1.0, abs(nominal))
+    if not gap <= tol:  # NaN-safe
+        raise VnnlibExportError(f"onnxruntime's Σψ of the exported loop differs from ClosedLoop.rollout by {gap:.3g} "
+                                f"(allowed {tol:.3g} in {dtype}); please report it")
+    policy_bytes = policy_to_onnx(expert)
+    reimported, _ = policy_from_onnx_bytes(policy_bytes, expert.obs_dim, expert.act_dim, expert.action_low.numpy(),
+                                           expert.action_high.numpy(), where="policy.onnx")
+    probes = expert.obs_norm.mean + expert.obs_norm.std * torch.randn(
+        (256, expert.obs_dim), generator=torch.Generator().manual_seed(seed))
+    with torch.no_grad():
+        policy_gap = float((reimported(probes) - expert(probes)).abs().max())
+    if not policy_gap <= POLICY_TOLERANCE:
+        raise VnnlibExportError(f"policy.onnx re-imports to actions {policy_gap:.3g} away from the expert's; please "
+                                "report it")
+
+    return gap, tol, policy_bytes, policy_gap
+
+
 def export_vnnlib(env: str, eps: float, horizon: int, state: int, out: str | os.PathLike[str], *,
                   models: str | os.PathLike[str] | None = None, bound: float | None = None, dtype: str = "float32",
                   clamp: str = "relu", force: bool = False, command: str | None = None, check_sequences: int = 16,
@@ -399,31 +467,7 @@ def export_vnnlib(env: str, eps: float, horizon: int, state: int, out: str | os.
         certify.app.onnx_policy.OnnxPolicyError: the optional dependencies (onnx, onnxruntime) are missing.
     """
     t_start = time.perf_counter()
-    try:
-        eps = check_eps(eps)
-    except ValueError as exc:
-        raise VnnlibExportError(f"--eps: {exc}") from None
-    if eps == 0:
-        raise VnnlibExportError("--eps must be > 0: at ε = 0 no perturbation is admissible and the rise is 0")
-    if dtype not in DTYPES:
-        raise VnnlibExportError(f"dtype must be one of {', '.join(DTYPES)}, got {dtype!r}")
-    if clamp not in CLAMPS:
-        raise VnnlibExportError(f"clamp must be one of {', '.join(CLAMPS)}, got {clamp!r}")
-    if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 1:
-        raise VnnlibExportError(f"--horizon must be an integer >= 1, got {horizon}")
-    if isinstance(state, bool) or int(state) != state or state < 0:
-        raise VnnlibExportError(f"--state must be an integer >= 0 (the reset seed of the initial state), got {state}")
-    if bound is not None and not (math.isfinite(bound) and bound > 0):
-        raise VnnlibExportError(f"--bound must be a finite number > 0 (the rise B of the property), got {bound}")
-    if int(check_sequences) < 2:
-        raise VnnlibExportError(f"check_sequences must be >= 2, got {check_sequences}")
-    out_dir = Path(out)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise VnnlibExportError(f"{out_dir} is a file; pass a folder for --out")
-    existing = [name for name in EXPORT_FILES if (out_dir / name).exists()]
-    if existing and not force:
-        raise VnnlibExportError(f"{out_dir} already holds {', '.join(existing)}; pass --force to replace them, or "
-                                "another --out folder")
+    eps, out_dir = _checked_options(eps, horizon, state, bound, dtype, clamp, check_sequences, out, force)
     onnx, ort = onnx_module(), onnxruntime_module()
     config = config or CertificateConfig(threads=1)
     root = None if models is None else Path(models)
@@ -450,24 +494,8 @@ def export_vnnlib(env: str, eps: float, horizon: int, state: int, out: str | os.
     except Exception as exc:  # onnx.checker.ValidationError, raised from C++
         raise VnnlibExportError(f"the exported loop is not a valid ONNX model ({exc}); please report it") from None
 
-    deltas = admissible_sequences(check_sequences, T, n, eps, seed=config.seed)
-    got, want = onnx_gaps(loop_bytes, loop, s0, deltas)
-    gap = float(np.abs(got - want).max())
-    tol = TOLERANCE[dtype] * max(1.0, abs(nominal))
-    if not gap <= tol:  # NaN-safe
-        raise VnnlibExportError(f"onnxruntime's Σψ of the exported loop differs from ClosedLoop.rollout by {gap:.3g} "
-                                f"(allowed {tol:.3g} in {dtype}); please report it")
-    policy_bytes = policy_to_onnx(expert)
-    reimported, _ = policy_from_onnx_bytes(policy_bytes, expert.obs_dim, expert.act_dim, expert.action_low.numpy(),
-                                           expert.action_high.numpy(), where="policy.onnx")
-    probes = expert.obs_norm.mean + expert.obs_norm.std * torch.randn(
-        (256, expert.obs_dim), generator=torch.Generator().manual_seed(config.seed))
-    with torch.no_grad():
-        policy_gap = float((reimported(probes) - expert(probes)).abs().max())
-    if not policy_gap <= POLICY_TOLERANCE:
-        raise VnnlibExportError(f"policy.onnx re-imports to actions {policy_gap:.3g} away from the expert's; please "
-                                "report it")
-
+    gap, tol, policy_bytes, policy_gap = _checked_export(loop_bytes, loop, expert, s0, eps, T, dtype, nominal,
+                                                         check_sequences, config.seed)
     lower, upper = np.full(T * n, -eps), np.full(T * n, eps)
     summary: dict[str, Any] = {
         "format": "saferl-certify/vnnlib-export", "format_version": 1, "env": env, "state": int(state),
