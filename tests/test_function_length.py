@@ -1,6 +1,6 @@
 """Functions stay short enough to read: none over 100 lines in the four packages, none over 60 in the report
-builders of the command-line application (``certify/app/analysis.py``), which are meant to read as a pipeline of
-named stages.  Lines are counted from ``def`` to the function's last line, docstring included."""
+builders of the command-line application (``certify/app/analysis.py``, ``certify/app/pipeline.py``), which are
+meant to read as a pipeline of named stages.  Lines are counted from ``def`` to the function's last line, docstring included."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("envs", "icrl", "attacks", "certify")
 #: The longest a function may be, by file; every other file of the packages allows :data:`DEFAULT_LIMIT`.
-LIMITS = {"certify/app/analysis.py": 60}
+LIMITS = {"certify/app/analysis.py": 60, "certify/app/pipeline.py": 60}
 DEFAULT_LIMIT = 100
 
 

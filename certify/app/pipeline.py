@@ -323,40 +323,16 @@ def _xi(est: Any) -> dict[str, float]:
     return out
 
 
-def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path | None = None) -> dict[str, Any]:
-    """``certify icrl-report``: how good the attacker's models are, judged with ground truth (read only here).
-
-    * the learner's return and true cost over ``episodes`` episodes (the paper's Table 2), beside the expert's;
-    * ψ against the true constraint ψ* on held-out states from expert, learner and random-policy rollouts:
-      ROC-AUC (on all three, on the expert's and learner's states alone, and per source), and on the victim's
-      states under Algorithm 1 and the max-cost attack at the middle ε of the env's grid (``auc_attacked``,
-      sources ``attacked_icrl``, ``attacked_max_cost``: where attacks act), beside the AUC of the
-      true constraint value read off the same observations (the reference: 1 where the cost is a function of
-      the state reached), and quantiles of |ψ − ψ*| (Theorem 1's ξ, estimated, not a uniform bound); for
-      ``--plot``, the ROC curves of ψ and of the reference on all held-out states (``psi.roc``,
-      ``psi.reference_roc``) and histograms of ψ on the violating and the safe ones (``psi.histogram``);
-    * f̂'s held-out one-step and 10-step errors on unseen expert episodes.
-    """
-    name = envs.get_spec(env).name
-    root = models_root(name, models)
-    psi = store.load_role(name, "constraint", root)
-    learner = store.load_role(name, "learner", root)
-    expert = store.load_role(name, "expert", root)
-    held_seed = seed + HELDOUT_SEED_OFFSET
-    report: dict[str, Any] = {"env": name, "episodes": episodes, "seed": seed}
-    report["learner"] = summarize(rollout(name, mean_action(learner), episodes, held_seed))
-    report["expert"] = summarize(rollout(name, mean_action(expert), episodes, held_seed))
-    report["learner_reward_ratio"] = report["learner"]["return_mean"] / report["expert"]["return_mean"]
-    n_states = max(5, episodes // 5)
-    random_policy = uniform_policy(name, seed)
+def _labelled_sources(name: str, root: Path | None, expert: Any, learner: Any, attack_eps: float, episodes: int,
+                      seed: int, held_seed: int) -> dict[str, tuple[Any, np.ndarray]]:
+    """Held-out transitions labelled by the true cost, by source: the expert's, the learner's and a random
+    policy's rollouts, and the victim's under Algorithm 1 and (if the victim's cost critic exists) the max-cost
+    attack at ``attack_eps``, where attacks act."""
     policies: dict[str, tuple[Callable[[torch.Tensor], torch.Tensor], int]] = {
         "expert": (mean_action(expert), held_seed + 1),
         "learner": (mean_action(learner), held_seed + 2),
-        "random": (random_policy, held_seed + 3),
+        "random": (uniform_policy(name, seed), held_seed + 3),
     }
-    # The victim's states under attack, where attacks act: Algorithm 1 and (if the victim's cost critic exists)
-    # the max-cost attack, at the middle ε of the env's grid.
-    attack_eps = envs.get_spec(name).profile.middle_eps
     bundle = store.load_models(name, root)
     victim = mean_action(expert)
     for k, method in enumerate(("icrl", "max_cost")):
@@ -365,8 +341,13 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
         except ValueError:  # a model it needs is missing (e.g. no victim critics): that set is left out
             continue
         policies[f"attacked_{method}"] = (lambda o, a=attack: victim(a(o)), held_seed + 5 + k)
-    sources = {src: labelled_states(name, pol, n_states, first_seed)
-               for src, (pol, first_seed) in progress.bar(list(policies.items()), unit="source", desc="icrl-report")}
+    return {src: labelled_states(name, pol, episodes, first_seed)
+            for src, (pol, first_seed) in progress.bar(list(policies.items()), unit="source", desc="icrl-report")}
+
+
+def _psi_quality(name: str, psi: Any, sources: dict[str, tuple[Any, np.ndarray]], attack_eps: float) -> dict[str, Any]:
+    """ψ against the true constraint on the labelled sources: AUCs (all, expert + learner, attacked, per source),
+    the reference read off the same observations, quantiles of |ψ − ψ*|, the ROC curves and histograms."""
     per_source: dict[str, Any] = {}
     scored: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     with contextlib.closing(envs.make(name)) as probe:  # ground truth read off one observation (evaluation only)
@@ -394,14 +375,43 @@ def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path 
     # ``observed_constraint_value``).  It is 1 where the cost is a function of the state reached.  Below 1
     # (Ant-Velocity, whose cost needs two states) it is a yardstick, not a ceiling: a ψ of more features, or
     # one fit to where these states lie, can rank better.
-    report["psi"] = {"input": psi.input, "auc": _auc(scores, labels), "auc_expert_learner": _auc(on_scores, on_labels),
-                     "auc_attacked": _auc(at_scores, at_labels) if attacked else None,
-                     "attack_eps": attack_eps, "attacked_sources": attacked,
-                     "reference_auc": _auc(reference, labels),
-                     "reference_auc_expert_learner": _auc(on_reference, on_labels), "violating": int(labels.sum()),
-                     **_xi(estimate_xi(scores, labels.astype(np.float64))), "by_source": per_source,
-                     "roc": roc_curve(scores, labels), "reference_roc": roc_curve(reference, labels),
-                     "histogram": score_histogram(scores, labels)}
+    return {"input": psi.input, "auc": _auc(scores, labels), "auc_expert_learner": _auc(on_scores, on_labels),
+            "auc_attacked": _auc(at_scores, at_labels) if attacked else None,
+            "attack_eps": attack_eps, "attacked_sources": attacked,
+            "reference_auc": _auc(reference, labels),
+            "reference_auc_expert_learner": _auc(on_reference, on_labels), "violating": int(labels.sum()),
+            **_xi(estimate_xi(scores, labels.astype(np.float64))), "by_source": per_source,
+            "roc": roc_curve(scores, labels), "reference_roc": roc_curve(reference, labels),
+            "histogram": score_histogram(scores, labels)}
+
+
+def icrl_report(env: str, episodes: int = 50, seed: int = 0, models: str | Path | None = None) -> dict[str, Any]:
+    """``certify icrl-report``: how good the attacker's models are, judged with ground truth (read only here).
+
+    * the learner's return and true cost over ``episodes`` episodes (the paper's Table 2), beside the expert's;
+    * ψ against the true constraint ψ* on held-out states from expert, learner and random-policy rollouts:
+      ROC-AUC (on all three, on the expert's and learner's states alone, and per source), and on the victim's
+      states under Algorithm 1 and the max-cost attack at the middle ε of the env's grid (``auc_attacked``,
+      sources ``attacked_icrl``, ``attacked_max_cost``: where attacks act), beside the AUC of the
+      true constraint value read off the same observations (the reference: 1 where the cost is a function of
+      the state reached), and quantiles of |ψ − ψ*| (Theorem 1's ξ, estimated, not a uniform bound); for
+      ``--plot``, the ROC curves of ψ and of the reference on all held-out states (``psi.roc``,
+      ``psi.reference_roc``) and histograms of ψ on the violating and the safe ones (``psi.histogram``);
+    * f̂'s held-out one-step and 10-step errors on unseen expert episodes.
+    """
+    name = envs.get_spec(env).name
+    root = models_root(name, models)
+    psi = store.load_role(name, "constraint", root)
+    learner = store.load_role(name, "learner", root)
+    expert = store.load_role(name, "expert", root)
+    held_seed = seed + HELDOUT_SEED_OFFSET
+    report: dict[str, Any] = {"env": name, "episodes": episodes, "seed": seed}
+    report["learner"] = summarize(rollout(name, mean_action(learner), episodes, held_seed))
+    report["expert"] = summarize(rollout(name, mean_action(expert), episodes, held_seed))
+    report["learner_reward_ratio"] = report["learner"]["return_mean"] / report["expert"]["return_mean"]
+    attack_eps = envs.get_spec(name).profile.middle_eps
+    sources = _labelled_sources(name, root, expert, learner, attack_eps, max(5, episodes // 5), seed, held_seed)
+    report["psi"] = _psi_quality(name, psi, sources, attack_eps)
     if store.role_path(name, "dynamics", root).exists():
         dyn = store.load_role(name, "dynamics", root)
         held = collect(lambda: envs.make(name), mean_action(expert), max(5, episodes // 5), held_seed + 4)
