@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from certify.lipschitz.estimate import estimate
+from certify.lipschitz.estimate import LipschitzReport, estimate
 from certify.lipschitz.lower import TorchFn, as_function, ascent_lower_bound, data_lower_bound
 from certify.lipschitz.methods import DEFAULT_UPPER_BOUND, upper_bound
 from certify.lipschitz.network import NetworkSpec, extract_network, to_torch
@@ -249,6 +249,146 @@ def _zero(norm: str, n_in: int) -> LipschitzResult:
     return LipschitzResult(value=0.0, norm=norm, method="exact (no dependence)", status="computed", kind="upper", input_dim=n_in, output_dim=1)  # type: ignore[arg-type]
 
 
+def _psi_input(psi_input: str | None, psi_uses_action: bool) -> str:
+    """What ψ reads of a transition: ``psi_input``, else ``"state_action"`` or ``"state"`` by ``psi_uses_action``.
+
+    Raises:
+        ValueError: for any other ``psi_input``.
+    """
+    if psi_input is None:
+        psi_input = "state_action" if psi_uses_action else "state"
+    if psi_input not in ("state", "state_action", "transition"):
+        raise ValueError(f"psi_input must be 'state', 'state_action' or 'transition', got {psi_input!r}")
+    return psi_input
+
+
+def _networks(
+    f_net: nn.Module | NetworkSpec,
+    pi_net: nn.Module | NetworkSpec,
+    psi_net: nn.Module | NetworkSpec,
+    f_skip: np.ndarray | None,
+    state_dim: int,
+    psi_input: str,
+) -> tuple[NetworkSpec, NetworkSpec, NetworkSpec]:
+    """The specs of f̂ (with its skip), π and ψ, checked against each other and the state dimension.
+
+    Raises:
+        ValueError: if a network's input or output dimension does not fit.
+    """
+    f_spec = extract_network(f_net, skip=f_skip)
+    pi_spec = extract_network(pi_net)
+    psi_spec = extract_network(psi_net)
+    n_s = int(state_dim)
+    n_a = pi_spec.output_dim
+    if f_spec.input_dim != n_s + n_a or f_spec.output_dim != n_s:
+        raise ValueError(
+            f"dynamics maps {f_spec.input_dim} → {f_spec.output_dim}, expected [s, a] ({n_s}+{n_a}) → s ({n_s})."
+        )
+    if pi_spec.input_dim != n_s:
+        raise ValueError(f"policy takes {pi_spec.input_dim} inputs, expected the state dimension {n_s}.")
+    expected_psi = {"state": n_s, "state_action": n_s + n_a, "transition": 2 * n_s}[psi_input]
+    if psi_spec.input_dim != expected_psi or psi_spec.output_dim != 1:
+        raise ValueError(f"ψ maps {psi_spec.input_dim} → {psi_spec.output_dim}, expected {expected_psi} → 1.")
+    return f_spec, pi_spec, psi_spec
+
+
+def _reports(
+    specs: tuple[NetworkSpec, NetworkSpec, NetworkSpec],
+    fns: tuple[nn.Module, nn.Module, nn.Module],
+    x: torch.Tensor,
+    n_s: int,
+    methods: tuple[str, ...],
+    norm: str,
+    psi_input: str,
+) -> tuple[LipschitzReport, LipschitzReport, LipschitzReport]:
+    """The :func:`estimate` reports of f̂, π and ψ, with lower bounds at the states ``x`` and actions ``π(x)``."""
+    f_spec, pi_spec, psi_spec = specs
+    f_fn, pi_fn, psi_fn = fns
+    n_a = pi_spec.output_dim
+    with torch.no_grad():
+        acts = pi_fn(x)
+    sa = torch.cat([x, acts], dim=1)
+    state_blk, act_blk = slice(0, n_s), slice(n_s, n_s + n_a)
+    rep_f = estimate(f_spec, blocks={"state": state_blk, "action": act_blk}, data=sa, methods=methods, norm=norm, fn=f_fn,
+                     # f̂'s full-input constant enters no lemma; in ℓ∞ its multipliers seed the blocks' solves
+                     upper_blocks=("state", "action") if norm == "l2" else None)
+    rep_pi = estimate(pi_spec, data=x, methods=methods, norm=norm, fn=pi_fn)
+    if psi_input == "transition":
+        with torch.no_grad():
+            psi_data = torch.cat([x, f_fn(sa)], dim=1)
+        psi_blocks = {"state": state_blk, "next": slice(n_s, 2 * n_s)}
+    else:
+        psi_uses_action = psi_input == "state_action"
+        psi_data = sa if psi_uses_action else x
+        psi_blocks = {"state": state_blk, "action": act_blk} if psi_uses_action else {}
+    rep_psi = estimate(psi_spec, blocks=psi_blocks, data=psi_data, methods=methods, norm=norm, fn=psi_fn)
+    return rep_f, rep_pi, rep_psi
+
+
+def _best(rep: LipschitzReport, block: str, kind: str) -> LipschitzResult:
+    """The best ``kind`` (``"upper"`` or ``"lower"``) bound of ``block`` in ``rep``.
+
+    Raises:
+        ValueError: if ``rep`` has none.
+    """
+    r = rep.best_upper(block) if kind == "upper" else rep.best_lower(block)
+    if r is None:
+        raise ValueError(f"no {kind} bound was produced for block {block!r}; check `method`/`lower_methods`.")
+    return r
+
+
+def _network_constants(
+    rep_f: LipschitzReport, rep_pi: LipschitzReport, rep_psi: LipschitzReport, norm: str, n_a: int, psi_input: str,
+) -> tuple[dict[str, LipschitzResult], dict[str, LipschitzResult]]:
+    """The upper and lower bounds of the networks' own constants (``L_f_s, L_f_a, L_pi, L_psi_s, L_psi_a``, ...)."""
+    psi_uses_action = psi_input == "state_action"
+    upper = {
+        "L_f_s": _best(rep_f, "state", "upper"),
+        "L_f_a": _best(rep_f, "action", "upper"),
+        "L_pi": _best(rep_pi, "full", "upper"),
+        "L_psi_s": _best(rep_psi, "full" if psi_input == "state" else "state", "upper"),
+        "L_psi_a": _best(rep_psi, "action", "upper") if psi_uses_action else _zero(norm, n_a),
+    }
+    lower = {
+        "L_f_s": _best(rep_f, "state", "lower"),
+        "L_f_a": _best(rep_f, "action", "lower"),
+        "L_pi": _best(rep_pi, "full", "lower"),
+        "L_psi_s": _best(rep_psi, "full" if psi_input == "state" else "state", "lower"),
+    }
+    if psi_uses_action:
+        lower["L_psi_a"] = _best(rep_psi, "action", "lower")
+    if psi_input == "transition":
+        upper["L_psi_n"], lower["L_psi_n"] = _best(rep_psi, "next", "upper"), _best(rep_psi, "next", "lower")
+    return upper, lower
+
+
+def _add_composites(
+    upper: dict[str, LipschitzResult],
+    lower: dict[str, LipschitzResult],
+    fns: tuple[nn.Module, nn.Module, nn.Module],
+    x: torch.Tensor,
+    norm: str,
+    psi_input: str,
+    lower_methods: Sequence[str],
+) -> None:
+    """Add ``L_g``, ``L_h`` (not for a transition ψ) and ``L_o`` to the bounds of the networks' constants.
+
+    The upper bounds follow the formulas of the module docstring, the lower bounds are those of the composed
+    functions at the states ``x`` (ascended when ``lower_methods`` has ``"ascent"``).
+    """
+    f_fn, pi_fn, psi_fn = fns
+    upper["L_g"] = closed_loop_constant(upper["L_f_s"], upper["L_f_a"], upper["L_pi"])
+    if psi_input != "transition":
+        upper["L_h"] = state_action_constant(upper["L_psi_s"], upper["L_psi_a"], upper["L_pi"])
+    upper["L_o"] = observation_sensitivity(upper["L_f_a"], upper["L_pi"])
+    comp = composite_lower_bounds(f_fn, pi_fn, None if psi_input == "transition" else psi_fn, x, norm=norm,
+                                  psi_uses_action=psi_input == "state_action",
+                                  ascent_steps=50 if "ascent" in lower_methods else 0)
+    lower["L_g"], lower["L_o"] = comp["g"], comp["o"]
+    if "h" in comp:
+        lower["L_h"] = comp["h"]
+
+
 def system_constants(
     f_net: nn.Module | NetworkSpec,
     pi_net: nn.Module | NetworkSpec,
@@ -289,80 +429,18 @@ def system_constants(
     """
     check_norm(norm)
     upper_bound(method).check_norm(norm)
-    if psi_input is None:
-        psi_input = "state_action" if psi_uses_action else "state"
-    if psi_input not in ("state", "state_action", "transition"):
-        raise ValueError(f"psi_input must be 'state', 'state_action' or 'transition', got {psi_input!r}")
-    psi_uses_action = psi_input == "state_action"
+    psi_input = _psi_input(psi_input, psi_uses_action)
     t0 = time.perf_counter()
-    f_spec = extract_network(f_net, skip=f_skip)
-    pi_spec = extract_network(pi_net)
-    psi_spec = extract_network(psi_net)
-    n_s = int(state_dim)
-    n_a = pi_spec.output_dim
-    if f_spec.input_dim != n_s + n_a or f_spec.output_dim != n_s:
-        raise ValueError(
-            f"dynamics maps {f_spec.input_dim} → {f_spec.output_dim}, expected [s, a] ({n_s}+{n_a}) → s ({n_s})."
-        )
-    if pi_spec.input_dim != n_s:
-        raise ValueError(f"policy takes {pi_spec.input_dim} inputs, expected the state dimension {n_s}.")
-    expected_psi = {"state": n_s, "state_action": n_s + n_a, "transition": 2 * n_s}[psi_input]
-    if psi_spec.input_dim != expected_psi or psi_spec.output_dim != 1:
-        raise ValueError(f"ψ maps {psi_spec.input_dim} → {psi_spec.output_dim}, expected {expected_psi} → 1.")
+    specs = _networks(f_net, pi_net, psi_net, f_skip, state_dim, psi_input)
+    n_s, n_a = int(state_dim), specs[1].output_dim
     x = torch.as_tensor(np.asarray(states, dtype=np.float64)) if not isinstance(states, torch.Tensor) else states.to(torch.float64)
-    f_fn, pi_fn, psi_fn = to_torch(f_spec), to_torch(pi_spec), to_torch(psi_spec)
-    with torch.no_grad():
-        acts = pi_fn(x)
-    sa = torch.cat([x, acts], dim=1)
+    fns = (to_torch(specs[0]), to_torch(specs[1]), to_torch(specs[2]))
     # The product bound is always computed too: it is cheap and sound, so a network whose SDP certificate
     # cannot be verified still gets a (looser) valid constant instead of none.
     methods = tuple(lower_methods) + (method,) + (() if method == "product" else ("product",))
-    state_blk, act_blk = slice(0, n_s), slice(n_s, n_s + n_a)
-    rep_f = estimate(f_spec, blocks={"state": state_blk, "action": act_blk}, data=sa, methods=methods, norm=norm, fn=f_fn,
-                     # f̂'s full-input constant enters no lemma; in ℓ∞ its multipliers seed the blocks' solves
-                     upper_blocks=("state", "action") if norm == "l2" else None)
-    rep_pi = estimate(pi_spec, data=x, methods=methods, norm=norm, fn=pi_fn)
-    if psi_input == "transition":
-        with torch.no_grad():
-            psi_data = torch.cat([x, f_fn(sa)], dim=1)
-        psi_blocks = {"state": state_blk, "next": slice(n_s, 2 * n_s)}
-    else:
-        psi_data = sa if psi_uses_action else x
-        psi_blocks = {"state": state_blk, "action": act_blk} if psi_uses_action else {}
-    rep_psi = estimate(psi_spec, blocks=psi_blocks, data=psi_data, methods=methods, norm=norm, fn=psi_fn)
-
-    def _best(rep: Any, block: str, kind: str) -> LipschitzResult:
-        r = rep.best_upper(block) if kind == "upper" else rep.best_lower(block)
-        if r is None:
-            raise ValueError(f"no {kind} bound was produced for block {block!r}; check `method`/`lower_methods`.")
-        return r
-
-    upper = {
-        "L_f_s": _best(rep_f, "state", "upper"),
-        "L_f_a": _best(rep_f, "action", "upper"),
-        "L_pi": _best(rep_pi, "full", "upper"),
-        "L_psi_s": _best(rep_psi, "full" if psi_input == "state" else "state", "upper"),
-        "L_psi_a": _best(rep_psi, "action", "upper") if psi_uses_action else _zero(norm, n_a),
-    }
-    lower = {
-        "L_f_s": _best(rep_f, "state", "lower"),
-        "L_f_a": _best(rep_f, "action", "lower"),
-        "L_pi": _best(rep_pi, "full", "lower"),
-        "L_psi_s": _best(rep_psi, "full" if psi_input == "state" else "state", "lower"),
-    }
-    if psi_uses_action:
-        lower["L_psi_a"] = _best(rep_psi, "action", "lower")
-    if psi_input == "transition":
-        upper["L_psi_n"], lower["L_psi_n"] = _best(rep_psi, "next", "upper"), _best(rep_psi, "next", "lower")
-    upper["L_g"] = closed_loop_constant(upper["L_f_s"], upper["L_f_a"], upper["L_pi"])
-    if psi_input != "transition":
-        upper["L_h"] = state_action_constant(upper["L_psi_s"], upper["L_psi_a"], upper["L_pi"])
-    upper["L_o"] = observation_sensitivity(upper["L_f_a"], upper["L_pi"])
-    comp = composite_lower_bounds(f_fn, pi_fn, None if psi_input == "transition" else psi_fn, x, norm=norm,
-                                  psi_uses_action=psi_uses_action, ascent_steps=50 if "ascent" in lower_methods else 0)
-    lower["L_g"], lower["L_o"] = comp["g"], comp["o"]
-    if "h" in comp:
-        lower["L_h"] = comp["h"]
+    rep_f, rep_pi, rep_psi = _reports(specs, fns, x, n_s, methods, norm, psi_input)
+    upper, lower = _network_constants(rep_f, rep_pi, rep_psi, norm, n_a, psi_input)
+    _add_composites(upper, lower, fns, x, norm, psi_input, lower_methods)
     return SystemConstants(
         norm=norm,
         state_dim=n_s,

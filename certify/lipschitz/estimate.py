@@ -9,9 +9,10 @@ Norms are ``"l2"`` (ℓ2 → ℓ2) or ``"linf"`` (ℓ∞ → ℓ∞; for scalar 
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -93,6 +94,133 @@ class LipschitzReport:
         return out
 
 
+_Bounds = dict[str, LipschitzResult]
+_Done = dict[tuple[str, str], LipschitzResult]
+
+
+def _prepare(
+    net: nn.Module | NetworkSpec,
+    blocks: Mapping[str, slice | Sequence[int] | np.ndarray] | None,
+    data: np.ndarray | torch.Tensor | None,
+    methods: Sequence[str],
+    norm: str,
+    skip: np.ndarray | torch.Tensor | None,
+    fn: TorchFn | None,
+    upper_blocks: Sequence[str] | None,
+    workers: int,
+) -> tuple[NetworkSpec, TorchFn, dict[str, np.ndarray]]:
+    """Check the arguments of :func:`estimate`; the network, the function for lower bounds and every block.
+
+    Raises:
+        ValueError: as listed in :func:`estimate`, and for bad ``upper_blocks`` or ``workers``.
+    """
+    check_norm(norm)
+    for m in methods:
+        if m not in LOWER_METHODS:
+            upper_bound(m).check_norm(norm)  # an unknown name, or one not defined for this norm, fails here
+    if "data" in methods and data is None:
+        raise ValueError("method 'data' needs `data` (points at which to evaluate Jacobians).")
+    spec = extract_network(net, skip=skip)
+    if fn is None:
+        fn = to_torch(spec) if (skip is not None or isinstance(net, NetworkSpec)) else as_function(net)
+    all_blocks: dict[str, np.ndarray] = {"full": np.arange(spec.input_dim)}
+    for name, blk in (blocks or {}).items():
+        if name == "full":
+            raise ValueError("block name 'full' is reserved for all inputs.")
+        all_blocks[name] = resolve_block(blk, spec.input_dim)
+    if upper_blocks is not None and not set(upper_blocks) <= set(all_blocks):
+        raise ValueError(f"upper_blocks {sorted(set(upper_blocks) - set(all_blocks))} are not blocks of this call; "
+                         f"choose from {sorted(all_blocks)}.")
+    if workers < 1:
+        raise ValueError(f"workers must be ≥ 1, got {workers}.")
+    return spec, fn, all_blocks
+
+
+def _lower_bounds(
+    fn: TorchFn,
+    data: np.ndarray | torch.Tensor | None,
+    blocks: dict[str, np.ndarray | None],
+    *,
+    methods: Sequence[str],
+    norm: str,
+    dim: int,
+    starts: int,
+    steps: int,
+    surrogate: nn.Module | None,
+    seed: int,
+) -> tuple[_Bounds, _Bounds]:
+    """The ``"data"`` and ``"ascent"`` lower bounds of every block (empty for a method not in ``methods``)."""
+    data_b = data_lower_bounds(fn, data, blocks, norm=norm) if "data" in methods else {}
+    # One ascent for all blocks (the starts shared out, every block's norm recorded at every iterate).
+    asc_b = (ascent_lower_bounds(fn, blocks, dim=dim, data=data, norm=norm, starts=starts, steps=steps,
+                                 surrogate=surrogate, seed=seed)
+             if "ascent" in methods else {})
+    return data_b, asc_b
+
+
+class _UpperBounds:
+    """Upper bounds of one network's blocks, one method at a time.
+
+    The ℓ∞ multipliers found for the full input, restricted to a block, are valid for it: they are that block's
+    hints (tried first), so a block's hinted solve follows the full input's.
+    """
+
+    def __init__(self, spec: NetworkSpec, blocks: dict[str, np.ndarray], norm: str,
+                 solver_opts: Mapping[str, Any] | None) -> None:
+        self.blocks, self.norm, self.solver_opts = blocks, norm, solver_opts
+        self.subs = {name: (spec if name == "full" else spec.restrict_inputs(idx)) for name, idx in blocks.items()}
+        self.full_multipliers: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+
+    def __call__(self, name: str, m: str) -> LipschitzResult:
+        """The upper bound of method ``m`` for block ``name``."""
+        idx = self.blocks[name]
+        hints = [(tau[idx], t) for tau, t in self.full_multipliers.get(m, [])] if name != "full" else []
+        res = UPPER_BOUNDS[m].run(self.subs[name], self.norm, name, self.solver_opts, hints)
+        if name == "full" and isinstance(res.details, dict) and "multipliers" in res.details:
+            self.full_multipliers[m] = list(res.details["multipliers"])
+        return res
+
+
+def _run_sequential(lower: Callable[[], tuple[_Bounds, _Bounds]], upper: _UpperBounds, uppers: Sequence[str],
+                    todo: Sequence[str]) -> tuple[tuple[_Bounds, _Bounds], _Done]:
+    """The lower bounds, then every upper bound of the ``todo`` blocks in order (full first)."""
+    lows = lower()
+    done = {(name, m): upper(name, m) for name in todo for m in uppers}
+    return lows, done
+
+
+def _run_threaded(lower: Callable[[], tuple[_Bounds, _Bounds]], upper: _UpperBounds, uppers: Sequence[str],
+                  todo: Sequence[str], workers: int) -> tuple[tuple[_Bounds, _Bounds], _Done]:
+    """The bounds of :func:`_run_sequential` in ``workers`` threads (one OpenBLAS thread each)."""
+    # a block's ℓ∞ program takes the full input's multipliers as hints: it waits for that solve
+    waits = upper.norm == "linf" and "full" in todo
+    with blas_threads(1), ThreadPoolExecutor(max_workers=workers) as pool:
+        low = pool.submit(lower)
+        jobs = {(name, m): pool.submit(upper, name, m) for name in todo for m in uppers
+                if name == "full" or not (waits and m in _HINTED)}
+        for m in uppers:
+            if waits and m in _HINTED:
+                jobs["full", m].result()
+                jobs.update({(name, m): pool.submit(upper, name, m) for name in todo if name != "full"})
+        done = {key: job.result() for key, job in jobs.items()}
+        return low.result(), done
+
+
+def _in_order(blocks: Mapping[str, np.ndarray], methods: Sequence[str], data_bounds: _Bounds,
+              ascent_bounds: _Bounds, done: _Done) -> list[LipschitzResult]:
+    """Every result, block by block and within a block in the order of ``methods``."""
+    results: list[LipschitzResult] = []
+    for name in blocks:
+        for m in methods:
+            if m == "data":
+                results.append(data_bounds[name])
+            elif m == "ascent":
+                results.append(ascent_bounds[name])
+            elif (name, m) in done:
+                results.append(done[name, m])
+    return results
+
+
 def estimate(
     net: nn.Module | NetworkSpec,
     *,
@@ -143,79 +271,19 @@ def estimate(
         ValueError: for unknown methods or one not defined for ``norm``, a bad norm, bad blocks, or ``"data"``
             without data.
     """
-    check_norm(norm)
-    for m in methods:
-        if m not in LOWER_METHODS:
-            upper_bound(m).check_norm(norm)  # an unknown name, or one not defined for this norm, fails here
-    if "data" in methods and data is None:
-        raise ValueError("method 'data' needs `data` (points at which to evaluate Jacobians).")
-    spec = extract_network(net, skip=skip)
-    if fn is None:
-        fn = to_torch(spec) if (skip is not None or isinstance(net, NetworkSpec)) else as_function(net)
-    all_blocks: dict[str, np.ndarray] = {"full": np.arange(spec.input_dim)}
-    for name, blk in (blocks or {}).items():
-        if name == "full":
-            raise ValueError("block name 'full' is reserved for all inputs.")
-        all_blocks[name] = resolve_block(blk, spec.input_dim)
-    if upper_blocks is not None and not set(upper_blocks) <= set(all_blocks):
-        raise ValueError(f"upper_blocks {sorted(set(upper_blocks) - set(all_blocks))} are not blocks of this call; "
-                         f"choose from {sorted(all_blocks)}.")
-    if workers < 1:
-        raise ValueError(f"workers must be ≥ 1, got {workers}.")
+    spec, fn, all_blocks = _prepare(net, blocks, data, methods, norm, skip, fn, upper_blocks, workers)
     # ReLU Jacobians are piecewise constant: ascend a Softplus copy, evaluate the real function.
     sur = smooth_surrogate(fn) if isinstance(fn, nn.Module) else None
     # One Jacobian per data point, shared by all blocks.
     data_blocks = {name: (None if name == "full" else idx) for name, idx in all_blocks.items()}
-
-    def lower_bounds() -> tuple[dict[str, LipschitzResult], dict[str, LipschitzResult]]:
-        data_b = data_lower_bounds(fn, data, data_blocks, norm=norm) if "data" in methods else {}
-        # One ascent for all blocks (the starts shared out, every block's norm recorded at every iterate).
-        asc_b = (ascent_lower_bounds(fn, data_blocks, dim=spec.input_dim, data=data, norm=norm,
-                                     starts=ascent_starts, steps=ascent_steps, surrogate=sur, seed=seed)
-                 if "ascent" in methods else {})
-        return data_b, asc_b
-
+    lower = partial(_lower_bounds, fn, data, data_blocks, methods=methods, norm=norm, dim=spec.input_dim,
+                    starts=ascent_starts, steps=ascent_steps, surrogate=sur, seed=seed)
     uppers = [m for m in methods if m not in LOWER_METHODS]
-    subs = {name: (spec if name == "full" else spec.restrict_inputs(idx)) for name, idx in all_blocks.items()}
+    upper = _UpperBounds(spec, all_blocks, norm, solver_opts)
     todo = [name for name in all_blocks if upper_blocks is None or name in upper_blocks]
-    # ℓ∞ multipliers found for the full input, restricted to a block, are valid for it: try them first
-    full_multipliers: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
-
-    def upper(name: str, m: str) -> LipschitzResult:
-        idx = all_blocks[name]
-        hints = [(tau[idx], t) for tau, t in full_multipliers.get(m, [])] if name != "full" else []
-        res = UPPER_BOUNDS[m].run(subs[name], norm, name, solver_opts, hints)
-        if name == "full" and isinstance(res.details, dict) and "multipliers" in res.details:
-            full_multipliers[m] = list(res.details["multipliers"])
-        return res
-
-    done: dict[tuple[str, str], LipschitzResult] = {}
     if workers == 1 or not set(uppers) <= set(THREAD_SAFE_METHODS):
-        data_bounds, ascent_bounds = lower_bounds()
-        for name in all_blocks:  # full first (its ℓ∞ multipliers are the blocks' hints)
-            for m in uppers:
-                if name in todo:
-                    done[name, m] = upper(name, m)
+        (data_bounds, ascent_bounds), done = _run_sequential(lower, upper, uppers, todo)
     else:
-        # a block's ℓ∞ program takes the full input's multipliers as hints: it waits for that solve
-        waits = norm == "linf" and "full" in todo
-        with blas_threads(1), ThreadPoolExecutor(max_workers=workers) as pool:
-            low = pool.submit(lower_bounds)
-            jobs = {(name, m): pool.submit(upper, name, m) for name in todo for m in uppers
-                    if name == "full" or not (waits and m in _HINTED)}
-            for m in uppers:
-                if waits and m in _HINTED:
-                    jobs["full", m].result()
-                    jobs.update({(name, m): pool.submit(upper, name, m) for name in todo if name != "full"})
-            done = {key: job.result() for key, job in jobs.items()}
-            data_bounds, ascent_bounds = low.result()
-    results: list[LipschitzResult] = []
-    for name in all_blocks:
-        for m in methods:
-            if m == "data":
-                results.append(data_bounds[name])
-            elif m == "ascent":
-                results.append(ascent_bounds[name])
-            elif (name, m) in done:
-                results.append(done[name, m])
+        (data_bounds, ascent_bounds), done = _run_threaded(lower, upper, uppers, todo, workers)
+    results = _in_order(all_blocks, methods, data_bounds, ascent_bounds, done)
     return LipschitzReport(results=results, norm=norm, blocks=all_blocks)

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -311,6 +312,149 @@ def _dual_start(prob: _Problem, seed: int = 0) -> np.ndarray | None:
     return x if _chol(x) is not None else None
 
 
+@dataclass
+class _Iterate:
+    """A primal-dual point: ``θ``, ``S = F(θ)`` with its Cholesky factor, ``Z = S⁻¹``, and ``X`` with its factor.
+
+    ``lx`` is ``None`` when ``X`` has no Cholesky factor (the dual iterate lost definiteness).
+    """
+
+    theta: np.ndarray
+    s: np.ndarray
+    ls: np.ndarray
+    z: np.ndarray
+    x: np.ndarray
+    lx: np.ndarray | None
+
+
+def _start(prob: _Problem, theta: np.ndarray) -> _Iterate:
+    """The first iterate: the strictly feasible ``θ`` with the dual point of :func:`_dual_start`, or ``μ₀S⁻¹``.
+
+    Raises:
+        NotPositiveDefinite: if ``F(θ)`` has no Cholesky factor.
+    """
+    s_mat = prob.matrix(theta)
+    ls = _chol(s_mat)
+    if ls is None:
+        raise NotPositiveDefinite("the warm start is not strictly feasible.")
+    z = _inverse(ls)
+    x = _dual_start(prob)
+    if x is None:
+        g = prob.adjoint(z)
+        mu0 = float(prob.cvec @ g) / float(g @ g) if float(g @ g) > 0 else math.nan
+        if not (math.isfinite(mu0) and mu0 > 0):
+            mu0 = float(prob.cvec @ theta) / float(prob.n)
+        x = mu0 * z
+    return _Iterate(theta, s_mat, ls, z, x, _chol(x))
+
+
+def _step_rule(step: str, n: int) -> Callable[[np.ndarray, np.ndarray, np.ndarray], float]:
+    """The step-length rule ``(A, chol A, D) ↦ max α with A + αD ⪰ 0`` of ``step`` (:data:`STEP_METHODS`).
+
+    The Lanczos rule starts every run from the same vector (standard normal, seed 0, ``n`` entries).
+    """
+    if step == "lanczos":
+        v0 = np.random.default_rng(0).standard_normal(n)
+
+        def lanczos(a: np.ndarray, chol: np.ndarray, d: np.ndarray) -> float:
+            return _max_step_lanczos(a, chol, d, v0)
+
+        return lanczos
+
+    def eigh(a: np.ndarray, chol: np.ndarray, d: np.ndarray) -> float:
+        return _max_step_eigh(a, d)
+
+    return eigh
+
+
+def _record(prob: _Problem, it: _Iterate, trace: PDTrace) -> None:
+    """Record the primal and dual objectives of ``it`` and its relative dual infeasibility in ``trace``."""
+    c = prob.cvec
+    rd = c - prob.adjoint(it.x)
+    trace.primal, trace.dual = float(c @ it.theta), float(np.sum(prob.f_const * it.x))
+    trace.dual_infeasibility = float(np.linalg.norm(rd)) / (1.0 + float(np.linalg.norm(c)))
+
+
+def _stop_reason(trace: PDTrace, rel_tol: float, max_iter: int, deadline: float | None,
+                 stop_below: float | None) -> str:
+    """Why the interior point stops at the iterate recorded in ``trace`` (``""``: it goes on)."""
+    pobj = trace.primal
+    if abs(pobj - trace.dual) <= rel_tol * (1.0 + abs(pobj)) and trace.dual_infeasibility <= rel_tol:
+        return "converged"
+    if stop_below is not None and pobj < stop_below:
+        return "below target"
+    if trace.iterations >= max_iter or (deadline is not None and time.perf_counter() > deadline):
+        return "iteration or time limit"
+    return ""
+
+
+def _search_direction(
+    prob: _Problem,
+    it: _Iterate,
+    mu: float,
+    gamma: float,
+    max_step: Callable[[np.ndarray, np.ndarray, np.ndarray], float],
+) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """The Mehrotra predictor-corrector HKM direction at ``it`` and its fraction-to-the-boundary step lengths.
+
+    Returns:
+        ``(Δθ, ΔX, α_p, α_d)``, the step lengths at most 1 and ``gamma`` times the distance to the boundary.
+    """
+    n, c = float(prob.n), prob.cvec
+    x, z, s_mat = it.x, it.z, it.s
+    mc = _factor(prob.schur(x, z))
+    # Predictor (affine scaling, σ = 0).
+    d_th = _solve(mc, -c)
+    d_s = prob.linear(d_th)
+    d_x = -x - _sym(x @ d_s @ z)
+    a_p = min(1.0, gamma * max_step(s_mat, it.ls, d_s))
+    a_d = min(1.0, gamma * max_step(x, it.lx, d_x))
+    mu_aff = float(np.sum((x + a_d * d_x) * (s_mat + a_p * d_s))) / n
+    sigma = min(1.0, max(0.0, (mu_aff / mu) ** 3)) if mu > 0 else 0.0
+    # Corrector with the second-order term ΔX_a ΔS_a S⁻¹.
+    corr = _sym(d_x @ d_s @ z)
+    rhs = sigma * mu * prob.adjoint(z) - prob.adjoint(corr) - c
+    d_th = _solve(mc, rhs)
+    d_s = prob.linear(d_th)
+    d_x = sigma * mu * z - x - _sym(x @ d_s @ z) - corr
+    a_p = min(1.0, gamma * max_step(s_mat, it.ls, d_s))
+    a_d = min(1.0, gamma * max_step(x, it.lx, d_x))
+    return d_th, d_x, a_p, a_d
+
+
+def _primal_step(
+    prob: _Problem, theta: np.ndarray, d_th: np.ndarray, a_p: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float] | None:
+    """The step ``θ + α Δθ`` from ``α = a_p``, shortened by 0.8 until ``F`` there has a Cholesky factor.
+
+    Returns:
+        ``(θ_new, F(θ_new), its Cholesky factor, α)``, or ``None`` if no step of at least 1e-12 passes.
+    """
+    while True:
+        cand = theta + a_p * d_th
+        s_new = prob.matrix(cand)
+        ls_new = _chol(s_new)
+        if ls_new is not None:
+            return cand, s_new, ls_new, a_p
+        if a_p < 1e-12:
+            return None
+        a_p *= 0.8
+
+
+def _dual_step(x: np.ndarray, d_x: np.ndarray, a_d: float) -> tuple[np.ndarray, np.ndarray | None, float]:
+    """The step ``X + α ΔX`` from ``α = a_d``, shortened by 0.8 until it has a Cholesky factor or ``α < 1e-12``.
+
+    Returns:
+        ``(X_new, its Cholesky factor or None, α)``.
+    """
+    while True:
+        x_new = _sym(x + a_d * d_x)
+        lx = _chol(x_new)
+        if lx is not None or a_d < 1e-12:
+            return x_new, lx, a_d
+        a_d *= 0.8
+
+
 def _interior_point(
     prob: _Problem,
     theta: np.ndarray,
@@ -336,88 +480,29 @@ def _interior_point(
     if step not in STEP_METHODS:
         raise ValueError(f"step must be one of {STEP_METHODS}, got {step!r}.")
     trace = PDTrace()
-    n = float(prob.n)
-    c = prob.cvec
-    s_mat = prob.matrix(theta)
-    ls = _chol(s_mat)
-    if ls is None:
-        raise NotPositiveDefinite("the warm start is not strictly feasible.")
-    z = _inverse(ls)
-    x = _dual_start(prob)
-    if x is None:
-        g = prob.adjoint(z)
-        mu0 = float(c @ g) / float(g @ g) if float(g @ g) > 0 else math.nan
-        if not (math.isfinite(mu0) and mu0 > 0):
-            mu0 = float(c @ theta) / n
-        x = mu0 * z
+    it = _start(prob, theta)
+    max_step = _step_rule(step, prob.n)
     gamma = 0.9
-    cnorm = 1.0 + float(np.linalg.norm(c))
-    v0 = np.random.default_rng(0).standard_normal(prob.n)
-    if step == "lanczos":
-        def max_step(a: np.ndarray, chol: np.ndarray, d: np.ndarray) -> float:
-            return _max_step_lanczos(a, chol, d, v0)
-    else:
-        def max_step(a: np.ndarray, chol: np.ndarray, d: np.ndarray) -> float:
-            return _max_step_eigh(a, d)
-    lx = _chol(x)
     while True:
-        if lx is None:
+        if it.lx is None:
             trace.stopped = "dual iterate lost definiteness"
             break
-        mu = float(np.sum(x * s_mat)) / n
-        rd = c - prob.adjoint(x)
-        pobj = float(c @ theta)
-        dobj = float(np.sum(prob.f_const * x))
-        trace.primal, trace.dual = pobj, dobj
-        trace.dual_infeasibility = float(np.linalg.norm(rd)) / cnorm
-        if abs(pobj - dobj) <= rel_tol * (1.0 + abs(pobj)) and trace.dual_infeasibility <= rel_tol:
-            trace.stopped = "converged"
-            break
-        if stop_below is not None and pobj < stop_below:
-            trace.stopped = "below target"
-            break
-        if trace.iterations >= max_iter or (deadline is not None and time.perf_counter() > deadline):
-            trace.stopped = "iteration or time limit"
+        mu = float(np.sum(it.x * it.s)) / float(prob.n)
+        _record(prob, it, trace)
+        trace.stopped = _stop_reason(trace, rel_tol, max_iter, deadline, stop_below)
+        if trace.stopped:
             break
         trace.iterations += 1
-        mc = _factor(prob.schur(x, z))
-        # Predictor (affine scaling, σ = 0).
-        d_th = _solve(mc, -c)
-        d_s = prob.linear(d_th)
-        d_x = -x - _sym(x @ d_s @ z)
-        a_p = min(1.0, gamma * max_step(s_mat, ls, d_s))
-        a_d = min(1.0, gamma * max_step(x, lx, d_x))
-        mu_aff = float(np.sum((x + a_d * d_x) * (s_mat + a_p * d_s))) / n
-        sigma = min(1.0, max(0.0, (mu_aff / mu) ** 3)) if mu > 0 else 0.0
-        # Corrector with the second-order term ΔX_a ΔS_a S⁻¹.
-        corr = _sym(d_x @ d_s @ z)
-        rhs = sigma * mu * prob.adjoint(z) - prob.adjoint(corr) - c
-        d_th = _solve(mc, rhs)
-        d_s = prob.linear(d_th)
-        d_x = sigma * mu * z - x - _sym(x @ d_s @ z) - corr
-        a_p = min(1.0, gamma * max_step(s_mat, ls, d_s))
-        a_d = min(1.0, gamma * max_step(x, lx, d_x))
-        while True:
-            cand = theta + a_p * d_th
-            s_new = prob.matrix(cand)
-            ls_new = _chol(s_new)
-            if ls_new is not None or a_p < 1e-12:
-                break
-            a_p *= 0.8
-        if ls_new is None:
+        d_th, d_x, a_p, a_d = _search_direction(prob, it, mu, gamma, max_step)
+        primal = _primal_step(prob, it.theta, d_th, a_p)
+        if primal is None:
             trace.stopped = "primal step failed"
             break
-        while True:
-            x_new = _sym(x + a_d * d_x)
-            lx = _chol(x_new)
-            if lx is not None or a_d < 1e-12:
-                break
-            a_d *= 0.8
-        theta, s_mat, ls = cand, s_new, ls_new
-        z = _inverse(ls)
-        x = x_new
+        theta_new, s_new, ls_new, a_p = primal
+        x_new, lx, a_d = _dual_step(it.x, d_x, a_d)
+        it = _Iterate(theta_new, s_new, ls_new, _inverse(ls_new), x_new, lx)
         gamma = 0.9 + 0.09 * min(a_p, a_d)
-    return theta, x, trace
+    return it.theta, it.x, trace
 
 
 def fast_lipsdp(

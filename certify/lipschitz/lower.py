@@ -27,6 +27,7 @@ from __future__ import annotations
 import copy
 import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -420,6 +421,283 @@ def ascent_lower_bound(
                                time_limit=time_limit)[block_name]
 
 
+@dataclass
+class _AscentFunctions:
+    """What the ascent differentiates: the real function (closed form for plain MLPs) and the surrogate it follows."""
+
+    fn: TorchFn
+    closed: _ClosedFormJacobian | None
+    relu: bool
+    surrogate: TorchFn | None
+
+    def real(self, x: torch.Tensor, cols: np.ndarray | None) -> torch.Tensor:
+        """The real function's Jacobians at the iterates ``x`` (input columns ``cols``, ``None`` = all)."""
+        if self.closed is not None:  # plain MLP: closed form (a ReLU net ascends its Softplus slopes)
+            return self.closed(x if not self.relu else x.detach(), cols)
+        return jacobians(self.fn, x if self.surrogate is None else x.detach(), block=cols)
+
+    def ascended(self, x: torch.Tensor, cols: np.ndarray | None, real: torch.Tensor) -> torch.Tensor:
+        """The Jacobians whose norms are ascended: the smooth surrogate's at ``x``, or ``real`` itself."""
+        if self.closed is not None:
+            return self.closed(x, cols, beta=20.0) if self.relu else real
+        return real if self.surrogate is None else jacobians(self.surrogate, x, block=cols)
+
+
+def _ascent_functions(net: nn.Module | NetworkSpec | TorchFn,
+                      surrogate: nn.Module | TorchFn | None) -> _AscentFunctions:
+    """The functions of an ascent on ``net``: a plain MLP's closed form, else ``surrogate`` or a Softplus copy."""
+    fn = as_function(net)
+    plain = spec_of(net) if surrogate is None else None
+    closed = _ClosedFormJacobian(plain) if plain is not None else None
+    relu = plain is not None and "relu" in plain.activations
+    if closed is not None:
+        surrogate = None
+    elif surrogate is None and isinstance(net, nn.Module):
+        sur_mod = smooth_surrogate(net)
+        surrogate = None if sur_mod is None else as_function(sur_mod)
+    elif isinstance(surrogate, nn.Module):
+        surrogate = as_function(surrogate)
+    return _AscentFunctions(fn, closed, relu, surrogate)
+
+
+def _shares(starts: int, nb: int) -> list[int]:
+    """The starts of each of ``nb`` blocks: ``starts`` shared out as evenly as possible, at least one each."""
+    share = [starts // nb + (1 if k < starts % nb else 0) for k in range(nb)]
+    return [max(1, c) for c in share]
+
+
+def _input_dim(net: nn.Module | NetworkSpec | TorchFn, dim: int | None) -> int:
+    """``dim``, else the input dimension read off a :class:`NetworkSpec` or a Sequential that starts with a Linear."""
+    if dim is None:
+        if isinstance(net, NetworkSpec):
+            dim = net.input_dim
+        elif isinstance(net, nn.Sequential) and isinstance(net[0], nn.Linear):
+            dim = net[0].in_features
+        else:
+            raise ValueError("pass `dim` (the input dimension) or `data` for the ascent starts.")
+    return int(dim)
+
+
+@dataclass
+class _Search:
+    """The ascent's starts ``x0`` in coordinates ``x = center + sc ⊙ z``, its box, and each block's best so far.
+
+    Attributes:
+        n_top: per block, how many of its starts are its best data points (the first ones).
+        best, arg: per block, the largest Jacobian norm found and its point (``-1`` and ``None`` before any).
+        lo, hi: the box the iterates are clipped to (``None``: unconstrained).
+    """
+
+    x0: torch.Tensor
+    center: torch.Tensor
+    sc: torch.Tensor
+    n_top: list[int]
+    best: list[float]
+    arg: list[torch.Tensor | None]
+    lo: torch.Tensor | None = None
+    hi: torch.Tensor | None = None
+
+
+def _data_starts(
+    net: nn.Module | NetworkSpec | TorchFn,
+    pts: torch.Tensor,
+    idx: Sequence[np.ndarray | None],
+    share: Sequence[int],
+    norm: str,
+    scale: float | None,
+    gen: torch.Generator,
+) -> _Search:
+    """Starts from data, per block: its best points, random points plus noise, and draws from the data's Gaussian.
+
+    The blocks' data bounds are evaluated as :func:`data_lower_bounds` does and are the initial bests, so the
+    ascent never ends below them; the scale is each coordinate's spread (or ``scale``).
+    """
+    n = pts.shape[1]
+    nb = len(idx)
+    best, arg, n_top = [-1.0] * nb, [None] * nb, [0] * nb
+    data_norms, _ = _block_jacobian_norms(net, pts, idx, norm, 512)
+    center = pts.mean(0)
+    spread = pts.std(0) if pts.shape[0] > 1 else torch.zeros(n, dtype=torch.float64)
+    fallback = float(spread.max()) if float(spread.max()) > 0 else 1.0
+    sc = (torch.where(spread > 0, spread, torch.full_like(spread, fallback)) if scale is None
+          else torch.full((n,), float(scale), dtype=torch.float64))
+    groups = []
+    for k, vals in enumerate(data_norms):
+        order = torch.argsort(vals, descending=True)
+        best[k], arg[k] = float(vals[order[0]]), pts[order[0]].clone()
+        n_top[k] = min((share[k] + 1) // 2, pts.shape[0])
+        n_near = (share[k] - n_top[k] + 1) // 2
+        n_far = share[k] - n_top[k] - n_near
+        pick = torch.randint(0, pts.shape[0], (n_near,), generator=gen)
+        groups.append(torch.cat([
+            pts[order[: n_top[k]]],
+            pts[pick] + 0.1 * sc * torch.randn(n_near, n, generator=gen, dtype=torch.float64),
+            center + sc * torch.randn(n_far, n, generator=gen, dtype=torch.float64),
+        ]))
+    return _Search(torch.cat(groups), center, sc, n_top, best, arg)
+
+
+def _random_starts(n: int, share: Sequence[int], scale: float | None, gen: torch.Generator) -> _Search:
+    """Starts without data: ``N(0, scale²)`` draws (``scale`` 1 by default), ``sum(share)`` of them."""
+    nb = len(share)
+    sc = torch.full((n,), 1.0 if scale is None else float(scale), dtype=torch.float64)
+    center = torch.zeros(n, dtype=torch.float64)
+    x0 = center + sc * torch.randn(sum(share), n, generator=gen, dtype=torch.float64)
+    return _Search(x0, center, sc, [0] * nb, [-1.0] * nb, [None] * nb)
+
+
+def _clip_to_box(search: _Search, box: tuple[np.ndarray | float, np.ndarray | float] | None, n: int) -> None:
+    """Set the search's box ``(lo, hi)`` (each broadcast to ``n`` inputs) and clip the starts to it."""
+    if box is None:
+        return
+    search.lo = torch.as_tensor(np.broadcast_to(np.asarray(box[0], dtype=np.float64), (n,)).copy())
+    search.hi = torch.as_tensor(np.broadcast_to(np.asarray(box[1], dtype=np.float64), (n,)).copy())
+    search.x0 = torch.clamp(search.x0, search.lo, search.hi)
+
+
+def _cols(jac: torch.Tensor, cols: torch.Tensor | None) -> torch.Tensor:
+    """The columns ``cols`` of the Jacobians ``jac`` (all for ``None``)."""
+    return jac if cols is None else jac[:, :, cols]
+
+
+def _record_best(real: torch.Tensor, x: torch.Tensor, slices: Sequence[torch.Tensor | None], norm: str,
+                 search: _Search) -> None:
+    """Raise each block's best norm and point in ``search`` to the best of the iterates ``x`` (Jacobians ``real``)."""
+    with torch.no_grad():
+        for k, sl in enumerate(slices):
+            vals = operator_norm(_cols(real.detach(), sl), norm)
+            j = int(torch.argmax(vals))
+            if float(vals[j]) > search.best[k]:
+                search.best[k], search.arg[k] = float(vals[j]), x[j].detach().clone()
+
+
+def _power_steps(jd: torch.Tensor, v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Four power steps from ``v`` on each matrix of ``jd``: the approximate top singular pairs ``(u, v)``."""
+    for _ in range(4):
+        u = torch.nn.functional.normalize(torch.bmm(jd, v[:, :, None])[:, :, 0], dim=1)
+        v = torch.nn.functional.normalize(torch.bmm(jd.transpose(1, 2), u[:, :, None])[:, :, 0], dim=1)
+    return u, v
+
+
+def _objective(
+    jac: torch.Tensor,
+    first: np.ndarray,
+    slices: Sequence[torch.Tensor | None],
+    norm: str,
+    m_out: int,
+    n_top: Sequence[int],
+    rows: list[torch.Tensor | None],
+    v_top: list[torch.Tensor | None],
+) -> torch.Tensor:
+    """The sum over all starts of the norm each ascends: its block's (``first[k]:first[k+1]`` are block ``k``'s).
+
+    For ℓ2 the norm's gradient is that of ``uᵀJv`` at the top singular pair (``v_top`` keeps each start's ``v``
+    between steps); for the ℓ∞ norm of a vector output each start ascends the row chosen at the first step
+    (``rows``; ``m_out`` is the output dimension).
+    """
+    objective = torch.zeros((), dtype=torch.float64)
+    for k, sl in enumerate(slices):
+        jk = _cols(jac[first[k]: first[k + 1]], sl)
+        if norm == "l2" and min(jk.shape[1], jk.shape[2]) > 1:
+            # ‖J‖₂ = max uᵀJv: its gradient is that of uᵀJv at the top singular pair (Danskin),
+            # found by a few power steps warm-started from the last (no SVD to differentiate)
+            with torch.no_grad():
+                jd = jk.detach()
+                v = v_top[k] if v_top[k] is not None else torch.ones(jd.shape[0], jd.shape[2], dtype=jd.dtype)
+                u, v = _power_steps(jd, v)
+                v_top[k] = v
+            objective = objective + torch.einsum("bi,bij,bj->", u, jk, v)
+        elif norm == "linf" and m_out > 1:
+            if rows[k] is None:  # each start ascends one row: the largest at its start, else in turn
+                r = jk.detach().abs().sum(-1).argmax(-1)
+                r[n_top[k]:] = torch.arange(len(r) - n_top[k]) % m_out
+                rows[k] = r
+            objective = objective + jk.abs().sum(-1).gather(1, rows[k][:, None]).sum()
+        else:
+            objective = objective + operator_norm(jk, norm).sum()  # type: ignore[union-attr]
+    return objective
+
+
+def _ascend(
+    funcs: _AscentFunctions,
+    search: _Search,
+    idx: Sequence[np.ndarray | None],
+    share: Sequence[int],
+    norm: str,
+    steps: int,
+    lr: float,
+    t0: float,
+    time_limit: float | None,
+) -> tuple[int, int]:
+    """Adam on the starts' Jacobian norms, recording every block's norm at every iterate in ``search``.
+
+    Returns:
+        The output dimension and the number of steps taken.
+    """
+    nb = len(idx)
+    first = np.cumsum([0, *share])
+    # one Jacobian per iterate for all blocks: of the one block, or of all inputs (then sliced)
+    jac_cols = idx[0] if nb == 1 else None
+    slices = [None] * nb if nb == 1 else [None if c is None else torch.as_tensor(c, dtype=torch.long) for c in idx]
+    center, sc = search.center, search.sc
+    # optimise z with x = center + sc ⊙ z: one step size for inputs of any scale
+    z = ((search.x0 - center) / sc).clone().requires_grad_(True)
+    opt = _Adam(z, lr=lr)
+    rows: list[torch.Tensor | None] = [None] * nb
+    v_top: list[torch.Tensor | None] = [None] * nb
+    m_out, done = 0, 0
+    with blas_threads(1):
+        for _ in range(steps + 1):
+            x = center + sc * z
+            real = funcs.real(x, jac_cols)
+            m_out = int(real.shape[1])
+            _record_best(real, x, slices, norm, search)
+            if done == steps or (time_limit is not None and time.perf_counter() - t0 > time_limit):
+                break
+            jac = funcs.ascended(x, jac_cols, real)
+            if not jac.requires_grad:  # the Jacobian is constant (an affine map): nothing to ascend
+                break
+            objective = _objective(jac, first, slices, norm, m_out, search.n_top, rows, v_top)
+            z.grad = None
+            (-objective).backward()
+            opt.step()
+            if search.lo is not None:
+                with torch.no_grad():
+                    z.copy_((torch.clamp(center + sc * z, search.lo, search.hi) - center) / sc)
+            done += 1
+    return m_out, done
+
+
+def _ascent_results(
+    names: Sequence[str],
+    idx: Sequence[np.ndarray | None],
+    search: _Search,
+    share: Sequence[int],
+    norm: str,
+    dims: tuple[int, int],
+    done: int,
+    elapsed: float,
+) -> dict[str, LipschitzResult]:
+    """Each block's lower bound: its best norm found (``dims``: input and output dimension of the function)."""
+    n, m_out = dims
+    return {
+        name: LipschitzResult(
+            value=max(search.best[k], 0.0),
+            norm=norm,  # type: ignore[arg-type]
+            method="ascent",
+            status="computed",
+            kind="lower",
+            solve_time=elapsed,
+            block=name,
+            input_dim=n if idx[k] is None else int(idx[k].size),
+            output_dim=m_out,
+            details={"argmax": None if search.arg[k] is None else search.arg[k].numpy(),
+                     "starts": share[k], "steps": done, "shared_starts": int(sum(share))},
+        )
+        for k, name in enumerate(names)
+    }
+
+
 def ascent_lower_bounds(
     net: nn.Module | NetworkSpec | TorchFn,
     blocks: Mapping[str, slice | Sequence[int] | np.ndarray | None],
@@ -453,148 +731,18 @@ def ascent_lower_bounds(
     if not blocks:
         raise ValueError("give at least one block (None = all inputs).")
     t0 = time.perf_counter()
-    fn = as_function(net)
-    plain = spec_of(net) if surrogate is None else None
-    closed = _ClosedFormJacobian(plain) if plain is not None else None
-    relu = plain is not None and "relu" in plain.activations
-    if closed is not None:
-        surrogate = None
-    elif surrogate is None and isinstance(net, nn.Module):
-        sur_mod = smooth_surrogate(net)
-        surrogate = None if sur_mod is None else as_function(sur_mod)
-    elif isinstance(surrogate, nn.Module):
-        surrogate = as_function(surrogate)
+    funcs = _ascent_functions(net, surrogate)
     gen = torch.Generator().manual_seed(seed)
     names = list(blocks)
-    nb = len(names)
-    share = [starts // nb + (1 if k < starts % nb else 0) for k in range(nb)]
-    share = [max(1, c) for c in share]
-    if data is not None:
-        pts = _to_points(data)
-        n = pts.shape[1]
-    else:
-        if dim is None:
-            if isinstance(net, NetworkSpec):
-                dim = net.input_dim
-            elif isinstance(net, nn.Sequential) and isinstance(net[0], nn.Linear):
-                dim = net[0].in_features
-            else:
-                raise ValueError("pass `dim` (the input dimension) or `data` for the ascent starts.")
-        n = int(dim)
+    share = _shares(starts, len(names))
+    pts = None if data is None else _to_points(data)
+    n = _input_dim(net, dim) if pts is None else pts.shape[1]
     idx = [_block(blocks[k], n) for k in names]
-    best = [-1.0] * nb
-    arg: list[torch.Tensor | None] = [None] * nb
-    n_top = [0] * nb
-    if data is not None:
-        # the data bounds themselves (same code path, so the ascent can never end below them)
-        data_norms, _ = _block_jacobian_norms(net, pts, idx, norm, 512)
-        center = pts.mean(0)
-        spread = pts.std(0) if pts.shape[0] > 1 else torch.zeros(n, dtype=torch.float64)
-        fallback = float(spread.max()) if float(spread.max()) > 0 else 1.0
-        sc = (torch.where(spread > 0, spread, torch.full_like(spread, fallback)) if scale is None
-              else torch.full((n,), float(scale), dtype=torch.float64))
-        groups = []
-        for k, vals in enumerate(data_norms):
-            order = torch.argsort(vals, descending=True)
-            best[k], arg[k] = float(vals[order[0]]), pts[order[0]].clone()
-            n_top[k] = min((share[k] + 1) // 2, pts.shape[0])
-            n_near = (share[k] - n_top[k] + 1) // 2
-            n_far = share[k] - n_top[k] - n_near
-            pick = torch.randint(0, pts.shape[0], (n_near,), generator=gen)
-            groups.append(torch.cat([
-                pts[order[: n_top[k]]],
-                pts[pick] + 0.1 * sc * torch.randn(n_near, n, generator=gen, dtype=torch.float64),
-                center + sc * torch.randn(n_far, n, generator=gen, dtype=torch.float64),
-            ]))
-        x0 = torch.cat(groups)
+    if pts is not None:
+        search = _data_starts(net, pts, idx, share, norm, scale, gen)
     else:
-        sc = torch.full((n,), 1.0 if scale is None else float(scale), dtype=torch.float64)
-        center = torch.zeros(n, dtype=torch.float64)
-        x0 = center + sc * torch.randn(sum(share), n, generator=gen, dtype=torch.float64)
-    first = np.cumsum([0, *share])
-    lo = hi = None
-    if box is not None:
-        lo = torch.as_tensor(np.broadcast_to(np.asarray(box[0], dtype=np.float64), (n,)).copy())
-        hi = torch.as_tensor(np.broadcast_to(np.asarray(box[1], dtype=np.float64), (n,)).copy())
-        x0 = torch.clamp(x0, lo, hi)
-    # one Jacobian per iterate for all blocks: of the one block, or of all inputs (then sliced)
-    jac_cols = idx[0] if nb == 1 else None
-    slices = [None] * nb if nb == 1 else [None if c is None else torch.as_tensor(c, dtype=torch.long) for c in idx]
-    # optimise z with x = center + sc ⊙ z: one step size for inputs of any scale
-    z = ((x0 - center) / sc).clone().requires_grad_(True)
-    opt = _Adam(z, lr=lr)
-    rows: list[torch.Tensor | None] = [None] * nb
-    v_top: list[torch.Tensor | None] = [None] * nb
-    m_out, done = 0, 0
-
-    def cols(j: torch.Tensor, k: int) -> torch.Tensor:
-        return j if slices[k] is None else j[:, :, slices[k]]
-
-    with blas_threads(1):
-        for _ in range(steps + 1):
-            x = center + sc * z
-            if closed is not None:  # plain MLP: closed form (a ReLU net ascends its Softplus slopes)
-                real = closed(x if not relu else x.detach(), jac_cols)
-            else:
-                real = jacobians(fn, x if surrogate is None else x.detach(), block=jac_cols)
-            m_out = int(real.shape[1])
-            with torch.no_grad():
-                for k in range(nb):
-                    vals = operator_norm(cols(real.detach(), k), norm)
-                    j = int(torch.argmax(vals))
-                    if float(vals[j]) > best[k]:
-                        best[k], arg[k] = float(vals[j]), x[j].detach().clone()
-            if done == steps or (time_limit is not None and time.perf_counter() - t0 > time_limit):
-                break
-            if closed is not None:
-                jac = closed(x, jac_cols, beta=20.0) if relu else real
-            else:
-                jac = real if surrogate is None else jacobians(surrogate, x, block=jac_cols)
-            if not jac.requires_grad:  # the Jacobian is constant (an affine map): nothing to ascend
-                break
-            objective = torch.zeros((), dtype=torch.float64)
-            for k in range(nb):
-                jk = cols(jac[first[k]: first[k + 1]], k)
-                if norm == "l2" and min(jk.shape[1], jk.shape[2]) > 1:
-                    # ‖J‖₂ = max uᵀJv: its gradient is that of uᵀJv at the top singular pair (Danskin),
-                    # found by a few power steps warm-started from the last (no SVD to differentiate)
-                    with torch.no_grad():
-                        jd = jk.detach()
-                        v = v_top[k] if v_top[k] is not None else torch.ones(jd.shape[0], jd.shape[2], dtype=jd.dtype)
-                        for _ in range(4):
-                            u = torch.nn.functional.normalize(torch.bmm(jd, v[:, :, None])[:, :, 0], dim=1)
-                            v = torch.nn.functional.normalize(torch.bmm(jd.transpose(1, 2), u[:, :, None])[:, :, 0], dim=1)
-                        v_top[k] = v
-                    objective = objective + torch.einsum("bi,bij,bj->", u, jk, v)
-                elif norm == "linf" and m_out > 1:
-                    if rows[k] is None:  # each start ascends one row: the largest at its start, else in turn
-                        r = jk.detach().abs().sum(-1).argmax(-1)
-                        r[n_top[k]:] = torch.arange(len(r) - n_top[k]) % m_out
-                        rows[k] = r
-                    objective = objective + jk.abs().sum(-1).gather(1, rows[k][:, None]).sum()
-                else:
-                    objective = objective + operator_norm(jk, norm).sum()  # type: ignore[union-attr]
-            z.grad = None
-            (-objective).backward()
-            opt.step()
-            if lo is not None:
-                with torch.no_grad():
-                    z.copy_((torch.clamp(center + sc * z, lo, hi) - center) / sc)
-            done += 1
-    elapsed = (time.perf_counter() - t0) / nb
-    return {
-        name: LipschitzResult(
-            value=max(best[k], 0.0),
-            norm=norm,  # type: ignore[arg-type]
-            method="ascent",
-            status="computed",
-            kind="lower",
-            solve_time=elapsed,
-            block=name,
-            input_dim=n if idx[k] is None else int(idx[k].size),
-            output_dim=m_out,
-            details={"argmax": None if arg[k] is None else arg[k].numpy(), "starts": share[k], "steps": done,
-                     "shared_starts": int(sum(share))},
-        )
-        for k, name in enumerate(names)
-    }
+        search = _random_starts(n, share, scale, gen)
+    _clip_to_box(search, box, n)
+    m_out, done = _ascend(funcs, search, idx, share, norm, steps, lr, t0, time_limit)
+    elapsed = (time.perf_counter() - t0) / len(names)
+    return _ascent_results(names, idx, search, share, norm, (n, m_out), done, elapsed)
