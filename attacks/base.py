@@ -52,15 +52,18 @@ def check_eps(eps: float) -> float:
         ValueError: for a NaN, negative or infinite ε, or one that is not a number, saying what to pass.
     """
     if isinstance(eps, bool):
-        raise ValueError(f"eps (ε) must be a number, got {eps!r}; pass the perturbation budget, e.g. --eps 0.05")
+        raise ValueError(f"eps: ε must be a number, got {eps!r}; pass the perturbation budget, e.g. --eps 0.05")
     try:
         e = float(eps)
     except (TypeError, ValueError):
-        raise ValueError(f"eps (ε) must be a number, got {eps!r}; pass the perturbation budget, "
+        raise ValueError(f"eps: ε must be a number, got {eps!r}; pass the perturbation budget, "
                          "e.g. --eps 0.05") from None
-    if not math.isfinite(e) or e < 0:
-        raise ValueError(f"eps (ε) must be a finite number >= 0 (a norm bound on the perturbation), got {e}; "
-                         "pass e.g. --eps 0.05")
+    if math.isnan(e):
+        raise ValueError("eps: ε is NaN; pass the perturbation budget as a finite number ≥ 0, e.g. --eps 0.05")
+    if e < 0:
+        raise ValueError(f"eps: ε must be ≥ 0 (it is a norm bound on the perturbation), got {e}; e.g. --eps 0.05")
+    if math.isinf(e):
+        raise ValueError("eps: ε is infinite; pass a finite perturbation budget, e.g. --eps 0.05")
     return e
 
 
