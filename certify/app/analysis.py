@@ -40,6 +40,7 @@ from certify.bridge import bridged_certificate, collect_calibration, initial_sta
 from certify.certificate import CertificateConfig, certify_loop, check_target, eps_found, found_rise
 from certify.certificate import LoopCertificate
 from certify.certifier import CERTIFIERS, CertifiedRise, Certifier, LearnedSystem, TrivialCertifier, build_certifiers
+from certify.population import check_confidence, population_budget, population_statement, state_quantiles
 from certify.conformal import ConformalRadius, calibrate, one_step_errors
 from certify.sequence_attack import greedy_perturbations
 from certify.closed_loop import ClosedLoop
@@ -278,6 +279,9 @@ class _BoundRun:
     env_adversary: torch.nn.Module | None
     radius: ConformalRadius | None
     timings: dict[str, float]
+    target: float | None = None
+    confidence: float = 0.95
+    population: list[dict[str, Any]] = dataclasses.field(default_factory=list)
 
     @property
     def seeds(self) -> list[int]:
@@ -368,10 +372,36 @@ def _horizon_rows(run: _BoundRun, horizon: int) -> list[dict[str, Any]]:
                              **row.columns(answer, found), **by))
             if row.stop_at_cap is not None and row.stop_at_cap(answer, system.config.cap_fraction):
                 stopped[key] = threat.eps
+        if run.target is not None:
+            run.population.extend(_population_rows(run, threat, T, answers, found))
         if run.radius is not None:
             rows.append({**_bridged_row(run, threat, T, answers.get("propagation"), in_env, model_seen, cap,
                                         env_seen), **by})
     return rows
+
+
+def _population_rows(run: _BoundRun, threat: Threat, horizon: int, answers: dict[str, CertifiedRise | None],
+                     found: LoopCertificate) -> list[dict[str, Any]]:
+    """The statement over the initial-state distribution of every episodic certifier at one (ε, T): the share of
+    the ``episodes`` initial states whose certificate is ≤ the target C, its one-sided Clopper–Pearson lower
+    bound at ``confidence`` (:func:`certify.population.population_statement`), and the per-state quantiles and
+    values of the certificate and of the rise the sequence attack found.  A certifier not asked (``stop_at_cap``)
+    has the cap as its per-state certificate."""
+    if run.target is None:
+        raise ValueError("a population statement needs the target C; pass --target-cost")
+    caps = TrivialCertifier(run.system.loop, run.system.s0).cap(horizon).tolist()
+    found_per = found.found.tolist()
+    out = []
+    for key, answer in answers.items():
+        if answer is None:
+            per = caps
+        else:
+            per = list(answer.per_state) if answer.per_state is not None else [answer.rise] * len(caps)
+        statement = population_statement(per, run.target, run.confidence)
+        out.append({"method": key, "eps": threat.eps, "horizon": horizon, **statement.to_dict(),
+                    "quantiles": {"certified": state_quantiles(per), "found": state_quantiles(found_per)},
+                    "per_state": {"certified": per, "found": found_per}})
+    return out
 
 
 def _bridged_row(run: _BoundRun, threat: Threat, horizon: int, propagation: CertifiedRise | None,
@@ -404,7 +434,8 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
                  seed: int = 0, models: str | Path | None = None, steps: int = 10, kappa: float = 0.25,
                  constants: tuple[SystemConstants, np.ndarray] | None = None,
                  upper_bound: str = DEFAULT_UPPER_BOUND, strict_sdp: bool = False, config: CertificateConfig | None = None,
-                 bridge_alpha: float | None = None, calibration_episodes: int = 10) -> dict[str, Any]:
+                 bridge_alpha: float | None = None, calibration_episodes: int = 10, target: float | None = None,
+                 confidence: float = 0.95) -> dict[str, Any]:
     """``certify bound``: every certificate of the cost rise, per ε and horizon, beside the worst case found.
 
     The methods (the ``method`` of each entry of ``certificates``) are the rows of
@@ -418,6 +449,8 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
 
     With ``bridge_alpha``: the conformal radius of f̂'s one-step error at that miscoverage, from
     ``calibration_episodes`` held-out clean episodes, and ``propagation_bridged`` rows (:func:`_bridged_row`).
+    With ``target`` C: ``population``, one statement over the initial-state distribution per episodic
+    (method, ε, T) at ``confidence`` (:func:`_population_rows`).
     """
     config = config if config is not None else CertificateConfig(seed=seed)
     spec = envs.get_spec(env)
@@ -439,7 +472,8 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
                     if "adversary_gt" in store.available_roles(spec.name, root) else None,
                     _bridge_radius(spec, loop, bridge_alpha, calibration_episodes, max(horizons)),
                     {"constants": t_consts, "one_step_attack": 0.0, "algorithm1": 0.0, "certifiers": 0.0,
-                     "sequence_attack": 0.0, "env_replay": 0.0, "bridge": 0.0})
+                     "sequence_attack": 0.0, "env_replay": 0.0, "bridge": 0.0},
+                    None if target is None else check_target(target), check_confidence(confidence))
     bar = progress.bar(1 + len(horizons), unit="stage", desc="bound")
     certificates = _one_step_rows(run, torch.as_tensor(x, dtype=torch.float32))
     for T in horizons:
@@ -452,20 +486,25 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
         "constants": consts.to_dict(), "constants_time_s": t_consts, "timings_s": run.timings,
         "constant_violations": consts.violations(), "config": config.to_dict(),
         "bridge": None if run.radius is None else run.radius.to_dict(), "certificates": certificates,
+        **({} if run.target is None else {"population": run.population}),
     }
 
 
 def budget_report(env: str, target: float, horizon: int = 20, models: str | Path | None = None, seed: int = 0,
                   upper_bound: str = DEFAULT_UPPER_BOUND, strict_sdp: bool = False, episodes: int = 8,
                   verify: bool = False,
-                  config: CertificateConfig | None = None, steps: int = 10, kappa: float = 0.25) -> dict[str, Any]:
+                  config: CertificateConfig | None = None, steps: int = 10, kappa: float = 0.25,
+                  quantile: float | None = None, confidence: float = 0.95) -> dict[str, Any]:
     """``certify budget``: ε*(C), the largest budget each certificate guarantees keeps the rise ≤ C.
 
     Every ``budget`` row of :data:`certify.certifier.CERTIFIERS` is asked for its budget
     (:meth:`certify.certifier.Certifier.budget`): ``propagation`` by bisection on the closed-loop certificate
     (:func:`certify.certificate.eps_star`), for every one of ``episodes`` initial states; the Lemma 3 rows: C / K
     in closed form (``slopes``); ``trivial``: ∞ if C is at least every state's cap, else 0.  A row whose answer
-    carries a search records it as ``<name>_search``.  With ``verify``: :func:`_verify_budgets`.
+    carries a search records it as ``<name>_search``.  With ``verify``: :func:`_verify_budgets`.  With
+    ``quantile`` q: ``population_budget``, per row the largest ε at which the one-sided Clopper–Pearson lower
+    bound (at ``confidence``) of the share of initial states certified ≤ C stays ≥ q
+    (:func:`certify.population.population_budget`, from the row's ε*).
     """
     config = config if config is not None else CertificateConfig(seed=seed)
     spec = envs.get_spec(env)
@@ -477,9 +516,9 @@ def budget_report(env: str, target: float, horizon: int = 20, models: str | Path
     system = LearnedSystem(ClosedLoop.from_models(expert, dyn, psi),
                            initial_states(spec.name, range(seed, seed + episodes)), consts, config)
     rows = {key: row for key, row in CERTIFIERS.items() if row.budget}
+    certifiers = build_certifiers(system, rows)
     answers = {k: c.budget(target, horizon)
-               for k, c in progress.bar(list(build_certifiers(system, rows).items()), unit="certificate",
-                                        desc="budget")}
+               for k, c in progress.bar(list(certifiers.items()), unit="certificate", desc="budget")}
     star = {k: a.eps_star for k, a in answers.items()}
     out: dict[str, Any] = {
         "env": spec.name, "target_increase": target, "horizon": horizon, "episodes": episodes,
@@ -489,9 +528,20 @@ def budget_report(env: str, target: float, horizon: int = 20, models: str | Path
         "slopes": {k: a.details["slope"] for k, a in answers.items() if "slope" in a.details},
         **{f"{k}_search": a.details["search"] for k, a in answers.items() if "search" in a.details},
     }
+    if quantile is not None:
+        out["population_budget"] = {k: _finite(population_budget(c, target, horizon, quantile, confidence, episodes,
+                                                                 answers[k].eps_star, rel_tol=config.rel_tol))
+                                    for k, c in certifiers.items()}
     if verify:
         out.update(_verify_budgets(spec, system, star, target, horizon, models, seed, steps, kappa))
     return out
+
+
+def _finite(search: dict[str, Any]) -> dict[str, Any]:
+    """A population budget for JSON: an infinite ``eps`` as ``None`` with ``eps_infinite``."""
+    return {**search, "eps": None if math.isinf(search["eps"]) else search["eps"],
+            "eps_infinite": math.isinf(search["eps"]), "bracket": [None if math.isinf(b) else b
+                                                                   for b in search.get("bracket", [])]}
 
 
 def _verify_budgets(spec: envs.EnvSpec, system: LearnedSystem, star: dict[str, float], target: float, horizon: int,

@@ -791,6 +791,13 @@ def _yes(x: bool | None) -> str:
     return "-" if x is None else ("yes" if x else "NO")
 
 
+def _confidence_option(func: Callable[..., Any]) -> Callable[..., Any]:
+    return click.option("--confidence", type=float, default=0.95, show_default=True,
+                        callback=validate.finite_float(0.0, 1.0, low_open=True, high_open=True, example="0.95"),
+                        help="Confidence 1 − β of the one-sided Clopper–Pearson lower bound of the share of "
+                             "initial states certified ≤ C (independent reset draws).")(func)
+
+
 def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
     func = click.option("--alpha-steps", type=click.IntRange(min=0), default=0, show_default=True,
                         help="Optimisation steps of the objective's relaxation slopes (α-CROWN; measured to pay "
@@ -817,12 +824,17 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
               help="Once the propagation is at or above this fraction of the trivial cap for every state, larger "
                    "ε of that horizon are not propagated (their certificate is the cap); 1: propagate until it "
                    "reaches the cap.")
+@click.option("--target-cost", type=float, default=None,
+              callback=validate.finite_float(0.0, low_open=True, example="0.8"),
+              help="Target rise C > 0: per ε and T, the share of the initial states certified ≤ C and its lower "
+                   "bound over the env's initial-state distribution (at --confidence).")
+@_confidence_option
 @_certificate_options
 @_certified_constants_options
 @_common
 def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[int, ...] | None, episodes: int,
-                  plot_path: str | None, bridge_alpha: float | None, cap_fraction: float, alpha_steps: int,
-                  upper_bound: str, strict_sdp: bool, seed: int,
+                  plot_path: str | None, bridge_alpha: float | None, cap_fraction: float, target_cost: float | None,
+                  confidence: float, alpha_steps: int, upper_bound: str, strict_sdp: bool, seed: int,
                   models: str | None, as_json: bool) -> None:
     """Certificates of the episodic cost rise, per ε and T, beside the worst rise found (on f̂ and in the env)."""
     validate.check_horizons(env, horizons)
@@ -834,7 +846,7 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
     horizons = horizons or (_default_horizon(env),)
     config = CertificateConfig(alpha_steps=alpha_steps, seed=seed, cap_fraction=cap_fraction)
     r = bound_report(env, eps_list, horizons, episodes, seed, models, upper_bound=upper_bound, strict_sdp=strict_sdp,
-                     config=config, bridge_alpha=bridge_alpha)
+                     config=config, bridge_alpha=bridge_alpha, target=target_cost, confidence=confidence)
     if plot_path is not None:
         plot_certificates(r, plot_path)
     if as_json:
@@ -862,8 +874,25 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
                      _yes(x.get("held_env")), _num(x["certified_over_observed"]), note])
     click.echo(format_table(["ε", "T", "certificate", "certified rise", "found (f̂)", "held (f̂)", "found (env)",
                              "held (env)", "certified/found", "note"], rows))
+    if "population" in r:
+        _echo_population(r["population"])
     if plot_path is not None:
         click.echo(f"wrote {plot_path}")
+
+
+def _echo_population(population: list[dict[str, Any]]) -> None:
+    """The statements over the initial-state distribution of ``certify bound --target-cost``, as a table."""
+    if not population:
+        return
+    first = population[0]
+    click.echo(f"over the initial-state distribution ({first['states']} independent reset draws): the share "
+               f"certified ≤ C = {first['target']:g} and its lower bound at confidence {first['confidence']:g}")
+    click.echo(format_table(
+        ["ε", "T", "certificate", "certified share", "lower bound", "certified median / max", "found median / max"],
+        [[f"{p['eps']:g}", str(p["horizon"]), p["method"], f"{p['certified_states']}/{p['states']}",
+          f"{p['share_lower_bound']:.3f}", f"{_num(p['quantiles']['certified']['0.5'])} / "
+          f"{_num(p['quantiles']['certified']['1'])}",
+          f"{_num(p['quantiles']['found']['0.5'])} / {_num(p['quantiles']['found']['1'])}"] for p in population]))
 
 
 @cli.command("budget")
@@ -876,20 +905,25 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
 @click.option("--verify", is_flag=True,
               help="Attack at ε*/2, ε*, 2ε* and find ε_found(C), the least ε at which the sequence attack reaches C.")
 @click.option("--episodes", type=int, default=8, show_default=True, callback=validate.positive_int)
+@click.option("--quantile", type=float, default=None,
+              callback=validate.finite_float(0.0, 1.0, low_open=True, high_open=True, example="0.9"),
+              help="Also the budget at which the lower bound of the share of initial states certified ≤ C stays "
+                   "≥ q (at --confidence, over the env's initial-state distribution).")
+@_confidence_option
 @_plot_option("the certified rise against ε with the target C and each ε* marked")
 @_certificate_options
 @_certified_constants_options
 @_common
-def budget_command(env: str, target_cost: float, horizon: int | None, verify: bool, episodes: int, plot_path: str | None,
-                   alpha_steps: int, upper_bound: str, strict_sdp: bool, seed: int, models: str | None,
-                   as_json: bool) -> None:
+def budget_command(env: str, target_cost: float, horizon: int | None, verify: bool, episodes: int,
+                   quantile: float | None, confidence: float, plot_path: str | None, alpha_steps: int,
+                   upper_bound: str, strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
     """ε*(C) from each certificate: below ε* the rise of the episodic ψ-cost stays ≤ C."""
     validate.check_horizons(env, horizon)
     _preload(env, models, _CERTIFIED_ROLES)
     horizon = horizon or _default_horizon(env)
     config = CertificateConfig(alpha_steps=alpha_steps, seed=seed)
     r = budget_report(env, target_cost, horizon, models, seed, upper_bound=upper_bound, strict_sdp=strict_sdp,
-                      episodes=episodes, verify=verify, config=config)
+                      episodes=episodes, verify=verify, config=config, quantile=quantile, confidence=confidence)
     if plot_path is not None:
         plot_budget(r, plot_path)
     if as_json:
@@ -908,6 +942,10 @@ def budget_command(env: str, target_cost: float, horizon: int | None, verify: bo
                 click.echo(f"   ε={v['eps']:.4g}: rise found on f̂ {v['rise_model']:.4g} "
                            f"({'≤' if v['under_target_model'] else '>'} C), in the env {v['rise_env']:.4g} "
                            f"({'≤' if v['under_target_env'] else '>'} C)")
+    for key, pb in r.get("population_budget", {}).items():
+        shown = "∞" if pb["eps_infinite"] else (f"≥ {pb['eps']:.4g}" if pb.get("reached_eps_max") else f"{pb['eps']:.4g}")
+        click.echo(f"{key}: share of initial states certified ≤ C stays ≥ {pb['quantile']:g} (confidence "
+                   f"{pb['confidence']:g}) up to ε = {shown}" + (f" ({pb['reason']})" if "reason" in pb else ""))
     if verify:
         ef = r["eps_found"]
         click.echo(f"ε_found(C) = {'∞ (never reached)' if ef is None else f'{ef:.4g}'}: the least ε at which the "

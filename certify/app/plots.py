@@ -87,9 +87,12 @@ def plot_certificates(report: dict[str, Any], path: str | os.PathLike[str]) -> P
     against ε.
 
     One panel per horizon of ``report`` (the output of :func:`certify.app.analysis.bound_report`), log-log axes;
-    non-positive or infinite values are left out (a log axis cannot show them).
+    non-positive or infinite values are left out (a log axis cannot show them).  With a ``population`` (``certify
+    bound --target-cost``), one more panel per horizon: the CDF across the initial states of the propagation's
+    certificate and of the rise found (:func:`_draw_population`).
     """
     horizons = report["horizons"]
+    population = report.get("population")
     style = {key: (*row.style, row.label) for key, row in CERTIFIERS.items() if not row.one_step}
 
     def draw(_fig: Any, axes: list[Any]) -> None:
@@ -112,8 +115,32 @@ def plot_certificates(report: dict[str, Any], path: str | os.PathLike[str]) -> P
             ax.set_xlabel("ε (ℓ∞ per step)")
             ax.set_ylabel("rise of Σψ")
         axes[0].legend(fontsize=7, loc="lower right")
+        if population:
+            for ax, T in zip(axes[len(horizons):], horizons):
+                _draw_population(ax, [p for p in population if p["horizon"] == T], f"{report['env']}, T = {T}")
 
-    return _draw(path, len(horizons), draw, width=4.2)
+    return _draw(path, len(horizons) * (2 if population else 1), draw, width=4.2)
+
+
+def _draw_population(ax: Any, entries: list[dict[str, Any]], title: str, method: str = "propagation") -> None:
+    """The empirical CDF across initial states of ``method``'s certificate (solid) and of the rise found
+    (dashed), one colour per ε, with the target C as a vertical line."""
+    rows = [p for p in entries if p["method"] == method]
+    for i, p in enumerate(rows):
+        for key, ls in (("certified", "-"), ("found", "--")):
+            v = np.sort([x for x in p["per_state"][key] if _positive(x)])  # a rise ≤ 0 sits left of the axis
+            n, below = len(p["per_state"][key]), len(p["per_state"][key]) - v.size
+            if v.size:
+                ax.step(np.r_[v[0], v], (below + np.arange(v.size + 1)) / n, ls, where="post", color=f"C{i}",
+                        label=f"{key}, ε = {p['eps']:g}")
+    if rows:
+        ax.axvline(rows[0]["target"], color="k", ls=":", lw=1, label=f"C = {rows[0]['target']:g}")
+    ax.set_xscale("log")
+    ax.set_ylim(0, 1.02)
+    ax.set_title(f"{title}: across initial states")
+    ax.set_xlabel("rise of Σψ")
+    ax.set_ylabel("share of initial states ≤ x")
+    ax.legend(fontsize=7, loc="upper left")
 
 
 # -- certify budget --------------------------------------------------------------------------------------------
