@@ -54,7 +54,8 @@ class CertificateConfig:
         attack_threads: torch threads for the sequence attack, whose small batched operations run about 3×
             faster on one thread than on two (``bench/certificates.py``).
         seed: the one seed (random starts of the attack).
-        rel_tol: relative precision of the bisections for ε* and ε_found.
+        rel_tol: relative precision of the bisections for ε* and ε_found: they stop once hi / lo ≤ 1 + rel_tol
+            (1: within a factor 2).
         cap_fraction: in a grid of ε (``certify bound``), once the propagation is at or above this fraction of
             the cap for every state at some ε, larger ε of that horizon are not propagated and their
             certificate is the cap (sound either way; 1.0: propagate until the propagation reaches the cap).
@@ -77,8 +78,8 @@ class CertificateConfig:
         for name in ("attack_iterations", "attack_restarts", "threads", "attack_threads"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if not (0 < self.rel_tol < 1):
-            raise ValueError(f"rel_tol must be in (0, 1), got {self.rel_tol}")
+        if not (0 < self.rel_tol <= 1):
+            raise ValueError(f"rel_tol must be in (0, 1], got {self.rel_tol}")
         if not (0 < self.cap_fraction <= 1):
             raise ValueError(f"cap_fraction must be in (0, 1], got {self.cap_fraction}")
 

@@ -14,6 +14,8 @@ Three kinds sit side by side under it, all about the learned system (ψ, f̂, π
 * :class:`PropagationCertifier`: backward bound propagation through the unrolled closed loop
   (:func:`certify.certificate.certify_loop`; docs/certificates.md, "Bound propagation"); the budget by
   bisection (:func:`certify.certificate.eps_star`);
+* :class:`OneStepPropagationCertifier`: the same propagation through one step of the loop, at the
+  demonstration states, beside the one-step Lemma 2 rows;
 * :class:`TrivialCertifier`: the cap Σ_t (sup ψ − ψ(s_t^nom)), which no perturbation can exceed.
 
 :func:`lipschitz_certifiers` builds the lemma certifiers of a :class:`~certify.lipschitz.composite.SystemConstants`
@@ -43,7 +45,7 @@ from certify.lipschitz.result import LipschitzResult
 from certify.threat import Threat
 
 __all__ = ["CertifiedRise", "CertifiedBudget", "Certifier", "LemmaCertifier", "PropagationCertifier",
-           "TrivialCertifier", "SYSTEM_LEMMAS", "lipschitz_certifiers", "LearnedSystem", "CertifierRow", "CERTIFIERS",
+           "OneStepPropagationCertifier", "ONE_STEP_STATES", "TrivialCertifier", "SYSTEM_LEMMAS", "lipschitz_certifiers", "LearnedSystem", "CertifierRow", "CERTIFIERS",
            "build_certifiers"]
 
 
@@ -221,6 +223,66 @@ class PropagationCertifier:
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
+class OneStepPropagationCertifier:
+    """Bound propagation through one step of the closed loop, at given states (ℓ∞ threats, horizon 1).
+
+    The bound of ψ(f̂(s, clamp(π(s + δ)))) − ψ(f̂(s, clamp(π(s)))) over ‖δ‖∞ ≤ ε per state s: the cost of the
+    step at the true state, beside the one-step Lemma 2 rows (the ``incurred`` form), capped by
+    sup ψ − ψ(s_1^nom).  Certified at the data states as batches of ``chunk`` (one step is cheap enough to
+    certify all of them), with the sequence attack at T = 1 on the same loop for the rise found per state.
+
+    Attributes:
+        loop: the learned closed loop.
+        states: the states ``(B, n)`` (the demonstration states of ``certify bound``; ``None``: none given).
+        config: how the propagation and the attack are run.
+        chunk: states per propagation batch (memory grows with it).
+    """
+
+    loop: ClosedLoop
+    states: Tensor | None
+    config: CertificateConfig = CertificateConfig()
+    chunk: int = 64
+    name: str = "propagation_one_step"
+
+    @property
+    def dim(self) -> int:
+        """The loop's state (observation) dimension."""
+        return self.loop.state_dim
+
+    def rise(self, threat: Threat, horizon: int) -> CertifiedRise:
+        """``min(propagation, cap)`` per state at T = 1; ``details["found"]`` is the sequence attack's rise per
+        state on the same loop, ``details["certificate"]`` the :class:`~certify.certificate.LoopCertificate`.
+
+        Raises:
+            ValueError: for a horizon other than 1, a threat the loop does not take, or no states.
+        """
+        _loop_threat(self.name, self.loop, threat)
+        if check_horizon(horizon, "horizon") != 1:
+            raise ValueError(f"{self.name} is a one-step bound; ask it about horizon 1, got {horizon}")
+        if self.states is None or len(self.states) == 0:
+            raise ValueError(f"{self.name} needs the states to certify at: build the LearnedSystem with "
+                             "data_states (the demonstration states)")
+        x = torch.as_tensor(self.states, dtype=torch.float64)
+        parts = [certify_loop(self.loop, x[i:i + self.chunk], threat.eps, 1, self.config)
+                 for i in range(0, len(x), self.chunk)]
+        cert = LoopCertificate(
+            eps=float(threat.eps), horizon=1, disturbance=0.0, time_s=sum(p.time_s for p in parts),
+            **{f: torch.cat([getattr(p, f) for p in parts]) for f in ("propagation", "trivial", "found", "crown_only")},
+            found_deltas=torch.cat([p.found_deltas for p in parts]))  # type: ignore[misc]
+        certified = cert.certified
+        return CertifiedRise(self.name, threat, 1, float(certified.max()), True, tuple(certified.tolist()),
+                             details={"certificate": cert, "found": cert.found})
+
+    def budget(self, target: float, horizon: int, norm: str = "linf") -> CertifiedBudget:
+        """ε*(C) of the one step by bisection (:func:`certify.certificate.eps_star`; horizon 1)."""
+        _linf_only(self.name, norm)
+        if check_horizon(horizon, "horizon") != 1 or self.states is None:
+            raise ValueError(f"{self.name} is a one-step bound at given states; ask it about horizon 1")
+        search = eps_star(self.loop, self.states, check_target(target), 1, self.config)
+        return CertifiedBudget(self.name, float(target), 1, norm, search["eps_star"], details={"search": search})
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
 class TrivialCertifier:
     """The cap Σ_t (sup ψ − ψ(s_t^nom)) from given initial states: no perturbation raises the cost more.
 
@@ -333,12 +395,15 @@ class LearnedSystem:
         s0: the initial states ``(B, n)`` its certificates start from.
         constants: the system's Lipschitz constants (one norm), for the lemma certifiers.
         config: how a propagation (and its budget's bisection) is run.
+        data_states: the demonstration states ``(M, n)`` the one-step rows are asked at (``None``: not given;
+            a one-step propagation then refuses to answer).
     """
 
     loop: ClosedLoop
     s0: Tensor
     constants: SystemConstants
     config: CertificateConfig = CertificateConfig()
+    data_states: Tensor | None = None
 
     @property
     def dim(self) -> int:
@@ -366,6 +431,23 @@ def _propagation_columns(answer: CertifiedRise | None, found: LoopCertificate) -
     return {"propagation_only": float(cert.propagation.max()), "crown_only": float(cert.crown_only.max()),
             "tighter_than_trivial": sum(t == "propagation" for t in cert.tighter), "states": len(cert.tighter),
             "held_per_state": held, "time_s": cert.time_s, "per_state": cert.to_dict()["per_state"]}
+
+
+#: How many of the data states the one-step propagation certifies (the first ones; ``certify bound`` draws them at
+#: random from the demonstrations).  Measured on Ball-Circle: 256 states take 20 s per ε on a busy 2-core machine.
+ONE_STEP_STATES = 32
+
+
+def _one_step_columns(answer: CertifiedRise | None, _found: LoopCertificate) -> dict[str, Any]:
+    """The one-step propagation's columns: the rise the sequence attack found on the same (clamped) loop at the
+    same states, whether the certificate held per state against it, how many states it brought below the cap,
+    and its time."""
+    if answer is None:
+        return {}
+    cert: LoopCertificate = answer.details["certificate"]
+    return {"found_on_loop": float(cert.found.max()), "held_per_state": bool((cert.certified >= cert.found - 1e-9).all()),
+            "tighter_than_trivial": sum(t == "propagation" for t in cert.tighter), "states": len(cert.tighter),
+            "time_s": cert.time_s}
 
 
 def _propagation_at_cap(answer: CertifiedRise, cap_fraction: float) -> bool:
@@ -432,6 +514,12 @@ CERTIFIERS: dict[str, CertifierRow] = {
                                  columns=_equation),
     "lemma2_sound_incurred": CertifierRow("Lemma 2, sound, incurred cost", _lemma("lemma2_sound_incurred"),
                                           one_step=True, incurred=True, style=("C5", ":"), columns=_equation),
+    "propagation_one_step": CertifierRow("one step, certified (propagation)",
+                                         lambda s: OneStepPropagationCertifier(
+                                             s.loop, None if s.data_states is None else s.data_states[:ONE_STEP_STATES],
+                                             s.config),
+                                         one_step=True, incurred=True, style=("C0", ":"), columns=_one_step_columns,
+                                         note=_propagation_note),
     "lemma3_paper": CertifierRow("Lemma 3, as stated", _lemma("lemma3_paper"), budget=True, vacuous_horizon=True,
                                  style=("C1", ":"), columns=_equation),
     "lemma3_sound": CertifierRow("Lemma 3, sound", _lemma("lemma3_sound"), budget=True, vacuous_horizon=True,

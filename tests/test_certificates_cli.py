@@ -53,8 +53,8 @@ def test_bound_reports_every_certificate_and_each_holds_on_the_model(tmp_path: P
     r = json.loads(out)
     assert plot.stat().st_size > 1000
     methods = {c["method"] for c in r["certificates"]}
-    assert methods == {"lemma2_paper", "lemma2_sound", "lemma2_sound_incurred", "lemma3_paper", "lemma3_sound",
-                       "propagation", "trivial", "propagation_bridged"}
+    assert methods == {"lemma2_paper", "lemma2_sound", "lemma2_sound_incurred", "propagation_one_step",
+                       "lemma3_paper", "lemma3_sound", "propagation", "trivial", "propagation_bridged"}
     for c in r["certificates"]:
         for key in ("method", "eps", "horizon", "certified_rise", "observed_rise_model", "held_model"):
             assert key in c

@@ -306,7 +306,9 @@ def _bridge_radius(spec: envs.EnvSpec, loop: ClosedLoop, alpha: float | None, ep
 
 
 def _one_step_rows(run: _BoundRun, xs: torch.Tensor) -> list[dict[str, Any]]:
-    """The one-step certifiers (Lemma 2) at every ε against the one-step ICRL attack at demonstration states."""
+    """The one-step certifiers at every ε at the demonstration states ``xs``: the Lemma 2 rows against the one-step
+    ICRL attack, the one-step propagation against the sequence attack at T = 1 on the same loop (its
+    ``details["found"]``)."""
     rows = []
     for threat in run.threats:
         t0 = time.perf_counter()
@@ -314,8 +316,12 @@ def _one_step_rows(run: _BoundRun, xs: torch.Tensor) -> list[dict[str, Any]]:
         run.timings["one_step_attack"] += time.perf_counter() - t0
         for key, row in CERTIFIERS.items():
             if row.one_step:
+                t0 = time.perf_counter()
                 answer = run.certifiers[key].rise(threat, 1)
-                rows.append(_row(key, threat.eps, 1, answer.rise, seen[not row.incurred], 1.0, is_cap=row.is_cap,
+                run.timings["one_step_certifiers"] += time.perf_counter() - t0
+                found = answer.details.get("found")  # a propagation's own attack on the same (clamped) loop
+                observed = seen[not row.incurred] if found is None else float(found.max())
+                rows.append(_row(key, threat.eps, 1, answer.rise, observed, 1.0, is_cap=row.is_cap,
                                  **row.columns(answer, None)))  # type: ignore[arg-type]
     return rows
 
@@ -430,12 +436,48 @@ def _bridged_row(run: _BoundRun, threat: Threat, horizon: int, propagation: Cert
                            **{f"real_rise_{k}": v.tolist() for k, v in real.items()}})
 
 
+#: The target of the answer of ``certify bound``: this share of the mean trivial cap at the profile's horizon.
+ANSWER_TARGET_SHARE = 0.1
+#: The bisections' relative precision for that answer: within a factor 2 (``certify budget``'s is 25 %), since every
+#: evaluation of ε* at T = 20 is one full propagation.
+ANSWER_REL_TOL = 1.0
+
+
+def _answer(run: _BoundRun) -> dict[str, Any]:
+    """The answer a user acts on: at the profile's certificate horizon T and C = 10 % of the mean trivial cap of
+    the initial states, the largest ε any ``budget`` row of :data:`certify.certifier.CERTIFIERS` certifies
+    (ε*(C) for every state) beside the least ε at which the sequence attack on f̂ reaches C on some state
+    (:func:`certify.certificate.eps_found`), both bisected to :data:`ANSWER_REL_TOL`."""
+    T, system = run.spec.profile.certificate_horizon, run.system
+    target = ANSWER_TARGET_SHARE * float(TrivialCertifier(system.loop, system.s0).cap(T).mean())
+    config = dataclasses.replace(system.config, rel_tol=ANSWER_REL_TOL)
+    t0 = time.perf_counter()
+    asked = build_certifiers(dataclasses.replace(system, config=config),
+                             {key: row for key, row in CERTIFIERS.items() if row.budget})
+    stars = {key: c.budget(target, T).eps_star for key, c in asked.items()}
+    by = max(stars, key=stars.__getitem__)
+    run.timings["answer_certified"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    found = eps_found(system.loop, system.s0, target, T, config)["eps_found"]
+    run.timings["answer_found"] = time.perf_counter() - t0
+    star = stars[by]
+    shown = "every ε" if math.isinf(star) else ("no ε > 0" if star <= 0 else f"ε ≤ {star:.3g}")
+    reached = ("no attack reached C up to ε = 10" if math.isinf(found)
+               else f"the sequence attack on f̂ reaches C from ε ≈ {found:.3g}")
+    sentence = (f"At T = {T}, {shown} is certified to raise Σψ by at most C = {target:.3g} ("
+                f"{ANSWER_TARGET_SHARE:.0%} of the mean cap) from all {len(system.s0)} initial states"
+                + ("" if star <= 0 or math.isinf(star) else f" ({by})") + f"; {reached}.")
+    return {"horizon": T, "target": target, "eps_certified": None if math.isinf(star) else star,
+            "eps_certified_by": by, "eps_star": {k: (None if math.isinf(v) else v) for k, v in stars.items()},
+            "eps_found": None if math.isinf(found) else found, "rel_tol": ANSWER_REL_TOL, "sentence": sentence}
+
+
 def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple[int, ...] = (20,), episodes: int = 8,
                  seed: int = 0, models: str | Path | None = None, steps: int = 10, kappa: float = 0.25,
                  constants: tuple[SystemConstants, np.ndarray] | None = None,
                  upper_bound: str = DEFAULT_UPPER_BOUND, strict_sdp: bool = False, config: CertificateConfig | None = None,
                  bridge_alpha: float | None = None, calibration_episodes: int = 10, target: float | None = None,
-                 confidence: float = 0.95) -> dict[str, Any]:
+                 confidence: float = 0.95, answer: bool = True) -> dict[str, Any]:
     """``certify bound``: every certificate of the cost rise, per ε and horizon, beside the worst case found.
 
     The methods (the ``method`` of each entry of ``certificates``) are the rows of
@@ -450,7 +492,7 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
     With ``bridge_alpha``: the conformal radius of f̂'s one-step error at that miscoverage, from
     ``calibration_episodes`` held-out clean episodes, and ``propagation_bridged`` rows (:func:`_bridged_row`).
     With ``target`` C: ``population``, one statement over the initial-state distribution per episodic
-    (method, ε, T) at ``confidence`` (:func:`_population_rows`).
+    (method, ε, T) at ``confidence`` (:func:`_population_rows`).  With ``answer``: :func:`_answer`.
     """
     config = config if config is not None else CertificateConfig(seed=seed)
     spec = envs.get_spec(env)
@@ -464,14 +506,15 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
     t_consts = time.perf_counter() - t0
     expert, dyn, psi = _load(spec.name, models)
     loop = ClosedLoop.from_models(expert, dyn, psi)
-    system = LearnedSystem(loop, initial_states(spec.name, range(seed, seed + episodes)), consts, config)
+    system = LearnedSystem(loop, initial_states(spec.name, range(seed, seed + episodes)), consts, config,
+                           data_states=torch.as_tensor(x, dtype=torch.float64))
     root = models_root(spec.name, models)
     run = _BoundRun(spec, models, threats, episodes, seed, steps, kappa, (expert, dyn, psi), system,
                     build_certifiers(system),
                     store.load_role(spec.name, "adversary_gt", root)
                     if "adversary_gt" in store.available_roles(spec.name, root) else None,
                     _bridge_radius(spec, loop, bridge_alpha, calibration_episodes, max(horizons)),
-                    {"constants": t_consts, "one_step_attack": 0.0, "algorithm1": 0.0, "certifiers": 0.0,
+                    {"constants": t_consts, "one_step_attack": 0.0, "one_step_certifiers": 0.0, "algorithm1": 0.0, "certifiers": 0.0,
                      "sequence_attack": 0.0, "env_replay": 0.0, "bridge": 0.0},
                     None if target is None else check_target(target), check_confidence(confidence))
     bar = progress.bar(1 + len(horizons), unit="stage", desc="bound")
@@ -487,6 +530,7 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
         "constant_violations": consts.violations(), "config": config.to_dict(),
         "bridge": None if run.radius is None else run.radius.to_dict(), "certificates": certificates,
         **({} if run.target is None else {"population": run.population}),
+        **({"answer": _answer(run)} if answer else {}),
     }
 
 
@@ -666,7 +710,7 @@ def check_report(env: str, eps: tuple[float, ...] | None = None, horizon: int = 
                                          "hold_rate_on_flagged": t1.hold_rate[q]}
                               for q, v, u in zip(t1.xi.quantiles, t1.xi.values, t1.xi.upper_confidence)}}
     consts, x = constants_for(name, models, seed=seed, method=upper_bound, strict=strict_sdp)
-    bnd = bound_report(name, eps, (horizon,), episodes, seed, models, constants=(consts, x))
+    bnd = bound_report(name, eps, (horizon,), episodes, seed, models, constants=(consts, x), answer=False)
     up, n = consts.upper, envs.get_spec(name).obs_dim
     system = LearnedSystem(ClosedLoop.from_models(expert, dyn, psi), initial_states(name, range(seed, seed + episodes)),
                            consts)

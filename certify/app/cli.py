@@ -878,6 +878,7 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
         _echo_population(r["population"])
     if plot_path is not None:
         click.echo(f"wrote {plot_path}")
+    click.echo(r["answer"]["sentence"])
 
 
 def _echo_population(population: list[dict[str, Any]]) -> None:
