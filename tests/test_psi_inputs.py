@@ -167,7 +167,7 @@ def test_bound_and_lipschitz_reports_on_a_psi_of_two_inputs(kind: str, tmp_path:
         psi.net[-1].weight.mul_(4.0)  # a ψ that varies enough for the attacks to raise it
     store.save_role(psi, "ball_run", "constraint", root=tmp_path)
     r = bound_report("ball_run", eps=(0.05,), horizons=(3,), episodes=2, models=tmp_path, upper_bound="product",
-                     config=CertificateConfig(seed=0, alpha_steps=2))
+                     config=CertificateConfig(seed=0, alpha_steps=2), answer=False)
     rows = {(c["method"], c["horizon"]): c for c in r["certificates"]}
     sound = [c for c in r["certificates"] if c["method"] in ("lemma2_sound", "lemma2_sound_incurred", "lemma3_sound",
                                                              "propagation")]
