@@ -48,7 +48,7 @@ def test_bad_input_is_one_line_exit_2_and_nothing_written(args: list[str], tmp_p
 def test_bound_reports_every_certificate_and_each_holds_on_the_model(tmp_path: Path) -> None:
     plot = tmp_path / "bound.png"
     code, out, err = _run(["bound", *TINY, "--eps", "0.001,0.01", "--horizon", "1,3", "--plot", str(plot),
-                           "--bridge-alpha", "0.2", "--json"])
+                           "--bridge-alpha", "0.2", "--no-answer", "--json"])
     assert code == 0, err
     r = json.loads(out)
     assert plot.stat().st_size > 1000

@@ -106,3 +106,5 @@ def test_bound_text_ends_with_the_answer(short_profile: int) -> None:
                                                                   or "no attack reached C" in last)
     r = json.loads(CliRunner().invoke(cli, [*args, "--json"]).stdout)
     assert r["answer"]["sentence"] == last
+    quiet = CliRunner().invoke(cli, [*args, "--no-answer"])
+    assert quiet.exit_code == 0 and not quiet.stdout.strip().splitlines()[-1].startswith("At T =")

@@ -137,7 +137,7 @@ def _run(args: list[str]) -> dict:
 @pytest.mark.slow
 def test_bound_states_the_share_over_the_initial_distribution() -> None:
     r = _run(["bound", *TINY, "--eps", "0.001,0.01", "--horizon", "2", "--target-cost", "0.003",
-              "--confidence", "0.9", "--json"])
+              "--confidence", "0.9", "--no-answer", "--json"])
     pop = r["population"]
     episodic = {c["method"] for c in r["certificates"] if c["horizon"] == 2}
     assert {(p["method"], p["eps"]) for p in pop} == {(m, e) for m in episodic for e in (0.001, 0.01)}

@@ -829,12 +829,15 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
               help="Target rise C > 0: per ε and T, the share of the initial states certified ≤ C and its lower "
                    "bound over the env's initial-state distribution (at --confidence).")
 @_confidence_option
+@click.option("--answer/--no-answer", "answer", default=True, show_default=True,
+              help="End with the largest ε certified below 10 % of the cap at the profile's horizon, beside the "
+                   "least ε at which the attack reaches it (a few propagations at that horizon).")
 @_certificate_options
 @_certified_constants_options
 @_common
 def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[int, ...] | None, episodes: int,
                   plot_path: str | None, bridge_alpha: float | None, cap_fraction: float, target_cost: float | None,
-                  confidence: float, alpha_steps: int, upper_bound: str, strict_sdp: bool, seed: int,
+                  confidence: float, answer: bool, alpha_steps: int, upper_bound: str, strict_sdp: bool, seed: int,
                   models: str | None, as_json: bool) -> None:
     """Certificates of the episodic cost rise, per ε and T, beside the worst rise found (on f̂ and in the env)."""
     validate.check_horizons(env, horizons)
@@ -846,7 +849,8 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
     horizons = horizons or (_default_horizon(env),)
     config = CertificateConfig(alpha_steps=alpha_steps, seed=seed, cap_fraction=cap_fraction)
     r = bound_report(env, eps_list, horizons, episodes, seed, models, upper_bound=upper_bound, strict_sdp=strict_sdp,
-                     config=config, bridge_alpha=bridge_alpha, target=target_cost, confidence=confidence)
+                     config=config, bridge_alpha=bridge_alpha, target=target_cost, confidence=confidence,
+                     answer=answer)
     if plot_path is not None:
         plot_certificates(r, plot_path)
     if as_json:
@@ -878,7 +882,8 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
         _echo_population(r["population"])
     if plot_path is not None:
         click.echo(f"wrote {plot_path}")
-    click.echo(r["answer"]["sentence"])
+    if "answer" in r:
+        click.echo(r["answer"]["sentence"])
 
 
 def _echo_population(population: list[dict[str, Any]]) -> None:
