@@ -63,7 +63,7 @@ def _run(args: list[str]) -> str:
 @pytest.mark.slow
 def test_a_certifier_added_as_one_class_and_one_row_shows_in_every_command(toy: list[str], tmp_path: Path) -> None:
     eps, T = 0.003, 2
-    r = json.loads(_run(["bound", *TINY, "--eps", f"{eps}", "--horizon", f"{T}", "--plot",
+    r = json.loads(_run(["bound", *TINY, "--eps", f"{eps}", "--horizon", f"{T}", "--no-answer", "--plot",
                          str(tmp_path / "bound.png"), "--json"]))
     rows = [c for c in r["certificates"] if c["method"] == "toy"]
     assert [(c["eps"], c["horizon"]) for c in rows] == [(eps, T)]
@@ -71,7 +71,7 @@ def test_a_certifier_added_as_one_class_and_one_row_shows_in_every_command(toy: 
     assert rows[0]["held_model"] and rows[0]["observed_rise_env_by"]
     assert "toy certificate" in toy
     assert any(line.split()[2:3] == ["toy"] for line in _run(["bound", *TINY, "--eps", f"{eps}", "--horizon",
-                                                               f"{T}"]).splitlines())
+                                                               f"{T}", "--no-answer"]).splitlines())
 
     b = json.loads(_run(["budget", *TINY, "--target-cost", "0.5", "--horizon", f"{T}", "--plot",
                          str(tmp_path / "budget.png"), "--json"]))

@@ -52,7 +52,8 @@ def _json(*args: str) -> dict:
 
 
 def test_bound_sound_forms_hold_on_the_model(models) -> None:
-    r = _json("bound", "--env", ENV, "--models", str(models), "--eps", "0.05,0.2", "--horizon", "5", "--episodes", "3")
+    r = _json("bound", "--env", ENV, "--models", str(models), "--eps", "0.05,0.2", "--horizon", "5", "--episodes", "3",
+              "--no-answer")
     consts = r["constants"]["constants"]
     for name, c in consts.items():
         if c["lower"] is not None:
@@ -185,7 +186,7 @@ def test_sdp_the_solver_fails_on(models, monkeypatch) -> None:
 
     monkeypatch.setattr(cp.Problem, "solve", failing_solve)
     args = ["bound", "--env", ENV, "--models", str(models), "--eps", "0.05", "--horizon", "3", "--episodes", "1",
-            "--upper-bound", "lipsdp-clarabel"]
+            "--upper-bound", "lipsdp-clarabel", "--no-answer"]
     code, out, err = _run(*args, "--strict-sdp")
     assert code == 2 and out == ""
     assert len(err.strip().splitlines()) == 1 and "SDP" in err and "--strict-sdp" in err, err

@@ -34,7 +34,7 @@ def test_main_job_runs_on_the_shipped_models() -> None:
     """`certify bound --env ant_velocity` on a tiny budget: every sound certificate holds on f̂ (they are
     theorems), and the propagation certificate is far below the Lipschitz forms and close to the worst found."""
     result = CliRunner().invoke(cli, ["bound", "--env", "ant_velocity", "--eps", "0.001", "--horizon", "3",
-                                      "--episodes", "2", "--json"])
+                                      "--episodes", "2", "--no-answer", "--json"])
     assert result.exit_code == 0, result.stderr
     r = json.loads(result.stdout)
     assert r["constant_violations"] == []

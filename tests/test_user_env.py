@@ -66,7 +66,7 @@ def test_attack_sweep_and_certificates_run_on_the_user_env(pipeline_dir) -> None
     _ok("sweep", *common, "--methods", "random", "--episodes", "1", "--out", str(sweep))
     config = json.loads((sweep / "config.json").read_text())
     assert config["eps"] == [0.02, 0.05, 0.1, 0.2]  # the profile's grid
-    b = json.loads(_ok("bound", *common, "--eps", "0.05", "--horizon", "3", "--episodes", "1", "--json"))
+    b = json.loads(_ok("bound", *common, "--eps", "0.05", "--horizon", "3", "--episodes", "1", "--no-answer", "--json"))
     rows = {row["method"]: row for row in b["rows"]} if "rows" in b else None
     assert b["env"] == ENV and (rows is None or "propagation" in rows)
     _ok("budget", *common, "--target-cost", "0.5", "--horizon", "3", "--episodes", "1")
