@@ -411,18 +411,21 @@ class LearnedSystem:
         return self.loop.state_dim
 
 
-def _no_columns(_answer: CertifiedRise | None, _found: LoopCertificate) -> dict[str, Any]:
+def _no_columns(_answer: CertifiedRise | None, _found: LoopCertificate | None) -> dict[str, Any]:
     return {}
 
 
-def _equation(answer: CertifiedRise | None, _found: LoopCertificate) -> dict[str, Any]:
+def _equation(answer: CertifiedRise | None, _found: LoopCertificate | None) -> dict[str, Any]:
     return {} if answer is None else {"equation": answer.details["equation"]}
 
 
-def _propagation_columns(answer: CertifiedRise | None, found: LoopCertificate) -> dict[str, Any]:
+def _propagation_columns(answer: CertifiedRise | None, found: LoopCertificate | None) -> dict[str, Any]:
     """The propagation's columns: what the CROWN pass gave before the cap and before slope optimisation, how many
     states it brought below the cap, whether it held per state against the sequence attack, its time, and the
     per-state numbers; for a horizon's larger ε that were not propagated, the per-state check against the cap."""
+    if found is None:
+        raise ValueError("the propagation's columns compare it with the sequence attack at the same (ε, T); pass "
+                         "that attack's LoopCertificate (certify_loop(..., propagate=False))")
     cert = found if answer is None else dataclasses.replace(answer.details["certificate"], found=found.found,
                                                            found_deltas=found.found_deltas)
     held = bool((cert.certified >= found.found - 1e-9).all())
@@ -488,7 +491,7 @@ class CertifierRow:
         style: ``(colour, line style)`` of its curves (matplotlib).
         columns: the extra report columns of an answer at one (ε, T), from the answer (``None`` where
             ``stop_at_cap`` skipped it) and the sequence attack's :class:`~certify.certificate.LoopCertificate`
-            there (its found rise and sequences per state).
+            there (its found rise and sequences per state; ``None`` for a one-step row).
         note: the note of a row in the printed table (default: "vacuous" where it is).
     """
 
@@ -502,7 +505,7 @@ class CertifierRow:
     vacuous_horizon: bool = False
     is_cap: bool = False
     style: tuple[str, str] = ("k", "-")
-    columns: Callable[[CertifiedRise | None, LoopCertificate], dict[str, Any]] = _no_columns
+    columns: Callable[[CertifiedRise | None, LoopCertificate | None], dict[str, Any]] = _no_columns
     note: Callable[[Mapping[str, Any]], str] | None = None
 
 

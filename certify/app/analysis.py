@@ -322,7 +322,7 @@ def _one_step_rows(run: _BoundRun, xs: torch.Tensor) -> list[dict[str, Any]]:
                 found = answer.details.get("found")  # a propagation's own attack on the same (clamped) loop
                 observed = seen[not row.incurred] if found is None else float(found.max())
                 rows.append(_row(key, threat.eps, 1, answer.rise, observed, 1.0, is_cap=row.is_cap,
-                                 **row.columns(answer, None)))  # type: ignore[arg-type]
+                                 **row.columns(answer, None)))
     return rows
 
 
