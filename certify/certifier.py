@@ -45,8 +45,8 @@ from certify.lipschitz.result import LipschitzResult
 from certify.threat import Threat
 
 __all__ = ["CertifiedRise", "CertifiedBudget", "Certifier", "LemmaCertifier", "PropagationCertifier",
-           "OneStepPropagationCertifier", "ONE_STEP_STATES", "TrivialCertifier", "SYSTEM_LEMMAS", "lipschitz_certifiers", "LearnedSystem", "CertifierRow", "CERTIFIERS",
-           "build_certifiers"]
+           "OneStepPropagationCertifier", "ONE_STEP_STATES", "TrivialCertifier", "SYSTEM_LEMMAS",
+           "lipschitz_certifiers", "LearnedSystem", "CertifierRow", "CERTIFIERS", "build_certifiers"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -441,7 +441,7 @@ def _propagation_columns(answer: CertifiedRise | None, found: LoopCertificate | 
 ONE_STEP_STATES = 32
 
 
-def _one_step_columns(answer: CertifiedRise | None, _found: LoopCertificate) -> dict[str, Any]:
+def _one_step_columns(answer: CertifiedRise | None, _found: LoopCertificate | None) -> dict[str, Any]:
     """The one-step propagation's columns: the rise the sequence attack found on the same (clamped) loop at the
     same states, whether the certificate held per state against it, how many states it brought below the cap,
     and its time."""

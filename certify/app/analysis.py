@@ -350,6 +350,8 @@ def _horizon_rows(run: _BoundRun, horizon: int) -> list[dict[str, Any]]:
     observed = observe(run.spec.name, tuple(t.eps for t in run.threats), T, run.episodes, run.seed, run.models,
                        run.steps, run.kappa)
     run.timings["algorithm1"] += time.perf_counter() - t0
+    caps = TrivialCertifier(system.loop, system.s0).cap(T)  # per state; the same for every ε
+    cap = float(caps.max())
     stopped: dict[str, float] = {}  # certifier → the ε at which it reached the cap fraction for every state
     rows: list[dict[str, Any]] = []
     for threat, o in zip(run.threats, observed):
@@ -360,7 +362,6 @@ def _horizon_rows(run: _BoundRun, horizon: int) -> list[dict[str, Any]]:
         t0 = time.perf_counter()
         found = certify_loop(system.loop, system.s0, threat.eps, T, system.config, propagate=False)
         run.timings["sequence_attack"] += time.perf_counter() - t0
-        cap = float(TrivialCertifier(system.loop, system.s0).cap(T).max())
         model_seen = max(float(found.found.max()), o["observed_rise_model_psi"])
         env_rises, in_env = _found_in_env(run, threat, T, found, o)
         env_seen = max(env_rises.values())
@@ -379,7 +380,7 @@ def _horizon_rows(run: _BoundRun, horizon: int) -> list[dict[str, Any]]:
             if row.stop_at_cap is not None and row.stop_at_cap(answer, system.config.cap_fraction):
                 stopped[key] = threat.eps
         if run.target is not None:
-            run.population.extend(_population_rows(run, threat, T, answers, found))
+            run.population.extend(_population_rows(run, threat, T, answers, found, caps.tolist()))
         if run.radius is not None:
             rows.append({**_bridged_row(run, threat, T, answers.get("propagation"), in_env, model_seen, cap,
                                         env_seen), **by})
@@ -387,15 +388,14 @@ def _horizon_rows(run: _BoundRun, horizon: int) -> list[dict[str, Any]]:
 
 
 def _population_rows(run: _BoundRun, threat: Threat, horizon: int, answers: dict[str, CertifiedRise | None],
-                     found: LoopCertificate) -> list[dict[str, Any]]:
+                     found: LoopCertificate, caps: list[float]) -> list[dict[str, Any]]:
     """The statement over the initial-state distribution of every episodic certifier at one (ε, T): the share of
     the ``episodes`` initial states whose certificate is ≤ the target C, its one-sided Clopper–Pearson lower
     bound at ``confidence`` (:func:`certify.population.population_statement`), and the per-state quantiles and
     values of the certificate and of the rise the sequence attack found.  A certifier not asked (``stop_at_cap``)
-    has the cap as its per-state certificate."""
+    has the cap ``caps`` (per state) as its per-state certificate."""
     if run.target is None:
         raise ValueError("a population statement needs the target C; pass --target-cost")
-    caps = TrivialCertifier(run.system.loop, run.system.s0).cap(horizon).tolist()
     found_per = found.found.tolist()
     out = []
     for key, answer in answers.items():
