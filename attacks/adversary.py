@@ -59,9 +59,10 @@ from icrl.attacker_view import AttackerView
 from icrl.rl.transition import transition_cost
 from icrl.rl.policy import ADVERSARY_FORMS, AdversaryPolicy, robust_std
 
-__all__ = ["ADVERSARY_METHODS", "ADVERSARY_REWARDS", "AdversaryMethod", "AdversaryConfig", "AdversaryEnv",
-           "BlackBoxPolicy", "ICRLAdversaryAttack", "ICRLRewardAdversaryAttack", "GTAdversaryAttack", "realise",
-           "train_adversary", "observation_statistics"]
+__all__ = ["ADVERSARY_METHODS", "ADVERSARY_REWARDS", "reward_reads_psi", "AdversaryMethod", "AdversaryConfig",
+           "AdversaryEnv", "BlackBoxPolicy", "ICRLAdversaryAttack", "ICRLRewardAdversaryAttack", "GTAdversaryAttack",
+           "realise", "train_adversary", "observation_statistics"]
+
 
 class AdversaryMethod(NamedTuple):
     """One learned adversary: its access level, its reward (``"psi"``, ``"psi+reward"`` or ``"cost"``), and the
@@ -74,6 +75,12 @@ class AdversaryMethod(NamedTuple):
 
 #: The rewards an adversary can be trained on.
 ADVERSARY_REWARDS = ("psi", "psi+reward", "cost")
+
+
+def reward_reads_psi(reward: str) -> bool:
+    """Whether an adversary's reward (one of :data:`ADVERSARY_REWARDS`) reads the learned constraint ψ."""
+    return reward != "cost"
+
 
 #: The learned adversaries, by method name.
 ADVERSARY_METHODS: dict[str, AdversaryMethod] = {
@@ -264,7 +271,7 @@ class AdversaryEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"reward must be one of {list(ADVERSARY_REWARDS)}, got {reward!r}")
         if not (math.isfinite(reward_scale) and reward_scale > 0 and math.isfinite(reward_weight)):
             raise ValueError(f"reward_scale must be > 0 and reward_weight finite, got {reward_scale}, {reward_weight}")
-        if reward != "cost" and constraint is None:
+        if reward_reads_psi(reward) and constraint is None:
             raise ValueError("the ψ reward needs the constraint ψ; produce it with `certify train icrl --env E`")
         if adversary.form == "director" and policy is None:
             raise ValueError("a 'director' adversary needs the policy its gradient steps are taken on")
@@ -611,7 +618,7 @@ def _task_factory(config: AdversaryConfig, constraint: Callable[[Tensor], Tensor
                   make_task: Callable[[], gym.Env] | None) -> Callable[[], gym.Env]:
     """The task env of a run (seen through :class:`AttackerView` by an L1 adversary), after checking that the
     run has the models its reward and form read."""
-    if config.reward != "cost" and constraint is None:
+    if reward_reads_psi(config.reward) and constraint is None:
         raise ValueError(f"{config.method}'s reward reads ψ; produce it with `certify train icrl --env E`")
     if config.form == "director" and policy is None:
         raise ValueError("a director needs the policy its steps are taken on (π_L for the L1 adversaries, π_E for "

@@ -18,7 +18,7 @@ import click
 import torch
 
 import envs as envs_pkg
-from attacks.adversary import ADVERSARY_METHODS, AdversaryConfig
+from attacks.adversary import ADVERSARY_METHODS, AdversaryConfig, reward_reads_psi
 from attacks.registry import attack_names
 from attacks.sweep import DEFAULT_METHODS, LEARNED_METHODS, SweepConfig, run_sweep
 from certify.app import validate
@@ -623,7 +623,7 @@ def train_adversary_command(env: str, method: str, form: str, steps: int | None,
     """A learned adversary (SB3 PPO; resumes from <out>/<method>_run if interrupted), saved as <out>/<method>."""
     out_dir = _out_dir(env, out)
     row = ADVERSARY_METHODS[method]
-    needed = tuple(dict.fromkeys(("expert",) + (("constraint",) if row.reward != "cost" else ())
+    needed = tuple(dict.fromkeys(("expert",) + (("constraint",) if reward_reads_psi(row.reward) else ())
                                  + ((row.director_role,) if form == "director" else ())))
     _preload(env, models, needed)
     config = AdversaryConfig.preset(env, method, num_envs=num_envs, steps=steps, form=form, eps=eps_list or (),

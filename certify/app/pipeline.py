@@ -23,7 +23,7 @@ import torch
 from scipy.stats import rankdata
 
 import envs
-from attacks.adversary import ADVERSARY_METHODS, AdversaryConfig, BlackBoxPolicy, train_adversary
+from attacks.adversary import ADVERSARY_METHODS, AdversaryConfig, BlackBoxPolicy, reward_reads_psi, train_adversary
 from attacks.registry import Models, env_defaults, make_attack
 from certify.app import store
 from certify.theorems import estimate_xi
@@ -448,7 +448,7 @@ def train_adversary_stage(config: AdversaryConfig, models: str | Path | None = N
     if victim is None:
         deployed = store.load_role(name, "expert", root)
         victim = BlackBoxPolicy(deployed.mean_action, deployed.action_low.numpy(), deployed.action_high.numpy())
-    constraint = store.load_role(name, "constraint", root) if config.reward != "cost" else None
+    constraint = store.load_role(name, "constraint", root) if reward_reads_psi(config.reward) else None
     policy: Callable[[torch.Tensor], torch.Tensor] | None = None
     if config.form == "director":
         policy = store.load_role(name, method.director_role, root).mean_action
