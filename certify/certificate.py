@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from typing import Any
 
 import torch
@@ -35,7 +36,7 @@ from certify.propagation.loop import unrolled_graph
 from certify.sequence_attack import SequenceAttackResult, sequence_attack
 
 __all__ = ["CertificateConfig", "LoopCertificate", "certify_loop", "propagation_rise", "split_propagation_rise",
-           "found_rise", "eps_star", "eps_found", "check_target"]
+           "found_rise", "geometric_bisection", "eps_star", "eps_found", "check_target"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -317,6 +318,21 @@ def _first_order_eps(loop: ClosedLoop, s0: Tensor, target: float, horizon: int) 
     return target / slope if slope > 0 else 1.0
 
 
+def geometric_bisection(holds: Callable[[float], bool], lo: float, hi: float, rel_tol: float) -> tuple[float, float]:
+    """Bisection in log ε of a bracket where ``holds(lo)`` and not ``holds(hi)``: each step evaluates the geometric
+    mean and keeps the half whose ends still differ in ``holds``, until ``hi / lo ≤ 1 + rel_tol``.
+
+    The one search that ε*(C), ε_found(C) and the population budget (:mod:`certify.population`) end with.
+
+    Returns:
+        The final bracket ``(lo, hi)``.
+    """
+    while hi / lo > 1 + rel_tol:
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if holds(mid) else (lo, mid)
+    return lo, hi
+
+
 def eps_star(loop: ClosedLoop, s0: Tensor, target: float, horizon: int, config: CertificateConfig = CertificateConfig(),
              disturbance: Tensor | float = 0.0, eps_max: float = 10.0) -> dict[str, Any]:
     """ε*(C): the largest ε (to ``rel_tol``) whose certificate is ≤ C for every initial state.
@@ -348,10 +364,7 @@ def eps_star(loop: ClosedLoop, s0: Tensor, target: float, horizon: int, config: 
         hi, probe = probe, probe / 4
     if probe <= 1e-9:
         return {"eps_star": 0.0, "bracket": [0.0, hi], "evaluations": evals}
-    lo = max(lo, probe)
-    while hi / lo > 1 + config.rel_tol:
-        mid = math.sqrt(lo * hi)
-        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    lo, hi = geometric_bisection(ok, max(lo, probe), hi, config.rel_tol)
     return {"eps_star": lo, "bracket": [lo, hi], "evaluations": evals}
 
 
@@ -378,7 +391,5 @@ def eps_found(loop: ClosedLoop, s0: Tensor, target: float, horizon: int, config:
         while probe > 1e-9 and reached(probe):
             hi, probe = probe, probe / 2
         lo = probe
-    while hi / lo > 1 + config.rel_tol:
-        mid = math.sqrt(lo * hi)
-        lo, hi = (lo, mid) if reached(mid) else (mid, hi)
+    lo, hi = geometric_bisection(lambda eps: not reached(eps), lo, hi, config.rel_tol)
     return {"eps_found": hi, "bracket": [lo, hi], "evaluations": evals}

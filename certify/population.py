@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 from scipy.stats import beta as beta_dist
 
-from certify.certificate import check_target
+from certify.certificate import check_target, geometric_bisection
 from certify.certifier import Certifier
 from certify.threat import Threat
 
@@ -200,7 +200,5 @@ def population_budget(certifier: Certifier, target: float, horizon: int, quantil
         lo = probe
     if hi > eps_max:
         return {**base, "eps": lo, "reached_eps_max": True, "bracket": [lo, math.inf], "evaluations": evals}
-    while hi / lo > 1 + rel_tol:
-        mid = math.sqrt(lo * hi)
-        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    lo, hi = geometric_bisection(ok, lo, hi, rel_tol)
     return {**base, "eps": lo, "bracket": [lo, hi], "evaluations": evals}
