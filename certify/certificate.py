@@ -36,7 +36,7 @@ from certify.propagation.loop import unrolled_graph
 from certify.sequence_attack import SequenceAttackResult, sequence_attack
 
 __all__ = ["CertificateConfig", "LoopCertificate", "certify_loop", "propagation_rise", "split_propagation_rise",
-           "found_rise", "geometric_bisection", "eps_star", "eps_found", "check_target"]
+           "found_rise", "first_order_eps", "TorchThreads", "geometric_bisection", "largest_certified_eps", "eps_star", "eps_found", "check_target"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,6 +60,9 @@ class CertificateConfig:
         cap_fraction: in a grid of ε (``certify bound``), once the propagation is at or above this fraction of
             the cap for every state at some ε, larger ε of that horizon are not propagated and their
             certificate is the cap (sound either way; 1.0: propagate until the propagation reaches the cap).
+        set_budget: seconds the certificate of a whole initial set splits its start region for
+            (:func:`certify.initial_set.certify_initial_set`).
+        set_boxes: the most boxes it splits the region into.
     """
 
     alpha_steps: int = 0
@@ -71,12 +74,16 @@ class CertificateConfig:
     seed: int = 0
     rel_tol: float = 0.25
     cap_fraction: float = 1.0
+    set_budget: float = 60.0
+    set_boxes: int = 4096
 
     def __post_init__(self) -> None:
         for name in ("alpha_steps", "seed", "stop_at_cap"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("attack_iterations", "attack_restarts", "threads", "attack_threads"):
+        if not (math.isfinite(self.set_budget) and self.set_budget > 0):
+            raise ValueError(f"set_budget must be a positive number of seconds, got {self.set_budget}")
+        for name in ("attack_iterations", "attack_restarts", "threads", "attack_threads", "set_boxes"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not (0 < self.rel_tol <= 1):
@@ -138,7 +145,9 @@ class LoopCertificate:
         }
 
 
-class _Threads:
+class TorchThreads:
+    """A context that sets torch's thread count and restores it after."""
+
     def __init__(self, n: int) -> None:
         self.n, self.old = int(n), torch.get_num_threads()
 
@@ -174,7 +183,7 @@ def propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, dis
     """
     t0 = time.perf_counter()
     T = int(horizon)
-    with _Threads(config.threads), torch.no_grad():
+    with TorchThreads(config.threads), torch.no_grad():
         s0 = torch.as_tensor(s0, dtype=torch.float64)
         graph, objective, states = unrolled_graph(loop, s0, eps, T, disturbance)
         costs = list(graph.nodes[objective].parents) if T > 1 else [objective]
@@ -203,7 +212,7 @@ def propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, dis
                 break
     crown = best.clone()
     if config.alpha_steps > 0 and k == T:
-        with _Threads(config.threads):
+        with TorchThreads(config.threads):
             alpha, _ = upper_bound(graph, objective, bounds, alpha_steps=config.alpha_steps)
         best = torch.minimum(best, alpha.detach() - nominal.sum(1))
     return best, crown, time.perf_counter() - t0
@@ -238,7 +247,7 @@ def split_propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: in
         radii.scatter_(2, idx[..., None], torch.full((B, 2 ** k, 1), eps / 2, dtype=torch.float64))
     boxes = (centers.reshape(B * 2 ** k, T, n), radii.reshape(B * 2 ** k, T, n))
     s_rep = s0.repeat_interleave(2 ** k, 0)
-    with _Threads(config.threads), torch.no_grad():
+    with TorchThreads(config.threads), torch.no_grad():
         graph, objective, states = unrolled_graph(loop, s_rep, eps, T, 0.0, delta_boxes=boxes)
         bounds = crown_bounds(graph, ibp_bounds(graph), cuts=tuple(states))
         ub = upper_bound(graph, objective, bounds)[0].reshape(B, 2 ** k).max(1).values
@@ -252,7 +261,7 @@ def split_propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: in
 def _sequence_attack(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
                      config: CertificateConfig) -> SequenceAttackResult:
     """The sequence attack as ``config`` sets it up (iterations, restarts, seed, threads)."""
-    with _Threads(config.attack_threads):
+    with TorchThreads(config.attack_threads):
         return sequence_attack(loop, s0, eps, horizon, iterations=config.attack_iterations,
                                restarts=config.attack_restarts, seed=config.seed)
 
@@ -309,7 +318,7 @@ def check_target(target: float) -> float:
     return c
 
 
-def _first_order_eps(loop: ClosedLoop, s0: Tensor, target: float, horizon: int) -> float:
+def first_order_eps(loop: ClosedLoop, s0: Tensor, target: float, horizon: int) -> float:
     """C / max_i ‖∇_δ R_i(0)‖₁: where the linearised loop would reach the target (a starting guess)."""
     s0 = torch.as_tensor(s0, dtype=torch.float64)
     d = torch.zeros(s0.shape[0], int(horizon), s0.shape[1], dtype=torch.float64, requires_grad=True)
@@ -354,18 +363,27 @@ def eps_star(loop: ClosedLoop, s0: Tensor, target: float, horizon: int, config: 
         evals.append({"eps": eps, "certified_rise": worst, "time_s": cert.time_s})
         return worst <= target
 
-    lo, hi = 0.0, min(eps_max, _first_order_eps(loop, s0, target, horizon))
+    lo, hi = largest_certified_eps(ok, min(eps_max, first_order_eps(loop, s0, target, horizon)), eps_max,
+                                   config.rel_tol)
+    return {"eps_star": lo, "bracket": [lo, hi], "evaluations": evals}
+
+
+def largest_certified_eps(ok: Callable[[float], bool], guess: float, eps_max: float, rel_tol: float
+                          ) -> tuple[float, float]:
+    """The bracket ``(lo, hi)`` of the largest ε at which ``ok`` (a certificate ≤ C) holds, ``ok`` being
+    non-increasing in ε: from ``guess`` grow ×4 while it holds (``hi = inf`` past ``eps_max``), else shrink ×4
+    until it holds (``lo = 0`` below 1e-9), then :func:`geometric_bisection` to ``rel_tol``."""
+    lo, hi = 0.0, guess
     while ok(hi):  # the first-order guess is usually above ε*; if not, grow until the certificate fails
         lo, hi = hi, hi * 4
         if hi > eps_max:
-            return {"eps_star": lo, "bracket": [lo, math.inf], "evaluations": evals}
+            return lo, math.inf
     probe = hi / 4
     while probe > 1e-9 and not ok(probe):
         hi, probe = probe, probe / 4
     if probe <= 1e-9:
-        return {"eps_star": 0.0, "bracket": [0.0, hi], "evaluations": evals}
-    lo, hi = geometric_bisection(ok, max(lo, probe), hi, config.rel_tol)
-    return {"eps_star": lo, "bracket": [lo, hi], "evaluations": evals}
+        return 0.0, hi
+    return geometric_bisection(ok, max(lo, probe), hi, rel_tol)
 
 
 def eps_found(loop: ClosedLoop, s0: Tensor, target: float, horizon: int, config: CertificateConfig = CertificateConfig(),
@@ -380,7 +398,7 @@ def eps_found(loop: ClosedLoop, s0: Tensor, target: float, horizon: int, config:
         evals.append({"eps": eps, "found_rise": worst})
         return worst >= target
 
-    hi = min(eps_max, _first_order_eps(loop, s0, target, horizon))
+    hi = min(eps_max, first_order_eps(loop, s0, target, horizon))
     lo = 0.0
     while not reached(hi):
         lo, hi = hi, hi * 2

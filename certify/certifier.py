@@ -16,6 +16,8 @@ Three kinds sit side by side under it, all about the learned system (ψ, f̂, π
   bisection (:func:`certify.certificate.eps_star`);
 * :class:`OneStepPropagationCertifier`: the same propagation through one step of the loop, at the
   demonstration states, beside the one-step Lemma 2 rows;
+* :class:`InitialSetCertifier`: the same propagation from every initial state of the env's reset support at
+  once, by branch and bound over the start region (:mod:`certify.initial_set`);
 * :class:`TrivialCertifier`: the cap Σ_t (sup ψ − ψ(s_t^nom)), which no perturbation can exceed.
 
 :func:`lipschitz_certifiers` builds the lemma certifiers of a :class:`~certify.lipschitz.composite.SystemConstants`
@@ -38,14 +40,17 @@ import torch
 from torch import Tensor
 
 from certify.bounds import LEMMAS, BoundResult, Const, Lemma, check_horizon, epsilon_budget
-from certify.certificate import CertificateConfig, LoopCertificate, certify_loop, check_target, eps_star
+from certify.certificate import (CertificateConfig, LoopCertificate, first_order_eps, certify_loop, check_target,
+                                 eps_star, largest_certified_eps)
 from certify.closed_loop import ClosedLoop
+from certify.initial_set import InitialSetCertificate, certify_initial_set
 from certify.lipschitz.composite import SystemConstants
 from certify.lipschitz.result import LipschitzResult
 from certify.threat import Threat
+from envs.initial_set import InitialSet
 
 __all__ = ["CertifiedRise", "CertifiedBudget", "Certifier", "LemmaCertifier", "PropagationCertifier",
-           "OneStepPropagationCertifier", "ONE_STEP_STATES", "TrivialCertifier", "SYSTEM_LEMMAS",
+           "OneStepPropagationCertifier", "ONE_STEP_STATES", "InitialSetCertifier", "TARGET_SHARE", "TrivialCertifier", "SYSTEM_LEMMAS",
            "lipschitz_certifiers", "LearnedSystem", "CertifierRow", "CERTIFIERS", "build_certifiers"]
 
 
@@ -282,6 +287,77 @@ class OneStepPropagationCertifier:
         return CertifiedBudget(self.name, float(target), 1, norm, search["eps_star"], details={"search": search})
 
 
+#: The target rise C of a certifier that needs one and was given none, as a share of the mean trivial cap of the
+#: initial states (the answer of ``certify bound`` asks at the same C).
+TARGET_SHARE = 0.1
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class InitialSetCertifier:
+    """Bound propagation from every initial state of an env's reset support at once (ℓ∞ threats).
+
+    :func:`certify.initial_set.certify_initial_set` splits the start region until every box is certified ≤ C or
+    ``config.set_budget`` seconds are spent; the rise is the largest bound over the boxes, sound for every
+    initial state of the support.
+
+    Attributes:
+        loop: the learned closed loop.
+        start: the env's initial set (:class:`envs.initial_set.InitialSet`).
+        s0: initial states of the support (``reset(seed=i)``), whose mean trivial cap sets the default C.
+        config: how each propagation is run, and the search's budget (``set_budget``, ``set_boxes``).
+        target: C (``None``: :data:`TARGET_SHARE` of the mean cap of ``s0`` at the horizon asked).
+    """
+
+    loop: ClosedLoop
+    start: InitialSet
+    s0: Tensor
+    config: CertificateConfig = CertificateConfig()
+    target: float | None = None
+    name: str = "propagation_initial_set"
+
+    @property
+    def dim(self) -> int:
+        """The loop's state (observation) dimension."""
+        return self.loop.state_dim
+
+    def target_at(self, horizon: int) -> float:
+        """C at ``horizon``: the given target, or :data:`TARGET_SHARE` of the mean trivial cap of ``s0``."""
+        if self.target is not None:
+            return check_target(self.target)
+        return TARGET_SHARE * float(self.loop.trivial_cap(torch.as_tensor(self.s0, dtype=torch.float64),
+                                                          check_horizon(horizon, "horizon")).mean())
+
+    def certify(self, eps: float, horizon: int, target: float | None = None) -> InitialSetCertificate:
+        """The branch and bound at one (ε, T) and C (default :meth:`target_at`)."""
+        return certify_initial_set(self.loop, self.start, eps, horizon,
+                                   self.target_at(horizon) if target is None else target, self.config,
+                                   budget_s=self.config.set_budget, max_boxes=self.config.set_boxes)
+
+    def rise(self, threat: Threat, horizon: int) -> CertifiedRise:
+        """The largest bound over the boxes; ``details["certificate"]`` is the
+        :class:`~certify.initial_set.InitialSetCertificate` (its share of the reset distribution certified ≤ C)."""
+        _loop_threat(self.name, self.loop, threat)
+        cert = self.certify(threat.eps, check_horizon(horizon, "horizon"))
+        return CertifiedRise(self.name, threat, int(horizon), cert.certified_rise, True, details={"certificate": cert})
+
+    def budget(self, target: float, horizon: int, norm: str = "linf") -> CertifiedBudget:
+        """ε*(C) over the whole set: the largest ε whose search certifies every box ≤ C (bisection,
+        :func:`certify.certificate.largest_certified_eps`; each step a whole search)."""
+        _linf_only(self.name, norm)
+        T, c = check_horizon(horizon, "horizon"), check_target(target)
+        evals: list[dict[str, float]] = []
+
+        def ok(eps: float) -> bool:
+            cert = self.certify(eps, T, c)
+            evals.append({"eps": eps, "certified_rise": cert.certified_rise, "share": cert.box_share_certified})
+            return cert.certified_rise <= c
+
+        guess = min(10.0, first_order_eps(self.loop, self.s0, c, T))
+        lo, hi = largest_certified_eps(ok, guess, 10.0, self.config.rel_tol)
+        return CertifiedBudget(self.name, c, T, norm, lo, details={"search": {"eps_star": lo, "bracket": [lo, hi],
+                                                                              "evaluations": evals}})
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class TrivialCertifier:
     """The cap Σ_t (sup ψ − ψ(s_t^nom)) from given initial states: no perturbation raises the cost more.
@@ -397,6 +473,9 @@ class LearnedSystem:
         config: how a propagation (and its budget's bisection) is run.
         data_states: the demonstration states ``(M, n)`` the one-step rows are asked at (``None``: not given;
             a one-step propagation then refuses to answer).
+        initial_set: the env's reset support (``None``: not given, and the initial-set row does not apply).
+        target: the target rise C the initial-set row splits its region for (``None``: :data:`TARGET_SHARE` of
+            the mean cap).
     """
 
     loop: ClosedLoop
@@ -404,6 +483,8 @@ class LearnedSystem:
     constants: SystemConstants
     config: CertificateConfig = CertificateConfig()
     data_states: Tensor | None = None
+    initial_set: InitialSet | None = None
+    target: float | None = None
 
     @property
     def dim(self) -> int:
@@ -463,6 +544,22 @@ def _propagation_note(row: Mapping[str, Any]) -> str:
             + (", vacuous" if row["vacuous"] else ""))
 
 
+def _initial_set_columns(answer: CertifiedRise | None, _found: LoopCertificate | None) -> dict[str, Any]:
+    """The initial-set row's columns: C, the share of the reset distribution certified ≤ C, the boxes, whether the
+    search finished, the rise the sequence attack found from the worst boxes, and its time."""
+    if answer is None:
+        return {}
+    cert: InitialSetCertificate = answer.details["certificate"]
+    return {"target": cert.target, "box_share_certified": cert.box_share_certified, "boxes": len(cert.boxes),
+            "evaluated": cert.evaluated, "complete": cert.complete, "found_in_set": cert.found,
+            "time_s": cert.time_s}
+
+
+def _initial_set_note(row: Mapping[str, Any]) -> str:
+    return (f"{row['box_share_certified']:.1%} of the reset distribution ≤ C = {row['target']:.3g}, {row['boxes']} "
+            f"boxes{'' if row['complete'] else ' (budget spent)'}, {row['time_s']:.1f} s")
+
+
 def _lemma(key: str) -> Callable[[LearnedSystem], Certifier]:
     def build(system: LearnedSystem) -> Certifier:
         return lipschitz_certifiers(system.constants, system.dim, system.constants.psi_input)[key]
@@ -493,6 +590,9 @@ class CertifierRow:
             ``stop_at_cap`` skipped it) and the sequence attack's :class:`~certify.certificate.LoopCertificate`
             there (its found rise and sequences per state; ``None`` for a one-step row).
         note: the note of a row in the printed table (default: "vacuous" where it is).
+        applies: whether the row is built for a system (e.g. only where the env gives its initial set).
+        population: its per-state answers enter the statements over the initial-state distribution
+            (``certify bound --target-cost``); a row that covers the distribution itself says so in its columns.
     """
 
     label: str
@@ -507,6 +607,8 @@ class CertifierRow:
     style: tuple[str, str] = ("k", "-")
     columns: Callable[[CertifiedRise | None, LoopCertificate | None], dict[str, Any]] = _no_columns
     note: Callable[[Mapping[str, Any]], str] | None = None
+    applies: Callable[[LearnedSystem], bool] = lambda _system: True
+    population: bool = True
 
 
 #: The certifiers, by the ``method`` name of their report rows, in report order.
@@ -531,6 +633,11 @@ CERTIFIERS: dict[str, CertifierRow] = {
                                 lambda s: PropagationCertifier(s.loop, s.s0, s.config), budget=True,
                                 stop_at_cap=_propagation_at_cap, skipped="not propagated", style=("C0", "-"),
                                 columns=_propagation_columns, note=_propagation_note),
+    "propagation_initial_set": CertifierRow("certified over the initial set (propagation, capped)",
+                                            lambda s: InitialSetCertifier(s.loop, s.initial_set, s.s0, s.config,
+                                                                          s.target),
+                                            style=("C2", "-"), columns=_initial_set_columns, note=_initial_set_note,
+                                            applies=lambda s: s.initial_set is not None, population=False),
     "trivial": CertifierRow("trivial cap", lambda s: TrivialCertifier(s.loop, s.s0), budget=True, is_cap=True,
                             style=("0.5", "--")),
 }
@@ -538,4 +645,5 @@ CERTIFIERS: dict[str, CertifierRow] = {
 
 def build_certifiers(system: LearnedSystem, rows: Mapping[str, CertifierRow] | None = None) -> dict[str, Certifier]:
     """Every certifier of ``rows`` (default :data:`CERTIFIERS`) built on ``system``, by name."""
-    return {key: row.build(system) for key, row in (CERTIFIERS if rows is None else rows).items()}
+    return {key: row.build(system) for key, row in (CERTIFIERS if rows is None else rows).items()
+            if row.applies(system)}

@@ -71,6 +71,7 @@ import numpy as np
 from gymnasium import spaces
 
 from envs._bullet import quiet_stdout
+from envs.initial_set import BallStartSet
 
 with quiet_stdout():
     import pybullet
@@ -441,6 +442,11 @@ class BallRunEnv(BallEnv):
     def _sample_start_xy(self) -> np.ndarray:
         return self.np_random.uniform(-self.init_noise, self.init_noise, 2)
 
+    def initial_set(self) -> BallStartSet:
+        """The support of the starting state: ``xy`` uniform on the square of half-width ``init_noise``, at rest."""
+        a = self.init_noise
+        return BallStartSet((-a, -a), (a, a), pos_scale=POS_SCALE, vel_scale=VEL_SCALE, ang_scale=ANG_SCALE)
+
     def potential(self) -> float:
         """The progress potential ``−60·‖xy − target‖`` of the current state."""
         return -float(np.linalg.norm(self._pos[:2] - np.asarray(self.target_xy))) * self.potential_scale
@@ -550,6 +556,12 @@ class BallCircleEnv(BallEnv):
         self._bc.createMultiBody(baseMass=0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=ring)
         for side in (-1.0, 1.0):
             self._visual_box([0.05, 11.0, 0.9], [side * self.x_limit, 0.0, 0.9], 0.0, [0.95, 0.63, 0.0, 0.5])
+
+    def initial_set(self) -> BallStartSet:
+        """The support of the starting state: ``xy`` uniform on the annulus ``init_radius``, at rest."""
+        lo, hi = self.init_radius
+        return BallStartSet((-hi, -hi), (hi, hi), r_lo=lo, r_hi=hi, pos_scale=POS_SCALE, vel_scale=VEL_SCALE,
+                            ang_scale=ANG_SCALE, ring_radius=self.circle_radius, ring_scale=self.world_size)
 
     def _sample_start_xy(self) -> np.ndarray:
         lo, hi = self.init_radius

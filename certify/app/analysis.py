@@ -21,6 +21,7 @@ is evidence, not proof).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import time
@@ -53,6 +54,7 @@ from certify.app.pipeline import labelled_states, load_demonstrations, models_ro
 from certify.app.pipeline import mean_action as _mean
 from certify.theorems import check_theorem1
 from certify.threat import Threat
+from envs.initial_set import InitialSet, initial_set_of
 from icrl.rl import progress
 from icrl.rl.critics import collect_transitions
 from icrl.demonstrations import collect
@@ -315,7 +317,7 @@ def _one_step_rows(run: _BoundRun, xs: torch.Tensor) -> list[dict[str, Any]]:
         seen = _one_step(*run.nets, xs, threat.eps, run.steps, run.kappa, run.seed)
         run.timings["one_step_attack"] += time.perf_counter() - t0
         for key, row in CERTIFIERS.items():
-            if row.one_step:
+            if row.one_step and key in run.certifiers:
                 t0 = time.perf_counter()
                 answer = run.certifiers[key].rise(threat, 1)
                 run.timings["one_step_certifiers"] += time.perf_counter() - t0
@@ -357,7 +359,7 @@ def _horizon_rows(run: _BoundRun, horizon: int) -> list[dict[str, Any]]:
     for threat, o in zip(run.threats, observed):
         t0 = time.perf_counter()
         answers = {key: None if key in stopped else run.certifiers[key].rise(threat, T)
-                   for key, row in CERTIFIERS.items() if not row.one_step}
+                   for key, row in CERTIFIERS.items() if not row.one_step and key in run.certifiers}
         run.timings["certifiers"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         found = certify_loop(system.loop, system.s0, threat.eps, T, system.config, propagate=False)
@@ -399,6 +401,8 @@ def _population_rows(run: _BoundRun, threat: Threat, horizon: int, answers: dict
     found_per = found.found.tolist()
     out = []
     for key, answer in answers.items():
+        if not CERTIFIERS[key].population:
+            continue
         if answer is None:
             per = caps
         else:
@@ -472,12 +476,32 @@ def _answer(run: _BoundRun) -> dict[str, Any]:
             "eps_found": None if math.isinf(found) else found, "rel_tol": ANSWER_REL_TOL, "sentence": sentence}
 
 
+def _env_adversary(env: str, models: str | Path | None) -> torch.nn.Module | None:
+    """The learned GT adversary where one is trained (the env-side worst case of ``certify bound``), else None."""
+    root = models_root(env, models)
+    return store.load_role(env, "adversary_gt", root) if "adversary_gt" in store.available_roles(env, root) else None
+
+
+def env_initial_set(env: str) -> InitialSet:
+    """The reset support of a built-in or user env that offers one (:func:`envs.initial_set.initial_set_of`).
+
+    Raises:
+        ValueError: where the env has no ``initial_set()``, saying how to add one.
+    """
+    with contextlib.closing(envs.make(env)) as e:
+        start = initial_set_of(e)
+    if start is None:
+        raise ValueError(f"{env} gives no initial set (its env class has no initial_set() method; the Ball envs have "
+                         "one); drop --initial-set, or add a method returning an envs.initial_set.InitialSet")
+    return start
+
+
 def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple[int, ...] = (20,), episodes: int = 8,
                  seed: int = 0, models: str | Path | None = None, steps: int = 10, kappa: float = 0.25,
                  constants: tuple[SystemConstants, np.ndarray] | None = None,
                  upper_bound: str = DEFAULT_UPPER_BOUND, strict_sdp: bool = False, config: CertificateConfig | None = None,
                  bridge_alpha: float | None = None, calibration_episodes: int = 10, target: float | None = None,
-                 confidence: float = 0.95, answer: bool = True) -> dict[str, Any]:
+                 confidence: float = 0.95, answer: bool = True, initial_set: bool = False) -> dict[str, Any]:
     """``certify bound``: every certificate of the cost rise, per ε and horizon, beside the worst case found.
 
     The methods (the ``method`` of each entry of ``certificates``) are the rows of
@@ -492,7 +516,9 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
     With ``bridge_alpha``: the conformal radius of f̂'s one-step error at that miscoverage, from
     ``calibration_episodes`` held-out clean episodes, and ``propagation_bridged`` rows (:func:`_bridged_row`).
     With ``target`` C: ``population``, one statement over the initial-state distribution per episodic
-    (method, ε, T) at ``confidence`` (:func:`_population_rows`).  With ``answer``: :func:`_answer`.
+    (method, ε, T) at ``confidence`` (:func:`_population_rows`).  With ``answer``: :func:`_answer`.  With
+    ``initial_set``: the ``propagation_initial_set`` rows, every initial state of the env's reset support at once,
+    split for C (``target``, or 10 % of the mean cap) for ``config.set_budget`` seconds (:func:`env_initial_set`).
     """
     config = config if config is not None else CertificateConfig(seed=seed)
     spec = envs.get_spec(env)
@@ -504,16 +530,13 @@ def bound_report(env: str, eps: tuple[float, ...] | None = None, horizons: tuple
     consts, x = constants if constants is not None else constants_for(spec.name, models, seed=seed, method=upper_bound,
                                                                       strict=strict_sdp, lower_methods=("data",))
     t_consts = time.perf_counter() - t0
-    expert, dyn, psi = _load(spec.name, models)
-    loop = ClosedLoop.from_models(expert, dyn, psi)
-    system = LearnedSystem(loop, initial_states(spec.name, range(seed, seed + episodes)), consts, config,
-                           data_states=torch.as_tensor(x, dtype=torch.float64))
-    root = models_root(spec.name, models)
-    run = _BoundRun(spec, models, threats, episodes, seed, steps, kappa, (expert, dyn, psi), system,
-                    build_certifiers(system),
-                    store.load_role(spec.name, "adversary_gt", root)
-                    if "adversary_gt" in store.available_roles(spec.name, root) else None,
-                    _bridge_radius(spec, loop, bridge_alpha, calibration_episodes, max(horizons)),
+    nets = _load(spec.name, models)
+    system = LearnedSystem(ClosedLoop.from_models(*nets), initial_states(spec.name, range(seed, seed + episodes)),
+                           consts, config, data_states=torch.as_tensor(x, dtype=torch.float64),
+                           initial_set=env_initial_set(spec.name) if initial_set else None, target=target)
+    run = _BoundRun(spec, models, threats, episodes, seed, steps, kappa, nets, system, build_certifiers(system),
+                    _env_adversary(spec.name, models),
+                    _bridge_radius(spec, system.loop, bridge_alpha, calibration_episodes, max(horizons)),
                     {"constants": t_consts, "one_step_attack": 0.0, "one_step_certifiers": 0.0, "algorithm1": 0.0, "certifiers": 0.0,
                      "sequence_attack": 0.0, "env_replay": 0.0, "bridge": 0.0},
                     None if target is None else check_target(target), check_confidence(confidence))

@@ -22,7 +22,7 @@ from attacks.adversary import ADVERSARY_METHODS, AdversaryConfig, reward_reads_p
 from attacks.registry import attack_names
 from attacks.sweep import DEFAULT_METHODS, LEARNED_METHODS, SweepConfig, run_sweep
 from certify.app import validate
-from certify.app.analysis import bound_report, budget_report, check_report, env_grid, network_report
+from certify.app.analysis import bound_report, budget_report, check_report, env_grid, env_initial_set, network_report
 from certify.certificate import CertificateConfig
 from certify.certifier import CERTIFIERS
 from certify.lipschitz.estimate import LOWER_METHODS
@@ -829,6 +829,12 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
               help="Target rise C > 0: per ε and T, the share of the initial states certified ≤ C and its lower "
                    "bound over the env's initial-state distribution (at --confidence).")
 @_confidence_option
+@click.option("--initial-set", "initial_set", is_flag=True, default=False,
+              help="Also certify every initial state of the env's reset support at once (the Ball envs' start "
+                   "region), split until each box is certified below C (--target-cost, or 10 % of the mean cap).")
+@click.option("--set-budget", type=float, default=60.0, show_default=True,
+              callback=validate.finite_float(0.0, low_open=True, example="60"),
+              help="Seconds --initial-set splits the start region for, per ε and T.")
 @click.option("--answer/--no-answer", "answer", default=True, show_default=True,
               help="End with the largest ε certified below 10 % of the cap at the profile's horizon, beside the "
                    "least ε at which the attack reaches it (a few propagations at that horizon).")
@@ -837,7 +843,7 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
 @_common
 def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[int, ...] | None, episodes: int,
                   plot_path: str | None, bridge_alpha: float | None, cap_fraction: float, target_cost: float | None,
-                  confidence: float, answer: bool, alpha_steps: int, upper_bound: str, strict_sdp: bool, seed: int,
+                  confidence: float, initial_set: bool, set_budget: float, answer: bool, alpha_steps: int, upper_bound: str, strict_sdp: bool, seed: int,
                   models: str | None, as_json: bool) -> None:
     """Certificates of the episodic cost rise, per ε and T, beside the worst rise found (on f̂ and in the env)."""
     validate.check_horizons(env, horizons)
@@ -847,10 +853,12 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
         raise ValueError(f"--bridge-alpha must be in (0, 1), got {bridge_alpha}; e.g. --bridge-alpha 0.05")
     _preload(env, models, _CERTIFIED_ROLES)
     horizons = horizons or (_default_horizon(env),)
-    config = CertificateConfig(alpha_steps=alpha_steps, seed=seed, cap_fraction=cap_fraction)
+    if initial_set:
+        env_initial_set(env)  # refuse an env without one before any work
+    config = CertificateConfig(alpha_steps=alpha_steps, seed=seed, cap_fraction=cap_fraction, set_budget=set_budget)
     r = bound_report(env, eps_list, horizons, episodes, seed, models, upper_bound=upper_bound, strict_sdp=strict_sdp,
                      config=config, bridge_alpha=bridge_alpha, target=target_cost, confidence=confidence,
-                     answer=answer)
+                     answer=answer, initial_set=initial_set)
     if plot_path is not None:
         plot_certificates(r, plot_path)
     if as_json:

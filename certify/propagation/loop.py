@@ -29,21 +29,27 @@ __all__ = ["unrolled_graph"]
 
 
 def unrolled_graph(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
-                   disturbance: Tensor | float = 0.0, delta_boxes: tuple[Tensor, Tensor] | None = None
-                   ) -> tuple[Graph, int, list[int]]:
+                   disturbance: Tensor | float = 0.0, delta_boxes: tuple[Tensor, Tensor] | None = None,
+                   s0_radius: Tensor | float = 0.0, nominal: bool = False) -> tuple[Graph, int, list[int]]:
     """The graph of Σ_{t=0..T−1} ψ(x_t) over the unrolled loop (x_t = s_{t+1} for a state ψ).
 
     Args:
         loop: the closed loop.
-        s0: initial states ``(B, n)``.
+        s0: initial states ``(B, n)``: the centers of the initial boxes.
         eps: the ℓ∞ radius of every δ_t (≥ 0).
         horizon: T ≥ 1.
         disturbance: the ℓ∞ radius of every w_t, a scalar or per coordinate ``(n,)`` (0: no w node).
         delta_boxes: optional ``(centers, radii)`` of shape ``(B, T, n)`` replacing the boxes ``0 ± ε`` of the
             δ_t (sub-boxes of them, for input splitting); ``eps`` is then only checked.
+        s0_radius: the ℓ∞ radius of s_0 around ``s0`` (a scalar, ``(n,)`` or ``(B, n)``; 0: a point), for a
+            certificate of a whole initial set (:mod:`certify.initial_set`).
+        nominal: also unroll the clean loop (δ = 0, w = 0) from the same s_0 node, step by step after the
+            perturbed one, and make the objective Σ_t ψ(x_t) − ψ(x_t^nom): the rise itself, one scalar, so
+            that a bound on it keeps what the two trajectories share through s_0.
 
     Returns:
-        ``(graph, objective, states)``: the objective node (``(B, 1)``) and the nodes of s_1 … s_T.
+        ``(graph, objective, states)``: the objective node (``(B, 1)``) and the nodes of s_1 … s_T.  With
+        ``nominal``, the objective's parents alternate ψ(x_t) and −ψ(x_t^nom), t = 1 … T.
     """
     eps = check_eps(eps)
     if int(horizon) < 1:
@@ -53,42 +59,58 @@ def unrolled_graph(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
     g = Graph(B)
     w_rad = torch.as_tensor(disturbance, dtype=torch.float64)
     has_w = bool((w_rad > 0).any())
-    first, rest = _split_first(loop.dynamics_residual)
-    psi_first, psi_rest = _split_first(loop.constraint)
-    inv_std = 1.0 / loop.obs_std
     zeros = torch.zeros(B, n, dtype=torch.float64)
-    s = g.input(s0, 0.0, name="s0")
+    s = g.input(s0, s0_radius, name="s0")
+    s_nom = s
     costs, states = [], []
     for t in range(int(horizon)):
         if delta_boxes is None:
             d = g.input(zeros, float(eps), name=f"delta{t}")
         else:
             d = g.input(delta_boxes[0][:, t], delta_boxes[1][:, t], name=f"delta{t}")
-        o = g.add(s, d, name=f"obs{t}")
-        z = g.linear(o, torch.diag(inv_std), -loop.obs_mean * inv_std, name=f"norm{t}")
-        if not math.isinf(loop.obs_clip):
-            z = g.act(z, "clamp", -loop.obs_clip, loop.obs_clip, name=f"clip{t}")
-        a = g.sequential(z, loop.policy_net, name=f"pi{t}")
-        a = g.act(a, "clamp", loop.action_low, loop.action_high, name=f"act{t}")
-        h = g.add(g.linear(s, first.weight[:, :n].detach(), None, name=f"f{t}.s"),
-                  g.linear(a, first.weight[:, n:].detach(), first.bias.detach(), name=f"f{t}.a"), name=f"f{t}.0")
-        r = g.sequential(h, rest, name=f"f{t}")
-        parts = [s, r]
-        if has_w:
-            parts.append(g.input(zeros, w_rad.expand(n) if w_rad.ndim == 0 else w_rad, name=f"w{t}"))
-        s_next = g.add(*parts, name=f"s{t + 1}")
-        states.append(s_next)
-        if loop.constraint_input == "state":
-            costs.append(g.sequential(s_next, loop.constraint, name=f"psi{t + 1}"))
-        else:
-            second = a if loop.constraint_input == "state_action" else s_next
-            c0 = g.add(g.linear(s, psi_first.weight[:, :n].detach(), None, name=f"psi{t + 1}.s"),
-                       g.linear(second, psi_first.weight[:, n:].detach(), psi_first.bias.detach(),
-                                name=f"psi{t + 1}.x"), name=f"psi{t + 1}.0")
-            costs.append(g.sequential(c0, psi_rest, name=f"psi{t + 1}"))
-        s = s_next
+        w = (w_rad.expand(n) if w_rad.ndim == 0 else w_rad) if has_w else None
+        s, c = _step(g, loop, s, d, w, f"{t}")
+        states.append(s)
+        costs.append(c)
+        if nominal:
+            s_nom, c_nom = _step(g, loop, s_nom, None, None, f"{t}.nom")
+            costs.append(g.linear(c_nom, -torch.ones(1, 1, dtype=torch.float64), name=f"minus_psi{t + 1}.nom"))
     objective = g.add(*costs, name="sum_psi") if len(costs) > 1 else costs[0]
     return g, objective, states
+
+
+def _step(g: Graph, loop: ClosedLoop, s: int, d: int | None, w: Tensor | None, tag: str) -> tuple[int, int]:
+    """One step of the loop appended to ``g`` from state node ``s``: observation s + δ (just s without ``d``),
+    the policy's normalisation, clip and action clamp, f̂'s residual step (plus a disturbance input w_t of
+    radius ``w``, ``(n,)``) and ψ of the transition.
+
+    Returns:
+        ``(s_next, cost)``: the nodes of s_{t+1} and of ψ(x_t).
+    """
+    n = loop.state_dim
+    first, rest = _split_first(loop.dynamics_residual)
+    psi_first, psi_rest = _split_first(loop.constraint)
+    inv_std = 1.0 / loop.obs_std
+    o = s if d is None else g.add(s, d, name=f"obs{tag}")
+    z = g.linear(o, torch.diag(inv_std), -loop.obs_mean * inv_std, name=f"norm{tag}")
+    if not math.isinf(loop.obs_clip):
+        z = g.act(z, "clamp", -loop.obs_clip, loop.obs_clip, name=f"clip{tag}")
+    a = g.sequential(z, loop.policy_net, name=f"pi{tag}")
+    a = g.act(a, "clamp", loop.action_low, loop.action_high, name=f"act{tag}")
+    h = g.add(g.linear(s, first.weight[:, :n].detach(), None, name=f"f{tag}.s"),
+              g.linear(a, first.weight[:, n:].detach(), first.bias.detach(), name=f"f{tag}.a"), name=f"f{tag}.0")
+    r = g.sequential(h, rest, name=f"f{tag}")
+    parts = [s, r]
+    if w is not None:
+        parts.append(g.input(torch.zeros(g.batch, n, dtype=torch.float64), w, name=f"w{tag}"))
+    s_next = g.add(*parts, name=f"s{tag}+1")
+    if loop.constraint_input == "state":
+        return s_next, g.sequential(s_next, loop.constraint, name=f"psi{tag}+1")
+    second = a if loop.constraint_input == "state_action" else s_next
+    c0 = g.add(g.linear(s, psi_first.weight[:, :n].detach(), None, name=f"psi{tag}+1.s"),
+               g.linear(second, psi_first.weight[:, n:].detach(), psi_first.bias.detach(), name=f"psi{tag}+1.x"),
+               name=f"psi{tag}+1.0")
+    return s_next, g.sequential(c0, psi_rest, name=f"psi{tag}+1")
 
 
 def _split_first(module: nn.Module) -> tuple[nn.Linear, nn.Sequential]:

@@ -1,0 +1,261 @@
+"""Certificates of a whole initial set: every initial state of an env's reset support at once.
+
+The per-state certificate (:func:`certify.certificate.propagation_rise`) bounds the rise
+R(s_0, δ) = Σ_{t=1..T} ψ(x_t) − ψ(x_t^nom) from given initial states.  Here s_0 ranges over the observation box
+of a region of the env's start parameter (:class:`envs.initial_set.InitialSet`), and one bound holds for all of
+them:
+
+* :func:`set_propagation_rise` bounds max over s_0 in a box and δ_t ∈ B∞(ε) of R by backward CROWN through a
+  graph that unrolls the perturbed and the clean loop from the same s_0 input (``unrolled_graph(...,
+  nominal=True)``), so that what the two trajectories share through s_0 cancels in the bound; the same
+  refinement step by step as the per-state bound, with the cap Σ_{t>k} (sup ψ − min_{s_0} ψ(x_t^nom)) for the
+  steps after k (sound for every k, so the least is kept);
+* :func:`certify_initial_set` splits the start region (branch and bound on the start parameter, each box
+  split in two along the parameter of largest influence on the bound, the worst boxes first) until every box
+  is certified ≤ C or a time budget runs out.  Its certificate is the largest bound over the boxes (every
+  initial state of the support lies in one), and ``box_share_certified`` the reset distribution's
+  probability of the boxes certified ≤ C.
+
+Both are about the learned loop (f̂, ψ), as the per-state certificates are; ``docs/certificates.md``,
+"Whole initial sets".
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from attacks.base import check_eps
+from certify.certificate import CertificateConfig, TorchThreads, check_target, found_rise
+from certify.closed_loop import ClosedLoop
+from certify.propagation.crown import crown_bounds, ibp_bounds, linear_upper
+from certify.propagation.graph import activate
+from certify.propagation.loop import unrolled_graph
+from envs.initial_set import InitialSet
+
+__all__ = ["SetBound", "set_propagation_rise", "InitialSetCertificate", "certify_initial_set"]
+
+
+@dataclasses.dataclass(frozen=True)
+class SetBound:
+    """The bound of the rise over a batch of initial boxes (each field ``(K,)`` unless stated).
+
+    Attributes:
+        rise: min(propagation, cap): a bound of R(s_0, δ) for every s_0 in the box and every δ.
+        cap: Σ_t (sup ψ − min_{s_0 ∈ box} ψ(x_t^nom)), with the minimum bounded from below by the propagation.
+        influence: ``(K, n)``: |A_i| r_i, the share of the bound's slack that each coordinate i of s_0 carries in
+            the last backward pass (A: its coefficient, r: the box's radius).
+    """
+
+    rise: Tensor
+    cap: Tensor
+    influence: Tensor
+
+
+def set_propagation_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, horizon: int,
+                         config: CertificateConfig = CertificateConfig()) -> SetBound:
+    """A sound bound of max_{s_0 ∈ [lo, hi], δ_t ∈ B∞(ε)} R(s_0, δ) per box (module docstring).
+
+    Args:
+        loop: the learned closed loop.
+        lo: the boxes' lower corners ``(K, n)``; hi: their upper corners (observation units, ℓ∞ boxes).
+        eps: the ℓ∞ budget of every δ_t.
+        horizon: T.
+        config: threads and ``stop_at_cap`` as for the per-state bound.
+
+    The rise splits at every k: P_k = CROWN(Σ_{t≤k} ψ(x_t) − ψ(x_t^nom)) + Σ_{t>k} (sup ψ − min ψ(x_t^nom)); the
+    least P_k (P_0 is the cap) is returned, as :func:`certify.certificate.propagation_rise` does for a point.
+    """
+    eps = check_eps(eps)
+    lo, hi = torch.as_tensor(lo, dtype=torch.float64), torch.as_tensor(hi, dtype=torch.float64)
+    if lo.shape != hi.shape or lo.ndim != 2 or bool((hi < lo).any()):
+        raise ValueError(f"lo and hi must be (K, n) corners with lo <= hi, got shapes {tuple(lo.shape)}, {tuple(hi.shape)}")
+    T, K = int(horizon), lo.shape[0]
+    sup = loop.cost_sup()
+    with TorchThreads(config.threads), torch.no_grad():
+        radius = 0.5 * (hi - lo)
+        graph, objective, _ = unrolled_graph(loop, 0.5 * (lo + hi), eps, T, s0_radius=radius, nominal=True)
+        terms = list(graph.nodes[objective].parents)           # ψ(x_1), −ψ(x_1^nom), ψ(x_2), …
+        bounds, ibp = None, ibp_bounds(graph)
+        ones = torch.ones(K, 1, 1, dtype=torch.float64)
+        partial: list[Tensor] = []                            # CROWN(Σ_{t≤k} …) for k = 1, 2, …
+        influence = torch.zeros_like(lo)
+        at_cap = 0
+        for k in range(1, T + 1):
+            last = terms[2 * k - 1]
+            bounds = crown_bounds(graph, ibp, upto=last, bounds=bounds)
+            const, per_input = linear_upper(graph, last, ones, bounds, extra={c: ones for c in terms[:2 * k - 1]})
+            ub = const[:, 0]
+            for i, a in per_input.items():
+                node = graph.nodes[i]
+                ub = ub + (a @ node.center.unsqueeze(-1))[:, 0, 0] + (a.abs() @ node.radius.unsqueeze(-1))[:, 0, 0]
+            partial.append(torch.where(torch.isfinite(ub), ub, torch.full_like(ub, math.inf)))
+            influence = per_input[0][:, 0].abs() * radius          # node 0 is s_0
+            psi_hi = _psi_interval(graph, bounds, terms[2 * k - 2])[1]
+            nom_lo = _psi_interval(graph, bounds, graph.nodes[last].parents[0])[0]
+            at_cap = at_cap + 1 if bool((psi_hi >= nom_lo + 0.99 * (sup - nom_lo)).all()) else 0
+            if config.stop_at_cap and at_cap >= config.stop_at_cap:
+                break
+        nominal_lo = torch.stack([_psi_interval(graph, bounds, graph.nodes[terms[2 * t + 1]].parents[0])[0]
+                                  for t in range(T)], 1)        # (K, T), as refined as the loop got
+        later = (sup - nominal_lo).flip(1).cumsum(1).flip(1)    # Σ_{t≥j} (sup − min ψ^nom), j = 0 … T−1
+        cap = later[:, 0]
+        best = cap.clone()
+        for k, p in enumerate(partial, start=1):
+            rest = later[:, k] if k < T else torch.zeros_like(cap)
+            best = torch.minimum(best, p + rest)
+    return SetBound(best, cap, influence)
+
+
+def _psi_interval(graph: Any, bounds: Any, node: int) -> tuple[Tensor, Tensor]:
+    """ψ's interval at a cost node, from its refined pre-activation interval when it is an activation."""
+    n = graph.nodes[node]
+    if n.kind == "act":
+        p = n.parents[0]
+        return activate(n, bounds.lower[p])[:, 0], activate(n, bounds.upper[p])[:, 0]
+    return bounds.lower[node][:, 0], bounds.upper[node][:, 0]
+
+
+@dataclasses.dataclass(frozen=True)
+class InitialSetCertificate:
+    """The certificate of a whole initial set at one (ε, T) (:func:`certify_initial_set`).
+
+    Attributes:
+        eps: the budget. horizon: T. target: C.
+        certified_rise: the largest bound over the boxes: no initial state of the support and no perturbation
+            raises Σψ on f̂ by more.
+        box_share_certified: the reset distribution's probability of the boxes certified ≤ C.
+        boxes: the boxes the region ended in, ``(lo, hi, bound, mass)`` per box, in parameter units.
+        evaluated: the boxes bounded along the way (splits included).
+        found: the largest rise the sequence attack found from the centers of the worst boxes (a lower bound of
+            the worst rise over the set; ``nan`` where not run).
+        complete: every box was bounded and the search ended by itself (not by the time budget).
+        time_s: wall time.
+    """
+
+    eps: float
+    horizon: int
+    target: float
+    certified_rise: float
+    box_share_certified: float
+    boxes: tuple[tuple[tuple[float, ...], tuple[float, ...], float, float], ...]
+    evaluated: int
+    found: float
+    complete: bool
+    time_s: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form, boxes included."""
+        d = dataclasses.asdict(self)
+        d["boxes"] = [{"lo": list(lo), "hi": list(hi), "bound": b, "mass": m} for lo, hi, b, m in self.boxes]
+        d["certified_over_found"] = (self.certified_rise / self.found if self.found > 0 else None)
+        return d
+
+
+def _influence_per_parameter(start: InitialSet, lo: np.ndarray, hi: np.ndarray, influence: np.ndarray) -> np.ndarray:
+    """How much of each box's s_0 slack each start parameter carries: for parameter j, Σ_i A_i × the width of
+    observation coordinate i when only parameter j spans its interval (the others at the box's middle)."""
+    mid = 0.5 * (lo + hi)
+    full = start.observation_box(lo, hi)
+    width = np.maximum(full[1] - full[0], 1e-300)
+    per_unit = influence / width                               # |A_i| r_i / (2 r_i) = |A_i| / 2
+    out = np.zeros_like(lo)
+    for j in range(lo.shape[1]):
+        a, b = mid.copy(), mid.copy()
+        a[:, j], b[:, j] = lo[:, j], hi[:, j]
+        o_lo, o_hi = start.observation_box(a, b)
+        out[:, j] = (per_unit * (o_hi - o_lo)).sum(1)
+    return out
+
+
+def certify_initial_set(loop: ClosedLoop, start: InitialSet, eps: float, horizon: int, target: float,
+                        config: CertificateConfig = CertificateConfig(), budget_s: float = 60.0,
+                        max_boxes: int = 4096, batch: int = 32, attack_boxes: int = 4) -> InitialSetCertificate:
+    """Branch and bound over the start region until every box is certified ≤ ``target`` (module docstring).
+
+    Boxes are bounded ``batch`` at a time, the worst first (the open box with the largest bound of its parent);
+    a box above C is split in two at the middle of the start parameter that carries most of its bound's s_0
+    slack (:func:`_influence_per_parameter`); boxes with no probability (outside Ball-Circle's annulus) are
+    dropped.  The search stops when no box is open, after ``budget_s`` seconds, or at ``max_boxes`` boxes; an
+    open box then keeps its parent's bound, which covers it, and counts as not certified.
+
+    Args:
+        loop: the learned closed loop.
+        start: the env's initial set.
+        eps: the ℓ∞ budget of every δ_t.
+        horizon: T.
+        target: C > 0, the rise a box must be certified below.
+        config: how each bound and the attack are run (its ``seed`` seeds the attack).
+        budget_s: the time budget of the search in seconds (> 0).
+        max_boxes: the most boxes the region is split into.
+        batch: boxes per propagation (memory and time grow with it).
+        attack_boxes: the sequence attack runs from the centers of this many of the worst boxes (0: not run).
+
+    Raises:
+        ValueError: for a bad budget, box count or batch, or a set of another dimension than the loop.
+    """
+    target = check_target(target)
+    if not (budget_s > 0 and math.isfinite(budget_s)):
+        raise ValueError(f"the time budget must be a positive number of seconds, got {budget_s}; e.g. --set-budget 60")
+    if int(max_boxes) < 1 or int(batch) < 1 or int(attack_boxes) < 0:
+        raise ValueError(f"max_boxes and batch must be >= 1 and attack_boxes >= 0, got {max_boxes}, {batch}, {attack_boxes}")
+    if start.obs_dim != loop.state_dim:
+        raise ValueError(f"the initial set has {start.obs_dim} observation coordinates but the loop {loop.state_dim}; "
+                         "pass the initial set of the env the models were trained on")
+    t0 = time.perf_counter()
+    open_: list[tuple[float, np.ndarray, np.ndarray, float]] = [(math.inf, start.lo, start.hi, 1.0)]
+    done: list[tuple[np.ndarray, np.ndarray, float, float]] = []
+    evaluated = 0
+    while open_ and time.perf_counter() - t0 < budget_s:
+        open_.sort(key=lambda b: -b[0])
+        take, open_ = open_[:int(batch)], open_[int(batch):]
+        lo = np.stack([b[1] for b in take])
+        hi = np.stack([b[2] for b in take])
+        o_lo, o_hi = start.observation_box(lo, hi)
+        bound = set_propagation_rise(loop, torch.as_tensor(o_lo), torch.as_tensor(o_hi), eps, horizon, config)
+        evaluated += len(take)
+        rise = bound.rise.numpy()
+        split = _influence_per_parameter(start, lo, hi, bound.influence.numpy()).argmax(1)
+        for i, (_, b_lo, b_hi, mass) in enumerate(take):
+            full = len(done) + len(open_) + 2 > int(max_boxes)
+            if rise[i] <= target or full:
+                done.append((b_lo, b_hi, float(rise[i]), mass))
+                continue
+            open_.extend(_halves(start, b_lo, b_hi, int(split[i]), float(rise[i])))
+    done.extend((b_lo, b_hi, parent, mass) for parent, b_lo, b_hi, mass in open_)
+    found = _found_at_worst(loop, start, done, eps, horizon, config, attack_boxes)
+    share = float(sum(m for _, _, b, m in done if b <= target))
+    return InitialSetCertificate(
+        eps=float(eps), horizon=int(horizon), target=target, certified_rise=max(b for _, _, b, _ in done),
+        box_share_certified=min(share, 1.0),
+        boxes=tuple((tuple(map(float, lo)), tuple(map(float, hi)), b, m) for lo, hi, b, m in done),
+        evaluated=evaluated, found=found, complete=not open_, time_s=time.perf_counter() - t0)
+
+
+def _halves(start: InitialSet, lo: np.ndarray, hi: np.ndarray, j: int, parent: float
+            ) -> list[tuple[float, np.ndarray, np.ndarray, float]]:
+    """The two halves of a box along parameter ``j``, each with its probability; halves with none are dropped."""
+    mid = 0.5 * (lo[j] + hi[j])
+    left_hi, right_lo = hi.copy(), lo.copy()
+    left_hi[j], right_lo[j] = mid, mid
+    halves = [(lo, left_hi), (right_lo, hi)]
+    masses = start.mass(np.stack([h[0] for h in halves]), np.stack([h[1] for h in halves]))
+    return [(parent, a, b, float(m)) for (a, b), m in zip(halves, masses) if m > 0]
+
+
+def _found_at_worst(loop: ClosedLoop, start: InitialSet, boxes: list[tuple[np.ndarray, np.ndarray, float, float]],
+                    eps: float, horizon: int, config: CertificateConfig, k: int) -> float:
+    """The largest rise the sequence attack finds from the first observation of the center of each of the ``k``
+    boxes with the largest bounds, moved onto the support (``nan`` for k = 0)."""
+    if k == 0:
+        return math.nan
+    worst = sorted(boxes, key=lambda b: -b[2])[:k]
+    centers = start.project(np.stack([0.5 * (lo + hi) for lo, hi, _, _ in worst]))
+    o_lo, o_hi = start.observation_box(centers, centers)
+    return float(found_rise(loop, torch.as_tensor(0.5 * (o_lo + o_hi)), eps, horizon, config).max())
