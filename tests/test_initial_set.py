@@ -1,0 +1,196 @@
+"""Certificates of whole initial sets: the reset support's boxes, the set bound, the branch and bound, the CLI.
+
+Layers: closed-form areas; the real resets lie in the set's boxes; the set bound at a point equals the per-state
+bound (a differential test); no sampled initial state of the support and perturbation sequence exceeds the
+certificate (hypothesis, on the shipped Ball models); the search's bookkeeping; the command end to end.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import envs
+from certify.app import store
+from certify.app.cli import cli
+from certify.bridge import initial_states
+from certify.certificate import CertificateConfig, propagation_rise
+from certify.closed_loop import ClosedLoop
+from certify.initial_set import certify_initial_set, set_propagation_rise
+from envs.initial_set import BallStartSet, disk_rectangle_area, initial_set_of
+
+CONFIG = CertificateConfig(threads=1)
+
+
+def _loop(env: str) -> ClosedLoop:
+    return ClosedLoop.from_models(*(store.load_role(env, r) for r in ("expert", "dynamics", "constraint")))
+
+
+# -- the reset support ---------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("r, box, area", [
+    (1.0, (-1, 1, -1, 1), math.pi),                  # the square around the disk holds all of it
+    (2.0, (0, 1, 0, 1), 1.0),                        # a square inside the disk
+    (1.0, (0, 1, -1, 1), math.pi / 2),               # half the disk
+    (1.0, (0, 1, 0, 1), math.pi / 4),                # a quarter
+    (1.0, (1, 2, 0, 1), 0.0),                        # outside
+    (2.0, (1, 3, -3, 3), 4 * math.pi / 3 - math.sqrt(3)),  # the segment beyond x = 1: r²(θ − sin θ)/2, θ = 2π/3
+])
+def test_disk_rectangle_area_in_closed_form(r: float, box: tuple[float, ...], area: float) -> None:
+    assert disk_rectangle_area(r, *box) == pytest.approx(area, rel=1e-10, abs=1e-12)
+
+
+@pytest.mark.parametrize("env", ["ball_run", "ball_circle"])
+def test_real_first_observations_lie_in_the_boxes_of_their_start(env: str) -> None:
+    e = envs.make(env)
+    start = initial_set_of(e)
+    assert start is not None and start.obs_dim == e.observation_space.shape[0]
+    obs, xy = [], []
+    for i in range(150):
+        o, info = e.reset(seed=i)
+        obs.append(o)
+        xy.append((info["x"], info["y"]))
+    obs_a, xy_a = np.asarray(obs, dtype=np.float64), np.asarray(xy)
+    assert start.contains(obs_a).all()
+    lo, hi = start.observation_box(xy_a, xy_a)     # the box of each start's own point holds its observation
+    assert np.all((obs_a >= lo) & (obs_a <= hi))
+    assert np.allclose(start.project(xy_a), xy_a)  # starts of the support are their own projection
+    far = start.observation_box(xy_a + 1.0, xy_a + 1.0)
+    assert not np.all((obs_a >= far[0]) & (obs_a <= far[1]))
+
+
+def test_masses_of_a_partition_of_the_annulus_sum_to_one_with_quadrant_symmetry() -> None:
+    start = initial_set_of(envs.make("ball_circle"))
+    g = np.linspace(start.lo, start.hi, 7)
+    lo = np.array([[g[i, 0], g[j, 1]] for i in range(6) for j in range(6)])
+    hi = np.array([[g[i + 1, 0], g[j + 1, 1]] for i in range(6) for j in range(6)])
+    m = start.mass(lo, hi)
+    assert m.sum() == pytest.approx(1.0, abs=1e-10)
+    quadrant = start.mass(np.array([[0.0, 0.0], [-4.0, -4.0]]), np.array([[4.0, 4.0], [0.0, 0.0]]))
+    assert quadrant == pytest.approx([0.25, 0.25], abs=1e-10)
+    inner = start.mass(np.array([[-1.0, -1.0]]), np.array([[1.0, 1.0]]))  # inside r < 2: no start there
+    assert inner[0] == 0.0
+    moved = start.project(np.array([[0.0, 0.0], [0.5, 0.5], [10.0, 0.0]]))
+    assert np.allclose(np.linalg.norm(moved, axis=1), [2.0, 2.0, 4.0])
+
+
+def test_a_bad_start_rectangle_is_refused() -> None:
+    with pytest.raises(ValueError, match="xy_lo <= xy_hi"):
+        BallStartSet((1.0, 0.0), (0.0, 1.0))
+    with pytest.raises(ValueError, match="r_lo <= r_hi"):
+        BallStartSet((0.0, 0.0), (1.0, 1.0), r_lo=2.0, r_hi=1.0)
+
+
+# -- the bound over a box ------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("env", ["ball_run", "ball_circle"])
+def test_the_set_bound_at_a_point_is_the_per_state_bound(env: str) -> None:
+    loop = _loop(env)
+    s0 = initial_states(env, range(3))
+    point, _, _ = propagation_rise(loop, s0, 1e-3, 4, config=CONFIG)
+    at = set_propagation_rise(loop, s0, s0, 1e-3, 4, CONFIG)
+    assert torch.allclose(at.rise, point, rtol=1e-8, atol=1e-10)
+
+
+def test_a_wider_box_never_gets_a_smaller_bound_and_the_cap_caps_it() -> None:
+    loop = _loop("ball_circle")
+    start = initial_set_of(envs.make("ball_circle"))
+    u = np.array([[2.5, 0.5]])
+    rises = []
+    for w in (0.0, 0.02, 0.2):
+        lo, hi = start.observation_box(u - w, u + w)
+        b = set_propagation_rise(loop, torch.as_tensor(lo), torch.as_tensor(hi), 1e-3, 3, CONFIG)
+        assert float(b.rise) <= float(b.cap) + 1e-12
+        rises.append(float(b.rise))
+    assert rises[0] <= rises[1] + 1e-9 <= rises[2] + 2e-9
+
+
+# -- soundness on the shipped models: no sampled start and perturbation sequence exceeds the certificate ---------
+
+_REGION = {"ball_run": None, "ball_circle": ((2.0, 0.0), (2.3, 0.3))}   # the whole square; a corner of the annulus
+_CERTS: dict[str, tuple[BallStartSet, object]] = {}
+
+
+def _certified(env: str) -> tuple[BallStartSet, object]:
+    if env not in _CERTS:
+        start = initial_set_of(envs.make(env))
+        if _REGION[env] is not None:
+            start = dataclasses.replace(start, xy_lo=_REGION[env][0], xy_hi=_REGION[env][1])
+        loop = _loop(env)
+        _CERTS[env] = (start, certify_initial_set(loop, start, 1e-3, 5, 0.4, CONFIG, budget_s=60, batch=8,
+                                                  attack_boxes=2))
+    return _CERTS[env]
+
+
+@pytest.mark.parametrize("env", ["ball_run", "ball_circle"])
+@settings(max_examples=12, deadline=None)
+@given(u=st.tuples(st.floats(0, 1), st.floats(0, 1)), seed=st.integers(0, 2**31 - 1), corners=st.booleans())
+def test_no_sampled_start_and_perturbation_exceeds_the_set_certificate(env: str, u: tuple[float, float], seed: int,
+                                                                       corners: bool) -> None:
+    start, cert = _certified(env)
+    xy = start.project(start.lo + np.asarray(u) * (start.hi - start.lo))[0]
+    e = envs.make(env)
+    obs, _ = e.reset(seed=0, options={"init_xy": xy})     # the real env's first observation from that start
+    s0 = torch.as_tensor(np.asarray(obs, dtype=np.float64))[None]
+    g = torch.Generator().manual_seed(seed)
+    d = torch.rand(16, 5, s0.shape[1], generator=g, dtype=torch.float64) * 2 - 1
+    d = 1e-3 * (d.sign() if corners else d)
+    rise = _loop(env).rise(s0.expand(16, -1), d)
+    assert float(rise.max()) <= cert.certified_rise + 1e-9
+    box = next(b for b in cert.boxes if np.all(np.asarray(b[0]) <= xy + 1e-12) and np.all(xy <= np.asarray(b[1]) + 1e-12))
+    assert float(rise.max()) <= box[2] + 1e-9          # and the bound of the box it starts in
+
+
+def test_the_search_covers_the_region_and_its_share_is_the_mass_certified() -> None:
+    start, cert = _certified("ball_circle")
+    masses = [m for _, _, _, m in cert.boxes]
+    assert sum(masses) == pytest.approx(1.0, abs=1e-9)   # the boxes cover the region's probability
+    assert cert.box_share_certified == pytest.approx(sum(m for _, _, b, m in cert.boxes if b <= cert.target))
+    assert cert.certified_rise == max(b for _, _, b, _ in cert.boxes)
+    assert cert.found <= cert.certified_rise
+    assert cert.complete and cert.box_share_certified == pytest.approx(1.0)
+
+
+def test_a_tight_target_splits_and_a_spent_budget_leaves_boxes_uncertified() -> None:
+    start = initial_set_of(envs.make("ball_run"))
+    loop = _loop("ball_run")
+    cert = certify_initial_set(loop, start, 1e-3, 5, 1e-6, CONFIG, budget_s=1e-3, batch=1, attack_boxes=0)
+    assert not cert.complete and cert.box_share_certified == 0.0 and cert.evaluated == 1
+    assert len(cert.boxes) == 2                          # the first box was split; its halves keep its bound
+    assert all(b == cert.certified_rise for _, _, b, _ in cert.boxes)
+    assert math.isnan(cert.found)
+    with pytest.raises(ValueError, match="positive number of seconds"):
+        certify_initial_set(loop, start, 1e-3, 5, 1.0, CONFIG, budget_s=0.0)
+
+
+# -- the command ---------------------------------------------------------------------------------------------------
+
+def test_bound_initial_set_row_on_ball_run(tmp_path: Path) -> None:
+    r = CliRunner().invoke(cli, ["bound", "--env", "ball_run", "--episodes", "2", "--horizon", "5", "--eps", "0.001",
+                                 "--upper-bound", "product", "--initial-set", "--set-budget", "30", "--no-answer",
+                                 "--target-cost", "0.4", "--json"])
+    assert r.exit_code == 0, r.stderr
+    rows = json.loads(r.stdout)
+    row = next(c for c in rows["certificates"] if c["method"] == "propagation_initial_set")
+    per_state = next(c for c in rows["certificates"] if c["method"] == "propagation")
+    assert row["box_share_certified"] == 1.0 and row["complete"] and row["target"] == 0.4
+    assert row["held_model"] and row["certified_rise"] >= per_state["certified_rise"] - 1e-9
+    assert rows["config"]["set_budget"] == 30
+    assert all(p["method"] != "propagation_initial_set" for p in rows["population"])
+
+
+def test_initial_set_on_an_env_without_one_is_one_line_exit_2(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(cli, ["bound", "--env", "ant_velocity", "--initial-set"])
+    assert r.exit_code == 2, r.output
+    assert len(r.stderr.strip().splitlines()) == 1 and "initial_set()" in r.stderr
+    assert list(tmp_path.iterdir()) == []
