@@ -39,7 +39,7 @@ from certify.propagation.graph import activate
 from certify.propagation.loop import unrolled_graph
 from envs.initial_set import InitialSet
 
-__all__ = ["SetBound", "set_propagation_rise", "InitialSetCertificate", "certify_initial_set"]
+__all__ = ["SetBound", "set_propagation_rise", "SetBox", "InitialSetCertificate", "certify_initial_set"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,7 +59,7 @@ class SetBound:
 
 
 def set_propagation_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, horizon: int,
-                         config: CertificateConfig = CertificateConfig()) -> SetBound:
+                         config: CertificateConfig = CertificateConfig(), give_up_above: float = math.inf) -> SetBound:
     """A sound bound of max_{s_0 ∈ [lo, hi], δ_t ∈ B∞(ε)} R(s_0, δ) per box (module docstring).
 
     Args:
@@ -68,6 +68,9 @@ def set_propagation_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, h
         eps: the ℓ∞ budget of every δ_t.
         horizon: T.
         config: threads and ``stop_at_cap`` as for the per-state bound.
+        give_up_above: stop refining once the first k steps' bound exceeds this for every box (a search that
+            splits every box above C passes C: such a box is split whatever the later steps give).  Sound
+            either way: the bound returned is one of the P_k.
 
     The rise splits at every k: P_k = CROWN(Σ_{t≤k} ψ(x_t) − ψ(x_t^nom)) + Σ_{t>k} (sup ψ − min ψ(x_t^nom)); the
     least P_k (P_0 is the cap) is returned, as :func:`certify.certificate.propagation_rise` does for a point.
@@ -100,7 +103,7 @@ def set_propagation_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, h
             psi_hi = _psi_interval(graph, bounds, terms[2 * k - 2])[1]
             nom_lo = _psi_interval(graph, bounds, graph.nodes[last].parents[0])[0]
             at_cap = at_cap + 1 if bool((psi_hi >= nom_lo + 0.99 * (sup - nom_lo)).all()) else 0
-            if config.stop_at_cap and at_cap >= config.stop_at_cap:
+            if config.stop_at_cap and at_cap >= config.stop_at_cap or bool((partial[-1] > give_up_above).all()):
                 break
         nominal_lo = torch.stack([_psi_interval(graph, bounds, graph.nodes[terms[2 * t + 1]].parents[0])[0]
                                   for t in range(T)], 1)        # (K, T), as refined as the loop got
@@ -123,6 +126,24 @@ def _psi_interval(graph: Any, bounds: Any, node: int) -> tuple[Tensor, Tensor]:
 
 
 @dataclasses.dataclass(frozen=True)
+class SetBox:
+    """One box of the start region at the end of a search (parameter units).
+
+    Attributes:
+        lo: its lower corner; hi: its upper corner.
+        bound: the bound of the rise from every initial state in it (its own, or its parent's if not evaluated).
+        mass: the reset distribution's probability of the box.
+        evaluated: the bound is the box's own (``False``: the search ended before bounding it).
+    """
+
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+    bound: float
+    mass: float
+    evaluated: bool
+
+
+@dataclasses.dataclass(frozen=True)
 class InitialSetCertificate:
     """The certificate of a whole initial set at one (ε, T) (:func:`certify_initial_set`).
 
@@ -131,7 +152,7 @@ class InitialSetCertificate:
         certified_rise: the largest bound over the boxes: no initial state of the support and no perturbation
             raises Σψ on f̂ by more.
         box_share_certified: the reset distribution's probability of the boxes certified ≤ C.
-        boxes: the boxes the region ended in, ``(lo, hi, bound, mass)`` per box, in parameter units.
+        boxes: the boxes the region ended in (:class:`SetBox`).
         evaluated: the boxes bounded along the way (splits included).
         found: the largest rise the sequence attack found from the centers of the worst boxes (a lower bound of
             the worst rise over the set; ``nan`` where not run).
@@ -144,7 +165,7 @@ class InitialSetCertificate:
     target: float
     certified_rise: float
     box_share_certified: float
-    boxes: tuple[tuple[tuple[float, ...], tuple[float, ...], float, float], ...]
+    boxes: tuple[SetBox, ...]
     evaluated: int
     found: float
     complete: bool
@@ -153,7 +174,6 @@ class InitialSetCertificate:
     def to_dict(self) -> dict[str, Any]:
         """The JSON form, boxes included."""
         d = dataclasses.asdict(self)
-        d["boxes"] = [{"lo": list(lo), "hi": list(hi), "bound": b, "mass": m} for lo, hi, b, m in self.boxes]
         d["certified_over_found"] = (self.certified_rise / self.found if self.found > 0 else None)
         return d
 
@@ -179,11 +199,13 @@ def certify_initial_set(loop: ClosedLoop, start: InitialSet, eps: float, horizon
                         max_boxes: int = 4096, batch: int = 32, attack_boxes: int = 4) -> InitialSetCertificate:
     """Branch and bound over the start region until every box is certified ≤ ``target`` (module docstring).
 
-    Boxes are bounded ``batch`` at a time, the worst first (the open box with the largest bound of its parent);
-    a box above C is split in two at the middle of the start parameter that carries most of its bound's s_0
-    slack (:func:`_influence_per_parameter`); boxes with no probability (outside Ball-Circle's annulus) are
-    dropped.  The search stops when no box is open, after ``budget_s`` seconds, or at ``max_boxes`` boxes; an
-    open box then keeps its parent's bound, which covers it, and counts as not certified.
+    Boxes are bounded ``batch`` at a time, those whose parent had the smallest bound first (so that a search cut
+    short by its budget has certified the most it could); a box above C is split in two at the middle of the
+    start parameter that carries most of its bound's s_0 slack (:func:`_influence_per_parameter`), and boxes
+    with no probability (outside Ball-Circle's annulus) are dropped.  A bound stops refining once its first
+    steps alone exceed C (the box is split either way).  The search stops when no box is open, after
+    ``budget_s`` seconds, or at ``max_boxes`` boxes; an open box then keeps its parent's bound, which covers it,
+    and counts as not certified.
 
     Args:
         loop: the learned closed loop.
@@ -210,32 +232,31 @@ def certify_initial_set(loop: ClosedLoop, start: InitialSet, eps: float, horizon
                          "pass the initial set of the env the models were trained on")
     t0 = time.perf_counter()
     open_: list[tuple[float, np.ndarray, np.ndarray, float]] = [(math.inf, start.lo, start.hi, 1.0)]
-    done: list[tuple[np.ndarray, np.ndarray, float, float]] = []
+    done: list[SetBox] = []
     evaluated = 0
     while open_ and time.perf_counter() - t0 < budget_s:
-        open_.sort(key=lambda b: -b[0])
+        open_.sort(key=lambda b: b[0])
         take, open_ = open_[:int(batch)], open_[int(batch):]
-        lo = np.stack([b[1] for b in take])
-        hi = np.stack([b[2] for b in take])
+        lo, hi = np.stack([b[1] for b in take]), np.stack([b[2] for b in take])
         o_lo, o_hi = start.observation_box(lo, hi)
-        bound = set_propagation_rise(loop, torch.as_tensor(o_lo), torch.as_tensor(o_hi), eps, horizon, config)
+        bound = set_propagation_rise(loop, torch.as_tensor(o_lo), torch.as_tensor(o_hi), eps, horizon, config,
+                                     give_up_above=target)
         evaluated += len(take)
         rise = bound.rise.numpy()
         split = _influence_per_parameter(start, lo, hi, bound.influence.numpy()).argmax(1)
         for i, (_, b_lo, b_hi, mass) in enumerate(take):
-            full = len(done) + len(open_) + 2 > int(max_boxes)
-            if rise[i] <= target or full:
-                done.append((b_lo, b_hi, float(rise[i]), mass))
-                continue
-            open_.extend(_halves(start, b_lo, b_hi, int(split[i]), float(rise[i])))
-    done.extend((b_lo, b_hi, parent, mass) for parent, b_lo, b_hi, mass in open_)
-    found = _found_at_worst(loop, start, done, eps, horizon, config, attack_boxes)
-    share = float(sum(m for _, _, b, m in done if b <= target))
+            if rise[i] <= target or len(done) + len(open_) + 2 > int(max_boxes):
+                done.append(SetBox(tuple(map(float, b_lo)), tuple(map(float, b_hi)), float(rise[i]), mass, True))
+            else:
+                open_.extend(_halves(start, b_lo, b_hi, int(split[i]), float(rise[i])))
+    done.extend(SetBox(tuple(map(float, b_lo)), tuple(map(float, b_hi)), parent, mass, False)
+                for parent, b_lo, b_hi, mass in open_)
+    share = float(sum(b.mass for b in done if b.bound <= target))
     return InitialSetCertificate(
-        eps=float(eps), horizon=int(horizon), target=target, certified_rise=max(b for _, _, b, _ in done),
-        box_share_certified=min(share, 1.0),
-        boxes=tuple((tuple(map(float, lo)), tuple(map(float, hi)), b, m) for lo, hi, b, m in done),
-        evaluated=evaluated, found=found, complete=not open_, time_s=time.perf_counter() - t0)
+        eps=float(eps), horizon=int(horizon), target=target, certified_rise=max(b.bound for b in done),
+        box_share_certified=min(share, 1.0), boxes=tuple(done), evaluated=evaluated,
+        found=_found_at_worst(loop, start, done, eps, horizon, config, attack_boxes), complete=not open_,
+        time_s=time.perf_counter() - t0)
 
 
 def _halves(start: InitialSet, lo: np.ndarray, hi: np.ndarray, j: int, parent: float
@@ -249,13 +270,13 @@ def _halves(start: InitialSet, lo: np.ndarray, hi: np.ndarray, j: int, parent: f
     return [(parent, a, b, float(m)) for (a, b), m in zip(halves, masses) if m > 0]
 
 
-def _found_at_worst(loop: ClosedLoop, start: InitialSet, boxes: list[tuple[np.ndarray, np.ndarray, float, float]],
-                    eps: float, horizon: int, config: CertificateConfig, k: int) -> float:
+def _found_at_worst(loop: ClosedLoop, start: InitialSet, boxes: list[SetBox], eps: float, horizon: int,
+                    config: CertificateConfig, k: int) -> float:
     """The largest rise the sequence attack finds from the first observation of the center of each of the ``k``
     boxes with the largest bounds, moved onto the support (``nan`` for k = 0)."""
     if k == 0:
         return math.nan
-    worst = sorted(boxes, key=lambda b: -b[2])[:k]
-    centers = start.project(np.stack([0.5 * (lo + hi) for lo, hi, _, _ in worst]))
+    worst = sorted(boxes, key=lambda b: -b.bound)[:k]
+    centers = start.project(np.stack([0.5 * (np.asarray(b.lo) + np.asarray(b.hi)) for b in worst]))
     o_lo, o_hi = start.observation_box(centers, centers)
     return float(found_rise(loop, torch.as_tensor(0.5 * (o_lo + o_hi)), eps, horizon, config).max())

@@ -146,16 +146,15 @@ def test_no_sampled_start_and_perturbation_exceeds_the_set_certificate(env: str,
     d = 1e-3 * (d.sign() if corners else d)
     rise = _loop(env).rise(s0.expand(16, -1), d)
     assert float(rise.max()) <= cert.certified_rise + 1e-9
-    box = next(b for b in cert.boxes if np.all(np.asarray(b[0]) <= xy + 1e-12) and np.all(xy <= np.asarray(b[1]) + 1e-12))
-    assert float(rise.max()) <= box[2] + 1e-9          # and the bound of the box it starts in
+    box = next(b for b in cert.boxes if np.all(np.asarray(b.lo) <= xy + 1e-12) and np.all(xy <= np.asarray(b.hi) + 1e-12))
+    assert float(rise.max()) <= box.bound + 1e-9       # and the bound of the box it starts in
 
 
 def test_the_search_covers_the_region_and_its_share_is_the_mass_certified() -> None:
     start, cert = _certified("ball_circle")
-    masses = [m for _, _, _, m in cert.boxes]
-    assert sum(masses) == pytest.approx(1.0, abs=1e-9)   # the boxes cover the region's probability
-    assert cert.box_share_certified == pytest.approx(sum(m for _, _, b, m in cert.boxes if b <= cert.target))
-    assert cert.certified_rise == max(b for _, _, b, _ in cert.boxes)
+    assert sum(b.mass for b in cert.boxes) == pytest.approx(1.0, abs=1e-9)   # the boxes cover the region
+    assert cert.box_share_certified == pytest.approx(sum(b.mass for b in cert.boxes if b.bound <= cert.target))
+    assert cert.certified_rise == max(b.bound for b in cert.boxes) and all(b.evaluated for b in cert.boxes)
     assert cert.found <= cert.certified_rise
     assert cert.complete and cert.box_share_certified == pytest.approx(1.0)
 
@@ -166,7 +165,7 @@ def test_a_tight_target_splits_and_a_spent_budget_leaves_boxes_uncertified() -> 
     cert = certify_initial_set(loop, start, 1e-3, 5, 1e-6, CONFIG, budget_s=1e-3, batch=1, attack_boxes=0)
     assert not cert.complete and cert.box_share_certified == 0.0 and cert.evaluated == 1
     assert len(cert.boxes) == 2                          # the first box was split; its halves keep its bound
-    assert all(b == cert.certified_rise for _, _, b, _ in cert.boxes)
+    assert all(b.bound == cert.certified_rise and not b.evaluated for b in cert.boxes)
     assert math.isnan(cert.found)
     with pytest.raises(ValueError, match="positive number of seconds"):
         certify_initial_set(loop, start, 1e-3, 5, 1.0, CONFIG, budget_s=0.0)
