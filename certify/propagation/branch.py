@@ -1,0 +1,219 @@
+"""Branch and bound over the δ-box of the unrolled loop: input splitting, with each sub-box's intervals reused.
+
+The bounded quantity is the rise's upper end, max over δ ∈ B of Σ_{t=1..k} ψ(s_t) plus the cap of the later
+steps (the P_k of :func:`certify.certificate.propagation_rise`).  Branch and bound on the input domain
+(Bunel et al. 2018; Wang et al. 2021 for the CROWN-bounded version, here without β, since only inputs are
+split): a *leaf* is a sub-box of the product of the δ_t boxes, bounded by backward CROWN (Zhang et al. 2018)
+with every intermediate interval from its own pass over that sub-box.  The leaves always cover the box, so the
+largest leaf bound is a sound bound of the whole box; each round splits the worst leaves of every initial
+state in halves along one δ coordinate and bounds the children, until the time budget is spent.
+
+Two things make a split pay more than bounding the halves from scratch:
+
+* **reuse**: a child's intervals start from its parent's (sound for the child, whose box lies inside the
+  parent's) intersected with the child's IBP, and every CROWN interval is intersected with them; and a
+  child's bound is at most its parent's.  So the intervals and bounds only tighten down the tree.
+* **branching on influence**: the coordinate split is the one of largest |A_{t,i}|·r_{t,i}, A the linear
+  coefficient of δ_{t,i} in the leaf's best CROWN pass of the objective and r its radius (optionally only
+  among the earliest ``split_steps`` steps, whose intervals every later step inherits).
+
+Assumptions: ℓ∞ boxes per step (the threat model of :mod:`certify.threat`), no disturbance input (the model's
+own loop), float64.  Splits are of the δ-box only, so every bound is sound for every split chosen.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import torch
+from torch import Tensor
+
+from certify.closed_loop import ClosedLoop
+from certify.propagation.crown import Bounds, crown_bounds, ibp_bounds, linear_upper
+from certify.propagation.graph import activate
+from certify.propagation.loop import unrolled_graph
+
+__all__ = ["BranchResult", "box_bounds", "branch_and_bound_rise"]
+
+
+@dataclasses.dataclass
+class BranchResult:
+    """What :func:`branch_and_bound_rise` found, per initial state (each ``(B,)`` unless stated).
+
+    Attributes:
+        rise: the sound bound of max R(δ): the largest leaf bound (never above the root's).
+        root: the bound of the unsplit box from the same code (the split's starting point).
+        leaves: the number of leaves each state's box ended in.
+        rounds: rounds of splitting done within the budget.
+        seconds: wall time.
+    """
+
+    rise: Tensor
+    root: Tensor
+    leaves: list[int]
+    rounds: int
+    seconds: float
+
+
+def _inherit(graph_ibp: Bounds, parent: tuple[dict[int, Tensor], dict[int, Tensor]] | None) -> Bounds:
+    """The child's starting intervals: its IBP intersected with its parent's intervals (both sound for it)."""
+    if parent is None:
+        return Bounds(dict(graph_ibp.lower), dict(graph_ibp.upper))
+    lo, up = {}, {}
+    for j in graph_ibp.lower:
+        lo[j] = torch.maximum(graph_ibp.lower[j], parent[0][j])
+        up[j] = torch.maximum(torch.minimum(graph_ibp.upper[j], parent[1][j]), lo[j])
+    return Bounds(lo, up)
+
+
+def box_bounds(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, centers: Tensor, radii: Tensor,
+               parent: tuple[dict[int, Tensor], dict[int, Tensor]] | None = None, stop_at_cap: int = 2
+               ) -> tuple[Tensor, Tensor, tuple[dict[int, Tensor], dict[int, Tensor]]]:
+    """min_k P_k of the rise over each sub-box ``centers ± radii`` (CROWN, intervals refined step by step).
+
+    The P_k are those of :func:`certify.certificate.propagation_rise` (CROWN's bound of the first k steps'
+    cost, minus their nominal cost, plus the cap of the others); each is sound for its sub-box.
+
+    Args:
+        loop: the closed loop.
+        s0: the initial state of each sub-box ``(N, n)``.
+        eps: the radius of the whole box (only checked; the sub-boxes are ``centers ± radii``).
+        horizon: T.
+        centers, radii: ``(N, T, n)``, inside ``[−ε, ε]``.
+        parent: intervals sound for every sub-box (``(lower, upper)`` per node, ``(N, d)`` each), to start from.
+        stop_at_cap: stop refining after this many consecutive steps whose ψ interval reaches 99 % of its cap
+            for every sub-box (0: never), as in ``propagation_rise``.
+
+    Returns:
+        ``(bound (N,), score (N, T, n), (lower, upper))``: the bound; |A|·r of every δ coordinate in the pass
+        that gave it (the branching score); and every node's interval, for the children to reuse.
+    """
+    T = int(horizon)
+    graph, objective, states = unrolled_graph(loop, s0, eps, T, 0.0, delta_boxes=(centers, radii))
+    costs = list(graph.nodes[objective].parents) if T > 1 else [objective]
+    deltas = [j for j, nd in enumerate(graph.nodes) if nd.kind == "input" and nd.name.startswith("delta")]
+    _, nominal = loop.nominal(s0, T)
+    cap = loop.cost_sup() - nominal
+    N, n = s0.shape
+    ones = torch.ones(N, 1, 1, dtype=torch.float64)
+    best = cap.sum(1).clone()
+    score = torch.zeros(N, T, n, dtype=torch.float64)
+    bounds = _inherit(ibp_bounds(graph), parent)
+    at_cap = 0
+    for k in range(1, T + 1):
+        node = costs[k - 1]
+        bounds = crown_bounds(graph, cuts=tuple(states), upto=node, bounds=bounds)
+        const, per_input = linear_upper(graph, node, ones, bounds, extra={c: ones for c in costs[:k - 1]})
+        ub = const[:, 0]
+        this = torch.zeros(N, T, n, dtype=torch.float64)
+        for i, a in per_input.items():
+            inp = graph.nodes[i]
+            ub = ub + (a @ inp.center.unsqueeze(-1))[:, 0, 0] + (a.abs() @ inp.radius.unsqueeze(-1))[:, 0, 0]
+            if i in deltas:
+                this[:, deltas.index(i)] = a[:, 0].abs() * inp.radius
+        ub = torch.minimum(ub, sum(bounds.upper[c][:, 0] for c in costs[:k]))
+        p_k = ub - nominal[:, :k].sum(1) + cap[:, k:].sum(1)
+        p_k = torch.where(torch.isfinite(p_k), p_k, torch.full_like(p_k, math.inf))
+        better = p_k < best
+        best = torch.where(better, p_k, best)
+        score = torch.where(better[:, None, None], this, score)
+        cost_node = graph.nodes[node]
+        psi_upper = (activate(cost_node, bounds.upper[cost_node.parents[0]]) if cost_node.kind == "act"
+                     else bounds.upper[node])[:, 0]
+        at_cap = at_cap + 1 if bool((psi_upper >= nominal[:, k - 1] + 0.99 * cap[:, k - 1]).all()) else 0
+        if stop_at_cap and at_cap >= stop_at_cap and k < T:
+            break
+    return best, score, (bounds.lower, bounds.upper)
+
+
+def _split(centers: Tensor, radii: Tensor, score: Tensor, split_steps: int | None) -> tuple[Tensor, Tensor]:
+    """Each box ``(m, T, n)`` halved along its coordinate of largest score: ``(2m, T, n)`` (children adjacent)."""
+    m, T, n = centers.shape
+    s = score.clone()
+    if split_steps is not None:
+        s[:, int(split_steps):] = -1.0
+    s = torch.where(radii > 0, s, torch.full_like(s, -2.0))
+    idx = s.reshape(m, -1).argmax(1)
+    c, r = centers.reshape(m, -1).repeat_interleave(2, 0), radii.reshape(m, -1).repeat_interleave(2, 0)
+    rows = torch.arange(2 * m)
+    col = idx.repeat_interleave(2)
+    half = r[rows, col] / 2
+    sign = torch.tensor([-1.0, 1.0], dtype=torch.float64).repeat(m)
+    c[rows, col] = c[rows, col] + sign * half
+    r[rows, col] = half
+    return c.reshape(2 * m, T, n), r.reshape(2 * m, T, n)
+
+
+def branch_and_bound_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, budget: float,
+                          batch: int = 8, split_steps: int | None = None, stop_at_cap: int = 2) -> BranchResult:
+    """A sound bound of max_δ R(δ) per initial state by branch and bound on the δ-box (module docstring).
+
+    Args:
+        loop: the closed loop (no disturbance).
+        s0: initial states ``(B, n)``.
+        eps: the ℓ∞ budget of every δ_t.
+        horizon: T.
+        budget: seconds of splitting (after the root); a round that has started is finished, so the wall time
+            can exceed it by one round.
+        batch: sub-boxes bounded together per round (split among the states whose bound is not yet nil).
+        split_steps: split only δ_0 … δ_{split_steps−1} (``None``: any step).
+        stop_at_cap: as in :func:`box_bounds`.
+
+    Returns:
+        A :class:`BranchResult`; ``rise`` is sound (≥ max R(δ) over the box) for every budget.
+    """
+    if not (math.isfinite(float(budget)) and float(budget) >= 0):
+        raise ValueError(f"the split budget must be a finite number of seconds >= 0, got {budget}; e.g. 60")
+    if int(batch) < 2:
+        raise ValueError(f"batch must be >= 2 (two children per split), got {batch}")
+    if split_steps is not None and not 1 <= int(split_steps) <= int(horizon):
+        raise ValueError(f"split_steps must be in [1, T = {horizon}] or None, got {split_steps}")
+    t0 = time.perf_counter()
+    s0 = torch.as_tensor(s0, dtype=torch.float64)
+    B, n = s0.shape
+    T = int(horizon)
+    with torch.no_grad():
+        c0 = torch.zeros(B, T, n, dtype=torch.float64)
+        r0 = torch.full((B, T, n), float(eps), dtype=torch.float64)
+        bound, score, iv = box_bounds(loop, s0, eps, T, c0, r0, None, stop_at_cap)
+        root = bound.clone()
+        # the leaves of every state, as flat tensors: owner state, box, bound, score, intervals
+        owner = torch.arange(B)
+        centers, radii = c0, r0
+        rounds = 0
+        while time.perf_counter() - t0 < float(budget):
+            worst = _worst_leaves(owner, bound, B, max(1, int(batch) // 2))
+            if worst.numel() == 0:
+                break
+            kids_c, kids_r = _split(centers[worst], radii[worst], score[worst], split_steps)
+            pick = worst.repeat_interleave(2)
+            parent = ({j: v[pick] for j, v in iv[0].items()}, {j: v[pick] for j, v in iv[1].items()})
+            kb, ks, kiv = box_bounds(loop, s0[owner[pick]], eps, T, kids_c, kids_r, parent, stop_at_cap)
+            kb = torch.minimum(kb, bound[pick])  # a parent's bound holds on its children's boxes
+            keep = torch.ones(owner.numel(), dtype=torch.bool)
+            keep[worst] = False
+            owner = torch.cat([owner[keep], owner[pick]])
+            centers, radii = torch.cat([centers[keep], kids_c]), torch.cat([radii[keep], kids_r])
+            bound, score = torch.cat([bound[keep], kb]), torch.cat([score[keep], ks])
+            iv = ({j: torch.cat([v[keep], kiv[0][j]]) for j, v in iv[0].items()},
+                  {j: torch.cat([v[keep], kiv[1][j]]) for j, v in iv[1].items()})
+            rounds += 1
+        rise = torch.stack([bound[owner == b].max() for b in range(B)])
+    leaves = [int((owner == b).sum()) for b in range(B)]
+    return BranchResult(torch.minimum(rise, root), root, leaves, rounds, time.perf_counter() - t0)
+
+
+def _worst_leaves(owner: Tensor, bound: Tensor, states: int, total: int) -> Tensor:
+    """Indices of the worst leaves, about ``total`` in all, shared among the states whose bound is above 0."""
+    tops = []
+    for b in range(states):
+        mine = (owner == b).nonzero()[:, 0]
+        if float(bound[mine].max()) > 0:
+            tops.append(mine)
+    if not tops:
+        return torch.zeros(0, dtype=torch.long)
+    per = max(1, total // len(tops))
+    out = [m[bound[m].topk(min(per, m.numel())).indices] for m in tops]
+    return torch.cat(out)
