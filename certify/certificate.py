@@ -30,6 +30,7 @@ import torch
 from torch import Tensor
 
 from certify.closed_loop import ClosedLoop
+from certify.propagation.branch import branch_and_bound_rise
 from certify.propagation.crown import backward, crown_bounds, ibp_bounds, upper_bound
 from certify.propagation.graph import activate
 from certify.propagation.loop import unrolled_graph
@@ -37,6 +38,12 @@ from certify.sequence_attack import SequenceAttackResult, sequence_attack
 
 __all__ = ["CertificateConfig", "LoopCertificate", "certify_loop", "propagation_rise", "split_propagation_rise",
            "found_rise", "geometric_bisection", "eps_star", "eps_found", "check_target"]
+
+
+#: The earliest steps whose δ the split budget's branch and bound splits: the first step's alone measured best
+#: (``docs/certificates.md``, Ball-Circle T = 10, ε = 1e-3: 0.278 unsplit, after about 30 s 0.100 / 0.094 / 0.140 /
+#: 0.219 splitting the first 1 / 2 / 3 / all steps' δ).
+SPLIT_STEPS = 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,6 +67,10 @@ class CertificateConfig:
         cap_fraction: in a grid of ε (``certify bound``), once the propagation is at or above this fraction of
             the cap for every state at some ε, larger ε of that horizon are not propagated and their
             certificate is the cap (sound either way; 1.0: propagate until the propagation reaches the cap).
+        split_budget: seconds of branch and bound on the δ-box per propagation
+            (:func:`certify.propagation.branch.branch_and_bound_rise`, splitting the first step's δ); the
+            propagation is then the smaller of the split and unsplit bounds (both sound).  0: off, and the
+            propagation is exactly the unsplit one.  Only the model's own loop is split (no disturbance).
     """
 
     alpha_steps: int = 0
@@ -71,6 +82,7 @@ class CertificateConfig:
     seed: int = 0
     rel_tol: float = 0.25
     cap_fraction: float = 1.0
+    split_budget: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("alpha_steps", "seed", "stop_at_cap"):
@@ -83,6 +95,8 @@ class CertificateConfig:
             raise ValueError(f"rel_tol must be in (0, 1], got {self.rel_tol}")
         if not (0 < self.cap_fraction <= 1):
             raise ValueError(f"cap_fraction must be in (0, 1], got {self.cap_fraction}")
+        if not (math.isfinite(self.split_budget) and self.split_budget >= 0):
+            raise ValueError(f"split_budget must be a finite number of seconds >= 0, got {self.split_budget}; e.g. 60")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -166,6 +180,9 @@ def propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, dis
     for every state) at ``config.stop_at_cap`` consecutive steps, later steps cannot be bounded below their
     cap in practice (the intervals only widen), so the refinement stops there; that saves most of the time
     where the certificate is vacuous, and never affects soundness (the bound returned is one of the P_k).
+    With ``config.split_budget`` > 0 (and no disturbance) the bound is also the min with branch and bound on the
+    δ-box (Wang et al. 2021's input-domain BaB without β, :mod:`certify.propagation.branch`) for that many
+    seconds; both are sound.
 
     Returns:
         ``(best, crown_only, seconds)``: the bound (with the objective's slopes optimised when the refinement
@@ -206,6 +223,10 @@ def propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, dis
         with _Threads(config.threads):
             alpha, _ = upper_bound(graph, objective, bounds, alpha_steps=config.alpha_steps)
         best = torch.minimum(best, alpha.detach() - nominal.sum(1))
+    if config.split_budget > 0 and not bool((torch.as_tensor(disturbance) > 0).any()):
+        with _Threads(config.threads):
+            split = branch_and_bound_rise(loop, s0, eps, T, config.split_budget, split_steps=SPLIT_STEPS)
+        best = torch.minimum(best, split.rise)
     return best, crown, time.perf_counter() - t0
 
 

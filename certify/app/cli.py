@@ -802,6 +802,11 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
     func = click.option("--alpha-steps", type=click.IntRange(min=0), default=0, show_default=True,
                         help="Optimisation steps of the objective's relaxation slopes (α-CROWN; measured to pay "
                              "nil to a few percent here); 0: CROWN.")(func)
+    func = click.option("--split-budget", type=float, default=0.0, show_default=True,
+                        callback=validate.finite_float(0.0, example="60"),
+                        help="Seconds of branch and bound on the δ-box per propagation (input splitting on the "
+                             "first step's δ, each sub-box's intervals reused by its children); the certificate "
+                             "is the smaller of the split and unsplit bounds; 0: off.")(func)
     return func
 
 
@@ -837,8 +842,8 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
 @_common
 def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[int, ...] | None, episodes: int,
                   plot_path: str | None, bridge_alpha: float | None, cap_fraction: float, target_cost: float | None,
-                  confidence: float, answer: bool, alpha_steps: int, upper_bound: str, strict_sdp: bool, seed: int,
-                  models: str | None, as_json: bool) -> None:
+                  confidence: float, answer: bool, alpha_steps: int, split_budget: float, upper_bound: str,
+                  strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
     """Certificates of the episodic cost rise, per ε and T, beside the worst rise found (on f̂ and in the env)."""
     validate.check_horizons(env, horizons)
     if plot_path is not None:
@@ -847,7 +852,7 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
         raise ValueError(f"--bridge-alpha must be in (0, 1), got {bridge_alpha}; e.g. --bridge-alpha 0.05")
     _preload(env, models, _CERTIFIED_ROLES)
     horizons = horizons or (_default_horizon(env),)
-    config = CertificateConfig(alpha_steps=alpha_steps, seed=seed, cap_fraction=cap_fraction)
+    config = CertificateConfig(alpha_steps=alpha_steps, seed=seed, cap_fraction=cap_fraction, split_budget=split_budget)
     r = bound_report(env, eps_list, horizons, episodes, seed, models, upper_bound=upper_bound, strict_sdp=strict_sdp,
                      config=config, bridge_alpha=bridge_alpha, target=target_cost, confidence=confidence,
                      answer=answer)
@@ -922,12 +927,12 @@ def _echo_population(population: list[dict[str, Any]]) -> None:
 @_common
 def budget_command(env: str, target_cost: float, horizon: int | None, verify: bool, episodes: int,
                    quantile: float | None, confidence: float, plot_path: str | None, alpha_steps: int,
-                   upper_bound: str, strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
+                   split_budget: float, upper_bound: str, strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
     """ε*(C) from each certificate: below ε* the rise of the episodic ψ-cost stays ≤ C."""
     validate.check_horizons(env, horizon)
     _preload(env, models, _CERTIFIED_ROLES)
     horizon = horizon or _default_horizon(env)
-    config = CertificateConfig(alpha_steps=alpha_steps, seed=seed)
+    config = CertificateConfig(alpha_steps=alpha_steps, seed=seed, split_budget=split_budget)
     r = budget_report(env, target_cost, horizon, models, seed, upper_bound=upper_bound, strict_sdp=strict_sdp,
                       episodes=episodes, verify=verify, config=config, quantile=quantile, confidence=confidence)
     if plot_path is not None:

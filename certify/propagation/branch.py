@@ -48,6 +48,8 @@ class BranchResult:
         leaves: the number of leaves each state's box ended in.
         rounds: rounds of splitting done within the budget.
         seconds: wall time.
+        owner, centers, radii, bounds: every leaf's state index ``(L,)``, sub-box ``(L, T, n)`` (centre and
+            radius) and bound ``(L,)``: the leaves of state b tile its box, and each bound holds on its leaf.
     """
 
     rise: Tensor
@@ -55,6 +57,10 @@ class BranchResult:
     leaves: list[int]
     rounds: int
     seconds: float
+    owner: Tensor
+    centers: Tensor
+    radii: Tensor
+    bounds: Tensor
 
 
 def _inherit(graph_ibp: Bounds, parent: tuple[dict[int, Tensor], dict[int, Tensor]] | None) -> Bounds:
@@ -147,7 +153,8 @@ def _split(centers: Tensor, radii: Tensor, score: Tensor, split_steps: int | Non
 
 
 def branch_and_bound_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, budget: float,
-                          batch: int = 8, split_steps: int | None = None, stop_at_cap: int = 2) -> BranchResult:
+                          batch: int = 4, split_steps: int | None = None, stop_at_cap: int = 2,
+                          max_rounds: int | None = None) -> BranchResult:
     """A sound bound of max_δ R(δ) per initial state by branch and bound on the δ-box (module docstring).
 
     Args:
@@ -160,6 +167,8 @@ def branch_and_bound_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int
         batch: sub-boxes bounded together per round (split among the states whose bound is not yet nil).
         split_steps: split only δ_0 … δ_{split_steps−1} (``None``: any step).
         stop_at_cap: as in :func:`box_bounds`.
+        max_rounds: stop after this many rounds even within the budget (``None``: the budget alone), so that a
+            run can be reproduced exactly.
 
     Returns:
         A :class:`BranchResult`; ``rise`` is sound (≥ max R(δ) over the box) for every budget.
@@ -168,6 +177,8 @@ def branch_and_bound_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int
         raise ValueError(f"the split budget must be a finite number of seconds >= 0, got {budget}; e.g. 60")
     if int(batch) < 2:
         raise ValueError(f"batch must be >= 2 (two children per split), got {batch}")
+    if max_rounds is not None and int(max_rounds) < 0:
+        raise ValueError(f"max_rounds must be >= 0 or None, got {max_rounds}")
     if split_steps is not None and not 1 <= int(split_steps) <= int(horizon):
         raise ValueError(f"split_steps must be in [1, T = {horizon}] or None, got {split_steps}")
     t0 = time.perf_counter()
@@ -183,7 +194,7 @@ def branch_and_bound_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int
         owner = torch.arange(B)
         centers, radii = c0, r0
         rounds = 0
-        while time.perf_counter() - t0 < float(budget):
+        while time.perf_counter() - t0 < float(budget) and (max_rounds is None or rounds < int(max_rounds)):
             worst = _worst_leaves(owner, bound, B, max(1, int(batch) // 2))
             if worst.numel() == 0:
                 break
@@ -202,7 +213,8 @@ def branch_and_bound_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int
             rounds += 1
         rise = torch.stack([bound[owner == b].max() for b in range(B)])
     leaves = [int((owner == b).sum()) for b in range(B)]
-    return BranchResult(torch.minimum(rise, root), root, leaves, rounds, time.perf_counter() - t0)
+    return BranchResult(torch.minimum(rise, root), root, leaves, rounds, time.perf_counter() - t0, owner, centers,
+                        radii, bound)
 
 
 def _worst_leaves(owner: Tensor, bound: Tensor, states: int, total: int) -> Tensor:
