@@ -13,12 +13,14 @@ For each env, horizon T and budget ε, on the shipped models and the initial sta
 Every bound is checked against the found rise per state (a bound below it would be a bug; the script stops).
 
 Run: ``python bench/branch_and_bound.py --env ant_velocity,ball_circle --horizon 10,20 --eps 0.001,0.003,0.01
---states 2 --budgets 10,60 --threads 1``.  The numbers are quoted in ``docs/certificates.md``.
+--states 2 --budgets 10,60 --threads 1``; ``--budget-target 10,30 --skip-table`` prints ε*(C) at T = 20,
+C = 10 % of the mean cap, without and with a split budget, beside ε_found(C).  The numbers are quoted in ``docs/certificates.md``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import pathlib
 import sys
 import time
@@ -27,7 +29,7 @@ import torch
 
 from certify.app import store
 from certify.bridge import initial_states
-from certify.certificate import CertificateConfig, propagation_rise
+from certify.certificate import CertificateConfig, eps_found, eps_star, propagation_rise
 from certify.closed_loop import ClosedLoop
 from certify.propagation.branch import branch_and_bound_rise
 from certify.propagation.crown import upper_bound
@@ -82,6 +84,21 @@ def cell(loop: ClosedLoop, s0: torch.Tensor, eps: float, T: int, budgets: list[f
     return f"| {eps:g} | " + " | ".join(cols) + " |"
 
 
+def budgets_section(loop: ClosedLoop, s0: torch.Tensor, T: int, split_budgets: list[float],
+                    args: argparse.Namespace) -> None:
+    """ε*(C) without and with the split budget, and ε_found(C), at C = 10 % of the mean cap."""
+    target = 0.1 * float(loop.trivial_cap(s0, T).mean())
+    base = CertificateConfig(threads=args.threads, rel_tol=args.rel_tol)
+    found = eps_found(loop, s0, target, T, base)["eps_found"]
+    print(f"\nC = {target:.4g} (10 % of the mean cap), T = {T}: ε_found = {found:.4g}")
+    print("| split budget | ε* | ε*/ε_found | time s |")
+    print("|---|---|---|---|")
+    for budget in [0.0, *split_budgets]:
+        t0 = time.perf_counter()
+        star = eps_star(loop, s0, target, T, dataclasses.replace(base, split_budget=budget))["eps_star"]
+        print(f"| {budget:g} | {star:.4g} | 1/{found / star:.3g} | {time.perf_counter() - t0:.0f} |", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--env", default="ant_velocity,ball_circle")
@@ -93,6 +110,10 @@ def main() -> None:
     ap.add_argument("--split-steps", type=int, default=1, help="split only δ_0 … δ_{k−1} (0: any step)")
     ap.add_argument("--samples", type=int, default=400)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--budget-target", default="", help="split budgets for ε*(C) at T = 20, C = 10 %% of the cap "
+                    "(comma-separated; empty: skip)")
+    ap.add_argument("--rel-tol", type=float, default=0.25, help="the bisections' relative precision")
+    ap.add_argument("--skip-table", action="store_true", help="only the ε* section")
     args = ap.parse_args()
     args.split_steps = args.split_steps or None
     torch.set_num_threads(args.threads)
@@ -101,7 +122,9 @@ def main() -> None:
         models = {r: store.load_role(env, r) for r in ("expert", "dynamics", "constraint")}
         loop = ClosedLoop.from_models(models["expert"], models["dynamics"], models["constraint"])
         s0 = initial_states(env, range(args.states))
-        for T in (int(t) for t in args.horizon.split(",")):
+        if args.budget_target:
+            budgets_section(loop, s0, 20, [float(b) for b in args.budget_target.split(",")], args)
+        for T in ([] if args.skip_table else (int(t) for t in args.horizon.split(","))):
             print(f"\n{env}, T = {T}, {args.states} states, split steps {args.split_steps}, batch {args.batch}; "
                   "max over states (certified ÷ found: the worst state)")
             head = " | ".join(f"B&B {b:g} s" for b in budgets)
