@@ -30,7 +30,7 @@ import torch
 from torch import Tensor
 
 from certify.closed_loop import ClosedLoop
-from certify.propagation.branch import branch_and_bound_rise
+from certify.propagation.branch import BranchResult, branch_and_bound_rise
 from certify.propagation.crown import backward, crown_bounds, ibp_bounds, upper_bound
 from certify.propagation.graph import activate
 from certify.propagation.loop import unrolled_graph
@@ -180,9 +180,9 @@ def propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, dis
     for every state) at ``config.stop_at_cap`` consecutive steps, later steps cannot be bounded below their
     cap in practice (the intervals only widen), so the refinement stops there; that saves most of the time
     where the certificate is vacuous, and never affects soundness (the bound returned is one of the P_k).
-    With ``config.split_budget`` > 0 (and no disturbance) the bound is also the min with branch and bound on the
-    δ-box (Wang et al. 2021's input-domain BaB without β, :mod:`certify.propagation.branch`) for that many
-    seconds; both are sound.
+    With ``config.split_budget`` > 0 (no disturbance, no slope optimisation) the bound is branch and bound's on
+    the δ-box (Wang et al. 2021's input-domain BaB without β, :mod:`certify.propagation.branch`) for that many
+    seconds, whose root is the unsplit bound above and which never exceeds it; ``crown_only`` is that root.
 
     Returns:
         ``(best, crown_only, seconds)``: the bound (with the objective's slopes optimised when the refinement
@@ -191,6 +191,10 @@ def propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, dis
     """
     t0 = time.perf_counter()
     T = int(horizon)
+    split = config.split_budget > 0 and not bool((torch.as_tensor(disturbance) > 0).any())
+    if split and config.alpha_steps == 0:  # branch and bound's root is this function's unsplit bound, bit for bit
+        res = _branch(loop, s0, eps, T, config)
+        return res.rise, res.root, time.perf_counter() - t0
     with _Threads(config.threads), torch.no_grad():
         s0 = torch.as_tensor(s0, dtype=torch.float64)
         graph, objective, states = unrolled_graph(loop, s0, eps, T, disturbance)
@@ -223,11 +227,16 @@ def propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, dis
         with _Threads(config.threads):
             alpha, _ = upper_bound(graph, objective, bounds, alpha_steps=config.alpha_steps)
         best = torch.minimum(best, alpha.detach() - nominal.sum(1))
-    if config.split_budget > 0 and not bool((torch.as_tensor(disturbance) > 0).any()):
-        with _Threads(config.threads):
-            split = branch_and_bound_rise(loop, s0, eps, T, config.split_budget, split_steps=SPLIT_STEPS)
-        best = torch.minimum(best, split.rise)
+    if split:
+        best = torch.minimum(best, _branch(loop, s0, eps, T, config).rise)
     return best, crown, time.perf_counter() - t0
+
+
+def _branch(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, config: CertificateConfig) -> BranchResult:
+    """Branch and bound on the δ-box for ``config.split_budget`` seconds, splitting the first SPLIT_STEPS steps."""
+    with _Threads(config.threads):
+        return branch_and_bound_rise(loop, s0, eps, horizon, config.split_budget, split_steps=SPLIT_STEPS,
+                                     stop_at_cap=config.stop_at_cap)
 
 
 def split_propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, splits: int,

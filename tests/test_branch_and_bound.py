@@ -113,3 +113,14 @@ def test_the_cli_passes_split_budget_to_the_configuration(command: str, monkeypa
     assert [c.split_budget for c in seen] == [7.5]
     result = CliRunner().invoke(cli_module.cli, [command, "--env", "ball_circle", *extra, "--split-budget", "-1"])
     assert result.exit_code == 2 and "split-budget" in result.output
+
+
+def test_with_optimised_slopes_the_split_budget_still_applies() -> None:
+    """With α-CROWN on, the propagation is min(α-CROWN's, branch and bound's): never above either alone."""
+    loop = _tiny_loop(5, 3, 1, nn.Tanh)
+    s0 = torch.randn(2, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(5))
+    alpha, _, _ = propagation_rise(loop, s0, 0.3, 3, 0.0, CertificateConfig(threads=1, alpha_steps=3))
+    both, _, _ = propagation_rise(loop, s0, 0.3, 3, 0.0, CertificateConfig(threads=1, alpha_steps=3, split_budget=1.0))
+    split = branch_and_bound_rise(loop, s0, 0.3, 3, budget=1.0).rise
+    assert bool((both <= alpha).all()) and bool((both < alpha - 1e-6).any()), (both, alpha)
+    assert bool((both <= torch.maximum(split, alpha)).all())
