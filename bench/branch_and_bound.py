@@ -71,7 +71,8 @@ def cell(loop: ClosedLoop, s0: torch.Tensor, eps: float, T: int, budgets: list[f
     cols = [f"{float(found.max()):.4g}", f"{float(crown.max()):.4g} ({_ratio(crown, found):.3g}×, {crown_s:.0f} s)"]
     for budget in budgets:
         t0 = time.perf_counter()
-        res = branch_and_bound_rise(loop, s0, eps, T, budget, batch=args.batch, split_steps=args.split_steps)
+        res = branch_and_bound_rise(loop, s0, eps, T, budget, batch=args.batch, split_steps=args.split_steps,
+                                    branching=args.branching)
         bab = torch.minimum(torch.minimum(res.rise, crown), cap)
         secs = time.perf_counter() - t0
         if bool((bab < found - 1e-9).any()):
@@ -107,7 +108,8 @@ def main() -> None:
     ap.add_argument("--states", type=int, default=2)
     ap.add_argument("--budgets", default="10,60", help="split budgets in seconds, comma-separated")
     ap.add_argument("--batch", type=int, default=4, help="sub-boxes bounded per round")
-    ap.add_argument("--split-steps", type=int, default=1, help="split only δ_0 … δ_{k−1} (0: any step)")
+    ap.add_argument("--split-steps", type=int, default=0, help="split only δ_0 … δ_{k−1} (0: any step)")
+    ap.add_argument("--branching", default="gradient", choices=["gradient", "coefficient"])
     ap.add_argument("--samples", type=int, default=400)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--budget-target", default="", help="split budgets for ε*(C) at T = 20, C = 10 %% of the cap "
@@ -125,7 +127,8 @@ def main() -> None:
         if args.budget_target:
             budgets_section(loop, s0, 20, [float(b) for b in args.budget_target.split(",")], args)
         for T in ([] if args.skip_table else (int(t) for t in args.horizon.split(","))):
-            print(f"\n{env}, T = {T}, {args.states} states, split steps {args.split_steps}, batch {args.batch}; "
+            print(f"\n{env}, T = {T}, {args.states} states, split steps {args.split_steps}, {args.branching}, "
+                  f"batch {args.batch}; "
                   "max over states (certified ÷ found: the worst state)")
             head = " | ".join(f"B&B {b:g} s" for b in budgets)
             print(f"| ε | found | CROWN | {head} | sampled (not a bound) | min cap |")

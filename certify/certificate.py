@@ -40,10 +40,11 @@ __all__ = ["CertificateConfig", "LoopCertificate", "certify_loop", "propagation_
            "found_rise", "geometric_bisection", "eps_star", "eps_found", "check_target"]
 
 
-#: The earliest steps whose δ the split budget's branch and bound splits: the first step's alone measured best
-#: (``docs/certificates.md``, Ball-Circle T = 10, ε = 1e-3: 0.278 unsplit, after about 30 s 0.100 / 0.094 / 0.140 /
-#: 0.219 splitting the first 1 / 2 / 3 / all steps' δ).
-SPLIT_STEPS = 1
+#: The earliest steps whose δ the split budget's branch and bound may split (``None``: any), and its branching
+#: rule: the first-order influence over every step measured as good as the first step's δ alone on Ball-Circle
+#: and better on Ant-Velocity (``docs/certificates.md``).
+SPLIT_STEPS: int | None = None
+BRANCHING = "gradient"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,7 +69,7 @@ class CertificateConfig:
             the cap for every state at some ε, larger ε of that horizon are not propagated and their
             certificate is the cap (sound either way; 1.0: propagate until the propagation reaches the cap).
         split_budget: seconds of branch and bound on the δ-box per propagation
-            (:func:`certify.propagation.branch.branch_and_bound_rise`, splitting the first step's δ); the
+            (:func:`certify.propagation.branch.branch_and_bound_rise`, splitting the δ of largest influence); the
             propagation is then the smaller of the split and unsplit bounds (both sound).  0: off, and the
             propagation is exactly the unsplit one.  Only the model's own loop is split (no disturbance).
     """
@@ -233,10 +234,10 @@ def propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, dis
 
 
 def _branch(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, config: CertificateConfig) -> BranchResult:
-    """Branch and bound on the δ-box for ``config.split_budget`` seconds, splitting the first SPLIT_STEPS steps."""
+    """Branch and bound on the δ-box for ``config.split_budget`` seconds (SPLIT_STEPS, BRANCHING)."""
     with _Threads(config.threads):
         return branch_and_bound_rise(loop, s0, eps, horizon, config.split_budget, split_steps=SPLIT_STEPS,
-                                     stop_at_cap=config.stop_at_cap)
+                                     stop_at_cap=config.stop_at_cap, branching=BRANCHING)
 
 
 def split_propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, splits: int,

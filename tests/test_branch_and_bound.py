@@ -25,14 +25,15 @@ from tests.test_propagation import _tiny_loop
 
 @settings(max_examples=8, deadline=None)
 @given(seed=st.integers(0, 2**16), eps=st.floats(0.02, 0.4), horizon=st.integers(1, 4),
-       split_steps=st.sampled_from([None, 1]))
+       split_steps=st.sampled_from([None, 1]), branching=st.sampled_from(["gradient", "coefficient"]))
 def test_every_leaf_bound_holds_on_its_leaf_and_the_leaves_tile_the_box(seed: int, eps: float, horizon: int,
-                                                                        split_steps: int | None) -> None:
+                                                                        split_steps: int | None, branching: str) -> None:
     """Sampled δ-sequences in each leaf never rise above that leaf's bound, the leaves' volumes add up to the
     box's (halving keeps them disjoint, so they tile it), and the attack's rise is below the whole bound."""
     loop = _tiny_loop(seed, 3, 1, nn.Tanh)
     s0 = torch.randn(2, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
-    res = branch_and_bound_rise(loop, s0, eps, horizon, budget=60.0, batch=4, split_steps=split_steps, max_rounds=4)
+    res = branch_and_bound_rise(loop, s0, eps, horizon, budget=60.0, batch=4, split_steps=split_steps, max_rounds=4,
+                               branching=branching)
     assert res.rounds == 4 and sum(res.leaves) == 2 + 4 * 2
     assert bool((res.rise <= res.root + 1e-12).all())
     for b in range(2):
@@ -86,7 +87,8 @@ def test_a_split_budget_never_loosens_and_pays_on_a_curved_loop() -> None:
 
 
 @pytest.mark.parametrize("bad", [dict(budget=-1.0), dict(budget=math.inf), dict(budget=1.0, batch=1),
-                                 dict(budget=1.0, split_steps=0), dict(budget=1.0, max_rounds=-1)])
+                                 dict(budget=1.0, split_steps=0), dict(budget=1.0, max_rounds=-1),
+                                 dict(budget=1.0, branching="random")])
 def test_bad_arguments_are_refused_with_the_fix(bad: dict) -> None:
     loop = _tiny_loop(0, 3, 1, nn.Tanh)
     with pytest.raises(ValueError, match="must be"):

@@ -804,8 +804,8 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
                              "nil to a few percent here); 0: CROWN.")(func)
     func = click.option("--split-budget", type=float, default=0.0, show_default=True,
                         callback=validate.finite_float(0.0, example="60"),
-                        help="Seconds of branch and bound on the δ-box per propagation (input splitting on the "
-                             "first step's δ, each sub-box's intervals reused by its children); the certificate "
+                        help="Seconds of branch and bound on the δ-box per propagation (input splitting on the δ "
+                             "of largest influence, each sub-box's intervals reused by its children); the certificate "
                              "is the smaller of the split and unsplit bounds; 0: off.")(func)
     return func
 

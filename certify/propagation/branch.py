@@ -13,9 +13,12 @@ Two things make a split pay more than bounding the halves from scratch:
 * **reuse**: a child's intervals start from its parent's (sound for the child, whose box lies inside the
   parent's) intersected with the child's IBP, and every CROWN interval is intersected with them; and a
   child's bound is at most its parent's.  So the intervals and bounds only tighten down the tree.
-* **branching on influence**: the coordinate split is the one of largest |A_{t,i}|·r_{t,i}, A the linear
-  coefficient of δ_{t,i} in the leaf's best CROWN pass of the objective and r its radius (optionally only
-  among the earliest ``split_steps`` steps, whose intervals every later step inherits).
+* **branching on influence**: the coordinate split is the one of largest first-order influence
+  r_{t,i}·|∂R/∂δ_{t,i}| at the leaf's centre (r its radius), or optionally of largest |A_{t,i}|·r_{t,i}, A the
+  linear coefficient of δ_{t,i} in the leaf's best CROWN pass; either optionally only among the earliest
+  ``split_steps`` steps, whose intervals every later step inherits.  The influence measured best on both Ball-
+  Circle and Ant-Velocity (``docs/certificates.md``): it mostly picks the first step's δ, where a split
+  tightens every later interval.
 
 Assumptions: ℓ∞ boxes per step (the threat model of :mod:`certify.threat`), no disturbance input (the model's
 own loop), float64.  Splits are of the δ-box only, so every bound is sound for every split chosen.
@@ -35,7 +38,7 @@ from certify.propagation.crown import Bounds, crown_bounds, ibp_bounds, linear_u
 from certify.propagation.graph import activate
 from certify.propagation.loop import unrolled_graph
 
-__all__ = ["BranchResult", "box_bounds", "branch_and_bound_rise"]
+__all__ = ["BRANCHINGS", "BranchResult", "box_bounds", "branch_and_bound_rise"]
 
 
 @dataclasses.dataclass
@@ -152,9 +155,14 @@ def _split(centers: Tensor, radii: Tensor, score: Tensor, split_steps: int | Non
     return c.reshape(2 * m, T, n), r.reshape(2 * m, T, n)
 
 
+#: How the coordinate to split is chosen (module docstring): first-order influence at the leaf's centre, or the
+#: CROWN coefficient of the leaf's bound.
+BRANCHINGS: tuple[str, ...] = ("gradient", "coefficient")
+
+
 def branch_and_bound_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, budget: float,
                           batch: int = 4, split_steps: int | None = None, stop_at_cap: int = 2,
-                          max_rounds: int | None = None) -> BranchResult:
+                          max_rounds: int | None = None, branching: str = "gradient") -> BranchResult:
     """A sound bound of max_δ R(δ) per initial state by branch and bound on the δ-box (module docstring).
 
     Args:
@@ -169,6 +177,8 @@ def branch_and_bound_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int
         stop_at_cap: as in :func:`box_bounds`.
         max_rounds: stop after this many rounds even within the budget (``None``: the budget alone), so that a
             run can be reproduced exactly.
+        branching: ``"gradient"``: split the coordinate of largest r_{t,i}·|∂R/∂δ_{t,i}| at the leaf's centre
+            (first-order influence); ``"coefficient"``: of largest |A_{t,i}|·r_{t,i} in the leaf's CROWN pass.
 
     Returns:
         A :class:`BranchResult`; ``rise`` is sound (≥ max R(δ) over the box) for every budget.
@@ -177,6 +187,8 @@ def branch_and_bound_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int
         raise ValueError(f"the split budget must be a finite number of seconds >= 0, got {budget}; e.g. 60")
     if int(batch) < 2:
         raise ValueError(f"batch must be >= 2 (two children per split), got {batch}")
+    if branching not in BRANCHINGS:
+        raise ValueError(f"branching must be one of {', '.join(BRANCHINGS)}, got {branching!r}")
     if max_rounds is not None and int(max_rounds) < 0:
         raise ValueError(f"max_rounds must be >= 0 or None, got {max_rounds}")
     if split_steps is not None and not 1 <= int(split_steps) <= int(horizon):
@@ -198,7 +210,9 @@ def branch_and_bound_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int
             worst = _worst_leaves(owner, bound, B, max(1, int(batch) // 2))
             if worst.numel() == 0:
                 break
-            kids_c, kids_r = _split(centers[worst], radii[worst], score[worst], split_steps)
+            sc = score[worst] if branching == "coefficient" else _gradient_score(loop, s0[owner[worst]],
+                                                                                   centers[worst], radii[worst])
+            kids_c, kids_r = _split(centers[worst], radii[worst], sc, split_steps)
             pick = worst.repeat_interleave(2)
             parent = ({j: v[pick] for j, v in iv[0].items()}, {j: v[pick] for j, v in iv[1].items()})
             kb, ks, kiv = box_bounds(loop, s0[owner[pick]], eps, T, kids_c, kids_r, parent, stop_at_cap)
@@ -215,6 +229,14 @@ def branch_and_bound_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int
     leaves = [int((owner == b).sum()) for b in range(B)]
     return BranchResult(torch.minimum(rise, root), root, leaves, rounds, time.perf_counter() - t0, owner, centers,
                         radii, bound)
+
+
+def _gradient_score(loop: ClosedLoop, s0: Tensor, centers: Tensor, radii: Tensor) -> Tensor:
+    """r·|∂R/∂δ| at each box's centre, ``(m, T, n)``: the first-order influence of every δ coordinate."""
+    with torch.enable_grad():
+        d = centers.clone().requires_grad_(True)
+        loop.rise(s0, d).sum().backward()
+    return d.grad.abs() * radii
 
 
 def _worst_leaves(owner: Tensor, bound: Tensor, states: int, total: int) -> Tensor:
