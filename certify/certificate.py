@@ -71,7 +71,8 @@ class CertificateConfig:
         split_budget: seconds of branch and bound on the δ-box per propagation
             (:func:`certify.propagation.branch.branch_and_bound_rise`, splitting the δ of largest influence); the
             propagation is then the smaller of the split and unsplit bounds (both sound).  0: off, and the
-            propagation is exactly the unsplit one.  Only the model's own loop is split (no disturbance).
+            propagation is exactly the unsplit one.  Only the model's own loop is split (no disturbance), and
+            not the one-step rows over the data states (:class:`certify.certifier.OneStepPropagationCertifier`).
     """
 
     alpha_steps: int = 0

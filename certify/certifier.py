@@ -234,7 +234,8 @@ class OneStepPropagationCertifier:
     Attributes:
         loop: the learned closed loop.
         states: the states ``(B, n)`` (the demonstration states of ``certify bound``; ``None``: none given).
-        config: how the propagation and the attack are run.
+        config: how the propagation and the attack are run (without its split budget: one step over many
+            chunks of data states is not split).
         chunk: states per propagation batch (memory grows with it).
     """
 
@@ -263,7 +264,8 @@ class OneStepPropagationCertifier:
             raise ValueError(f"{self.name} needs the states to certify at: build the LearnedSystem with "
                              "data_states (the demonstration states)")
         x = torch.as_tensor(self.states, dtype=torch.float64)
-        parts = [certify_loop(self.loop, x[i:i + self.chunk], threat.eps, 1, self.config)
+        config = dataclasses.replace(self.config, split_budget=0.0)  # a split budget per chunk would add up
+        parts = [certify_loop(self.loop, x[i:i + self.chunk], threat.eps, 1, config)
                  for i in range(0, len(x), self.chunk)]
         cert = LoopCertificate(
             eps=float(threat.eps), horizon=1, disturbance=0.0, time_s=sum(p.time_s for p in parts),

@@ -126,3 +126,27 @@ def test_with_optimised_slopes_the_split_budget_still_applies() -> None:
     split = branch_and_bound_rise(loop, s0, 0.3, 3, budget=1.0).rise
     assert bool((both <= alpha).all()) and bool((both < alpha - 1e-6).any()), (both, alpha)
     assert bool((both <= torch.maximum(split, alpha)).all())
+
+
+def test_the_one_step_rows_over_data_states_are_not_split(monkeypatch: pytest.MonkeyPatch) -> None:
+    """OneStepPropagationCertifier runs its many chunks without the split budget (which would be paid per chunk);
+    the multi-step propagation does use it."""
+    import certify.certificate as certificate
+    from certify.certifier import OneStepPropagationCertifier
+    from certify.threat import Threat
+
+    calls: list[float] = []
+    real = certificate.branch_and_bound_rise
+
+    def counting(*args: object, **kwargs: object) -> object:
+        calls.append(float(args[4]))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(certificate, "branch_and_bound_rise", counting)
+    loop = _tiny_loop(0, 3, 1, nn.Tanh)
+    states = torch.randn(6, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    config = CertificateConfig(threads=1, attack_iterations=5, split_budget=0.5)
+    OneStepPropagationCertifier(loop, states, config, chunk=2).rise(Threat("linf", 0.1, 3), 1)
+    assert calls == []
+    propagation_rise(loop, states[:2], 0.1, 2, 0.0, config)
+    assert calls == [0.5]
