@@ -6,7 +6,9 @@ One module per concept:
   affine maps, sums, elementwise activations), and its exact forward evaluation;
 * :mod:`certify.propagation.relax` — the linear relaxation of one activation on an interval;
 * :mod:`certify.propagation.crown` — interval bound propagation and backward CROWN, with optimised slopes;
-* :mod:`certify.propagation.loop` — the unrolled closed loop of :mod:`certify.closed_loop` as such a graph.
+* :mod:`certify.propagation.loop` — the unrolled closed loop of :mod:`certify.closed_loop` as such a graph;
+* :mod:`certify.propagation.branch` — branch and bound on that loop's δ-box (input splitting, each sub-box's
+  intervals reused by its children).
 
 Written for this project (``docs/certificates.md`` says why no existing library is used).
 """
