@@ -30,6 +30,7 @@ import torch
 from torch import Tensor
 
 from certify.closed_loop import ClosedLoop
+from certify.propagation.branch import BranchResult, branch_and_bound_rise
 from certify.propagation.crown import backward, crown_bounds, ibp_bounds, upper_bound
 from certify.propagation.graph import activate
 from certify.propagation.loop import unrolled_graph
@@ -37,6 +38,13 @@ from certify.sequence_attack import SequenceAttackResult, sequence_attack
 
 __all__ = ["CertificateConfig", "LoopCertificate", "certify_loop", "propagation_rise", "split_propagation_rise",
            "found_rise", "first_order_eps", "TorchThreads", "geometric_bisection", "largest_certified_eps", "eps_star", "eps_found", "check_target"]
+
+
+#: The earliest steps whose δ the split budget's branch and bound may split (``None``: any), and its branching
+#: rule: the first-order influence over every step measured as good as the first step's δ alone on Ball-Circle
+#: and better on Ant-Velocity (``docs/certificates.md``).
+SPLIT_STEPS: int | None = None
+BRANCHING = "gradient"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +71,11 @@ class CertificateConfig:
         set_budget: seconds the certificate of a whole initial set splits its start region for
             (:func:`certify.initial_set.certify_initial_set`).
         set_boxes: the most boxes it splits the region into.
+        split_budget: seconds of branch and bound on the δ-box per propagation
+            (:func:`certify.propagation.branch.branch_and_bound_rise`, splitting the δ of largest influence); the
+            propagation is then the smaller of the split and unsplit bounds (both sound).  0: off, and the
+            propagation is exactly the unsplit one.  Only the model's own loop is split (no disturbance), and
+            not the one-step rows over the data states (:class:`certify.certifier.OneStepPropagationCertifier`).
     """
 
     alpha_steps: int = 0
@@ -76,6 +89,7 @@ class CertificateConfig:
     cap_fraction: float = 1.0
     set_budget: float = 60.0
     set_boxes: int = 4096
+    split_budget: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("alpha_steps", "seed", "stop_at_cap"):
@@ -90,6 +104,8 @@ class CertificateConfig:
             raise ValueError(f"rel_tol must be in (0, 1], got {self.rel_tol}")
         if not (0 < self.cap_fraction <= 1):
             raise ValueError(f"cap_fraction must be in (0, 1], got {self.cap_fraction}")
+        if not (math.isfinite(self.split_budget) and self.split_budget >= 0):
+            raise ValueError(f"split_budget must be a finite number of seconds >= 0, got {self.split_budget}; e.g. 60")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -175,6 +191,9 @@ def propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, dis
     for every state) at ``config.stop_at_cap`` consecutive steps, later steps cannot be bounded below their
     cap in practice (the intervals only widen), so the refinement stops there; that saves most of the time
     where the certificate is vacuous, and never affects soundness (the bound returned is one of the P_k).
+    With ``config.split_budget`` > 0 (no disturbance, no slope optimisation) the bound is branch and bound's on
+    the δ-box (Wang et al. 2021's input-domain BaB without β, :mod:`certify.propagation.branch`) for that many
+    seconds, whose root is the unsplit bound above and which never exceeds it; ``crown_only`` is that root.
 
     Returns:
         ``(best, crown_only, seconds)``: the bound (with the objective's slopes optimised when the refinement
@@ -183,6 +202,10 @@ def propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, dis
     """
     t0 = time.perf_counter()
     T = int(horizon)
+    split = config.split_budget > 0 and not bool((torch.as_tensor(disturbance) > 0).any())
+    if split and config.alpha_steps == 0:  # branch and bound's root is this function's unsplit bound, bit for bit
+        res = _branch(loop, s0, eps, T, config)
+        return res.rise, res.root, time.perf_counter() - t0
     with TorchThreads(config.threads), torch.no_grad():
         s0 = torch.as_tensor(s0, dtype=torch.float64)
         graph, objective, states = unrolled_graph(loop, s0, eps, T, disturbance)
@@ -215,7 +238,16 @@ def propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, dis
         with TorchThreads(config.threads):
             alpha, _ = upper_bound(graph, objective, bounds, alpha_steps=config.alpha_steps)
         best = torch.minimum(best, alpha.detach() - nominal.sum(1))
+    if split:
+        best = torch.minimum(best, _branch(loop, s0, eps, T, config).rise)
     return best, crown, time.perf_counter() - t0
+
+
+def _branch(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, config: CertificateConfig) -> BranchResult:
+    """Branch and bound on the δ-box for ``config.split_budget`` seconds (SPLIT_STEPS, BRANCHING)."""
+    with TorchThreads(config.threads):
+        return branch_and_bound_rise(loop, s0, eps, horizon, config.split_budget, split_steps=SPLIT_STEPS,
+                                     stop_at_cap=config.stop_at_cap, branching=BRANCHING)
 
 
 def split_propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, splits: int,
