@@ -88,7 +88,7 @@ class CertificateConfig:
     rel_tol: float = 0.25
     cap_fraction: float = 1.0
     set_budget: float = 60.0
-    set_boxes: int = 4096
+    set_boxes: int = 20000
     split_budget: float = 0.0
 
     def __post_init__(self) -> None:

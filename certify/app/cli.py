@@ -840,6 +840,8 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
 @click.option("--set-budget", type=float, default=60.0, show_default=True,
               callback=validate.finite_float(0.0, low_open=True, example="60"),
               help="Seconds --initial-set splits the start region for, per ε and T.")
+@click.option("--set-boxes", type=int, default=20000, show_default=True, callback=validate.positive_int,
+              help="The most boxes --initial-set splits the start region into.")
 @click.option("--answer/--no-answer", "answer", default=True, show_default=True,
               help="End with the largest ε certified below 10 % of the cap at the profile's horizon, beside the "
                    "least ε at which the attack reaches it (a few propagations at that horizon).")
@@ -848,8 +850,8 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
 @_common
 def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[int, ...] | None, episodes: int,
                   plot_path: str | None, bridge_alpha: float | None, cap_fraction: float, target_cost: float | None,
-                  confidence: float, initial_set: bool, set_budget: float, answer: bool, alpha_steps: int,
-                  split_budget: float, upper_bound: str, strict_sdp: bool, seed: int, models: str | None,
+                  confidence: float, initial_set: bool, set_budget: float, set_boxes: int, answer: bool,
+                  alpha_steps: int, split_budget: float, upper_bound: str, strict_sdp: bool, seed: int, models: str | None,
                   as_json: bool) -> None:
     """Certificates of the episodic cost rise, per ε and T, beside the worst rise found (on f̂ and in the env)."""
     validate.check_horizons(env, horizons)
@@ -862,7 +864,7 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
     if initial_set:
         env_initial_set(env)  # refuse an env without one before any work
     config = CertificateConfig(alpha_steps=alpha_steps, seed=seed, cap_fraction=cap_fraction, set_budget=set_budget,
-                               split_budget=split_budget)
+                               set_boxes=set_boxes, split_budget=split_budget)
     r = bound_report(env, eps_list, horizons, episodes, seed, models, upper_bound=upper_bound, strict_sdp=strict_sdp,
                      config=config, bridge_alpha=bridge_alpha, target=target_cost, confidence=confidence,
                      answer=answer, initial_set=initial_set)
