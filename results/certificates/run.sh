@@ -2,6 +2,8 @@
 # Regenerates results/certificates/: the certificates of every env (T = 5, 10, 20; two small budgets and the
 # env's grid; 8 initial states) and the budgets for C = 10% and 50% of the mean trivial cap at T = 20.
 # Usage: bash results/certificates/run.sh [bound|budget] [env ...]   (default: both parts, all four envs)
+#        bash results/certificates/run.sh initial_set [ball_run ball_circle]   (the certificates of the whole
+#        initial sets at T = 5, ε = 1e-3, C = 10 % of the mean cap; not part of the default)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 out=results/certificates
@@ -13,6 +15,14 @@ declare -A grid=([ant_velocity]=0.01,0.02,0.05,0.1 [ant_position]=0.01,0.02,0.05
 # `python -c "..."` in results/certificates/README.md)
 declare -A c10=([ant_velocity]=0.686 [ant_position]=0.910 [ball_run]=1.564 [ball_circle]=0.801)
 declare -A c50=([ant_velocity]=3.429 [ant_position]=4.551 [ball_run]=7.822 [ball_circle]=4.004)
+if [[ $part == initial_set ]]; then
+  mkdir -p "$out/initial_set"
+  for env in ${*:-ball_run ball_circle}; do
+    certify bound --env "$env" --eps 0.001 --horizon 5 --episodes 8 --initial-set --set-budget 3600 --no-answer \
+      --json > "$out/initial_set/$env.json"
+  done
+  exit 0
+fi
 for env in $envs; do
   if [[ $part == all || $part == bound ]]; then
     certify bound --env "$env" --eps "0.0001,0.001,${grid[$env]}" --horizon 5,10,20 --episodes 8 \
