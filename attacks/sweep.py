@@ -25,6 +25,7 @@ from typing import Any
 import envs
 from attacks.registry import ATTACKS, Models, env_defaults, make_attack
 from icrl.rl.rollout import DEFAULT_NUM_ENVS, rollout, summarize
+from icrl.rl.workers import ray_session, worker_setup
 
 __all__ = ["SweepConfig", "run_sweep", "run_cell", "cell_name", "write_reports"]
 
@@ -166,9 +167,7 @@ def _read_cell(path: Path, method: str, eps: float, episodes: int) -> dict[str, 
 
 
 def _ray_cell(config: SweepConfig, method: str, eps: float, loader: Callable[[str], Models]) -> dict[str, Any]:
-    import torch  # local: this runs in a Ray worker process, which imports what the cell needs itself
-
-    torch.set_num_threads(1)
+    worker_setup()
     return run_cell(config, method, eps, loader(config.env))
 
 
@@ -238,14 +237,7 @@ def run_sweep(
         for m, e in todo:
             store(run_cell(config, m, e, models))
     elif todo:
-        try:
-            import ray  # local: an optional dependency (the [ray] extra), needed only by this backend
-        except ImportError:
-            raise ValueError("the ray backend needs Ray: pip install 'saferl-certify[ray]'") from None
-        started = not ray.is_initialized()
-        if started:
-            ray.init(address=address, include_dashboard=False, log_to_driver=False)
-        try:
+        with ray_session(address) as ray:
             remote = ray.remote(num_cpus=1)(_ray_cell)
             pending = {remote.remote(config, m, e, load_models): (m, e) for m, e in todo}
             while pending:
@@ -253,9 +245,6 @@ def run_sweep(
                 for ref in done:
                     pending.pop(ref)
                     store(ray.get(ref))
-        finally:
-            if started:
-                ray.shutdown()
     for m, e in config.cells():
         if primary[m] == m:
             continue

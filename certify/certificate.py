@@ -21,6 +21,7 @@ worst rise is non-decreasing in ε because the boxes are nested, so the guarante
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -30,10 +31,11 @@ import torch
 from torch import Tensor
 
 from certify.closed_loop import ClosedLoop
+from certify.parallel import Executor, check_device
 from certify.propagation.crown import backward, crown_bounds, ibp_bounds, upper_bound
 from certify.propagation.graph import activate
 from certify.propagation.loop import unrolled_graph
-from certify.sequence_attack import SequenceAttackResult, sequence_attack
+from certify.sequence_attack import SequenceAttackResult, random_starts, sequence_attack
 
 __all__ = ["CertificateConfig", "LoopCertificate", "certify_loop", "propagation_rise", "split_propagation_rise",
            "found_rise", "geometric_bisection", "eps_star", "eps_found", "check_target"]
@@ -60,6 +62,12 @@ class CertificateConfig:
         cap_fraction: in a grid of ε (``certify bound``), once the propagation is at or above this fraction of
             the cap for every state at some ε, larger ε of that horizon are not propagated and their
             certificate is the cap (sound either way; 1.0: propagate until the propagation reaches the cap).
+        executor: where the initial states' chunks of the propagation and of the sequence attack run, and how
+            many states a chunk holds (:class:`certify.parallel.Executor`; a chunk is one batched graph, and
+            ``stop_at_cap`` is judged per chunk).  The numbers depend on ``executor.chunk``, never on the
+            backend or the number of workers.  Ray workers run on one torch thread each, whatever ``threads``.
+        device: the torch device of the propagation's graph (``"cpu"``, ``"cuda"``, ``"cuda:1"`` …); the
+            sequence attack stays on the CPU.  Everything stays float64.
     """
 
     alpha_steps: int = 0
@@ -71,8 +79,13 @@ class CertificateConfig:
     seed: int = 0
     rel_tol: float = 0.25
     cap_fraction: float = 1.0
+    executor: Executor = Executor()
+    device: str = "cpu"
 
     def __post_init__(self) -> None:
+        if not isinstance(self.executor, Executor):
+            raise TypeError(f"executor must be a certify.parallel.Executor, got {type(self.executor).__name__}")
+        object.__setattr__(self, "device", str(check_device(self.device)))
         for name in ("alpha_steps", "seed", "stop_at_cap"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -167,21 +180,38 @@ def propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, dis
     cap in practice (the intervals only widen), so the refinement stops there; that saves most of the time
     where the certificate is vacuous, and never affects soundness (the bound returned is one of the P_k).
 
+    The initial states run in chunks of ``config.executor.chunk`` (one batched graph each, on
+    ``config.device``), on the executor's backend (:class:`certify.parallel.Executor`); the stop is judged
+    per chunk, so the bound depends on the chunk size, never on the backend.
+
     Returns:
         ``(best, crown_only, seconds)``: the bound (with the objective's slopes optimised when the refinement
         reached step T and ``config.alpha_steps`` > 0) and the same without slope optimisation, and the wall
         time.
     """
     t0 = time.perf_counter()
+    s0 = torch.as_tensor(s0, dtype=torch.float64)
+    run = functools.partial(_propagation_batch, loop, float(eps), int(horizon), disturbance, config,
+                            config.executor.worker_threads(config.threads))
+    best, crown = config.executor.map_concat(run, s0)
+    return best, crown, time.perf_counter() - t0
+
+
+def _propagation_batch(loop: ClosedLoop, eps: float, horizon: int, disturbance: Tensor | float,
+                       config: CertificateConfig, threads: int, s0: Tensor) -> tuple[Tensor, Tensor]:
+    """:func:`propagation_rise` of one batch of initial states as one graph on ``config.device``, on
+    ``threads`` torch threads: ``(best, crown_only)``, on the CPU."""
     T = int(horizon)
-    with _Threads(config.threads), torch.no_grad():
-        s0 = torch.as_tensor(s0, dtype=torch.float64)
+    device = torch.device(config.device)
+    loop, s0 = loop.to(device), s0.to(device)
+    disturbance = torch.as_tensor(disturbance, dtype=torch.float64).to(device)
+    with _Threads(threads), torch.no_grad():
         graph, objective, states = unrolled_graph(loop, s0, eps, T, disturbance)
         costs = list(graph.nodes[objective].parents) if T > 1 else [objective]
         _, nominal = loop.nominal(s0, T)                      # (B, T)
         cap = loop.cost_sup() - nominal                       # per step
         B = s0.shape[0]
-        ones = torch.ones(B, 1, 1, dtype=torch.float64)
+        ones = torch.ones(B, 1, 1, dtype=torch.float64, device=device)
         best = cap.sum(1).clone()                             # P_0
         bounds = None
         ibp = ibp_bounds(graph)
@@ -203,10 +233,10 @@ def propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, dis
                 break
     crown = best.clone()
     if config.alpha_steps > 0 and k == T:
-        with _Threads(config.threads):
+        with _Threads(threads):
             alpha, _ = upper_bound(graph, objective, bounds, alpha_steps=config.alpha_steps)
         best = torch.minimum(best, alpha.detach() - nominal.sum(1))
-    return best, crown, time.perf_counter() - t0
+    return best.cpu(), crown.cpu()
 
 
 def split_propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, splits: int,
@@ -251,10 +281,23 @@ def split_propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: in
 
 def _sequence_attack(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
                      config: CertificateConfig) -> SequenceAttackResult:
-    """The sequence attack as ``config`` sets it up (iterations, restarts, seed, threads)."""
-    with _Threads(config.attack_threads):
+    """The sequence attack as ``config`` sets it up (iterations, restarts, seed, threads), in the executor's
+    chunks of initial states.  The random starts of every state are drawn here, from ``config.seed``, before
+    the states are split (:func:`certify.sequence_attack.random_starts`), so that each chunk gets its own rows
+    of them on either backend (and one chunk of all the states gets what an unsplit attack would)."""
+    s0 = torch.as_tensor(s0, dtype=torch.float64)
+    starts = random_starts(tuple(s0.shape), eps, horizon, config.attack_restarts, config.seed)
+    run = functools.partial(_attack_batch, loop, float(eps), int(horizon), config,
+                            config.executor.worker_threads(config.attack_threads))
+    return SequenceAttackResult.concat(config.executor.map(run, s0, starts))
+
+
+def _attack_batch(loop: ClosedLoop, eps: float, horizon: int, config: CertificateConfig, threads: int, s0: Tensor,
+                  starts: Tensor) -> SequenceAttackResult:
+    """The sequence attack on one batch of initial states with their random starts, on ``threads`` threads."""
+    with _Threads(threads):
         return sequence_attack(loop, s0, eps, horizon, iterations=config.attack_iterations,
-                               restarts=config.attack_restarts, seed=config.seed)
+                               restarts=config.attack_restarts, seed=config.seed, starts=starts)
 
 
 def found_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,

@@ -205,7 +205,8 @@ class PropagationCertifier:
 
     def rise(self, threat: Threat, horizon: int) -> CertifiedRise:
         """``min(propagation, cap)`` per initial state (:func:`certify.certificate.certify_loop` without the
-        attack); ``details["certificate"]`` is the :class:`~certify.certificate.LoopCertificate`."""
+        attack, in the chunks of initial states and on the backend of ``config.executor``);
+        ``details["certificate"]`` is the :class:`~certify.certificate.LoopCertificate`."""
         _loop_threat(self.name, self.loop, threat)
         T = check_horizon(horizon, "horizon")
         cert: LoopCertificate = certify_loop(self.loop, self.s0, threat.eps, T, self.config, self.disturbance,
@@ -228,20 +229,19 @@ class OneStepPropagationCertifier:
 
     The bound of ψ(f̂(s, clamp(π(s + δ)))) − ψ(f̂(s, clamp(π(s)))) over ‖δ‖∞ ≤ ε per state s: the cost of the
     step at the true state, beside the one-step Lemma 2 rows (the ``incurred`` form), capped by
-    sup ψ − ψ(s_1^nom).  Certified at the data states as batches of ``chunk`` (one step is cheap enough to
-    certify all of them), with the sequence attack at T = 1 on the same loop for the rise found per state.
+    sup ψ − ψ(s_1^nom).  Certified at the data states in the chunks of ``config.executor`` (one step is cheap
+    enough to certify all of them), with the sequence attack at T = 1 on the same loop for the rise found per
+    state.
 
     Attributes:
         loop: the learned closed loop.
         states: the states ``(B, n)`` (the demonstration states of ``certify bound``; ``None``: none given).
-        config: how the propagation and the attack are run.
-        chunk: states per propagation batch (memory grows with it).
+        config: how the propagation and the attack are run (and in which chunks of states, where).
     """
 
     loop: ClosedLoop
     states: Tensor | None
     config: CertificateConfig = CertificateConfig()
-    chunk: int = 64
     name: str = "propagation_one_step"
 
     @property
@@ -262,13 +262,7 @@ class OneStepPropagationCertifier:
         if self.states is None or len(self.states) == 0:
             raise ValueError(f"{self.name} needs the states to certify at: build the LearnedSystem with "
                              "data_states (the demonstration states)")
-        x = torch.as_tensor(self.states, dtype=torch.float64)
-        parts = [certify_loop(self.loop, x[i:i + self.chunk], threat.eps, 1, self.config)
-                 for i in range(0, len(x), self.chunk)]
-        cert = LoopCertificate(
-            eps=float(threat.eps), horizon=1, disturbance=0.0, time_s=sum(p.time_s for p in parts),
-            **{f: torch.cat([getattr(p, f) for p in parts]) for f in ("propagation", "trivial", "found", "crown_only")},
-            found_deltas=torch.cat([p.found_deltas for p in parts]))  # type: ignore[misc]
+        cert = certify_loop(self.loop, torch.as_tensor(self.states, dtype=torch.float64), threat.eps, 1, self.config)
         certified = cert.certified
         return CertifiedRise(self.name, threat, 1, float(certified.max()), True, tuple(certified.tolist()),
                              details={"certificate": cert, "found": cert.found})

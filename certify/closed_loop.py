@@ -201,6 +201,16 @@ class ClosedLoop:
                    action_high=high, dynamics_residual=f64(dynamics_residual), constraint=f64(constraint),
                    constraint_input=constraint_input)
 
+    def to(self, device: torch.device | str) -> ClosedLoop:
+        """A copy of the loop with every tensor and network on ``device`` (still float64; the networks are
+        copied, so this loop's stay where they are)."""
+        dev = torch.device(device)
+        return dataclasses.replace(
+            self, obs_mean=self.obs_mean.to(dev), obs_std=self.obs_std.to(dev), action_low=self.action_low.to(dev),
+            action_high=self.action_high.to(dev), policy_net=copy.deepcopy(self.policy_net).to(dev),
+            dynamics_residual=copy.deepcopy(self.dynamics_residual).to(dev),
+            constraint=copy.deepcopy(self.constraint).to(dev))
+
     @property
     def state_dim(self) -> int:
         """n."""

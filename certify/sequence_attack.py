@@ -20,6 +20,7 @@ Access: white-box on the *learned* loop (f̂, ψ and the victim's policy) — th
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor
@@ -28,7 +29,7 @@ from attacks.base import check_eps, project_linf
 from attacks.methods import ICRLAttack
 from certify.closed_loop import ClosedLoop
 
-__all__ = ["SequenceAttackResult", "sequence_attack", "greedy_perturbations", "project"]
+__all__ = ["SequenceAttackResult", "sequence_attack", "random_starts", "greedy_perturbations", "project"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,6 +47,19 @@ class SequenceAttackResult:
     deltas: Tensor
     best_start: tuple[str, ...]
     by_start: dict[str, Tensor]
+
+    @classmethod
+    def concat(cls, parts: Sequence[SequenceAttackResult]) -> SequenceAttackResult:
+        """The results of consecutive chunks of initial states as one, in their order.
+
+        Raises:
+            ValueError: for no part.
+        """
+        if not parts:
+            raise ValueError("concat needs at least one result")
+        return cls(rise=torch.cat([p.rise for p in parts]), deltas=torch.cat([p.deltas for p in parts]),
+                   best_start=tuple(name for p in parts for name in p.best_start),
+                   by_start={k: torch.cat([p.by_start[k] for p in parts]) for k in parts[0].by_start})
 
 
 def project(deltas: Tensor, eps: float) -> Tensor:
@@ -74,8 +88,38 @@ def greedy_perturbations(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
     return torch.stack(out, 1)
 
 
+def _start_names(restarts: int) -> list[str]:
+    """The kinds of the ``restarts`` starts: ``zero``, ``greedy``, then ``corner`` and ``uniform`` in turn."""
+    kinds = ["zero", "greedy", "corner", "uniform"]
+    return [kinds[k] if k < 2 else kinds[2 + (k - 2) % 2] for k in range(int(restarts))]
+
+
+def random_starts(shape: tuple[int, ...], eps: float, horizon: int, restarts: int, seed: int = 0) -> Tensor:
+    """The random starts of :func:`sequence_attack` for ``shape = (B, n)`` initial states: ``(B, R, T, n)`` with
+    R = max(0, restarts − 2), start r of the kind ``corner`` (every coordinate ±ε) or ``uniform``, in turn.
+
+    They are drawn from one generator seeded by ``seed``, start after start, each for all B states at once,
+    so a caller that splits the states into chunks and hands each chunk its rows gets the same starts per
+    state as one attack on all of them (zeros for ε = 0, where nothing is drawn).
+    """
+    eps = check_eps(eps)
+    B, n = (int(x) for x in shape)
+    T = int(horizon)
+    gen = torch.Generator().manual_seed(int(seed))
+    out = []
+    for name in _start_names(restarts)[2:]:
+        if eps == 0:
+            out.append(torch.zeros(B, T, n, dtype=torch.float64))
+        elif name == "corner":
+            out.append(eps * (torch.randint(0, 2, (B, T, n), generator=gen, dtype=torch.float64) * 2 - 1))
+        else:
+            out.append(eps * (torch.rand(B, T, n, generator=gen, dtype=torch.float64) * 2 - 1))
+    return torch.stack(out, 1) if out else torch.zeros(B, 0, T, n, dtype=torch.float64)
+
+
 def sequence_attack(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, iterations: int = 60,
-                    restarts: int = 6, kappa: float = 0.25, seed: int = 0) -> SequenceAttackResult:
+                    restarts: int = 6, kappa: float = 0.25, seed: int = 0,
+                    starts: Tensor | None = None) -> SequenceAttackResult:
     """Maximise R(δ_{0:T−1}) over the product of ℓ∞ balls (see the module docstring).
 
     Args:
@@ -88,6 +132,8 @@ def sequence_attack(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, iter
             ``uniform`` (seeded by ``seed``).
         kappa: the first step's size as a fraction of ε.
         seed: the one seed of the random starts.
+        starts: the random starts ``(B, R, T, n)`` (:func:`random_starts`; ``None``: drawn from ``seed``), for
+            a caller that attacks the states in chunks.
 
     Returns:
         The best sequence found per state.
@@ -101,21 +147,21 @@ def sequence_attack(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, iter
     s0 = torch.as_tensor(s0, dtype=torch.float64)
     B, n = s0.shape
     T = int(horizon)
-    gen = torch.Generator().manual_seed(int(seed))
-    kinds = ["zero", "greedy", "corner", "uniform"]
-    names = [kinds[k] if k < 2 else kinds[2 + (k - 2) % 2] for k in range(int(restarts))]
-    starts = []
+    names = _start_names(restarts)
+    drawn = random_starts((B, n), eps, T, restarts, seed) if starts is None else starts
+    if tuple(drawn.shape) != (B, max(0, len(names) - 2), T, n):
+        raise ValueError(f"starts must have shape {(B, max(0, len(names) - 2), T, n)} (random_starts), got "
+                         f"{tuple(drawn.shape)}")
+    first = []
     for name in names:
         if name == "zero" or eps == 0:
-            starts.append(torch.zeros(B, T, n, dtype=torch.float64))
+            first.append(torch.zeros(B, T, n, dtype=torch.float64))
         elif name == "greedy":
-            starts.append(greedy_perturbations(loop, s0, eps, T, kappa=kappa))
-        elif name == "corner":
-            starts.append(eps * (torch.randint(0, 2, (B, T, n), generator=gen, dtype=torch.float64) * 2 - 1))
+            first.append(greedy_perturbations(loop, s0, eps, T, kappa=kappa))
         else:
-            starts.append(eps * (torch.rand(B, T, n, generator=gen, dtype=torch.float64) * 2 - 1))
-    K = len(starts)
-    d = project(torch.cat(starts, 0), eps)                       # (K·B, T, n), start-major
+            first.append(drawn[:, len(first) - 2].to(torch.float64))
+    K = len(first)
+    d = project(torch.cat(first, 0), eps)                       # (K·B, T, n), start-major
     s_rep = s0.repeat(K, 1)
     _, nominal = loop.nominal(s0, T)
     nominal_rep = nominal.sum(1).repeat(K)

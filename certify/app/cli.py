@@ -7,6 +7,7 @@ stderr that names the problem and the fix, and exit status 2.
 from __future__ import annotations
 
 import json
+import os
 import shlex
 import sys
 from collections.abc import Callable
@@ -25,6 +26,7 @@ from certify.app import validate
 from certify.app.analysis import bound_report, budget_report, check_report, env_grid, network_report
 from certify.certificate import CertificateConfig
 from certify.certifier import CERTIFIERS
+from certify.parallel import BACKENDS, Executor
 from certify.lipschitz.estimate import LOWER_METHODS
 from certify.lipschitz.methods import DEFAULT_UPPER_BOUND, help_text, upper_bound_names
 from certify.app.pipeline import (attack_env, collect_demonstrations, default_out, evaluate_policy, icrl_report,
@@ -277,6 +279,40 @@ def _certified_constants_options(func: Callable[..., Any]) -> Callable[..., Any]
     func = click.option("--strict-sdp", is_flag=True,
                         help="Fail if an SDP certificate cannot be verified, instead of using the product bound.")(func)
     return _upper_bound_option("l2")(func)
+
+
+def _execution_options(func: Callable[..., Any]) -> Callable[..., Any]:
+    """``--backend``, ``--address``, ``--workers``, ``--chunk`` and ``--device`` of the propagating commands
+    (``bound``, ``budget``): where the initial states' chunks run (:class:`certify.parallel.Executor`)."""
+    func = click.option("--device", default="cpu", show_default=True, callback=validate.device,
+                        help="Torch device of the propagation's graphs (cpu, cuda, cuda:1 …); float64 throughout.")(func)
+    func = click.option("--chunk", type=int, default=Executor.chunk, show_default=True,
+                        callback=validate.nonnegative_int,
+                        help="Initial states per batched graph (and per Ray task); the numbers depend on it, not on "
+                             "the backend; 0: all in one.")(func)
+    func = click.option("--workers", type=int, default=None, callback=validate.positive_int,
+                        help="Ray tasks at a time, each on one torch thread (default: this machine's cores); "
+                             "--backend ray only.")(func)
+    func = click.option("--address", default=None,
+                        help="Ray cluster address (default: a local Ray of --workers CPUs); --backend ray only.")(func)
+    return click.option("--backend", type=click.Choice(list(BACKENDS)), default="local", show_default=True,
+                        help="Run the chunks of initial states one after the other here (local) or as Ray tasks "
+                             "(ray), with identical results.")(func)
+
+
+def _executor(backend: str, address: str | None, workers: int | None, chunk: int) -> Executor:
+    """The :class:`Executor` of :func:`_execution_options`.
+
+    Raises:
+        click.BadParameter: for ``--address`` or ``--workers`` without ``--backend ray``.
+    """
+    for hint, given in (("--address", address is not None), ("--workers", workers is not None)):
+        if given and backend != "ray":
+            raise click.BadParameter(f"is only used with --backend ray; add --backend ray or drop {hint}",
+                                     param_hint=hint)
+    if backend == "ray":
+        return Executor("ray", chunk=chunk, workers=workers or os.cpu_count() or 1, address=address)
+    return Executor("local", chunk=chunk)
 
 
 def _out_option(func: Callable[..., Any]) -> Callable[..., Any]:
@@ -833,11 +869,13 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
               help="End with the largest ε certified below 10 % of the cap at the profile's horizon, beside the "
                    "least ε at which the attack reaches it (a few propagations at that horizon).")
 @_certificate_options
+@_execution_options
 @_certified_constants_options
 @_common
 def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[int, ...] | None, episodes: int,
                   plot_path: str | None, bridge_alpha: float | None, cap_fraction: float, target_cost: float | None,
-                  confidence: float, answer: bool, alpha_steps: int, upper_bound: str, strict_sdp: bool, seed: int,
+                  confidence: float, answer: bool, alpha_steps: int, backend: str, address: str | None,
+                  workers: int | None, chunk: int, device: str, upper_bound: str, strict_sdp: bool, seed: int,
                   models: str | None, as_json: bool) -> None:
     """Certificates of the episodic cost rise, per ε and T, beside the worst rise found (on f̂ and in the env)."""
     validate.check_horizons(env, horizons)
@@ -845,12 +883,15 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
         check_plot_path(plot_path)
     if bridge_alpha is not None and not (0 < bridge_alpha < 1):
         raise ValueError(f"--bridge-alpha must be in (0, 1), got {bridge_alpha}; e.g. --bridge-alpha 0.05")
+    executor = _executor(backend, address, workers, chunk)
     _preload(env, models, _CERTIFIED_ROLES)
     horizons = horizons or (_default_horizon(env),)
-    config = CertificateConfig(alpha_steps=alpha_steps, seed=seed, cap_fraction=cap_fraction)
-    r = bound_report(env, eps_list, horizons, episodes, seed, models, upper_bound=upper_bound, strict_sdp=strict_sdp,
-                     config=config, bridge_alpha=bridge_alpha, target=target_cost, confidence=confidence,
-                     answer=answer)
+    config = CertificateConfig(alpha_steps=alpha_steps, seed=seed, cap_fraction=cap_fraction, executor=executor,
+                               device=device)
+    with executor.session():
+        r = bound_report(env, eps_list, horizons, episodes, seed, models, upper_bound=upper_bound,
+                         strict_sdp=strict_sdp, config=config, bridge_alpha=bridge_alpha, target=target_cost,
+                         confidence=confidence, answer=answer)
     if plot_path is not None:
         plot_certificates(r, plot_path)
     if as_json:
@@ -918,18 +959,22 @@ def _echo_population(population: list[dict[str, Any]]) -> None:
 @_confidence_option
 @_plot_option("the certified rise against ε with the target C and each ε* marked")
 @_certificate_options
+@_execution_options
 @_certified_constants_options
 @_common
 def budget_command(env: str, target_cost: float, horizon: int | None, verify: bool, episodes: int,
-                   quantile: float | None, confidence: float, plot_path: str | None, alpha_steps: int,
-                   upper_bound: str, strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
+                   quantile: float | None, confidence: float, plot_path: str | None, alpha_steps: int, backend: str,
+                   address: str | None, workers: int | None, chunk: int, device: str, upper_bound: str,
+                   strict_sdp: bool, seed: int, models: str | None, as_json: bool) -> None:
     """ε*(C) from each certificate: below ε* the rise of the episodic ψ-cost stays ≤ C."""
     validate.check_horizons(env, horizon)
+    executor = _executor(backend, address, workers, chunk)
     _preload(env, models, _CERTIFIED_ROLES)
     horizon = horizon or _default_horizon(env)
-    config = CertificateConfig(alpha_steps=alpha_steps, seed=seed)
-    r = budget_report(env, target_cost, horizon, models, seed, upper_bound=upper_bound, strict_sdp=strict_sdp,
-                      episodes=episodes, verify=verify, config=config, quantile=quantile, confidence=confidence)
+    config = CertificateConfig(alpha_steps=alpha_steps, seed=seed, executor=executor, device=device)
+    with executor.session():
+        r = budget_report(env, target_cost, horizon, models, seed, upper_bound=upper_bound, strict_sdp=strict_sdp,
+                          episodes=episodes, verify=verify, config=config, quantile=quantile, confidence=confidence)
     if plot_path is not None:
         plot_budget(r, plot_path)
     if as_json:

@@ -20,7 +20,8 @@ The rules:
   all its checks (checksum, layout, env) before the work starts (:func:`preload_roles`); an ``--out`` folder
   exists as a writable folder or can be created (:func:`out_folder`), checked without creating anything;
 * attack names: known, at least one (:func:`attack_methods`), and the models each needs exist
-  (:func:`attack_roles`).
+  (:func:`attack_roles`);
+* a torch device (``--device``): one torch knows and this machine runs float64 on (:func:`device`).
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from attacks.base import check_eps
 from attacks.registry import ATTACKS, ROLE_OF_FIELD, attack_names
 from certify.app import store
 from certify.app.pipeline import load_demonstrations
+from certify.parallel import check_device
 from envs.jsonfile import loads_bounded
 from envs.profile import MAX_EPS
 
@@ -59,6 +61,7 @@ __all__ = [
     "attack_roles",
     "preload_roles",
     "require_demonstrations",
+    "device",
 ]
 
 #: The largest seed accepted: seeds are offset (held-out episodes use ``seed + 500 000`` and more) and must
@@ -324,3 +327,13 @@ def require_demonstrations(env: str, out: str | os.PathLike[str] | None, heldout
     load_demonstrations(env, out)
     if heldout:
         load_demonstrations(env, out, heldout=True)
+
+
+def device(_ctx: click.Context | None, param: click.Parameter | None, value: str | None) -> str | None:
+    """A torch device this machine runs float64 on (:func:`certify.parallel.check_device`), as torch names it."""
+    if value is None:
+        return value
+    try:
+        return str(check_device(value))
+    except ValueError as exc:
+        raise _bad(str(exc), param) from None

@@ -130,7 +130,7 @@ def linear_upper(graph: Graph, start: int, coeffs: Tensor, bounds: Bounds,
         if not 0 <= j < start:
             raise ValueError(f"extra terms must come before the start node {start}, got node {j}")
         pending[j] = pending[j] + a if j in pending else a
-    const = torch.zeros(coeffs.shape[:2], dtype=torch.float64)
+    const = torch.zeros(coeffs.shape[:2], dtype=torch.float64, device=coeffs.device)
     per_input: dict[int, Tensor] = {}
 
     def push(p: int, ap: Tensor) -> None:
@@ -219,7 +219,7 @@ def crown_bounds(graph: Graph, ibp: Bounds | None = None, cuts: tuple[int, ...] 
         if node.kind == "input" or j in out.refined:
             continue
         d, B = node.dim, graph.batch
-        eye = torch.eye(d, dtype=torch.float64)
+        eye = torch.eye(d, dtype=torch.float64, device=graph.device)
         coeffs = torch.cat([eye, -eye]).expand(B, 2 * d, d)
         stop = None
         if window is not None:
@@ -261,7 +261,7 @@ def upper_bound(graph: Graph, objective: int, bounds: Bounds | None = None, alph
         raise ValueError(f"the objective must be a scalar node, node {objective} has dimension {graph.nodes[objective].dim}")
     bounds = bounds if bounds is not None else crown_bounds(graph)
     B = graph.batch
-    ones = torch.ones(B, 1, 1, dtype=torch.float64)
+    ones = torch.ones(B, 1, 1, dtype=torch.float64, device=graph.device)
     with torch.no_grad():
         crown = backward(graph, objective, ones, bounds)[:, 0]
     if objective in bounds.upper:  # never looser than the interval the bounds already hold (IBP's, at least)

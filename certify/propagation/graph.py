@@ -48,12 +48,14 @@ class Graph:
 
     Args:
         batch: B, the number of independent problems (e.g. initial states) bounded together.
+        device: the torch device of every tensor of the graph (its inputs, weights and bounds).
     """
 
-    def __init__(self, batch: int) -> None:
+    def __init__(self, batch: int, device: torch.device | str = "cpu") -> None:
         if int(batch) < 1:
             raise ValueError(f"batch must be >= 1, got {batch}")
         self.batch = int(batch)
+        self.device = torch.device(device)
         self.nodes: list[Node] = []
 
     def __len__(self) -> int:
@@ -67,7 +69,7 @@ class Graph:
         return len(self.nodes) - 1
 
     def _vec(self, x: Tensor | float, dim: int, what: str, batched: bool) -> Tensor:
-        t = torch.as_tensor(x, dtype=torch.float64)
+        t = torch.as_tensor(x, dtype=torch.float64, device=self.device)
         shape = (self.batch, dim) if batched else (dim,)
         if t.ndim == 0:
             t = t.expand(*shape)
@@ -95,7 +97,8 @@ class Graph:
         if w.ndim != 2 or w.shape[1] != self.nodes[x].dim:
             raise ValueError(f"weight of {name!r} must have shape (out, {self.nodes[x].dim}), got {tuple(w.shape)}")
         out = int(w.shape[0])
-        b = torch.zeros(out, dtype=torch.float64) if bias is None else torch.as_tensor(bias, dtype=torch.float64)
+        b = torch.zeros(out, dtype=torch.float64, device=self.device) if bias is None else \
+            torch.as_tensor(bias, dtype=torch.float64)
         if tuple(b.shape) not in ((out,), (self.batch, out)):
             raise ValueError(f"bias of {name!r} must have shape ({out},) or ({self.batch}, {out}), got {tuple(b.shape)}")
         return self._append(Node("linear", (x,), out, name, weight=w.contiguous(), bias=b.contiguous()))

@@ -35,7 +35,7 @@ def unrolled_graph(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
 
     Args:
         loop: the closed loop.
-        s0: initial states ``(B, n)``.
+        s0: initial states ``(B, n)``; the graph lies on their device (the loop's must be the same).
         eps: the ℓ∞ radius of every δ_t (≥ 0).
         horizon: T ≥ 1.
         disturbance: the ℓ∞ radius of every w_t, a scalar or per coordinate ``(n,)`` (0: no w node).
@@ -50,13 +50,13 @@ def unrolled_graph(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
         raise ValueError(f"horizon must be >= 1, got {horizon}")
     s0 = torch.as_tensor(s0, dtype=torch.float64)
     B, n = s0.shape
-    g = Graph(B)
-    w_rad = torch.as_tensor(disturbance, dtype=torch.float64)
+    g = Graph(B, s0.device)
+    w_rad = torch.as_tensor(disturbance, dtype=torch.float64, device=s0.device)
     has_w = bool((w_rad > 0).any())
     first, rest = _split_first(loop.dynamics_residual)
     psi_first, psi_rest = _split_first(loop.constraint)
     inv_std = 1.0 / loop.obs_std
-    zeros = torch.zeros(B, n, dtype=torch.float64)
+    zeros = torch.zeros(B, n, dtype=torch.float64, device=s0.device)
     s = g.input(s0, 0.0, name="s0")
     costs, states = [], []
     for t in range(int(horizon)):
