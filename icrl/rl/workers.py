@@ -15,7 +15,12 @@ from types import ModuleType
 
 import torch
 
-__all__ = ["ray_session", "worker_setup", "RAY_MISSING"]
+__all__ = ["ray_session", "worker_setup", "RAY_MISSING", "WORKER_NICENESS"]
+
+#: The scheduling priority (``nice``) of the workers of a local cluster: that of the command that started them.  Ray's
+#: own default, 15, leaves the workers only the cores that every other process of a shared machine leaves idle
+#: (measured on 2 shared cores: no speed-up from a second worker at 15).
+WORKER_NICENESS = 0
 
 #: The message for a Ray backend asked for where Ray is not installed.
 RAY_MISSING = "the ray backend needs Ray: pip install 'saferl-certify[ray]'"
@@ -29,7 +34,8 @@ def ray_session(address: str | None = None, num_cpus: int | None = None) -> Iter
     opened inside another (e.g. each map of an executor inside a command's session) reuses the outer one.
 
     Args:
-        address: a Ray cluster's address (``None``: a local ``ray.init()`` on this machine).
+        address: a Ray cluster's address (``None``: a local ``ray.init()`` on this machine, whose workers run
+            at :data:`WORKER_NICENESS`).
         num_cpus: the CPUs of a local cluster (``None``: all of this machine's); ignored with ``address``,
             whose cluster has its own.
 
@@ -43,9 +49,11 @@ def ray_session(address: str | None = None, num_cpus: int | None = None) -> Iter
     if num_cpus is not None and int(num_cpus) < 1:
         raise ValueError(f"a Ray session needs at least 1 CPU, got num_cpus={num_cpus}")
     started = not ray.is_initialized()
-    if started:
-        cpus = None if address is not None or num_cpus is None else int(num_cpus)
-        ray.init(address=address, num_cpus=cpus, include_dashboard=False, log_to_driver=False)
+    if started and address is not None:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    elif started:
+        ray.init(num_cpus=None if num_cpus is None else int(num_cpus), include_dashboard=False, log_to_driver=False,
+                 _system_config={"worker_niceness": WORKER_NICENESS})
     try:
         yield ray
     finally:
