@@ -4,6 +4,7 @@ propagation's --device (checked on the CPU; an unavailable device is a one-line 
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -104,7 +105,8 @@ def test_the_ray_backend_gives_the_local_numbers_bit_for_bit() -> None:
     local = CertificateConfig(threads=1, attack_iterations=10, executor=Executor(chunk=2))
     remote = CertificateConfig(threads=1, attack_iterations=10, executor=Executor("ray", chunk=2, workers=2))
     x = torch.arange(14, dtype=torch.float64).reshape(7, 2) ** 1.5
-    with ray_session(num_cpus=2):
+    with ray_session(num_cpus=2) as ray:
+        ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers need not import the tests package
         a = certify_loop(loop, s0, eps, T, local)
         b = certify_loop(loop, s0, eps, T, remote)
         star_a = PropagationCertifier(loop, s0, local).budget(0.05, T)
