@@ -23,6 +23,7 @@ Both are about the learned loop (f̂, ψ), as the per-state certificates are; ``
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from typing import Any
@@ -199,7 +200,8 @@ def certify_initial_set(loop: ClosedLoop, start: InitialSet, eps: float, horizon
                         max_boxes: int = 4096, batch: int = 32, attack_boxes: int = 4) -> InitialSetCertificate:
     """Branch and bound over the start region until every box is certified ≤ ``target`` (module docstring).
 
-    Boxes are bounded ``batch`` at a time, those whose parent had the smallest bound first (so that a search cut
+    Boxes are bounded ``batch`` at a time (in the chunks of ``config.executor``, on its backend, each chunk one
+    batched graph on ``config.device``), those whose parent had the smallest bound first (so that a search cut
     short by its budget has certified the most it could); a box above C is split in two at the middle of the
     start parameter that carries most of its bound's s_0 slack (:func:`_influence_per_parameter`), and boxes
     with no probability (outside Ball-Circle's annulus) are dropped.  A bound stops refining once its first
@@ -239,11 +241,12 @@ def certify_initial_set(loop: ClosedLoop, start: InitialSet, eps: float, horizon
         take, open_ = open_[:int(batch)], open_[int(batch):]
         lo, hi = np.stack([b[1] for b in take]), np.stack([b[2] for b in take])
         o_lo, o_hi = start.observation_box(lo, hi)
-        bound = set_propagation_rise(loop, torch.as_tensor(o_lo), torch.as_tensor(o_hi), eps, horizon, config,
-                                     give_up_above=target)
+        run = functools.partial(_set_batch, loop, float(eps), int(horizon), config, target,
+                                config.executor.worker_threads(config.threads))
+        rise_t, influence = config.executor.map_concat(run, torch.as_tensor(o_lo), torch.as_tensor(o_hi))
         evaluated += len(take)
-        rise = bound.rise.numpy()
-        split = _influence_per_parameter(start, lo, hi, bound.influence.numpy()).argmax(1)
+        rise = rise_t.numpy()
+        split = _influence_per_parameter(start, lo, hi, influence.numpy()).argmax(1)
         for i, (_, b_lo, b_hi, mass) in enumerate(take):
             if rise[i] <= target or len(done) + len(open_) + 2 > int(max_boxes):
                 done.append(SetBox(tuple(map(float, b_lo)), tuple(map(float, b_hi)), float(rise[i]), mass, True))
@@ -257,6 +260,16 @@ def certify_initial_set(loop: ClosedLoop, start: InitialSet, eps: float, horizon
         box_share_certified=min(share, 1.0), boxes=tuple(done), evaluated=evaluated,
         found=_found_at_worst(loop, start, done, eps, horizon, config, attack_boxes), complete=not open_,
         time_s=time.perf_counter() - t0)
+
+
+def _set_batch(loop: ClosedLoop, eps: float, horizon: int, config: CertificateConfig, give_up_above: float,
+               threads: int, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
+    """:func:`set_propagation_rise` of one chunk of boxes on ``config.device`` and ``threads`` torch threads:
+    ``(rise, influence)`` on the CPU (the executor's chunk function)."""
+    device = torch.device(config.device)
+    bound = set_propagation_rise(loop.to(device), lo.to(device), hi.to(device), eps, horizon,
+                                 dataclasses.replace(config, threads=threads), give_up_above=give_up_above)
+    return bound.rise.cpu(), bound.influence.cpu()
 
 
 def _halves(start: InitialSet, lo: np.ndarray, hi: np.ndarray, j: int, parent: float

@@ -133,6 +133,7 @@ def test_the_one_step_rows_over_data_states_are_not_split(monkeypatch: pytest.Mo
     the multi-step propagation does use it."""
     import certify.certificate as certificate
     from certify.certifier import OneStepPropagationCertifier
+    from certify.parallel import Executor
     from certify.threat import Threat
 
     calls: list[float] = []
@@ -145,8 +146,8 @@ def test_the_one_step_rows_over_data_states_are_not_split(monkeypatch: pytest.Mo
     monkeypatch.setattr(certificate, "branch_and_bound_rise", counting)
     loop = _tiny_loop(0, 3, 1, nn.Tanh)
     states = torch.randn(6, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
-    config = CertificateConfig(threads=1, attack_iterations=5, split_budget=0.5)
-    OneStepPropagationCertifier(loop, states, config, chunk=2).rise(Threat("linf", 0.1, 3), 1)
+    config = CertificateConfig(threads=1, attack_iterations=5, split_budget=0.5, executor=Executor(chunk=2))
+    OneStepPropagationCertifier(loop, states, config).rise(Threat("linf", 0.1, 3), 1)
     assert calls == []
     propagation_rise(loop, states[:2], 0.1, 2, 0.0, config)
     assert calls == [0.5]

@@ -35,7 +35,8 @@ def unrolled_graph(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
 
     Args:
         loop: the closed loop.
-        s0: initial states ``(B, n)``: the centers of the initial boxes.
+        s0: initial states ``(B, n)``: the centers of the initial boxes; the graph lies on their device (the
+            loop's must be the same).
         eps: the ℓ∞ radius of every δ_t (≥ 0).
         horizon: T ≥ 1.
         disturbance: the ℓ∞ radius of every w_t, a scalar or per coordinate ``(n,)`` (0: no w node).
@@ -56,10 +57,10 @@ def unrolled_graph(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
         raise ValueError(f"horizon must be >= 1, got {horizon}")
     s0 = torch.as_tensor(s0, dtype=torch.float64)
     B, n = s0.shape
-    g = Graph(B)
-    w_rad = torch.as_tensor(disturbance, dtype=torch.float64)
+    g = Graph(B, s0.device)
+    w_rad = torch.as_tensor(disturbance, dtype=torch.float64, device=s0.device)
     has_w = bool((w_rad > 0).any())
-    zeros = torch.zeros(B, n, dtype=torch.float64)
+    zeros = torch.zeros(B, n, dtype=torch.float64, device=s0.device)
     s = g.input(s0, s0_radius, name="s0")
     s_nom = s
     costs, states = [], []
@@ -74,7 +75,8 @@ def unrolled_graph(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
         costs.append(c)
         if nominal:
             s_nom, c_nom = _step(g, loop, s_nom, None, None, f"{t}.nom")
-            costs.append(g.linear(c_nom, -torch.ones(1, 1, dtype=torch.float64), name=f"minus_psi{t + 1}.nom"))
+            costs.append(g.linear(c_nom, -torch.ones(1, 1, dtype=torch.float64, device=s0.device),
+                                   name=f"minus_psi{t + 1}.nom"))
     objective = g.add(*costs, name="sum_psi") if len(costs) > 1 else costs[0]
     return g, objective, states
 
@@ -102,7 +104,7 @@ def _step(g: Graph, loop: ClosedLoop, s: int, d: int | None, w: Tensor | None, t
     r = g.sequential(h, rest, name=f"f{tag}")
     parts = [s, r]
     if w is not None:
-        parts.append(g.input(torch.zeros(g.batch, n, dtype=torch.float64), w, name=f"w{tag}"))
+        parts.append(g.input(torch.zeros(g.batch, n, dtype=torch.float64, device=g.device), w, name=f"w{tag}"))
     s_next = g.add(*parts, name=f"s{tag}+1")
     if loop.constraint_input == "state":
         return s_next, g.sequential(s_next, loop.constraint, name=f"psi{tag}+1")
