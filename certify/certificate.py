@@ -31,7 +31,7 @@ import torch
 from torch import Tensor
 
 from certify.closed_loop import ClosedLoop
-from certify.parallel import Executor, check_device
+from certify.parallel import Executor, check_device, chunk_slices
 from certify.propagation.branch import BranchResult, branch_and_bound_rise
 from certify.propagation.crown import backward, crown_bounds, ibp_bounds, upper_bound
 from certify.propagation.graph import activate
@@ -425,9 +425,15 @@ def eps_star(loop: ClosedLoop, s0: Tensor, target: float, horizon: int, config: 
              disturbance: Tensor | float = 0.0, eps_max: float = 10.0) -> dict[str, Any]:
     """ε*(C): the largest ε (to ``rel_tol``) whose certificate is ≤ C for every initial state.
 
+    Each ε is decided in groups of the executor's chunks (one chunk at a time locally, ``workers`` at a time on
+    Ray), the group that failed the last ε first, and a failing ε stops at its first group above C: the
+    decisions, and so ε*, are those of one propagation of every state (the chunks are the same), at a fraction
+    of the cost where ε fails.
+
     Returns:
         ``eps_star`` (``inf`` if C ≥ every state's cap: no ε can raise the cost by C), the bracket, and the
-        certificates evaluated.
+        certificates evaluated: per ε, the largest certificate over the ``states`` it propagated (all of them
+        where it holds) and their time.
     """
     target = check_target(target)
     s0 = torch.as_tensor(s0, dtype=torch.float64)
@@ -435,16 +441,31 @@ def eps_star(loop: ClosedLoop, s0: Tensor, target: float, horizon: int, config: 
     if bool((cap <= target).all()):
         return {"eps_star": math.inf, "reason": "C is at least every state's trivial cap", "evaluations": []}
     evals: list[dict[str, float]] = []
+    groups = _chunk_groups(len(s0), config.executor)
+    first = [0]  # the group that failed last: a failing ε is usually failed by the same states
 
     def ok(eps: float) -> bool:
-        cert = certify_loop(loop, s0, eps, horizon, config, disturbance, attack=False)
-        worst = float(cert.certified.max())
-        evals.append({"eps": eps, "certified_rise": worst, "time_s": cert.time_s})
+        worst, secs, done = -math.inf, 0.0, 0
+        for g in [first[0]] + [i for i in range(len(groups)) if i != first[0]]:
+            cert = certify_loop(loop, s0[groups[g]], eps, horizon, config, disturbance, attack=False)
+            worst, secs, done = max(worst, float(cert.certified.max())), secs + cert.time_s, done + len(cert.trivial)
+            if worst > target:
+                first[0] = g
+                break
+        evals.append({"eps": eps, "certified_rise": worst, "states": done, "time_s": secs})
         return worst <= target
 
     lo, hi = largest_certified_eps(ok, min(eps_max, first_order_eps(loop, s0, target, horizon)), eps_max,
                                    config.rel_tol)
     return {"eps_star": lo, "bracket": [lo, hi], "evaluations": evals}
+
+
+def _chunk_groups(rows: int, executor: Executor) -> list[list[int]]:
+    """The row indices of the executor's chunks of ``rows`` states, grouped as its backend runs them at once (one
+    chunk locally, ``workers`` chunks on Ray), so that a group is the executor's own chunks."""
+    slices = chunk_slices(rows, executor.chunk)
+    size = 1 if executor.backend == "local" else int(executor.workers)
+    return [[i for sl in slices[k:k + size] for i in range(sl.start, sl.stop)] for k in range(0, len(slices), size)]
 
 
 def largest_certified_eps(ok: Callable[[float], bool], guess: float, eps_max: float, rel_tol: float

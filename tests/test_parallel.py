@@ -115,8 +115,9 @@ def test_the_ray_backend_gives_the_local_numbers_bit_for_bit() -> None:
     for field in ("propagation", "crown_only", "trivial", "found", "found_deltas"):
         assert torch.equal(getattr(a, field), getattr(b, field)), field
     assert bool((a.propagation < a.trivial).any())  # the propagation did bound something below the cap
-    def evaluated(star: Any) -> list[tuple[float, float]]:  # every ε the bisection tried and its certificate
-        return [(e["eps"], e["certified_rise"]) for e in star.details["search"]["evaluations"]]
+    def evaluated(star: Any) -> list[tuple[float, bool]]:  # every ε the bisection tried and its decision (a
+        # failing ε stops at its first group of chunks above C: one chunk locally, two on two workers)
+        return [(e["eps"], e["certified_rise"] <= 0.05) for e in star.details["search"]["evaluations"]]
 
     assert star_a.eps_star == star_b.eps_star and evaluated(star_a) == evaluated(star_b) and len(evaluated(star_a)) > 2
     want = Executor(chunk=3).map_concat(_chunk_dependent, x, x[:, 0])
@@ -194,3 +195,26 @@ def test_one_state_per_chunk_certifies_what_one_batch_of_all_does() -> None:
         Threat("linf", 0.05, N), 2)
     assert len(answer.per_state) == 3
     torch.testing.assert_close(torch.tensor(answer.per_state), torch.tensor(whole.per_state), rtol=0, atol=1e-12)
+
+
+def test_eps_star_stopping_at_the_first_failing_chunk_decides_as_whole_evaluations_do() -> None:
+    """ε*'s bisection stops a failing ε at its first chunk above C; the ε tried, the decisions and ε* are those of
+    evaluating every state at every ε (the reference search below), and a failing ε propagates fewer states."""
+    from certify.certificate import eps_star, first_order_eps, largest_certified_eps
+
+    loop, s0, T, C = _tiny_loop(2), _states(7), 3, 0.05
+    config = CertificateConfig(threads=1, executor=Executor(chunk=2))
+    tried: list[tuple[float, bool]] = []
+
+    def whole(eps: float) -> bool:
+        held = float(certify_loop(loop, s0, eps, T, config, attack=False).certified.max()) <= C
+        tried.append((eps, held))
+        return held
+
+    lo, hi = largest_certified_eps(whole, min(10.0, first_order_eps(loop, s0, C, T)), 10.0, config.rel_tol)
+    got = eps_star(loop, s0, C, T, config)
+    assert got["eps_star"] == lo and got["bracket"] == [lo, hi]
+    assert [(e["eps"], e["certified_rise"] <= C) for e in got["evaluations"]] == tried
+    assert any(not held for _, held in tried) and any(held for _, held in tried)
+    assert all(e["states"] == 7 for e in got["evaluations"] if e["certified_rise"] <= C)
+    assert any(e["states"] < 7 for e in got["evaluations"] if e["certified_rise"] > C)

@@ -149,7 +149,8 @@ def plot_budget(report: dict[str, Any], path: str | os.PathLike[str]) -> Path:
 
     From ``report`` (the output of :func:`certify.app.analysis.budget_report`), for the certifiers of
     :data:`certify.certifier.CERTIFIERS`: a searched certificate (the propagation) at the budgets its bisection
-    evaluated (the worst over the initial states), the closed-form ones (Lemma 3) as ``K·ε`` (linear in ε, drawn
+    evaluated (the worst over the initial states it propagated: every state where the certificate is ≤ C, the
+    first chunk of states above C where it is not), the closed-form ones (Lemma 3) as ``K·ε`` (linear in ε, drawn
     across the same range), the trivial cap (the largest over the states), C as a horizontal line,
     ε* of each certificate as a vertical line (left out when 0 or infinite), and with ``--verify`` the worst
     rise the sequence attack found on f̂ at ε*/2, ε*, 2ε* and ε_found(C).  Log-log axes.

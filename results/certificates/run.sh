@@ -19,6 +19,7 @@ if [[ $part == initial_set ]]; then
   mkdir -p "$out/initial_set"
   for env in ${*:-ball_run ball_circle}; do
     certify bound --env "$env" --eps 0.001 --horizon 5 --episodes 8 --initial-set --set-budget 3600 --no-answer \
+      --backend ray --workers 2 \
       --json > "$out/initial_set/$env.json"
   done
   exit 0
