@@ -19,6 +19,7 @@ from certify.app.cli import cli
 from certify.certificate import CertificateConfig, certify_loop, found_rise
 from certify.certifier import CERTIFIERS, ONE_STEP_STATES, OneStepPropagationCertifier
 from certify.closed_loop import ClosedLoop
+from certify.parallel import Executor
 from certify.threat import Threat
 
 
@@ -38,7 +39,8 @@ CONFIG = CertificateConfig(threads=1, attack_iterations=20)
 def test_one_step_certificate_holds_against_every_perturbation_tried(seed: int, eps: float) -> None:
     loop = _loop(seed)
     states = torch.randn(10, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
-    answer = OneStepPropagationCertifier(loop, states, CONFIG, chunk=3).rise(Threat("linf", eps, 4), 1)
+    chunked = dataclasses.replace(CONFIG, executor=Executor(chunk=3))
+    answer = OneStepPropagationCertifier(loop, states, chunked).rise(Threat("linf", eps, 4), 1)
     per = torch.tensor(answer.per_state, dtype=torch.float64)
     gen = torch.Generator().manual_seed(seed + 1)
     corners = (torch.randint(0, 2, (64, 10, 1, 4), generator=gen) * 2 - 1).double() * eps
@@ -46,7 +48,8 @@ def test_one_step_certificate_holds_against_every_perturbation_tried(seed: int, 
     assert bool((tried <= per + 1e-9).all())
     assert bool((answer.details["found"] <= per + 1e-9).all())
     assert bool((per <= loop.trivial_cap(states, 1) + 1e-12).all())
-    whole = certify_loop(loop, states, eps, 1, CONFIG, attack=False).certified  # chunks change nothing
+    whole = certify_loop(loop, states, eps, 1, dataclasses.replace(CONFIG, executor=Executor(chunk=0)),
+                         attack=False).certified  # chunks change nothing
     assert torch.allclose(per, whole, rtol=1e-9, atol=1e-12)
 
 
