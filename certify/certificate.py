@@ -38,7 +38,7 @@ from certify.propagation.graph import activate
 from certify.propagation.loop import unrolled_graph
 from certify.sequence_attack import SequenceAttackResult, random_starts, sequence_attack
 
-__all__ = ["CertificateConfig", "LoopCertificate", "certify_loop", "propagation_rise", "split_propagation_rise",
+__all__ = ["CertificateConfig", "LoopCertificate", "certify_loop", "propagation_rise",
            "found_rise", "first_order_eps", "TorchThreads", "geometric_bisection", "largest_certified_eps", "eps_star", "eps_found", "check_target"]
 
 
@@ -282,46 +282,6 @@ def _branch(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, config: Cert
     with TorchThreads(threads):
         return branch_and_bound_rise(loop, s0, eps, horizon, config.split_budget, split_steps=SPLIT_STEPS,
                                      stop_at_cap=config.stop_at_cap, branching=BRANCHING)
-
-
-def split_propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, splits: int,
-                           config: CertificateConfig = CertificateConfig()) -> tuple[Tensor, float]:
-    """The propagation bound with the δ-box split in halves along ``splits`` coordinates, per initial state.
-
-    The coordinates are the ``splits`` δ_{t,i} of largest first-order influence ε·|∂R/∂δ_{t,i}| at δ = 0
-    (per state); each of the 2^splits sub-boxes is bounded (as one batch) and the split bound is the largest
-    of their bounds, which is sound because the sub-boxes cover the box.  The result is the smaller of the
-    split and the unsplit bound (both are sound), so splitting never loosens.  Measured on Ball-Circle
-    (T = 5, ε = 0.01, one state): 0.326 unsplit, 0.313 / 0.311 / 0.297 with 1 / 2 / 4 splits, at 1.8× / 3.3× /
-    12× the time.  Returns ``(rise, seconds)``.
-    """
-    if int(splits) < 0 or int(splits) > 12:
-        raise ValueError(f"splits must be in [0, 12] (2^splits sub-boxes per state), got {splits}")
-    t0 = time.perf_counter()
-    s0 = torch.as_tensor(s0, dtype=torch.float64)
-    B, n = s0.shape
-    T, k = int(horizon), int(splits)
-    d = torch.zeros(B, T, n, dtype=torch.float64, requires_grad=True)
-    loop.rise(s0, d).sum().backward()
-    top = d.grad.abs().reshape(B, -1).topk(k, dim=1).indices if k else torch.zeros(B, 0, dtype=torch.long)
-    signs = torch.tensor([[(m >> j) & 1 for j in range(k)] for m in range(2 ** k)], dtype=torch.float64) * 2 - 1
-    centers = torch.zeros(B, 2 ** k, T * n, dtype=torch.float64)
-    radii = torch.full((B, 2 ** k, T * n), float(eps), dtype=torch.float64)
-    for j in range(k):
-        idx = top[:, j][:, None].expand(B, 2 ** k)
-        centers.scatter_(2, idx[..., None], (signs[:, j] * eps / 2).expand(B, 2 ** k)[..., None])
-        radii.scatter_(2, idx[..., None], torch.full((B, 2 ** k, 1), eps / 2, dtype=torch.float64))
-    boxes = (centers.reshape(B * 2 ** k, T, n), radii.reshape(B * 2 ** k, T, n))
-    s_rep = s0.repeat_interleave(2 ** k, 0)
-    with TorchThreads(config.threads), torch.no_grad():
-        graph, objective, states = unrolled_graph(loop, s_rep, eps, T, 0.0, delta_boxes=boxes)
-        bounds = crown_bounds(graph, ibp_bounds(graph), cuts=tuple(states))
-        ub = upper_bound(graph, objective, bounds)[0].reshape(B, 2 ** k).max(1).values
-        nominal = loop.nominal(s0, T)[1].sum(1)
-    if k:
-        unsplit, _, _ = propagation_rise(loop, s0, eps, T, 0.0, dataclasses.replace(config, alpha_steps=0))
-        return torch.minimum(ub - nominal, unsplit), time.perf_counter() - t0
-    return ub - nominal, time.perf_counter() - t0
 
 
 def _sequence_attack(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,

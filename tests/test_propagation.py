@@ -214,21 +214,6 @@ def test_certificate_is_tight_at_small_eps_on_a_tiny_loop() -> None:
     assert bool((cert <= 1.1 * found + 1e-9).all()), (cert, found)
 
 
-@settings(max_examples=8, deadline=None)
-@given(seed=st.integers(0, 2**16), eps=st.floats(0.01, 0.3), splits=st.integers(1, 3))
-def test_input_splitting_is_sound_and_never_loosens(seed: int, eps: float, splits: int) -> None:
-    from certify.certificate import CertificateConfig, propagation_rise, split_propagation_rise
-
-    loop = _tiny_loop(seed, 3, 1, nn.Tanh)
-    s0 = torch.randn(2, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
-    cfg = CertificateConfig(alpha_steps=0)
-    whole, _, _ = propagation_rise(loop, s0, eps, 3, 0.0, cfg)
-    split, _ = split_propagation_rise(loop, s0, eps, 3, splits, cfg)
-    assert bool((split <= whole + 1e-12).all())
-    found = sequence_attack(loop, s0, eps, 3, iterations=15, restarts=4, seed=seed).rise
-    assert bool((found <= split + 1e-9).all())
-
-
 @settings(max_examples=10, deadline=None)
 @given(seed=st.integers(0, 2**16), eps=st.floats(0.001, 0.5), horizon=st.integers(1, 5),
        act=st.sampled_from([nn.Tanh, nn.ReLU]))
