@@ -33,8 +33,7 @@ from torch import Tensor
 from certify.closed_loop import ClosedLoop
 from certify.parallel import Executor, check_device, chunk_slices
 from certify.propagation.branch import BranchResult, branch_and_bound_rise
-from certify.propagation.crown import backward, crown_bounds, ibp_bounds, upper_bound
-from certify.propagation.graph import activate
+from certify.propagation.crown import Bounds, ibp_bounds, reaches_cap, stepwise_passes, upper_bound
 from certify.propagation.loop import unrolled_graph
 from certify.sequence_attack import SequenceAttackResult, random_starts, sequence_attack
 
@@ -243,25 +242,15 @@ def _propagation_batch(loop: ClosedLoop, eps: float, horizon: int, disturbance: 
         costs = list(graph.nodes[objective].parents) if T > 1 else [objective]
         _, nominal = loop.nominal(s0, T)                      # (B, T)
         cap = loop.cost_sup() - nominal                       # per step
-        B = s0.shape[0]
-        ones = torch.ones(B, 1, 1, dtype=torch.float64, device=device)
         best = cap.sum(1).clone()                             # P_0
-        bounds = None
         ibp = ibp_bounds(graph)
-        at_cap = 0
-        for k in range(1, T + 1):
-            node = costs[k - 1]
-            bounds = crown_bounds(graph, ibp, cuts=tuple(states), upto=node, bounds=bounds)
-            earlier = {c: ones for c in costs[:k - 1]}
-            ub = backward(graph, node, ones, bounds, extra=earlier)[:, 0]
-            ub = torch.minimum(ub, sum(bounds.upper[c][:, 0] for c in costs[:k]))  # never above the intervals' sum
+        bounds, at_cap, k = Bounds(dict(ibp.lower), dict(ibp.upper)), 0, 0
+        for step in stepwise_passes(graph, [[c] for c in costs], bounds, cuts=tuple(states)):
+            k, bounds = step.k, step.bounds
+            ub = torch.minimum(step.upper, sum(bounds.upper[c][:, 0] for c in costs[:k]))  # ≤ the intervals' sum
             p_k = ub - nominal[:, :k].sum(1) + cap[:, k:].sum(1)
             best = torch.minimum(best, torch.where(torch.isfinite(p_k), p_k, torch.full_like(p_k, math.inf)))
-            cost_node = graph.nodes[node]
-            psi_upper = (activate(cost_node, bounds.upper[cost_node.parents[0]]) if cost_node.kind == "act"
-                         else bounds.upper[node])[:, 0]  # an act's interval from its refined input
-            covered = psi_upper >= nominal[:, k - 1] + 0.99 * cap[:, k - 1]
-            at_cap = at_cap + 1 if bool(covered.all()) else 0
+            at_cap = at_cap + 1 if reaches_cap(graph, bounds, costs[k - 1], nominal[:, k - 1], cap[:, k - 1]) else 0
             if config.stop_at_cap and at_cap >= config.stop_at_cap and k < T:
                 break
     crown = best.clone()

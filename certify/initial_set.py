@@ -35,8 +35,7 @@ from torch import Tensor
 from attacks.base import check_eps
 from certify.certificate import CertificateConfig, TorchThreads, check_target, found_rise
 from certify.closed_loop import ClosedLoop
-from certify.propagation.crown import crown_bounds, ibp_bounds, linear_upper
-from certify.propagation.graph import activate
+from certify.propagation.crown import Bounds, ibp_bounds, node_interval, reaches_cap, stepwise_passes
 from certify.propagation.loop import unrolled_graph
 from envs.initial_set import InitialSet
 
@@ -80,33 +79,26 @@ def set_propagation_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, h
     lo, hi = torch.as_tensor(lo, dtype=torch.float64), torch.as_tensor(hi, dtype=torch.float64)
     if lo.shape != hi.shape or lo.ndim != 2 or bool((hi < lo).any()):
         raise ValueError(f"lo and hi must be (K, n) corners with lo <= hi, got shapes {tuple(lo.shape)}, {tuple(hi.shape)}")
-    T, K = int(horizon), lo.shape[0]
+    T = int(horizon)
     sup = loop.cost_sup()
     with TorchThreads(config.threads), torch.no_grad():
         radius = 0.5 * (hi - lo)
         graph, objective, _ = unrolled_graph(loop, 0.5 * (lo + hi), eps, T, s0_radius=radius, nominal=True)
         terms = list(graph.nodes[objective].parents)           # ψ(x_1), −ψ(x_1^nom), ψ(x_2), …
-        bounds, ibp = None, ibp_bounds(graph)
-        ones = torch.ones(K, 1, 1, dtype=torch.float64)
+        ibp = ibp_bounds(graph)
+        bounds = Bounds(dict(ibp.lower), dict(ibp.upper))
         partial: list[Tensor] = []                            # CROWN(Σ_{t≤k} …) for k = 1, 2, …
         influence = torch.zeros_like(lo)
         at_cap = 0
-        for k in range(1, T + 1):
-            last = terms[2 * k - 1]
-            bounds = crown_bounds(graph, ibp, upto=last, bounds=bounds)
-            const, per_input = linear_upper(graph, last, ones, bounds, extra={c: ones for c in terms[:2 * k - 1]})
-            ub = const[:, 0]
-            for i, a in per_input.items():
-                node = graph.nodes[i]
-                ub = ub + (a @ node.center.unsqueeze(-1))[:, 0, 0] + (a.abs() @ node.radius.unsqueeze(-1))[:, 0, 0]
+        for step in stepwise_passes(graph, [terms[2 * t:2 * t + 2] for t in range(T)], bounds):
+            bounds, ub, last = step.bounds, step.upper, terms[2 * step.k - 1]
             partial.append(torch.where(torch.isfinite(ub), ub, torch.full_like(ub, math.inf)))
-            influence = per_input[0][:, 0].abs() * radius          # node 0 is s_0
-            psi_hi = _psi_interval(graph, bounds, terms[2 * k - 2])[1]
-            nom_lo = _psi_interval(graph, bounds, graph.nodes[last].parents[0])[0]
-            at_cap = at_cap + 1 if bool((psi_hi >= nom_lo + 0.99 * (sup - nom_lo)).all()) else 0
+            influence = step.per_input[0][:, 0].abs() * radius     # node 0 is s_0
+            nom_lo = node_interval(graph, bounds, graph.nodes[last].parents[0])[0]
+            at_cap = at_cap + 1 if reaches_cap(graph, bounds, terms[2 * step.k - 2], nom_lo, sup - nom_lo) else 0
             if config.stop_at_cap and at_cap >= config.stop_at_cap or bool((partial[-1] > give_up_above).all()):
                 break
-        nominal_lo = torch.stack([_psi_interval(graph, bounds, graph.nodes[terms[2 * t + 1]].parents[0])[0]
+        nominal_lo = torch.stack([node_interval(graph, bounds, graph.nodes[terms[2 * t + 1]].parents[0])[0]
                                   for t in range(T)], 1)        # (K, T), as refined as the loop got
         later = (sup - nominal_lo).flip(1).cumsum(1).flip(1)    # Σ_{t≥j} (sup − min ψ^nom), j = 0 … T−1
         cap = later[:, 0]
@@ -115,15 +107,6 @@ def set_propagation_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, h
             rest = later[:, k] if k < T else torch.zeros_like(cap)
             best = torch.minimum(best, p + rest)
     return SetBound(best, cap, influence)
-
-
-def _psi_interval(graph: Any, bounds: Any, node: int) -> tuple[Tensor, Tensor]:
-    """ψ's interval at a cost node, from its refined pre-activation interval when it is an activation."""
-    n = graph.nodes[node]
-    if n.kind == "act":
-        p = n.parents[0]
-        return activate(n, bounds.lower[p])[:, 0], activate(n, bounds.upper[p])[:, 0]
-    return bounds.lower[node][:, 0], bounds.upper[node][:, 0]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -34,8 +34,7 @@ import torch
 from torch import Tensor
 
 from certify.closed_loop import ClosedLoop
-from certify.propagation.crown import Bounds, crown_bounds, ibp_bounds, linear_upper
-from certify.propagation.graph import activate
+from certify.propagation.crown import Bounds, ibp_bounds, reaches_cap, stepwise_passes
 from certify.propagation.loop import unrolled_graph
 
 __all__ = ["BRANCHINGS", "BranchResult", "box_bounds", "branch_and_bound_rise"]
@@ -106,32 +105,22 @@ def box_bounds(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, centers: 
     _, nominal = loop.nominal(s0, T)
     cap = loop.cost_sup() - nominal
     N, n = s0.shape
-    ones = torch.ones(N, 1, 1, dtype=torch.float64)
     best = cap.sum(1).clone()
     score = torch.zeros(N, T, n, dtype=torch.float64)
-    bounds = _inherit(ibp_bounds(graph), parent)
     at_cap = 0
-    for k in range(1, T + 1):
-        node = costs[k - 1]
-        bounds = crown_bounds(graph, cuts=tuple(states), upto=node, bounds=bounds)
-        const, per_input = linear_upper(graph, node, ones, bounds, extra={c: ones for c in costs[:k - 1]})
-        ub = const[:, 0]
+    for step in stepwise_passes(graph, [[c] for c in costs], _inherit(ibp_bounds(graph), parent), cuts=tuple(states)):
+        k, bounds = step.k, step.bounds
         this = torch.zeros(N, T, n, dtype=torch.float64)
-        for i, a in per_input.items():
-            inp = graph.nodes[i]
-            ub = ub + (a @ inp.center.unsqueeze(-1))[:, 0, 0] + (a.abs() @ inp.radius.unsqueeze(-1))[:, 0, 0]
+        for i, a in step.per_input.items():
             if i in deltas:
-                this[:, deltas.index(i)] = a[:, 0].abs() * inp.radius
-        ub = torch.minimum(ub, sum(bounds.upper[c][:, 0] for c in costs[:k]))
+                this[:, deltas.index(i)] = a[:, 0].abs() * graph.nodes[i].radius
+        ub = torch.minimum(step.upper, sum(bounds.upper[c][:, 0] for c in costs[:k]))
         p_k = ub - nominal[:, :k].sum(1) + cap[:, k:].sum(1)
         p_k = torch.where(torch.isfinite(p_k), p_k, torch.full_like(p_k, math.inf))
         better = p_k < best
         best = torch.where(better, p_k, best)
         score = torch.where(better[:, None, None], this, score)
-        cost_node = graph.nodes[node]
-        psi_upper = (activate(cost_node, bounds.upper[cost_node.parents[0]]) if cost_node.kind == "act"
-                     else bounds.upper[node])[:, 0]
-        at_cap = at_cap + 1 if bool((psi_upper >= nominal[:, k - 1] + 0.99 * cap[:, k - 1]).all()) else 0
+        at_cap = at_cap + 1 if reaches_cap(graph, bounds, costs[k - 1], nominal[:, k - 1], cap[:, k - 1]) else 0
         if stop_at_cap and at_cap >= stop_at_cap and k < T:
             break
     return best, score, (bounds.lower, bounds.upper)

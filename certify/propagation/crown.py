@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Iterator, Sequence
 
 import torch
 from torch import Tensor
@@ -25,7 +26,8 @@ from torch import Tensor
 from certify.propagation.graph import Graph, activate
 from certify.propagation.relax import default_slopes, relax, slope_range
 
-__all__ = ["Bounds", "ibp_bounds", "crown_bounds", "backward", "upper_bound"]
+__all__ = ["Bounds", "ibp_bounds", "crown_bounds", "backward", "upper_bound", "StepPass", "stepwise_passes",
+           "node_interval", "reaches_cap"]
 
 
 @dataclasses.dataclass
@@ -296,3 +298,69 @@ def upper_bound(graph: Graph, objective: int, bounds: Bounds | None = None, alph
     if not bool(torch.isfinite(best).all()):
         best = torch.where(torch.isfinite(best), best, torch.full_like(best, math.inf))
     return best, crown
+
+
+@dataclasses.dataclass(frozen=True)
+class StepPass:
+    """One pass of :func:`stepwise_passes`.
+
+    Attributes:
+        k: the number of steps whose terms the pass bounds (1 … T).
+        upper: CROWN's upper bound of the sum of those terms, ``(B,)``.
+        per_input: the pass's coefficient of every input node, ``(B, 1, d_i)`` (what each input carries).
+        bounds: the intervals, refined up to the last term of step k.
+    """
+
+    k: int
+    upper: Tensor
+    per_input: dict[int, Tensor]
+    bounds: Bounds
+
+
+def stepwise_passes(graph: Graph, terms: Sequence[Sequence[int]], bounds: Bounds, cuts: tuple[int, ...] = ()
+                    ) -> Iterator[StepPass]:
+    """The step-by-step refinement of a sum of scalar terms: for k = 1, 2, …, refine the intervals up to the last
+    term of step k (:func:`crown_bounds` with ``upto``), then bound the sum of the terms of steps 1 … k in one
+    backward pass (so the cancellations between them are kept) and maximise it over the input boxes.
+
+    The one home of the refinement behind :func:`certify.certificate.propagation_rise`, the branch and bound on
+    the δ-box and the certificate of an initial set: each turns the k-th pass into its bound P_k and decides
+    when to stop (the caller stops consuming the iterator).
+
+    Args:
+        graph: the graph.
+        terms: per step, its scalar term nodes (e.g. ψ(x_t), or ψ(x_t) and −ψ(x_t^nom)), in topological order.
+        bounds: the starting intervals (IBP's, or intervals already sound for this graph's boxes), extended in
+            place.
+        cuts: passed to :func:`crown_bounds` (their intervals are refined too).
+    """
+    ones = torch.ones(graph.batch, 1, 1, dtype=torch.float64, device=graph.device)
+    done: list[int] = []
+    for k, step in enumerate(terms, start=1):
+        last = max(step)
+        bounds = crown_bounds(graph, cuts=cuts, upto=last, bounds=bounds)
+        const, per_input = linear_upper(graph, last, ones, bounds,
+                                        extra={c: ones for c in done + [t for t in step if t != last]})
+        ub = const[:, 0]
+        for i, a in per_input.items():
+            node = graph.nodes[i]
+            ub = ub + (a @ node.center.unsqueeze(-1))[:, 0, 0] + (a.abs() @ node.radius.unsqueeze(-1))[:, 0, 0]
+        done += list(step)
+        yield StepPass(k, ub, per_input, bounds)
+
+
+def node_interval(graph: Graph, bounds: Bounds, node: int) -> tuple[Tensor, Tensor]:
+    """The interval of a scalar node, ``(B,)`` each: an activation's from its refined input (its own interval is
+    only IBP's), any other node's as ``bounds`` hold it."""
+    n = graph.nodes[node]
+    if n.kind == "act":
+        p = n.parents[0]
+        return activate(n, bounds.lower[p])[:, 0], activate(n, bounds.upper[p])[:, 0]
+    return bounds.lower[node][:, 0], bounds.upper[node][:, 0]
+
+
+def reaches_cap(graph: Graph, bounds: Bounds, node: int, floor: Tensor, cap: Tensor) -> bool:
+    """Whether ψ's interval at ``node`` covers its whole range above ``floor`` (its upper end within 1 % of
+    ``floor + cap``) for every batch element: the step-by-step refinement's sign that later steps cannot be
+    bounded below their cap (``stop_at_cap``)."""
+    return bool((node_interval(graph, bounds, node)[1] >= floor + 0.99 * cap).all())
