@@ -34,7 +34,10 @@ def test_every_leaf_bound_holds_on_its_leaf_and_the_leaves_tile_the_box(seed: in
     s0 = torch.randn(2, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
     res = branch_and_bound_rise(loop, s0, eps, horizon, budget=60.0, batch=4, split_steps=split_steps, max_rounds=4,
                                branching=branching)
-    assert res.rounds == 4 and sum(res.leaves) == 2 + 4 * 2
+    assert res.rounds == 4
+    for b in range(2):  # a state certified at 0 or below is not split; every other one is
+        leaves = int((res.owner == b).sum())
+        assert leaves == 1 if float(res.root[b]) <= 0 else leaves > 1, (b, leaves, res.root)
     assert bool((res.rise <= res.root + 1e-12).all())
     for b in range(2):
         mine = res.owner == b
