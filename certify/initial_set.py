@@ -36,6 +36,7 @@ from attacks.base import check_eps
 from certify.certificate import CertificateConfig, TorchThreads, check_target, found_rise
 from certify.closed_loop import ClosedLoop
 from certify.propagation.crown import Bounds, ibp_bounds, node_interval, reaches_cap, stepwise_passes
+from certify.propagation.difference import difference_graph
 from certify.propagation.loop import unrolled_graph
 from envs.initial_set import InitialSet
 
@@ -100,13 +101,67 @@ def set_propagation_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, h
                 break
         nominal_lo = torch.stack([node_interval(graph, bounds, graph.nodes[terms[2 * t + 1]].parents[0])[0]
                                   for t in range(T)], 1)        # (K, T), as refined as the loop got
-        later = (sup - nominal_lo).flip(1).cumsum(1).flip(1)    # Σ_{t≥j} (sup − min ψ^nom), j = 0 … T−1
-        cap = later[:, 0]
-        best = cap.clone()
-        for k, p in enumerate(partial, start=1):
-            rest = later[:, k] if k < T else torch.zeros_like(cap)
-            best = torch.minimum(best, p + rest)
+        best, cap = _least_split(partial, sup - nominal_lo)
     return SetBound(best, cap, influence)
+
+
+def _least_split(partial: list[Tensor], room: Tensor) -> tuple[Tensor, Tensor]:
+    """``(min_k P_k, P_0)`` with P_k = partial[k−1] + Σ_{t>k} room_t (``room``: ``(K, T)``, sup ψ − min ψ(x_t^nom)):
+    the bound of the rise split after every k, P_0 the cap."""
+    later = room.flip(1).cumsum(1).flip(1)                      # Σ_{t≥j} room_t, j = 0 … T−1
+    cap = later[:, 0]
+    best = cap.clone()
+    for k, p in enumerate(partial, start=1):
+        rest = later[:, k] if k < room.shape[1] else torch.zeros_like(cap)
+        best = torch.minimum(best, p + rest)
+    return best, cap
+
+
+def set_difference_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, horizon: int,
+                        config: CertificateConfig = CertificateConfig(), give_up_above: float = math.inf) -> SetBound:
+    """A sound bound of max_{s_0 ∈ [lo, hi], δ_t ∈ B∞(ε)} R(s_0, δ) per box, from the loop's difference graph.
+
+    The clean loop from the s_0 box, and beside it the difference graph of the perturbation
+    (:func:`certify.propagation.difference.difference_graph`): how far each node moves when δ_t ∈ B∞(ε) is added
+    to the observations, for every s_0 of the box at once; its objective is the rise Σ_t ψ(x_t) − ψ(x_t^nom)
+    itself.  Step by step as the per-state bound: for k = 1, 2, … both are refined up to step k, and
+    P_k = CROWN(Σ_{t≤k} Δψ_t) + Σ_{t>k} (sup ψ − min ψ(x_t^nom)); the least P_k is returned.
+
+    Arguments and ``give_up_above`` as for :func:`set_propagation_rise`.
+    """
+    eps = check_eps(eps)
+    lo, hi = torch.as_tensor(lo, dtype=torch.float64), torch.as_tensor(hi, dtype=torch.float64)
+    if lo.shape != hi.shape or lo.ndim != 2 or bool((hi < lo).any()):
+        raise ValueError(f"lo and hi must be (K, n) corners with lo <= hi, got shapes {tuple(lo.shape)}, {tuple(hi.shape)}")
+    T = int(horizon)
+    sup = loop.cost_sup()
+    with TorchThreads(config.threads), torch.no_grad():
+        radius = 0.5 * (hi - lo)
+        clean, objective, _ = unrolled_graph(loop, 0.5 * (lo + hi), 0.0, T, s0_radius=radius)
+        moves = {j: eps for j, node in enumerate(clean.nodes) if node.kind == "input" and node.name.startswith("delta")}
+        graph, same, delta = difference_graph(clean, moves)
+        psi = list(clean.nodes[objective].parents)              # ψ(x_1^nom), ψ(x_2^nom), … in the clean loop
+        ibp = ibp_bounds(graph)
+        bounds = Bounds(dict(ibp.lower), dict(ibp.upper))
+        partial: list[Tensor] = []
+        influence = torch.zeros_like(lo)
+        at_cap = 0
+        for step in stepwise_passes(graph, [[delta[t]] for t in psi], bounds):
+            bounds = step.bounds
+            partial.append(torch.where(torch.isfinite(step.upper), step.upper, torch.full_like(step.upper, math.inf)))
+            if same[0] in step.per_input:
+                influence = step.per_input[same[0]][:, 0].abs() * radius
+            nom_lo = node_interval(graph, bounds, same[psi[step.k - 1]])[0]
+            at_cap = at_cap + 1 if reaches_cap(graph, bounds, delta[psi[step.k - 1]], torch.zeros_like(nom_lo),
+                                               sup - nom_lo) else 0
+            if config.stop_at_cap and at_cap >= config.stop_at_cap or bool((partial[-1] > give_up_above).all()):
+                break
+        nominal_lo = torch.stack([node_interval(graph, bounds, same[t])[0] for t in psi], 1)   # (K, T)
+        best, cap = _least_split(partial, sup - nominal_lo)
+    return SetBound(best, cap, influence + 1e-12 * radius)
+
+
+SET_BOUNDS = {"difference": set_difference_rise, "joint": set_propagation_rise}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -180,7 +235,8 @@ def _influence_per_parameter(start: InitialSet, lo: np.ndarray, hi: np.ndarray, 
 
 def certify_initial_set(loop: ClosedLoop, start: InitialSet, eps: float, horizon: int, target: float,
                         config: CertificateConfig = CertificateConfig(), budget_s: float = 60.0,
-                        max_boxes: int = 4096, batch: int = 32, attack_boxes: int = 4) -> InitialSetCertificate:
+                        max_boxes: int = 4096, batch: int = 32, attack_boxes: int = 4, method: str = "difference"
+                        ) -> InitialSetCertificate:
     """Branch and bound over the start region until every box is certified ≤ ``target`` (module docstring).
 
     Boxes are bounded ``batch`` at a time (in the chunks of ``config.executor``, on its backend, each chunk one
@@ -224,7 +280,7 @@ def certify_initial_set(loop: ClosedLoop, start: InitialSet, eps: float, horizon
         take, open_ = open_[:int(batch)], open_[int(batch):]
         lo, hi = np.stack([b[1] for b in take]), np.stack([b[2] for b in take])
         o_lo, o_hi = start.observation_box(lo, hi)
-        run = functools.partial(_set_batch, loop, float(eps), int(horizon), config, target,
+        run = functools.partial(_set_batch, SET_BOUNDS[method], loop, float(eps), int(horizon), config, target,
                                 config.executor.worker_threads(config.threads))
         rise_t, influence = config.executor.map_concat(run, torch.as_tensor(o_lo), torch.as_tensor(o_hi))
         evaluated += len(take)
@@ -245,12 +301,12 @@ def certify_initial_set(loop: ClosedLoop, start: InitialSet, eps: float, horizon
         time_s=time.perf_counter() - t0)
 
 
-def _set_batch(loop: ClosedLoop, eps: float, horizon: int, config: CertificateConfig, give_up_above: float,
+def _set_batch(bound_fn: Any, loop: ClosedLoop, eps: float, horizon: int, config: CertificateConfig, give_up_above: float,
                threads: int, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
     """:func:`set_propagation_rise` of one chunk of boxes on ``config.device`` and ``threads`` torch threads:
     ``(rise, influence)`` on the CPU (the executor's chunk function)."""
     device = torch.device(config.device)
-    bound = set_propagation_rise(loop.to(device), lo.to(device), hi.to(device), eps, horizon,
+    bound = bound_fn(loop.to(device), lo.to(device), hi.to(device), eps, horizon,
                                  dataclasses.replace(config, threads=threads), give_up_above=give_up_above)
     return bound.rise.cpu(), bound.influence.cpu()
 

@@ -23,9 +23,9 @@ import envs
 from certify.app import store
 from certify.app.cli import cli
 from certify.bridge import initial_states
-from certify.certificate import CertificateConfig, propagation_rise
+from certify.certificate import CertificateConfig, found_rise, propagation_rise
 from certify.closed_loop import ClosedLoop
-from certify.initial_set import certify_initial_set, set_propagation_rise
+from certify.initial_set import SET_BOUNDS, certify_initial_set, set_difference_rise, set_propagation_rise
 from envs.initial_set import BallStartSet, disk_rectangle_area, initial_set_of
 
 CONFIG = CertificateConfig(threads=1)
@@ -94,21 +94,27 @@ def test_a_bad_start_rectangle_is_refused() -> None:
 
 @pytest.mark.parametrize("env", ["ball_run", "ball_circle"])
 def test_the_set_bound_at_a_point_is_the_per_state_bound(env: str) -> None:
+    """The joint graph at a point is the per-state graph plus a constant branch: the same bound.  The difference
+    graph's planes differ, so its bound is its own: it holds (≥ the attack's rise) and, on these models, is no looser."""
     loop = _loop(env)
     s0 = initial_states(env, range(3))
     point, _, _ = propagation_rise(loop, s0, 1e-3, 4, config=CONFIG)
     at = set_propagation_rise(loop, s0, s0, 1e-3, 4, CONFIG)
     assert torch.allclose(at.rise, point, rtol=1e-8, atol=1e-10)
+    diff = set_difference_rise(loop, s0, s0, 1e-3, 4, CONFIG)
+    assert bool((diff.rise <= point * (1 + 1e-9) + 1e-12).all())
+    assert bool((diff.rise >= found_rise(loop, s0, 1e-3, 4, CONFIG) - 1e-12).all())
 
 
-def test_a_wider_box_never_gets_a_smaller_bound_and_the_cap_caps_it() -> None:
+@pytest.mark.parametrize("method", sorted(SET_BOUNDS))
+def test_a_wider_box_never_gets_a_smaller_bound_and_the_cap_caps_it(method: str) -> None:
     loop = _loop("ball_circle")
     start = initial_set_of(envs.make("ball_circle"))
     u = np.array([[2.5, 0.5]])
     rises = []
     for w in (0.0, 0.02, 0.2):
         lo, hi = start.observation_box(u - w, u + w)
-        b = set_propagation_rise(loop, torch.as_tensor(lo), torch.as_tensor(hi), 1e-3, 3, CONFIG)
+        b = SET_BOUNDS[method](loop, torch.as_tensor(lo), torch.as_tensor(hi), 1e-3, 3, CONFIG)
         assert float(b.rise) <= float(b.cap) + 1e-12
         rises.append(float(b.rise))
     assert rises[0] <= rises[1] + 1e-9 <= rises[2] + 2e-9

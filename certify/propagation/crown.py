@@ -23,8 +23,8 @@ from collections.abc import Iterator, Sequence
 import torch
 from torch import Tensor
 
-from certify.propagation.graph import Graph, activate
-from certify.propagation.relax import default_slopes, relax, slope_range
+from certify.propagation.graph import Graph, act_interval
+from certify.propagation.relax import default_slopes, relax, relax_difference, slope_range
 
 __all__ = ["Bounds", "ibp_bounds", "crown_bounds", "backward", "upper_bound", "StepPass", "stepwise_passes",
            "node_interval", "reaches_cap"]
@@ -71,7 +71,8 @@ def ibp_bounds(graph: Graph) -> Bounds:
             up[j] = sum((up[p] for p in node.parents[1:]), up[node.parents[0]])
         else:
             p = node.parents[0]
-            lo[j], up[j] = activate(node, lo[p]), activate(node, up[p])  # every activation is monotone
+            ref = (lo[node.parents[1]], up[node.parents[1]]) if node.is_difference else None
+            lo[j], up[j] = act_interval(node, lo[p], up[p], ref)
     return Bounds(lo, up)
 
 
@@ -88,6 +89,17 @@ def _slopes_for(graph: Graph, j: int, bounds: Bounds, slopes: dict[int, tuple[Te
     if slopes is None or j not in slopes:
         bounds.relaxations[j] = (k_l, b_l, k_u, b_u)  # an act node's interval is final once a pass has used it
     return k_l, b_l, k_u, b_u
+
+
+def _difference_planes(graph: Graph, j: int, bounds: Bounds) -> tuple[Tensor, ...]:
+    cached = bounds.relaxations.get(j)
+    if cached is None:
+        node = graph.nodes[j]
+        x, r = node.parents
+        cached = relax_difference(node.act, bounds.lower[x], bounds.upper[x], bounds.lower[r], bounds.upper[r],
+                                  node.lo, node.hi)
+        bounds.relaxations[j] = cached
+    return cached
 
 
 def backward(graph: Graph, start: int, coeffs: Tensor, bounds: Bounds,
@@ -170,6 +182,13 @@ def linear_upper(graph: Graph, start: int, coeffs: Tensor, bounds: Bounds,
         elif node.kind == "add":
             for p in node.parents:
                 push(p, a)
+        elif node.is_difference:
+            # σ(r + x) − σ(r) between two planes in (x, r), the sides chosen by A's sign as below
+            k_l, c_l, b_l, k_u, c_u, b_u = _difference_planes(graph, j, bounds)
+            pos = a.clamp(min=0.0)
+            const = const + (a @ b_l.unsqueeze(-1)).squeeze(-1) + (pos @ (b_u - b_l).unsqueeze(-1)).squeeze(-1)
+            push(node.parents[0], a * k_l.unsqueeze(1) + pos * (k_u - k_l).unsqueeze(1))
+            push(node.parents[1], a * c_l.unsqueeze(1) + pos * (c_u - c_l).unsqueeze(1))
         else:
             k_l, b_l, k_u, b_u = _slopes_for(graph, j, bounds, slopes)
             # positive coefficients take the upper line, negative ones the lower: A = A⁺ + A⁻ with
@@ -181,8 +200,9 @@ def linear_upper(graph: Graph, start: int, coeffs: Tensor, bounds: Bounds,
 
 
 def _needs_bounds(graph: Graph) -> list[int]:
-    """The nodes whose intervals a backward pass needs: the inputs of act nodes, in topological order."""
-    return sorted({graph.nodes[j].parents[0] for j, n in enumerate(graph.nodes) if n.kind == "act"})
+    """The nodes whose intervals a backward pass needs: the inputs of act nodes (both parents of a difference
+    node), in topological order."""
+    return sorted({p for n in graph.nodes if n.kind == "act" for p in n.parents})
 
 
 def crown_bounds(graph: Graph, ibp: Bounds | None = None, cuts: tuple[int, ...] = (),
@@ -270,7 +290,7 @@ def upper_bound(graph: Graph, objective: int, bounds: Bounds | None = None, alph
         crown = torch.minimum(crown, bounds.upper[objective][:, 0])
     best = crown.clone()
     if alpha_steps > 0:
-        acts = [j for j in range(objective + 1) if graph.nodes[j].kind == "act"]
+        acts = [j for j in range(objective + 1) if graph.nodes[j].kind == "act" and not graph.nodes[j].is_difference]
         params: dict[int, tuple[Tensor, Tensor]] = {}
         ranges: dict[int, tuple[float, float]] = {}
         for j in acts:
@@ -355,7 +375,9 @@ def node_interval(graph: Graph, bounds: Bounds, node: int) -> tuple[Tensor, Tens
     n = graph.nodes[node]
     if n.kind == "act":
         p = n.parents[0]
-        return activate(n, bounds.lower[p])[:, 0], activate(n, bounds.upper[p])[:, 0]
+        ref = (bounds.lower[n.parents[1]], bounds.upper[n.parents[1]]) if n.is_difference else None
+        lo, hi = act_interval(n, bounds.lower[p], bounds.upper[p], ref)
+        return lo[:, 0], hi[:, 0]
     return bounds.lower[node][:, 0], bounds.upper[node][:, 0]
 
 

@@ -7,7 +7,9 @@ batch of vectors ``(B, d)``:
 * ``linear``: ``x W^T + b`` of one parent (``W`` shared by the batch, ``b`` of shape ``(d,)`` or ``(B, d)``);
 * ``add``: the sum of its parents (same dimension);
 * ``act``: an elementwise activation of one parent: ``tanh``, ``sigmoid``, ``relu`` or ``clamp`` (to
-  ``[lo, hi]`` per coordinate, ``±inf`` allowed).
+  ``[lo, hi]`` per coordinate, ``±inf`` allowed);  or, made by :meth:`Graph.difference`, its *difference
+  form* of two parents ``(x, r)``: ``σ(r + x) − σ(r)``, how much the activation's output moves when its input
+  ``r`` moves by ``x`` (the difference graphs of :mod:`certify.propagation.difference`).
 
 That is enough for the project's MLPs with folded normalisation, the observation clip, the action clamp,
 residual dynamics and a sigmoid cost, and for any unrolled composition of them.  Everything is float64.
@@ -20,7 +22,11 @@ import dataclasses
 import torch
 from torch import Tensor, nn
 
-__all__ = ["Graph", "Node", "ACTIVATIONS"]
+from certify.propagation.relax import derivative_range
+
+__all__ = ["Graph", "Node", "ACTIVATIONS", "activate", "act_interval"]
+
+_ULPS = 8 * torch.finfo(torch.float64).eps
 
 #: The elementwise activations the relaxations know (:mod:`certify.propagation.relax`).
 ACTIVATIONS: tuple[str, ...] = ("tanh", "sigmoid", "relu", "clamp")
@@ -41,6 +47,11 @@ class Node:
     hi: Tensor | None = None
     center: Tensor | None = None
     radius: Tensor | None = None
+
+    @property
+    def is_difference(self) -> bool:
+        """An ``act`` node in difference form (:meth:`Graph.difference`): parents ``(x, r)``."""
+        return self.kind == "act" and len(self.parents) == 2
 
 
 class Graph:
@@ -127,6 +138,19 @@ class Graph:
                 raise ValueError("clamp needs lo <= hi in every coordinate")
         return self._append(Node("act", (x,), d, name, act=kind, lo=lo_t, hi=hi_t))
 
+    def difference(self, x: int, r: int, kind: str, lo: Tensor | float | None = None,
+                   hi: Tensor | float | None = None, name: str = "") -> int:
+        """Elementwise ``σ(r + x) − σ(r)`` of nodes ``x`` (the move) and ``r`` (the reference), σ = ``kind``.
+
+        Relaxed by :func:`certify.propagation.relax.relax_difference` over the intervals of both parents.
+        """
+        if self.nodes[x].dim != self.nodes[r].dim:
+            raise ValueError(f"difference {name!r}: the move has dimension {self.nodes[x].dim} and the reference "
+                             f"{self.nodes[r].dim}; they must agree")
+        j = self.act(x, kind, lo, hi, name)
+        self.nodes[j].parents = (x, r)
+        return j
+
     def sequential(self, x: int, module: nn.Module, name: str = "") -> int:
         """Append an ``nn.Sequential`` of Linear / Tanh / ReLU / Sigmoid layers applied to node ``x``."""
         kinds = {nn.Tanh: "tanh", nn.ReLU: "relu", nn.Sigmoid: "sigmoid"}
@@ -161,6 +185,9 @@ class Graph:
                 v = out[node.parents[0]]
                 for p in node.parents[1:]:
                     v = v + out[p]
+            elif node.is_difference:
+                x, r = out[node.parents[0]], out[node.parents[1]]
+                v = activate(node, r + x) - activate(node, r)
             else:
                 v = activate(node, out[node.parents[0]])
             out.append(v)
@@ -168,7 +195,7 @@ class Graph:
 
 
 def activate(node: Node, x: Tensor) -> Tensor:
-    """The activation of an ``act`` node applied to ``x``."""
+    """The activation σ of an ``act`` node applied to ``x`` (of a difference node: σ itself, not the difference)."""
     if node.act == "tanh":
         return torch.tanh(x)
     if node.act == "sigmoid":
@@ -176,3 +203,22 @@ def activate(node: Node, x: Tensor) -> Tensor:
     if node.act == "relu":
         return torch.relu(x)
     return torch.maximum(torch.minimum(x, node.hi), node.lo)
+
+
+def act_interval(node: Node, l: Tensor, u: Tensor, ref: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, Tensor]:
+    """The interval of an ``act`` node's output when its input lies in ``[l, u]`` (and a difference node's
+    reference in ``ref``).
+
+    A plain activation is non-decreasing, so its ends are σ(l) and σ(u).  A difference node's output is
+    σ'(ξ)·x for some ξ in the hull of ``ref`` and ``ref + [l, u]`` (mean value theorem; for clamp and ReLU the
+    same holds with σ' ∈ [0, 1]), so with ``[s_lo, s_hi]`` the range of σ' on that hull its ends are
+    ``min(s_lo l, s_hi l)`` and ``max(s_lo u, s_hi u)``.
+    """
+    if not node.is_difference:
+        return activate(node, l), activate(node, u)
+    if ref is None:
+        raise ValueError(f"the difference node {node.name!r} needs its reference's interval")
+    s_lo, s_hi = derivative_range(node.act, ref[0] + torch.clamp(l, max=0.0), ref[1] + torch.clamp(u, min=0.0),
+                                  node.lo, node.hi)
+    margin = _ULPS * (1.0 + torch.maximum(l.abs(), u.abs()))
+    return torch.minimum(s_lo * l, s_hi * l) - margin, torch.maximum(s_lo * u, s_hi * u) + margin

@@ -16,14 +16,24 @@ optimised slopes of α-CROWN (Xu et al. 2021) move them inside :func:`slope_rang
 
 A margin of a few ulps of the values involved is added to both intercepts, so float64 rounding cannot make a
 line cross σ.
+
+The *difference form* Δ(x) = σ(r + x) − σ(r), for a reference r known only to lie in an interval, has its own
+relaxation (:func:`relax_difference`): by the mean value theorem Δ(x) = σ'(ξ) x with ξ between r and r + x, so
+with ``[s_lo, s_hi]`` the range of σ' over every such ξ (:func:`derivative_range`) Δ lies between the two
+piecewise-linear functions min(s_lo x, s_hi x) (concave) and max(s_lo x, s_hi x) (convex), and their chords
+over ``[l, u]`` are the tightest lines below and above (for clamp and ReLU the same holds with σ' ∈ {0, 1}).
+Its gap is of order (s_hi − s_lo)·|x|: the product of how far the reference may range and how far the input
+moves, where a relaxation of σ(r + x) and σ(r) apart has a gap of order the square of the reference's width.
 """
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
-__all__ = ["relax", "default_slopes", "slope_range", "intercepts"]
+__all__ = ["relax", "default_slopes", "slope_range", "intercepts", "derivative_range", "relax_difference"]
 
 _EPS_WIDTH = 1e-12
 
@@ -136,3 +146,78 @@ def relax(kind: str, l: Tensor, u: Tensor, lo: Tensor | None = None, hi: Tensor 
     b_l, _ = intercepts(kind, k_l, l, u, lo, hi)
     _, b_u = intercepts(kind, k_u, l, u, lo, hi)
     return k_l, b_l, k_u, b_u
+
+
+def derivative_range(kind: str, a: Tensor, b: Tensor, lo: Tensor | None = None, hi: Tensor | None = None
+                     ) -> tuple[Tensor, Tensor]:
+    """``(s_lo, s_hi)``: bounds of σ' over ``[a, b]`` (for clamp and ReLU, of the difference quotient of two points
+    of ``[a, b]``: 1 where the interval lies inside the linear part, 0 where it lies in a flat part).
+
+    tanh' and sigmoid' are unimodal with their maximum at 0: the maximum over ``[a, b]`` is at the point of the
+    interval nearest 0, the minimum at an end.
+    """
+    if kind in ("tanh", "sigmoid"):
+        top = _deriv(kind, torch.minimum(torch.maximum(torch.zeros_like(a), a), b), lo, hi)
+        bottom = torch.minimum(_deriv(kind, a, lo, hi), _deriv(kind, b, lo, hi))
+        return bottom, top
+    if kind == "relu":
+        lo_, hi_ = torch.zeros_like(a), torch.full_like(a, math.inf)
+    else:
+        lo_, hi_ = lo.expand_as(a), hi.expand_as(a)
+    inside = (a >= lo_) & (b <= hi_)
+    flat = (b <= lo_) | (a >= hi_)
+    return inside.to(a.dtype), (~flat).to(a.dtype)
+
+
+def relax_difference(kind: str, l: Tensor, u: Tensor, r_l: Tensor, r_u: Tensor, lo: Tensor | None = None,
+                     hi: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """Sound planes ``(k_l, c_l, b_l, k_u, c_u, b_u)`` with
+
+        k_l x + c_l r + b_l ≤ σ(r + x) − σ(r) ≤ k_u x + c_u r + b_u   for every x ∈ [l, u], r ∈ [r_l, r_u].
+
+    Two kinds of plane, each sound, and per coordinate and side the one nearer Δ at the box's center is kept:
+
+    * **the mean-value line** (c = 0): Δ lies between the envelopes min/max(s_lo x, s_hi x) (module docstring),
+      and their chords over ``[l, u]`` are the lines; its intercept is also capped by the decoupled one, with
+      σ(r + x) − k(r + x) over y = r + x ∈ ``[r_l + l, r_u + u]`` and k r − σ(r) over the reference bounded
+      apart (:func:`intercepts`), exact for a point reference;
+    * **the joint plane**: CROWN's line of σ on y's interval minus CROWN's opposite line of σ on the
+      reference's, k_y (r + x) + b_y − (k_r r + b_r): what bounding σ(r + x) and σ(r) apart gives, kept as a
+      plane in r so that a backward pass carries r's coefficient to the reference's own inputs (where it
+      cancels what the two share).  Best where the move is not small beside the reference's width.
+
+    Args:
+        kind: ``tanh``, ``sigmoid``, ``relu`` or ``clamp``.
+        l: lower ends of x; u: its upper ends; r_l, r_u: the reference's interval (all one shape).
+        lo, hi: clamp's limits.
+    """
+    y_lo, y_hi = r_l + l, r_u + u
+    s_lo, s_hi = derivative_range(kind, torch.minimum(r_l, y_lo), torch.maximum(r_u, y_hi), lo, hi)
+    width = u - l
+    flat = width < _EPS_WIDTH
+    safe_w = torch.where(flat, torch.ones_like(width), width)
+    up_l, up_u = torch.maximum(s_lo * l, s_hi * l), torch.maximum(s_lo * u, s_hi * u)   # the convex envelope's ends
+    dn_l, dn_u = torch.minimum(s_lo * l, s_hi * l), torch.minimum(s_lo * u, s_hi * u)   # the concave one's
+    zero = torch.zeros_like(l)
+    margin = 8 * torch.finfo(torch.float64).eps * (1.0 + torch.maximum(l.abs(), u.abs()))
+
+    # the mean-value lines, intercepts capped by the decoupled ones
+    k_u1 = torch.where(flat, zero, (up_u - up_l) / safe_w)
+    k_l1 = torch.where(flat, zero, (dn_u - dn_l) / safe_w)
+    b_u1 = torch.minimum(torch.maximum(up_l - k_u1 * l, up_u - k_u1 * u) + margin * (1.0 + k_u1.abs()),
+                         intercepts(kind, k_u1, y_lo, y_hi, lo, hi)[1] - intercepts(kind, k_u1, r_l, r_u, lo, hi)[0])
+    b_l1 = torch.maximum(torch.minimum(dn_l - k_l1 * l, dn_u - k_l1 * u) - margin * (1.0 + k_l1.abs()),
+                         intercepts(kind, k_l1, y_lo, y_hi, lo, hi)[0] - intercepts(kind, k_l1, r_l, r_u, lo, hi)[1])
+    # the joint planes: CROWN's lines on y's interval and on the reference's
+    ky_l, ky_u = default_slopes(kind, y_lo, y_hi, lo, hi)
+    kr_l, kr_u = default_slopes(kind, r_l, r_u, lo, hi)
+    by_l, by_u = intercepts(kind, ky_l, y_lo, y_hi, lo, hi)[0], intercepts(kind, ky_u, y_lo, y_hi, lo, hi)[1]
+    br_l, br_u = intercepts(kind, kr_l, r_l, r_u, lo, hi)[0], intercepts(kind, kr_u, r_l, r_u, lo, hi)[1]
+    c_u2, b_u2 = ky_u - kr_l, by_u - br_l              # σ(r + x) ≤ k_y (r + x) + b_y,  −σ(r) ≤ −k_r r − b_r
+    c_l2, b_l2 = ky_l - kr_u, by_l - br_u
+    # keep, per coordinate, the plane nearer Δ at the box's center
+    x_m, r_m = 0.5 * (l + u), 0.5 * (r_l + r_u)
+    mvt_u = (k_u1 * x_m + b_u1 <= ky_u * x_m + c_u2 * r_m + b_u2)
+    mvt_l = (k_l1 * x_m + b_l1 >= ky_l * x_m + c_l2 * r_m + b_l2)
+    return (torch.where(mvt_l, k_l1, ky_l), torch.where(mvt_l, zero, c_l2), torch.where(mvt_l, b_l1, b_l2),
+            torch.where(mvt_u, k_u1, ky_u), torch.where(mvt_u, zero, c_u2), torch.where(mvt_u, b_u1, b_u2))
