@@ -541,14 +541,17 @@ def _propagation_note(row: Mapping[str, Any]) -> str:
 
 
 def _initial_set_columns(answer: CertifiedRise | None, _found: LoopCertificate | None) -> dict[str, Any]:
-    """The initial-set row's columns: C, the share of the reset distribution certified ≤ C, the boxes, whether the
-    search finished, the rise the sequence attack found from the worst boxes, and its time."""
+    """The initial-set row's columns: C, the set bound used, the share of the reset distribution certified ≤ C, the
+    number of boxes and each box (``box_list``: its corners in the start parameter, bound, probability and whether
+    the bound is its own), whether the search finished, the rise the sequence attack found from the worst boxes,
+    and its time."""
     if answer is None:
         return {}
     cert: InitialSetCertificate = answer.details["certificate"]
-    return {"target": cert.target, "box_share_certified": cert.box_share_certified, "boxes": len(cert.boxes),
-            "evaluated": cert.evaluated, "complete": cert.complete, "found_in_set": cert.found,
-            "time_s": cert.time_s}
+    return {"target": cert.target, "set_bound": cert.method, "box_share_certified": cert.box_share_certified,
+            "boxes": len(cert.boxes), "evaluated": cert.evaluated, "complete": cert.complete,
+            "found_in_set": cert.found, "time_s": cert.time_s,
+            "box_list": [dataclasses.asdict(b) for b in cert.boxes]}
 
 
 def _initial_set_note(row: Mapping[str, Any]) -> str:

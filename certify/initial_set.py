@@ -3,18 +3,22 @@
 The per-state certificate (:func:`certify.certificate.propagation_rise`) bounds the rise
 R(s_0, δ) = Σ_{t=1..T} ψ(x_t) − ψ(x_t^nom) from given initial states.  Here s_0 ranges over the observation box
 of a region of the env's start parameter (:class:`envs.initial_set.InitialSet`), and one bound holds for all of
-them:
+them.  Two bounds of a box (:data:`SET_BOUNDS`), both by backward CROWN and both refined step by step as the
+per-state bound is, with the cap Σ_{t>k} (sup ψ − min_{s_0} ψ(x_t^nom)) for the steps after k (sound for every
+k, so the least is kept):
 
-* :func:`set_propagation_rise` bounds max over s_0 in a box and δ_t ∈ B∞(ε) of R by backward CROWN through a
-  graph that unrolls the perturbed and the clean loop from the same s_0 input (``unrolled_graph(...,
-  nominal=True)``), so that what the two trajectories share through s_0 cancels in the bound; the same
-  refinement step by step as the per-state bound, with the cap Σ_{t>k} (sup ψ − min_{s_0} ψ(x_t^nom)) for the
-  steps after k (sound for every k, so the least is kept);
-* :func:`certify_initial_set` splits the start region (branch and bound on the start parameter, each box
-  split in two along the parameter of largest influence on the bound, the worst boxes first) until every box
-  is certified ≤ C or a time budget runs out.  Its certificate is the largest bound over the boxes (every
-  initial state of the support lies in one), and ``box_share_certified`` the reset distribution's
-  probability of the boxes certified ≤ C.
+* :func:`set_difference_rise` (the default): the clean loop from the box, and beside it the loop's difference
+  graph (:mod:`certify.propagation.difference`), whose nodes are how far each node of the loop moves under the
+  perturbation; its objective is the rise itself.  The relaxations' gaps grow with the box's width times ε.
+* :func:`set_propagation_rise`: the perturbed and the clean loop unrolled from the same s_0 input
+  (``unrolled_graph(..., nominal=True)``), so that what the two trajectories share through s_0 cancels in
+  the bound's linear part; the relaxations' gaps grow with the square of the box's width.
+
+:func:`certify_initial_set` splits the start region (branch and bound on the start parameter, each box split in
+two along the parameter of largest influence on the bound, the boxes with the least parent bound first) until
+every box is certified ≤ C or a time budget runs out.  Its certificate is the largest bound over the boxes (every
+initial state of the support lies in one), and ``box_share_certified`` the reset distribution's probability of
+the boxes certified ≤ C.  ``python bench/initial_set_search.py`` runs the search with each bound side by side.
 
 Both are about the learned loop (f̂, ψ), as the per-state certificates are; ``docs/certificates.md``,
 "Whole initial sets".
@@ -26,6 +30,7 @@ import dataclasses
 import functools
 import math
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -40,7 +45,7 @@ from certify.propagation.difference import difference_graph
 from certify.propagation.loop import unrolled_graph
 from envs.initial_set import InitialSet
 
-__all__ = ["SetBound", "set_propagation_rise", "SetBox", "InitialSetCertificate", "certify_initial_set"]
+__all__ = ["SetBound", "set_propagation_rise", "set_difference_rise", "SET_BOUNDS", "SetBox", "InitialSetCertificate", "certify_initial_set"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -161,7 +166,8 @@ def set_difference_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, ho
     return SetBound(best, cap, influence + 1e-12 * radius)
 
 
-SET_BOUNDS = {"difference": set_difference_rise, "joint": set_propagation_rise}
+#: The bounds of a box of initial states, by name (the first is the search's default).
+SET_BOUNDS: dict[str, Callable[..., SetBound]] = {"difference": set_difference_rise, "joint": set_propagation_rise}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -197,6 +203,7 @@ class InitialSetCertificate:
             the worst rise over the set; ``nan`` where not run).
         complete: every box was bounded and the search ended by itself (not by the time budget).
         time_s: wall time.
+        method: the bound of each box (a key of :data:`SET_BOUNDS`).
     """
 
     eps: float
@@ -209,6 +216,7 @@ class InitialSetCertificate:
     found: float
     complete: bool
     time_s: float
+    method: str = "difference"
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON form, boxes included."""
@@ -259,11 +267,14 @@ def certify_initial_set(loop: ClosedLoop, start: InitialSet, eps: float, horizon
         max_boxes: the most boxes the region is split into.
         batch: boxes per propagation (memory and time grow with it).
         attack_boxes: the sequence attack runs from the centers of this many of the worst boxes (0: not run).
+        method: the bound of each box, a key of :data:`SET_BOUNDS`.
 
     Raises:
-        ValueError: for a bad budget, box count or batch, or a set of another dimension than the loop.
+        ValueError: for a bad budget, box count, batch or method, or a set of another dimension than the loop.
     """
     target = check_target(target)
+    if method not in SET_BOUNDS:
+        raise ValueError(f"unknown set bound {method!r}; choose from {', '.join(SET_BOUNDS)}")
     if not (budget_s > 0 and math.isfinite(budget_s)):
         raise ValueError(f"the time budget must be a positive number of seconds, got {budget_s}; e.g. --set-budget 60")
     if int(max_boxes) < 1 or int(batch) < 1 or int(attack_boxes) < 0:
@@ -298,12 +309,12 @@ def certify_initial_set(loop: ClosedLoop, start: InitialSet, eps: float, horizon
         eps=float(eps), horizon=int(horizon), target=target, certified_rise=max(b.bound for b in done),
         box_share_certified=min(share, 1.0), boxes=tuple(done), evaluated=evaluated,
         found=_found_at_worst(loop, start, done, eps, horizon, config, attack_boxes), complete=not open_,
-        time_s=time.perf_counter() - t0)
+        time_s=time.perf_counter() - t0, method=method)
 
 
-def _set_batch(bound_fn: Any, loop: ClosedLoop, eps: float, horizon: int, config: CertificateConfig, give_up_above: float,
+def _set_batch(bound_fn: Callable[..., SetBound], loop: ClosedLoop, eps: float, horizon: int, config: CertificateConfig, give_up_above: float,
                threads: int, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
-    """:func:`set_propagation_rise` of one chunk of boxes on ``config.device`` and ``threads`` torch threads:
+    """``bound_fn`` (a set bound) of one chunk of boxes on ``config.device`` and ``threads`` torch threads:
     ``(rise, influence)`` on the CPU (the executor's chunk function)."""
     device = torch.device(config.device)
     bound = bound_fn(loop.to(device), lo.to(device), hi.to(device), eps, horizon,
