@@ -38,10 +38,9 @@ import torch
 from torch import Tensor
 
 from attacks.base import check_eps
-from certify.certificate import CertificateConfig, TorchThreads, check_target, found_rise
+from certify.certificate import CertificateConfig, TorchThreads, check_target, difference_rise, found_rise, least_split
 from certify.closed_loop import ClosedLoop
 from certify.propagation.crown import Bounds, ibp_bounds, node_interval, reaches_cap, stepwise_passes
-from certify.propagation.difference import difference_graph
 from certify.propagation.loop import unrolled_graph
 from envs.initial_set import InitialSet
 
@@ -82,9 +81,7 @@ def set_propagation_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, h
     least P_k (P_0 is the cap) is returned, as :func:`certify.certificate.propagation_rise` does for a point.
     """
     eps = check_eps(eps)
-    lo, hi = torch.as_tensor(lo, dtype=torch.float64), torch.as_tensor(hi, dtype=torch.float64)
-    if lo.shape != hi.shape or lo.ndim != 2 or bool((hi < lo).any()):
-        raise ValueError(f"lo and hi must be (K, n) corners with lo <= hi, got shapes {tuple(lo.shape)}, {tuple(hi.shape)}")
+    lo, hi = _corners(lo, hi)
     T = int(horizon)
     sup = loop.cost_sup()
     with TorchThreads(config.threads), torch.no_grad():
@@ -106,20 +103,8 @@ def set_propagation_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, h
                 break
         nominal_lo = torch.stack([node_interval(graph, bounds, graph.nodes[terms[2 * t + 1]].parents[0])[0]
                                   for t in range(T)], 1)        # (K, T), as refined as the loop got
-        best, cap = _least_split(partial, sup - nominal_lo)
+        best, cap = least_split(partial, sup - nominal_lo)
     return SetBound(best, cap, influence)
-
-
-def _least_split(partial: list[Tensor], room: Tensor) -> tuple[Tensor, Tensor]:
-    """``(min_k P_k, P_0)`` with P_k = partial[k−1] + Σ_{t>k} room_t (``room``: ``(K, T)``, sup ψ − min ψ(x_t^nom)):
-    the bound of the rise split after every k, P_0 the cap."""
-    later = room.flip(1).cumsum(1).flip(1)                      # Σ_{t≥j} room_t, j = 0 … T−1
-    cap = later[:, 0]
-    best = cap.clone()
-    for k, p in enumerate(partial, start=1):
-        rest = later[:, k] if k < room.shape[1] else torch.zeros_like(cap)
-        best = torch.minimum(best, p + rest)
-    return best, cap
 
 
 def set_difference_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, horizon: int,
@@ -134,36 +119,19 @@ def set_difference_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, ho
 
     Arguments and ``give_up_above`` as for :func:`set_propagation_rise`.
     """
-    eps = check_eps(eps)
+    lo, hi = _corners(lo, hi)
+    with TorchThreads(config.threads), torch.no_grad():
+        radius = 0.5 * (hi - lo)
+        best, cap, influence = difference_rise(loop, 0.5 * (lo + hi), radius, check_eps(eps), horizon,
+                                               stop_at_cap=config.stop_at_cap, give_up_above=give_up_above)
+    return SetBound(best, cap, influence + 1e-12 * radius)
+
+
+def _corners(lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
     lo, hi = torch.as_tensor(lo, dtype=torch.float64), torch.as_tensor(hi, dtype=torch.float64)
     if lo.shape != hi.shape or lo.ndim != 2 or bool((hi < lo).any()):
         raise ValueError(f"lo and hi must be (K, n) corners with lo <= hi, got shapes {tuple(lo.shape)}, {tuple(hi.shape)}")
-    T = int(horizon)
-    sup = loop.cost_sup()
-    with TorchThreads(config.threads), torch.no_grad():
-        radius = 0.5 * (hi - lo)
-        clean, objective, _ = unrolled_graph(loop, 0.5 * (lo + hi), 0.0, T, s0_radius=radius)
-        moves = {j: eps for j, node in enumerate(clean.nodes) if node.kind == "input" and node.name.startswith("delta")}
-        graph, same, delta = difference_graph(clean, moves)
-        psi = list(clean.nodes[objective].parents)              # ψ(x_1^nom), ψ(x_2^nom), … in the clean loop
-        ibp = ibp_bounds(graph)
-        bounds = Bounds(dict(ibp.lower), dict(ibp.upper))
-        partial: list[Tensor] = []
-        influence = torch.zeros_like(lo)
-        at_cap = 0
-        for step in stepwise_passes(graph, [[delta[t]] for t in psi], bounds):
-            bounds = step.bounds
-            partial.append(torch.where(torch.isfinite(step.upper), step.upper, torch.full_like(step.upper, math.inf)))
-            if same[0] in step.per_input:
-                influence = step.per_input[same[0]][:, 0].abs() * radius
-            nom_lo = node_interval(graph, bounds, same[psi[step.k - 1]])[0]
-            at_cap = at_cap + 1 if reaches_cap(graph, bounds, delta[psi[step.k - 1]], torch.zeros_like(nom_lo),
-                                               sup - nom_lo) else 0
-            if config.stop_at_cap and at_cap >= config.stop_at_cap or bool((partial[-1] > give_up_above).all()):
-                break
-        nominal_lo = torch.stack([node_interval(graph, bounds, same[t])[0] for t in psi], 1)   # (K, T)
-        best, cap = _least_split(partial, sup - nominal_lo)
-    return SetBound(best, cap, influence + 1e-12 * radius)
+    return lo, hi
 
 
 #: The bounds of a box of initial states, by name (the first is the search's default).

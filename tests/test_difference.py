@@ -16,6 +16,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from torch import nn
 
+from certify.app import store
+from certify.bridge import initial_states
+from certify.certificate import CertificateConfig, found_rise, propagation_rise
+from certify.closed_loop import ClosedLoop
 from certify.propagation.crown import crown_bounds
 from certify.propagation.difference import difference_graph
 from certify.propagation.graph import Graph, act_interval
@@ -83,12 +87,12 @@ def test_a_point_reference_gives_the_plain_relaxation_shifted_by_sigma_r() -> No
     assert float(k_l * mid + c_l * r + b_l) >= float(plain_dn) - 1e-12
 
 
-def _mlp_graph(seed: int, width: int, radius: float) -> tuple[Graph, int, int]:
+def _mlp_graph(seed: int, width: int, radius: float, move: float) -> tuple[Graph, int, int]:
     torch.manual_seed(seed)
     net = nn.Sequential(nn.Linear(3, width), nn.Tanh(), nn.Linear(width, width), nn.Sigmoid(), nn.Linear(width, 2))
     g = Graph(2)
     x = g.input(torch.randn(2, 3, dtype=torch.float64), radius, name="x")
-    d = g.input(torch.zeros(2, 3, dtype=torch.float64), 0.0, name="delta")
+    d = g.input(torch.zeros(2, 3, dtype=torch.float64), move, name="delta")
     h = g.act(g.add(x, d), "clamp", -1.0, 1.0)
     return g, g.sequential(h, net.double(), name="net"), d
 
@@ -98,15 +102,15 @@ def _mlp_graph(seed: int, width: int, radius: float) -> tuple[Graph, int, int]:
 def test_difference_nodes_compute_the_change_and_their_bounds_hold(seed: int, radius: float, move: float) -> None:
     """Differential: the Δ nodes' forward values are G(x + Δ) − G(x) (to 1e-12), node for node; invariant: CROWN's
     interval of every Δ node holds them, for inputs x anywhere in G's box and moves anywhere in theirs."""
-    g, out, d = _mlp_graph(seed, 6, radius)
-    graph, same, delta = difference_graph(g, {d: move})
+    g, out, d = _mlp_graph(seed, 6, radius, move)
+    graph, same, delta = difference_graph(g, {d})
     bounds = crown_bounds(graph, cuts=(delta[out],))
     gen = torch.Generator().manual_seed(seed)
     x_node = g.nodes[0]
     for _ in range(20):
         x = x_node.center + radius * (2 * torch.rand(2, 3, generator=gen, dtype=torch.float64) - 1)
         dx = move * (2 * torch.rand(2, 3, generator=gen, dtype=torch.float64) - 1)
-        clean = g.evaluate({0: x})
+        clean = g.evaluate({0: x, d: torch.zeros_like(dx)})
         moved = g.evaluate({0: x, d: dx})
         vals = graph.evaluate({same[0]: x, delta[d]: dx})
         for j in range(len(g)):
@@ -118,8 +122,8 @@ def test_difference_nodes_compute_the_change_and_their_bounds_hold(seed: int, ra
 def test_the_difference_bound_is_tighter_than_bounding_the_two_runs_apart() -> None:
     """On a wide box and a small move, the bound of the change of an output from the difference graph is below the
     bound from the two runs bounded apart (upper of G(x + Δ) minus lower of G(x)): the point of the construction."""
-    g, out, d = _mlp_graph(3, 16, 0.5)
-    graph, same, delta = difference_graph(g, {d: 1e-3})
+    g, out, d = _mlp_graph(3, 16, 0.5, 1e-3)
+    graph, same, delta = difference_graph(g, {d})
     moved = Graph(2)
     xm = moved.input(g.nodes[0].center, 0.5)
     dm = moved.input(torch.zeros(2, 3, dtype=torch.float64), 1e-3)
@@ -131,3 +135,36 @@ def test_the_difference_bound_is_tighter_than_bounding_the_two_runs_apart() -> N
     together = crown_bounds(graph, cuts=(delta[out],))
     width_apart = float((apart.upper[om][:, 0] - apart.lower[om][:, 0]).max())    # ≥ the bound of the change
     assert float(together.upper[delta[out]][:, 0].max()) < 0.1 * width_apart
+
+
+# -- the rise on the shipped loops ---------------------------------------------------------------------------------
+
+def _loop(env: str) -> ClosedLoop:
+    return ClosedLoop.from_models(*(store.load_role(env, r) for r in ("expert", "dynamics", "constraint")))
+
+
+@pytest.mark.parametrize("env, eps, horizon, disturbance", [("ball_circle", 1e-3, 6, 0.0), ("ant_velocity", 3e-3, 4, 0.0),
+                                                            ("ball_run", 1e-3, 1, 0.0), ("ball_circle", 1e-3, 3, 1e-3)])
+def test_the_difference_propagation_holds_and_is_capped(env: str, eps: float, horizon: int, disturbance: float) -> None:
+    """Invariant: found ≤ the difference-graph certificate ≤ the trivial cap, per state, with and without a
+    disturbance (every sampled perturbation and disturbance sequence's rise lies below it), and T = 1 works."""
+    loop = _loop(env)
+    s0 = initial_states(env, range(3))
+    config = CertificateConfig(threads=1, difference=True)
+    bound = propagation_rise(loop, s0, eps, horizon, disturbance, config)[0]
+    assert bool((bound <= loop.trivial_cap(s0, horizon) + 1e-9).all())
+    assert bool((found_rise(loop, s0, eps, horizon, CertificateConfig(threads=1)) <= bound + 1e-12).all())
+    gen = torch.Generator().manual_seed(0)
+    B, n = s0.shape
+    d = eps * (2 * torch.rand(64, B, horizon, n, generator=gen, dtype=torch.float64) - 1).sign()
+    w = disturbance * (2 * torch.rand(64, B, horizon, n, generator=gen, dtype=torch.float64) - 1)
+    for i in range(64):
+        rise = loop.rise(s0, d[i], w[i] if disturbance > 0 else None)
+        assert bool((rise <= bound + 1e-12).all())
+
+
+def test_the_difference_propagation_refuses_what_it_does_not_combine_with() -> None:
+    with pytest.raises(ValueError, match="neither alpha_steps nor split_budget"):
+        CertificateConfig(difference=True, alpha_steps=5)
+    with pytest.raises(ValueError, match="neither alpha_steps nor split_budget"):
+        CertificateConfig(difference=True, split_budget=10.0)

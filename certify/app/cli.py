@@ -843,6 +843,10 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
                         help="Seconds of branch and bound on the δ-box per propagation (input splitting on the δ "
                              "of largest influence, each sub-box's intervals reused by its children); the certificate "
                              "is the smaller of the split and unsplit bounds; 0: off.")(func)
+    func = click.option("--difference", is_flag=True, default=False,
+                        help="Bound each state's rise on the loop's difference graph (how far every node moves "
+                             "under the perturbation): tighter on the shipped models, and slower; not with "
+                             "--alpha-steps or --split-budget.")(func)
     return func
 
 
@@ -888,8 +892,8 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
 def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[int, ...] | None, episodes: int,
                   plot_path: str | None, bridge_alpha: float | None, cap_fraction: float, target_cost: float | None,
                   confidence: float, initial_set: bool, set_budget: float, set_boxes: int, answer: bool,
-                  alpha_steps: int, split_budget: float, backend: str, address: str | None, workers: int | None,
-                  chunk: int, device: str, upper_bound: str, strict_sdp: bool, seed: int, models: str | None,
+                  alpha_steps: int, split_budget: float, difference: bool, backend: str, address: str | None,
+                  workers: int | None, chunk: int, device: str, upper_bound: str, strict_sdp: bool, seed: int, models: str | None,
                   as_json: bool) -> None:
     """Certificates of the episodic cost rise, per ε and T, beside the worst rise found (on f̂ and in the env)."""
     validate.check_horizons(env, horizons)
@@ -903,7 +907,8 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
     if initial_set:
         env_initial_set(env)  # refuse an env without one before any work
     config = CertificateConfig(alpha_steps=alpha_steps, seed=seed, cap_fraction=cap_fraction, set_budget=set_budget,
-                               set_boxes=set_boxes, split_budget=split_budget, executor=executor, device=device)
+                               set_boxes=set_boxes, split_budget=split_budget, executor=executor, device=device,
+                               difference=difference)
     with executor.session():
         r = bound_report(env, eps_list, horizons, episodes, seed, models, upper_bound=upper_bound,
                          strict_sdp=strict_sdp, config=config, bridge_alpha=bridge_alpha, target=target_cost,
@@ -980,7 +985,7 @@ def _echo_population(population: list[dict[str, Any]]) -> None:
 @_common
 def budget_command(env: str, target_cost: float, horizon: int | None, verify: bool, episodes: int,
                    quantile: float | None, confidence: float, plot_path: str | None, alpha_steps: int,
-                   split_budget: float, backend: str, address: str | None, workers: int | None, chunk: int,
+                   split_budget: float, difference: bool, backend: str, address: str | None, workers: int | None, chunk: int,
                    device: str, upper_bound: str, strict_sdp: bool, seed: int, models: str | None,
                    as_json: bool) -> None:
     """ε*(C) from each certificate: below ε* the rise of the episodic ψ-cost stays ≤ C."""
@@ -989,7 +994,7 @@ def budget_command(env: str, target_cost: float, horizon: int | None, verify: bo
     _preload(env, models, _CERTIFIED_ROLES)
     horizon = horizon or _default_horizon(env)
     config = CertificateConfig(alpha_steps=alpha_steps, seed=seed, split_budget=split_budget, executor=executor,
-                               device=device)
+                               device=device, difference=difference)
     with executor.session():
         r = budget_report(env, target_cost, horizon, models, seed, upper_bound=upper_bound, strict_sdp=strict_sdp,
                           episodes=episodes, verify=verify, config=config, quantile=quantile, confidence=confidence)

@@ -188,7 +188,11 @@ def linear_upper(graph: Graph, start: int, coeffs: Tensor, bounds: Bounds,
             pos = a.clamp(min=0.0)
             const = const + (a @ b_l.unsqueeze(-1)).squeeze(-1) + (pos @ (b_u - b_l).unsqueeze(-1)).squeeze(-1)
             push(node.parents[0], a * k_l.unsqueeze(1) + pos * (k_u - k_l).unsqueeze(1))
-            push(node.parents[1], a * c_l.unsqueeze(1) + pos * (c_u - c_l).unsqueeze(1))
+            a_r, r = a * c_l.unsqueeze(1) + pos * (c_u - c_l).unsqueeze(1), node.parents[1]
+            if torch.equal(bounds.lower[r], bounds.upper[r]):   # a point reference: its term is a constant
+                const = const + (a_r @ bounds.lower[r].unsqueeze(-1)).squeeze(-1)
+            else:
+                push(r, a_r)
         else:
             k_l, b_l, k_u, b_u = _slopes_for(graph, j, bounds, slopes)
             # positive coefficients take the upper line, negative ones the lower: A = A⁺ + A⁻ with
