@@ -86,9 +86,9 @@ class CertificateConfig:
             sequence attack stays on the CPU.  Everything stays float64.
         difference: bound the per-state rise on the loop's difference graph (:func:`difference_rise`: how far
             each node moves under the perturbation, relaxed by mean-value and joint planes) instead of on the
-            perturbed loop with the nominal subtracted.  Measured tighter on the shipped models, and 2–4×
-            slower (``python bench/difference.py``); off by default, so that the shipped results stand.  Not
-            combined with ``alpha_steps`` or ``split_budget``.
+            perturbed loop with the nominal subtracted.  Measured never looser and up to 3.9× tighter on the
+            shipped models, and 1.25–2× slower (``python bench/difference.py``); off by default, so that the
+            shipped results stand.  Not combined with ``alpha_steps`` or ``split_budget``.
     """
 
     alpha_steps: int = 0

@@ -109,15 +109,12 @@ def set_propagation_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, h
 
 def set_difference_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, horizon: int,
                         config: CertificateConfig = CertificateConfig(), give_up_above: float = math.inf) -> SetBound:
-    """A sound bound of max_{s_0 ∈ [lo, hi], δ_t ∈ B∞(ε)} R(s_0, δ) per box, from the loop's difference graph.
+    """A sound bound of max_{s_0 ∈ [lo, hi], δ_t ∈ B∞(ε)} R(s_0, δ) per box: :func:`certify.certificate.difference_rise`
+    on the box, the clean loop from it beside the loop's difference graph, whose objective is the rise itself.
 
-    The clean loop from the s_0 box, and beside it the difference graph of the perturbation
-    (:func:`certify.propagation.difference.difference_graph`): how far each node moves when δ_t ∈ B∞(ε) is added
-    to the observations, for every s_0 of the box at once; its objective is the rise Σ_t ψ(x_t) − ψ(x_t^nom)
-    itself.  Step by step as the per-state bound: for k = 1, 2, … both are refined up to step k, and
-    P_k = CROWN(Σ_{t≤k} Δψ_t) + Σ_{t>k} (sup ψ − min ψ(x_t^nom)); the least P_k is returned.
-
-    Arguments and ``give_up_above`` as for :func:`set_propagation_rise`.
+    Arguments and ``give_up_above`` as for :func:`set_propagation_rise`; ``influence`` comes from s_0's
+    coefficients through the joint planes (plus 1e-12 of the radius, so that a box with none splits its widest
+    side).
     """
     lo, hi = _corners(lo, hi)
     with TorchThreads(config.threads), torch.no_grad():

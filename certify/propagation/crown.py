@@ -23,7 +23,7 @@ from collections.abc import Iterator, Sequence
 import torch
 from torch import Tensor
 
-from certify.propagation.graph import Graph, act_interval
+from certify.propagation.graph import Graph, Node, act_interval
 from certify.propagation.relax import default_slopes, relax, relax_difference, slope_range
 
 __all__ = ["Bounds", "ibp_bounds", "crown_bounds", "backward", "upper_bound", "StepPass", "stepwise_passes",
@@ -70,10 +70,15 @@ def ibp_bounds(graph: Graph) -> Bounds:
             lo[j] = sum((lo[p] for p in node.parents[1:]), lo[node.parents[0]])
             up[j] = sum((up[p] for p in node.parents[1:]), up[node.parents[0]])
         else:
-            p = node.parents[0]
-            ref = (lo[node.parents[1]], up[node.parents[1]]) if node.is_difference else None
-            lo[j], up[j] = act_interval(node, lo[p], up[p], ref)
+            lo[j], up[j] = _act_interval(node, lo, up)
     return Bounds(lo, up)
+
+
+def _act_interval(node: Node, lower: dict[int, Tensor], upper: dict[int, Tensor]) -> tuple[Tensor, Tensor]:
+    """An act node's interval from its parents' intervals in ``lower``/``upper`` (:func:`act_interval`)."""
+    p = node.parents[0]
+    ref = (lower[node.parents[1]], upper[node.parents[1]]) if node.is_difference else None
+    return act_interval(node, lower[p], upper[p], ref)
 
 
 def _slopes_for(graph: Graph, j: int, bounds: Bounds, slopes: dict[int, tuple[Tensor, Tensor]] | None
@@ -378,9 +383,7 @@ def node_interval(graph: Graph, bounds: Bounds, node: int) -> tuple[Tensor, Tens
     only IBP's), any other node's as ``bounds`` hold it."""
     n = graph.nodes[node]
     if n.kind == "act":
-        p = n.parents[0]
-        ref = (bounds.lower[n.parents[1]], bounds.upper[n.parents[1]]) if n.is_difference else None
-        lo, hi = act_interval(n, bounds.lower[p], bounds.upper[p], ref)
+        lo, hi = _act_interval(n, bounds.lower, bounds.upper)
         return lo[:, 0], hi[:, 0]
     return bounds.lower[node][:, 0], bounds.upper[node][:, 0]
 
