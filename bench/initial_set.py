@@ -1,6 +1,7 @@
 """What a certificate of a whole initial set costs, and how small its boxes must be.
 
-For one env, T and ε on the shipped models: the bound over a box of initial states (``set_propagation_rise``)
+For one env, T and ε on the shipped models: the bound over a box of initial states, with each bound of
+``SET_BOUNDS`` side by side (``difference``: the loop's difference graph; ``joint``: both runs in one graph),
 around the middle of the first observations of ``--resets`` real resets, the box shrunk per coordinate by each
 ``--shrink`` factor (1: the whole box of the resets' range), beside C = 10 % of the mean trivial cap and the time
 of one box.  On an env that offers an initial set (the Ball envs) the box is the set's own; elsewhere (the Ant
@@ -24,7 +25,7 @@ import envs
 from certify.app import store
 from certify.certificate import CertificateConfig
 from certify.closed_loop import ClosedLoop
-from certify.initial_set import set_propagation_rise
+from certify.initial_set import SET_BOUNDS
 from envs.initial_set import initial_set_of
 
 
@@ -49,15 +50,19 @@ def main() -> None:
     print(f"{args.env}: T = {args.horizon}, ε = {args.eps:g}, C = {target:.4g} (10 % of the mean cap of 8 resets); "
           f"box: {'the initial set' if start is not None else f'the range of {args.resets} resets'}, "
           f"{int((hi > lo).sum())} coordinates wide")
-    print("| shrink | bound | cap | ≤ C | s per box |\n|---|---|---|---|---|")
+    names = list(SET_BOUNDS)
+    print("| shrink | " + " | ".join(f"{m}: bound | cap | ≤ C | s per box" for m in names) + " |")
+    print("|---|" + "---|---|---|---|" * len(names))
     for f in (float(x) for x in args.shrink.split(",")):
         b_lo, b_hi = mid - f * (mid - lo), mid + f * (hi - mid)
-        t0 = time.perf_counter()
-        b = set_propagation_rise(loop, torch.as_tensor(b_lo)[None], torch.as_tensor(b_hi)[None], args.eps,
-                                 args.horizon, config)
-        print(f"| {f:g} | {float(b.rise):.4g} | {float(b.cap):.4g} | {'yes' if float(b.rise) <= target else 'no'} "
-              f"| {time.perf_counter() - t0:.2f} |")
-
+        cells = []
+        for m in names:
+            t0 = time.perf_counter()
+            b = SET_BOUNDS[m](loop, torch.as_tensor(b_lo)[None], torch.as_tensor(b_hi)[None], args.eps,
+                              args.horizon, config)
+            cells.append(f"{float(b.rise):.4g} | {float(b.cap):.4g} | {'yes' if float(b.rise) <= target else 'no'} "
+                         f"| {time.perf_counter() - t0:.2f}")
+        print(f"| {f:g} | " + " | ".join(cells) + " |")
 
 if __name__ == "__main__":
     main()

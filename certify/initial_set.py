@@ -99,7 +99,7 @@ def set_propagation_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, h
             influence = step.per_input[0][:, 0].abs() * radius     # node 0 is s_0
             nom_lo = node_interval(graph, bounds, graph.nodes[last].parents[0])[0]
             at_cap = at_cap + 1 if reaches_cap(graph, bounds, terms[2 * step.k - 2], nom_lo, sup - nom_lo) else 0
-            if config.stop_at_cap and at_cap >= config.stop_at_cap or bool((partial[-1] > give_up_above).all()):
+            if config.stop_at_cap and at_cap >= config.stop_at_cap and step.k < T or bool((partial[-1] > give_up_above).all()):
                 break
         nominal_lo = torch.stack([node_interval(graph, bounds, graph.nodes[terms[2 * t + 1]].parents[0])[0]
                                   for t in range(T)], 1)        # (K, T), as refined as the loop got
