@@ -208,8 +208,8 @@ def _influence_per_parameter(start: InitialSet, lo: np.ndarray, hi: np.ndarray, 
 
 def certify_initial_set(loop: ClosedLoop, start: InitialSet, eps: float, horizon: int, target: float,
                         config: CertificateConfig = CertificateConfig(), budget_s: float = 60.0,
-                        max_boxes: int = 4096, batch: int = 32, attack_boxes: int = 4, method: str = "difference"
-                        ) -> InitialSetCertificate:
+                        max_boxes: int = 4096, batch: int = 32, attack_boxes: int = 4, method: str = "difference",
+                        min_width: float = 2.0 ** -13) -> InitialSetCertificate:
     """Branch and bound over the start region until every box is certified ≤ ``target`` (module docstring).
 
     Boxes are bounded ``batch`` at a time (in the chunks of ``config.executor``, on its backend, each chunk one
@@ -217,7 +217,8 @@ def certify_initial_set(loop: ClosedLoop, start: InitialSet, eps: float, horizon
     short by its budget has certified the most it could); a box above C is split in two at the middle of the
     start parameter that carries most of its bound's s_0 slack (:func:`_influence_per_parameter`), and boxes
     with no probability (outside Ball-Circle's annulus) are dropped.  A bound stops refining once its first
-    steps alone exceed C (the box is split either way).  The search stops when no box is open, after
+    steps alone exceed C (the box is split either way), and a box is not split along a parameter already at
+    ``min_width`` of the region's.  The search stops when no box is open, after
     ``budget_s`` seconds, or at ``max_boxes`` boxes; an open box then keeps its parent's bound, which covers it,
     and counts as not certified.
 
@@ -233,6 +234,10 @@ def certify_initial_set(loop: ClosedLoop, start: InitialSet, eps: float, horizon
         batch: boxes per propagation (memory and time grow with it).
         attack_boxes: the sequence attack runs from the centers of this many of the worst boxes (0: not run).
         method: the bound of each box, a key of :data:`SET_BOUNDS`.
+        min_width: a box is not split along a parameter whose width is at most this share of the region's
+            (2^-13: a 1 mm side on Ball-Circle's 8 m square); a box above C narrow in every parameter is final,
+            not certified.  Where even a point's bound is above C (the bound, not the loop, is loose there) the
+            search would otherwise split one spot forever, ahead of every box with a larger parent bound.
 
     Raises:
         ValueError: for a bad budget, box count, batch or method, or a set of another dimension than the loop.
@@ -242,6 +247,8 @@ def certify_initial_set(loop: ClosedLoop, start: InitialSet, eps: float, horizon
         raise ValueError(f"unknown set bound {method!r}; choose from {', '.join(SET_BOUNDS)}")
     if not (budget_s > 0 and math.isfinite(budget_s)):
         raise ValueError(f"the time budget must be a positive number of seconds, got {budget_s}; e.g. --set-budget 60")
+    if not 0 < min_width < 1:
+        raise ValueError(f"min_width must be a share of the region's width in (0, 1), got {min_width}")
     if int(max_boxes) < 1 or int(batch) < 1 or int(attack_boxes) < 0:
         raise ValueError(f"max_boxes and batch must be >= 1 and attack_boxes >= 0, got {max_boxes}, {batch}, {attack_boxes}")
     if start.obs_dim != loop.state_dim:
@@ -261,9 +268,11 @@ def certify_initial_set(loop: ClosedLoop, start: InitialSet, eps: float, horizon
         rise_t, influence = config.executor.map_concat(run, torch.as_tensor(o_lo), torch.as_tensor(o_hi))
         evaluated += len(take)
         rise = rise_t.numpy()
-        split = _influence_per_parameter(start, lo, hi, influence.numpy()).argmax(1)
+        score = _influence_per_parameter(start, lo, hi, influence.numpy())
+        splittable = (hi - lo) > min_width * (start.hi - start.lo)
+        split = np.where(splittable, score, -np.inf).argmax(1)
         for i, (_, b_lo, b_hi, mass) in enumerate(take):
-            if rise[i] <= target or len(done) + len(open_) + 2 > int(max_boxes):
+            if rise[i] <= target or not splittable[i].any() or len(done) + len(open_) + 2 > int(max_boxes):
                 done.append(SetBox(tuple(map(float, b_lo)), tuple(map(float, b_hi)), float(rise[i]), mass, True))
             else:
                 open_.extend(_halves(start, b_lo, b_hi, int(split[i]), float(rise[i])))

@@ -177,6 +177,20 @@ def test_a_tight_target_splits_and_a_spent_budget_leaves_boxes_uncertified() -> 
         certify_initial_set(loop, start, 1e-3, 5, 1.0, CONFIG, budget_s=0.0)
 
 
+def test_a_box_at_the_least_width_is_final_so_an_uncertifiable_spot_ends_the_search() -> None:
+    """Below every point's bound (C = 1e-6 on Ball-Run) no box is certified; each is split until it is at
+    ``min_width`` of the square in both parameters, and the search then ends by itself (not by its budget)."""
+    start = initial_set_of(envs.make("ball_run"))
+    cert = certify_initial_set(_loop("ball_run"), start, 1e-3, 5, 1e-6, CONFIG, budget_s=600, batch=8, attack_boxes=0,
+                               min_width=0.6)
+    widths = np.array([np.subtract(b.hi, b.lo) for b in cert.boxes])
+    assert cert.complete and cert.box_share_certified == 0.0
+    assert len(cert.boxes) == 4 and cert.evaluated == 7                        # 0.02 → 0.01 ≤ 0.6 × 0.02, per side
+    assert np.allclose(widths, 0.01) and sum(b.mass for b in cert.boxes) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="min_width"):
+        certify_initial_set(_loop("ball_run"), start, 1e-3, 5, 1.0, CONFIG, min_width=0.0)
+
+
 # -- the command ---------------------------------------------------------------------------------------------------
 
 def test_bound_initial_set_row_on_ball_run(tmp_path: Path) -> None:

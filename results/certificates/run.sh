@@ -2,8 +2,9 @@
 # Regenerates results/certificates/: the certificates of every env (T = 5, 10, 20; two small budgets and the
 # env's grid; 8 initial states) and the budgets for C = 10% and 50% of the mean trivial cap at T = 20.
 # Usage: bash results/certificates/run.sh [bound|budget] [env ...]   (default: both parts, all four envs)
-#        bash results/certificates/run.sh initial_set [ball_run ball_circle]   (the certificates of the whole
-#        initial sets at T = 5, ε = 1e-3, C = 10 % of the mean cap; not part of the default)
+#        [SET_BUDGET=S] bash results/certificates/run.sh initial_set [ball_run ball_circle]   (the certificates of
+#        the whole initial sets at T = 5, ε = 1e-3, C = 10 % of the mean cap, S seconds each (default 3600); not
+#        part of the default)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 out=results/certificates
@@ -18,7 +19,7 @@ declare -A c50=([ant_velocity]=3.429 [ant_position]=4.551 [ball_run]=7.822 [ball
 if [[ $part == initial_set ]]; then
   mkdir -p "$out/initial_set"
   for env in ${*:-ball_run ball_circle}; do
-    certify bound --env "$env" --eps 0.001 --horizon 5 --episodes 8 --initial-set --set-budget 3600 --no-answer \
+    certify bound --env "$env" --eps 0.001 --horizon 5 --episodes 8 --initial-set --set-budget "${SET_BUDGET:-3600}" --no-answer \
       --backend ray --workers 2 \
       --json > "$out/initial_set/$env.json"
   done
