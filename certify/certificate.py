@@ -241,12 +241,6 @@ def _propagation_batch(loop: ClosedLoop, eps: float, horizon: int, disturbance: 
     """:func:`propagation_rise` of one batch of initial states as one graph on ``config.device``, on
     ``threads`` torch threads: ``(best, crown_only)``, on the CPU."""
     T = int(horizon)
-    if config.difference:
-        with TorchThreads(threads), torch.no_grad():
-            best = difference_rise(loop.to(config.device), s0.to(config.device), 0.0, eps, T,
-                                   torch.as_tensor(disturbance, dtype=torch.float64).to(config.device),
-                                   config.stop_at_cap)[0].cpu()
-        return best, best.clone()
     split = config.split_budget > 0 and not bool((torch.as_tensor(disturbance) > 0).any())
     if split and config.alpha_steps == 0:  # branch and bound's root is this function's unsplit bound, bit for bit
         res = _branch(loop, s0, eps, T, config, threads)
@@ -255,6 +249,10 @@ def _propagation_batch(loop: ClosedLoop, eps: float, horizon: int, disturbance: 
     device = torch.device(config.device)
     loop, s0 = loop.to(device), s0.to(device)
     disturbance = torch.as_tensor(disturbance, dtype=torch.float64).to(device)
+    if config.difference:                                     # never with split_budget (CertificateConfig)
+        with TorchThreads(threads), torch.no_grad():
+            best = difference_rise(loop, s0, 0.0, eps, T, disturbance, config.stop_at_cap)[0].cpu()
+        return best, best.clone()
     with TorchThreads(threads), torch.no_grad():
         graph, objective, states = unrolled_graph(loop, s0, eps, T, disturbance)
         costs = list(graph.nodes[objective].parents) if T > 1 else [objective]

@@ -286,13 +286,14 @@ def certify_initial_set(loop: ClosedLoop, start: InitialSet, eps: float, horizon
         time_s=time.perf_counter() - t0, method=method)
 
 
-def _set_batch(bound_fn: Callable[..., SetBound], loop: ClosedLoop, eps: float, horizon: int, config: CertificateConfig, give_up_above: float,
-               threads: int, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
+def _set_batch(bound_fn: Callable[..., SetBound], loop: ClosedLoop, eps: float, horizon: int,
+               config: CertificateConfig, give_up_above: float, threads: int, lo: Tensor, hi: Tensor
+               ) -> tuple[Tensor, Tensor]:
     """``bound_fn`` (a set bound) of one chunk of boxes on ``config.device`` and ``threads`` torch threads:
     ``(rise, influence)`` on the CPU (the executor's chunk function)."""
     device = torch.device(config.device)
     bound = bound_fn(loop.to(device), lo.to(device), hi.to(device), eps, horizon,
-                                 dataclasses.replace(config, threads=threads), give_up_above=give_up_above)
+                     dataclasses.replace(config, threads=threads), give_up_above=give_up_above)
     return bound.rise.cpu(), bound.influence.cpu()
 
 
