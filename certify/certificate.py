@@ -32,10 +32,9 @@ from torch import Tensor
 
 from certify.closed_loop import ClosedLoop
 from certify.parallel import Executor, check_device, chunk_slices
-from certify.propagation.branch import BranchResult, branch_and_bound_rise
-from certify.propagation.crown import Bounds, ibp_bounds, node_interval, reaches_cap, stepwise_passes, upper_bound
-from certify.propagation.difference import difference_graph
-from certify.propagation.loop import unrolled_graph
+from certify.propagation.branch import BranchResult, branch_and_bound_rise, difference_rise
+from certify.propagation.crown import Bounds, ibp_bounds, reaches_cap, stepwise_passes, upper_bound
+from certify.propagation.loop import least_split, unrolled_graph
 from certify.sequence_attack import SequenceAttackResult, random_starts, sequence_attack
 
 __all__ = ["CertificateConfig", "LoopCertificate", "certify_loop", "propagation_rise", "difference_rise", "least_split",
@@ -88,7 +87,8 @@ class CertificateConfig:
             each node moves under the perturbation, relaxed by mean-value and joint planes) instead of on the
             perturbed loop with the nominal subtracted.  Measured never looser and up to 3.9× tighter on the
             shipped models, and 1.25–2× slower (``python bench/difference.py``); off by default, so that the
-            shipped results stand.  Not combined with ``alpha_steps`` or ``split_budget``.
+            shipped results stand.  Not combined with ``alpha_steps``; with ``split_budget``, branch and bound's
+            leaves are bounded so (``leaf_bound="difference"``).
     """
 
     alpha_steps: int = 0
@@ -125,9 +125,9 @@ class CertificateConfig:
             raise ValueError(f"cap_fraction must be in (0, 1], got {self.cap_fraction}")
         if not (math.isfinite(self.split_budget) and self.split_budget >= 0):
             raise ValueError(f"split_budget must be a finite number of seconds >= 0, got {self.split_budget}; e.g. 60")
-        if self.difference and (self.alpha_steps > 0 or self.split_budget > 0):
-            raise ValueError("the difference-graph propagation takes neither alpha_steps nor split_budget; "
-                             "drop --difference or set both to 0")
+        if self.difference and self.alpha_steps > 0:
+            raise ValueError("the difference-graph propagation takes no alpha_steps; drop --difference or set "
+                             "--alpha-steps 0")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -217,7 +217,8 @@ def propagation_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, dis
     the δ-box (Wang et al. 2021's input-domain BaB without β, :mod:`certify.propagation.branch`) for that many
     seconds, whose root is the unsplit bound above and which never exceeds it; ``crown_only`` is that root.
     With ``config.difference`` the bound is :func:`difference_rise`'s at each state (the same split at every k,
-    on the loop's difference graph).
+    on the loop's difference graph), and with a split budget too, that of branch and bound whose leaves are so
+    bounded.
 
     The initial states run in chunks of ``config.executor.chunk`` (one batched graph each, on
     ``config.device``), on the executor's backend (:class:`certify.parallel.Executor`); the stop is judged
@@ -249,9 +250,9 @@ def _propagation_batch(loop: ClosedLoop, eps: float, horizon: int, disturbance: 
     device = torch.device(config.device)
     loop, s0 = loop.to(device), s0.to(device)
     disturbance = torch.as_tensor(disturbance, dtype=torch.float64).to(device)
-    if config.difference:                                     # never with split_budget (CertificateConfig)
+    if config.difference:                                     # with split_budget: branch and bound, above
         with TorchThreads(threads), torch.no_grad():
-            best = difference_rise(loop, s0, 0.0, eps, T, disturbance, config.stop_at_cap)[0].cpu()
+            best = difference_rise(loop, s0, 0.0, eps, T, disturbance, config.stop_at_cap).rise.cpu()
         return best, best.clone()
     with TorchThreads(threads), torch.no_grad():
         graph, objective, states = unrolled_graph(loop, s0, eps, T, disturbance)
@@ -280,80 +281,15 @@ def _propagation_batch(loop: ClosedLoop, eps: float, horizon: int, disturbance: 
     return best, crown
 
 
-def difference_rise(loop: ClosedLoop, center: Tensor, radius: Tensor | float, eps: float, horizon: int,
-                    disturbance: Tensor | float = 0.0, stop_at_cap: int = 2, give_up_above: float = math.inf
-                    ) -> tuple[Tensor, Tensor, Tensor]:
-    """The bound of max R(s_0, δ, w) over the box ``center ± radius`` of initial states (a point for radius 0), from
-    the loop's difference graph (:mod:`certify.propagation.difference`), on the current torch threads.
-
-    The graph holds the clean loop (δ = w = 0) from the s_0 box and, beside every node, how far it moves when
-    δ_t ∈ B∞(ε) (and w_t) are added; its terms Δψ_t = ψ(x_t) − ψ(x_t^nom) are the rise's own.  Step by step as
-    :func:`propagation_rise`: both are refined up to step k, and
-
-        P_k = CROWN(Σ_{t≤k} Δψ_t) + Σ_{t>k} (sup ψ − min ψ(x_t^nom))
-
-    is sound for every k (:func:`least_split`).  At a point the clean loop's intervals are its exact values (IBP
-    of a point), so it gets no passes of its own and its terms in the planes are constants.
-
-    Args:
-        loop: the learned closed loop.
-        center: the boxes' centers ``(B, n)``; radius: their ℓ∞ radii (scalar, ``(n,)`` or ``(B, n)``).
-        eps: the ℓ∞ budget of every δ_t; horizon: T; disturbance: the ℓ∞ radius of every w_t (0: none).
-        stop_at_cap: stop after this many consecutive steps at which Δψ's interval reaches its cap (0: never).
-        give_up_above: stop once a step's bound exceeds this for every box (a search splits such a box anyway).
-
-    Returns:
-        ``(rise, cap, influence)``: the bound and P_0 ``(B,)``, and |A| r of s_0's coefficient in the last pass
-        ``(B, n)`` (zeros at a point).
-    """
-    T = int(horizon)
-    sup = loop.cost_sup()
-    plain, objective, _ = unrolled_graph(loop, center, eps, T, disturbance, s0_radius=radius)
-    graph, same, delta = difference_graph(plain, [j for j, n in enumerate(plain.nodes) if n.kind == "input" and j > 0])
-    psi = list(plain.nodes[objective].parents) if T > 1 else [objective]   # node 0 is s_0, the other inputs move
-    ibp = ibp_bounds(graph)
-    bounds = Bounds(dict(ibp.lower), dict(ibp.upper))
-    r0 = graph.nodes[same[0]].radius
-    if not bool(r0.any()):
-        bounds.refined.update(same)                           # a point: the clean loop's IBP is exact
-    partial: list[Tensor] = []
-    influence = torch.zeros_like(r0)
-    at_cap = 0
-    for step in stepwise_passes(graph, [[delta[c]] for c in psi], bounds):
-        k, bounds = step.k, step.bounds
-        ub = torch.minimum(step.upper, sum(node_interval(graph, bounds, delta[c])[1] for c in psi[:k]))
-        partial.append(torch.where(torch.isfinite(ub), ub, torch.full_like(ub, math.inf)))
-        if same[0] in step.per_input:
-            influence = step.per_input[same[0]][:, 0].abs() * r0
-        nom_lo = node_interval(graph, bounds, same[psi[k - 1]])[0]
-        at_cap = at_cap + 1 if reaches_cap(graph, bounds, delta[psi[k - 1]], torch.zeros_like(nom_lo), sup - nom_lo) else 0
-        if stop_at_cap and at_cap >= stop_at_cap and k < T or bool((partial[-1] > give_up_above).all()):
-            break
-    nominal_lo = torch.stack([node_interval(graph, bounds, same[c])[0] for c in psi], 1)   # (B, T)
-    best, cap = least_split(partial, sup - nominal_lo)
-    return best, cap, influence
-
-
-def least_split(partial: list[Tensor], room: Tensor) -> tuple[Tensor, Tensor]:
-    """``(min_k P_k, P_0)``: the rise's bound split after every k, P_k = ``partial[k−1]`` + Σ_{t>k} room_t, where
-    ``partial[k−1]`` bounds the first k steps' rise and ``room`` ``(B, T)`` is sup ψ − min ψ(x_t^nom) (P_0: the cap;
-    ``partial`` may stop before T)."""
-    later = room.flip(1).cumsum(1).flip(1)                    # Σ_{t≥j} room_t, j = 0 … T−1
-    cap = later[:, 0]
-    best = cap.clone()
-    for k, p in enumerate(partial, start=1):
-        rest = later[:, k] if k < room.shape[1] else torch.zeros_like(cap)
-        best = torch.minimum(best, p + rest)
-    return best, cap
-
-
 def _branch(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, config: CertificateConfig,
             threads: int) -> BranchResult:
-    """Branch and bound on the δ-box for ``config.split_budget`` seconds (SPLIT_STEPS, BRANCHING), on ``threads``
-    torch threads (one chunk of initial states: each chunk gets the budget)."""
+    """Branch and bound on the δ-box for ``config.split_budget`` seconds (SPLIT_STEPS, BRANCHING), its leaves
+    bounded on the difference graph with ``config.difference``, on ``threads`` torch threads (one chunk of initial
+    states: each chunk gets the budget)."""
     with TorchThreads(threads):
         return branch_and_bound_rise(loop, s0, eps, horizon, config.split_budget, split_steps=SPLIT_STEPS,
-                                     stop_at_cap=config.stop_at_cap, branching=BRANCHING)
+                                     stop_at_cap=config.stop_at_cap, branching=BRANCHING,
+                                     leaf_bound="difference" if config.difference else "plain")
 
 
 def _sequence_attack(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,

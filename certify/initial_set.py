@@ -38,10 +38,11 @@ import torch
 from torch import Tensor
 
 from attacks.base import check_eps
-from certify.certificate import CertificateConfig, TorchThreads, check_target, difference_rise, found_rise, least_split
+from certify.certificate import CertificateConfig, TorchThreads, check_target, found_rise
 from certify.closed_loop import ClosedLoop
+from certify.propagation.branch import difference_rise
 from certify.propagation.crown import Bounds, ibp_bounds, node_interval, reaches_cap, stepwise_passes
-from certify.propagation.loop import unrolled_graph
+from certify.propagation.loop import least_split, unrolled_graph
 from envs.initial_set import InitialSet
 
 __all__ = ["SetBound", "set_propagation_rise", "set_difference_rise", "SET_BOUNDS", "SetBox", "InitialSetCertificate", "certify_initial_set"]
@@ -109,7 +110,7 @@ def set_propagation_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, h
 
 def set_difference_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, horizon: int,
                         config: CertificateConfig = CertificateConfig(), give_up_above: float = math.inf) -> SetBound:
-    """A sound bound of max_{s_0 ∈ [lo, hi], δ_t ∈ B∞(ε)} R(s_0, δ) per box: :func:`certify.certificate.difference_rise`
+    """A sound bound of max_{s_0 ∈ [lo, hi], δ_t ∈ B∞(ε)} R(s_0, δ) per box: :func:`certify.propagation.branch.difference_rise`
     on the box, the clean loop from it beside the loop's difference graph, whose objective is the rise itself.
 
     Arguments and ``give_up_above`` as for :func:`set_propagation_rise`; ``influence`` comes from s_0's
@@ -119,9 +120,9 @@ def set_difference_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, ho
     lo, hi = _corners(lo, hi)
     with TorchThreads(config.threads), torch.no_grad():
         radius = 0.5 * (hi - lo)
-        best, cap, influence = difference_rise(loop, 0.5 * (lo + hi), radius, check_eps(eps), horizon,
-                                               stop_at_cap=config.stop_at_cap, give_up_above=give_up_above)
-    return SetBound(best, cap, influence + 1e-12 * radius)
+        res = difference_rise(loop, 0.5 * (lo + hi), radius, check_eps(eps), horizon,
+                              stop_at_cap=config.stop_at_cap, give_up_above=give_up_above)
+    return SetBound(res.rise, res.cap, res.influence + 1e-12 * radius)
 
 
 def _corners(lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:

@@ -25,15 +25,19 @@ from tests.test_propagation import _tiny_loop
 
 @settings(max_examples=8, deadline=None)
 @given(seed=st.integers(0, 2**16), eps=st.floats(0.02, 0.4), horizon=st.integers(1, 4),
-       split_steps=st.sampled_from([None, 1]), branching=st.sampled_from(["gradient", "coefficient"]))
+       split_steps=st.sampled_from([None, 1]), branching=st.sampled_from(["gradient", "coefficient"]),
+       leaf_bound=st.sampled_from(["plain", "difference"]))
 def test_every_leaf_bound_holds_on_its_leaf_and_the_leaves_tile_the_box(seed: int, eps: float, horizon: int,
-                                                                        split_steps: int | None, branching: str) -> None:
+                                                                        split_steps: int | None, branching: str,
+                                                                        leaf_bound: str) -> None:
     """Sampled δ-sequences in each leaf never rise above that leaf's bound, the leaves' volumes add up to the
-    box's (halving keeps them disjoint, so they tile it), and the attack's rise is below the whole bound."""
+    box's (halving keeps them disjoint, so they tile it), and the attack's rise is below the whole bound; with
+    leaves bounded on the plain loop or on its difference graph (around each leaf's centre, from the parent's
+    intervals shifted by the reference's move)."""
     loop = _tiny_loop(seed, 3, 1, nn.Tanh)
     s0 = torch.randn(2, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
     res = branch_and_bound_rise(loop, s0, eps, horizon, budget=60.0, batch=4, split_steps=split_steps, max_rounds=4,
-                               branching=branching)
+                               branching=branching, leaf_bound=leaf_bound)
     assert res.rounds == 4
     for b in range(2):  # a state certified at 0 or below is not split; every other one is
         leaves = int((res.owner == b).sum())
@@ -75,6 +79,24 @@ def test_the_root_is_the_unsplit_propagation_and_budget_zero_changes_nothing() -
     assert torch.equal(res.root, plain) and torch.equal(res.rise, plain)
 
 
+def test_with_difference_leaves_the_root_is_the_difference_propagation_and_splitting_pays() -> None:
+    """Differential: with ``difference=True`` the split's root is the difference propagation's bound (the same
+    graph around δ = 0, less an exact rollout's offset of 0), and a split budget tightens it on a curved loop
+    where the sampled rises stay below."""
+    loop = _tiny_loop(5, 3, 1, nn.Tanh)
+    s0 = torch.randn(2, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(5))
+    eps, T = 0.3, 3
+    diff, _, _ = propagation_rise(loop, s0, eps, T, 0.0, CertificateConfig(threads=1, difference=True))
+    res = branch_and_bound_rise(loop, s0, eps, T, budget=60.0, max_rounds=3, leaf_bound="difference")
+    assert torch.allclose(res.root, diff, rtol=0, atol=1e-12), (res.root, diff)
+    assert bool((res.rise < diff - 1e-6).any()), (res.rise, diff)
+    split, root, _ = propagation_rise(loop, s0, eps, T, 0.0, CertificateConfig(threads=1, difference=True,
+                                                                              split_budget=0.5))
+    assert torch.allclose(root, diff, rtol=0, atol=1e-12) and bool((split <= root).all())
+    found = sequence_attack(loop, s0, eps, T, iterations=20, restarts=4, seed=0).rise
+    assert bool((found <= res.rise + 1e-9).all()) and bool((found <= split + 1e-9).all())
+
+
 def test_a_split_budget_never_loosens_and_pays_on_a_curved_loop() -> None:
     """A budget > 0 gives a bound ≤ the unsplit one in every state, strictly below it in some (at a budget where
     CROWN's relaxations are loose), and still above the attack's rise."""
@@ -91,7 +113,7 @@ def test_a_split_budget_never_loosens_and_pays_on_a_curved_loop() -> None:
 
 @pytest.mark.parametrize("bad", [dict(budget=-1.0), dict(budget=math.inf), dict(budget=1.0, batch=1),
                                  dict(budget=1.0, split_steps=0), dict(budget=1.0, max_rounds=-1),
-                                 dict(budget=1.0, branching="random")])
+                                 dict(budget=1.0, branching="random"), dict(budget=1.0, leaf_bound="joint")])
 def test_bad_arguments_are_refused_with_the_fix(bad: dict) -> None:
     loop = _tiny_loop(0, 3, 1, nn.Tanh)
     with pytest.raises(ValueError, match="must be"):

@@ -164,7 +164,6 @@ def test_the_difference_propagation_holds_and_is_capped(env: str, eps: float, ho
 
 
 def test_the_difference_propagation_refuses_what_it_does_not_combine_with() -> None:
-    with pytest.raises(ValueError, match="neither alpha_steps nor split_budget"):
+    with pytest.raises(ValueError, match="no alpha_steps"):
         CertificateConfig(difference=True, alpha_steps=5)
-    with pytest.raises(ValueError, match="neither alpha_steps nor split_budget"):
-        CertificateConfig(difference=True, split_budget=10.0)
+    assert CertificateConfig(difference=True, split_budget=10.0).split_budget == 10.0   # its leaves so bounded

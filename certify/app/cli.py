@@ -845,8 +845,8 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
                              "is the smaller of the split and unsplit bounds; 0: off.")(func)
     func = click.option("--difference", is_flag=True, default=False,
                         help="Bound each state's rise on the loop's difference graph (how far every node moves "
-                             "under the perturbation): tighter on the shipped models, and slower; not with "
-                             "--alpha-steps or --split-budget.")(func)
+                             "under the perturbation): tighter on the shipped models, and slower; with --split-budget, "
+                             "branch and bound's sub-boxes are bounded so; not with --alpha-steps.")(func)
     return func
 
 

@@ -27,17 +27,23 @@ own loop), float64.  Splits are of the δ-box only, so every bound is sound for 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
+from collections.abc import Callable
 
 import torch
 from torch import Tensor
 
 from certify.closed_loop import ClosedLoop
-from certify.propagation.crown import Bounds, ibp_bounds, reaches_cap, stepwise_passes
-from certify.propagation.loop import unrolled_graph
+from certify.propagation.crown import Bounds, ibp_bounds, node_interval, reaches_cap, stepwise_passes
+from certify.propagation.difference import difference_graph
+from certify.propagation.loop import least_split, unrolled_graph
 
-__all__ = ["BRANCHINGS", "BranchResult", "box_bounds", "branch_and_bound_rise"]
+__all__ = ["BRANCHINGS", "LEAF_BOUNDS", "BranchResult", "DifferenceBound", "box_bounds", "difference_rise",
+           "branch_and_bound_rise"]
+
+Intervals = tuple[dict[int, Tensor], dict[int, Tensor]]
 
 
 @dataclasses.dataclass
@@ -126,6 +132,137 @@ def box_bounds(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, centers: 
     return best, score, (bounds.lower, bounds.upper)
 
 
+@dataclasses.dataclass
+class DifferenceBound:
+    """What :func:`difference_rise` proves, per box (each ``(B,)`` unless stated).
+
+    Attributes:
+        rise: the sound bound of max R over the box (min_k P_k).
+        cap: P_0, the trivial cap.
+        influence: |A|·r of s_0's coefficient in the last pass ``(B, n)`` (zeros at a point).
+        score: |A|·r of every δ coordinate in the pass that gave ``rise`` ``(B, T, n)`` (zeros where it is P_0).
+        intervals: every node's interval in the difference graph, for sub-boxes to reuse (``parent``).
+    """
+
+    rise: Tensor
+    cap: Tensor
+    influence: Tensor
+    score: Tensor
+    intervals: Intervals
+
+
+def difference_rise(loop: ClosedLoop, center: Tensor, radius: Tensor | float, eps: float, horizon: int,
+                    disturbance: Tensor | float = 0.0, stop_at_cap: int = 2, give_up_above: float = math.inf,
+                    delta_boxes: tuple[Tensor, Tensor] | None = None, parent: Intervals | None = None
+                    ) -> DifferenceBound:
+    """The bound of max R(s_0, δ, w) over the box ``center ± radius`` of initial states (a point for radius 0), from
+    the loop's difference graph (:mod:`certify.propagation.difference`), on the current torch threads.
+
+    The graph holds a reference loop and, beside every node, how far it moves when the δ_t move in their boxes
+    (and the w_t in theirs).  The reference is the clean loop (δ = w = 0) from the s_0 box, so its terms
+    Δψ_t = ψ(x_t) − ψ(x_t^nom) are the rise's own; step by step as
+    :func:`certify.certificate.propagation_rise`, both are refined up to step k, and
+
+        P_k = CROWN(Σ_{t≤k} Δψ_t) + Σ_{t>k} (sup ψ − min ψ(x_t^nom))
+
+    is sound for every k (:func:`certify.propagation.loop.least_split`).  At a point the clean loop's intervals
+    are its exact values (IBP of a point), so it gets no passes of its own and its terms in the planes are
+    constants.
+
+    With ``delta_boxes`` (sub-boxes ``c ± r`` of the δ-box, for branch and bound; s_0 a point) the reference is
+    the loop perturbed by the centers c, and R(δ) = Σ_t [ψ(x_t(δ)) − ψ(x_t(c))] + Σ_t [ψ(x_t(c)) − ψ(x_t^nom)]:
+    the first sum is the graph's, the second an exact rollout, added to the first k steps' part of P_k.  With
+    ``parent`` (the intervals of a box containing every sub-box, from this function), a node's move from the
+    child's reference lies in the parent's move minus how far the reference moved, G_j(c) − G_j(c_parent), which
+    is exact; so the child starts from those intervals, intersected with its own IBP.
+
+    Args:
+        loop: the learned closed loop.
+        center: the boxes' centers ``(B, n)``; radius: their ℓ∞ radii (scalar, ``(n,)`` or ``(B, n)``).
+        eps: the ℓ∞ budget of every δ_t; horizon: T; disturbance: the ℓ∞ radius of every w_t (0: none).
+        stop_at_cap: stop after this many consecutive steps at which Δψ's interval reaches its cap (0: never).
+        give_up_above: stop once a step's bound exceeds this for every box (a search splits such a box anyway).
+        delta_boxes: optional ``(centers, radii)`` ``(B, T, n)`` inside ``[−ε, ε]``: the δ sub-boxes (radius 0).
+        parent: optional intervals sound for every box (with ``delta_boxes``), ``(lower, upper)`` per node.
+
+    Returns:
+        A :class:`DifferenceBound`.
+
+    Raises:
+        ValueError: for ``delta_boxes`` with an s_0 box of nonzero radius, or ``parent`` without ``delta_boxes``.
+    """
+    T = int(horizon)
+    sup = loop.cost_sup()
+    center = torch.as_tensor(center, dtype=torch.float64)
+    if delta_boxes is not None and bool(torch.as_tensor(radius).any()):
+        raise ValueError("δ sub-boxes are bounded from a point s_0 only (radius 0); split the s_0 box instead")
+    if parent is not None and delta_boxes is None:
+        raise ValueError("parent intervals are reused by δ sub-boxes only; pass delta_boxes too")
+    plain, objective, _ = unrolled_graph(loop, center, eps, T, disturbance, delta_boxes=delta_boxes,
+                                         s0_radius=radius)
+    inputs = [j for j, nd in enumerate(plain.nodes) if nd.kind == "input" and j > 0]   # node 0 is s_0
+    graph, same, delta = difference_graph(plain, inputs)
+    psi = list(plain.nodes[objective].parents) if T > 1 else [objective]
+    ibp = ibp_bounds(graph)
+    bounds = _inherit_moves(ibp, parent, same, delta) if parent is not None else Bounds(dict(ibp.lower),
+                                                                                         dict(ibp.upper))
+    r0 = graph.nodes[same[0]].radius
+    if not bool(r0.any()):
+        bounds.refined.update(same)                           # a point: the reference's IBP is exact
+    moves = [delta[j] for j in inputs if plain.nodes[j].name.startswith("delta")]    # δ_0 … δ_{T−1}
+    B, n = center.shape
+    offset = torch.zeros(B, T, dtype=torch.float64, device=center.device)
+    if delta_boxes is not None:                               # Σ_t ψ(x_t(c)) − ψ(x_t^nom), exact
+        _, nominal = loop.nominal(center, T)
+        _, at_c = loop.rollout(center, delta_boxes[0])
+        offset = (at_c - nominal).to(torch.float64)
+    partial: list[Tensor] = []
+    scores: list[Tensor] = []
+    influence = torch.zeros_like(r0)
+    at_cap = 0
+    for step in stepwise_passes(graph, [[delta[c]] for c in psi], bounds):
+        k, bounds = step.k, step.bounds
+        ub = torch.minimum(step.upper, sum(node_interval(graph, bounds, delta[c])[1] for c in psi[:k]))
+        ub = ub + offset[:, :k].sum(1)
+        partial.append(torch.where(torch.isfinite(ub), ub, torch.full_like(ub, math.inf)))
+        if same[0] in step.per_input:
+            influence = step.per_input[same[0]][:, 0].abs() * r0
+        scores.append(torch.stack([step.per_input[m][:, 0].abs() * graph.nodes[m].radius if m in step.per_input
+                                   else torch.zeros(B, n, dtype=torch.float64, device=center.device)
+                                   for m in moves], 1))
+        ref_lo = node_interval(graph, bounds, same[psi[k - 1]])[0]
+        at_cap = at_cap + 1 if reaches_cap(graph, bounds, delta[psi[k - 1]], torch.zeros_like(ref_lo),
+                                           sup - ref_lo) else 0
+        if stop_at_cap and at_cap >= stop_at_cap and k < T or bool((partial[-1] > give_up_above).all()):
+            break
+    reference_lo = torch.stack([node_interval(graph, bounds, same[c])[0] for c in psi], 1)   # (B, T)
+    best, cap = least_split(partial, sup - (reference_lo - offset))   # the nominal: the reference less its move
+    return DifferenceBound(best, cap, influence, _score_of_best(partial, sup - (reference_lo - offset), scores),
+                           (bounds.lower, bounds.upper))
+
+
+def _inherit_moves(ibp: Bounds, parent: Intervals, same: list[int], delta: list[int]) -> Bounds:
+    """A δ sub-box's starting intervals in the difference graph (:func:`difference_rise`): the reference's own IBP,
+    and each move's IBP intersected with the parent's move less the reference's shift G_j(c) − G_j(c_parent)."""
+    lo, up = dict(ibp.lower), dict(ibp.upper)
+    for s, d in zip(same, delta):
+        shift_lo, shift_hi = ibp.lower[s] - parent[1][s], ibp.upper[s] - parent[0][s]
+        lo[d] = torch.maximum(ibp.lower[d], parent[0][d] - shift_hi)
+        up[d] = torch.maximum(torch.minimum(ibp.upper[d], parent[1][d] - shift_lo), lo[d])
+    return Bounds(lo, up)
+
+
+def _score_of_best(partial: list[Tensor], room: Tensor, scores: list[Tensor]) -> Tensor:
+    """The δ scores ``(B, T, n)`` of the pass whose P_k is the least (zeros where P_0, the cap, is)."""
+    later = room.flip(1).cumsum(1).flip(1)
+    T = room.shape[1]
+    p = torch.stack([later[:, 0]] + [q + (later[:, k] if k < T else torch.zeros_like(q))
+                                     for k, q in enumerate(partial, start=1)], 1)
+    pick = p.argmin(1)
+    table = torch.stack([torch.zeros_like(scores[0])] + scores, 1)          # (B, K + 1, T, n)
+    return table[torch.arange(p.shape[0]), pick]
+
+
 def _split(centers: Tensor, radii: Tensor, score: Tensor, split_steps: int | None) -> tuple[Tensor, Tensor]:
     """Each box ``(m, T, n)`` halved along its coordinate of largest score: ``(2m, T, n)`` (children adjacent)."""
     m, T, n = centers.shape
@@ -144,6 +281,17 @@ def _split(centers: Tensor, radii: Tensor, score: Tensor, split_steps: int | Non
     return c.reshape(2 * m, T, n), r.reshape(2 * m, T, n)
 
 
+def _difference_leaves(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, centers: Tensor, radii: Tensor,
+                       parent: Intervals | None = None, stop_at_cap: int = 2) -> tuple[Tensor, Tensor, Intervals]:
+    """:func:`difference_rise` of δ sub-boxes as a leaf bound with :func:`box_bounds`'s arguments and returns."""
+    res = difference_rise(loop, s0, 0.0, eps, horizon, 0.0, stop_at_cap, delta_boxes=(centers, radii), parent=parent)
+    return res.rise, res.score, res.intervals
+
+
+#: How a leaf (a δ sub-box) is bounded: on the perturbed loop less the nominal, or on the loop's difference graph.
+LEAF_BOUNDS: dict[str, Callable[..., tuple[Tensor, Tensor, Intervals]]] = {"plain": box_bounds,
+                                                                          "difference": _difference_leaves}
+
 #: How the coordinate to split is chosen (module docstring): first-order influence at the leaf's centre, or the
 #: CROWN coefficient of the leaf's bound.
 BRANCHINGS: tuple[str, ...] = ("gradient", "coefficient")
@@ -151,7 +299,8 @@ BRANCHINGS: tuple[str, ...] = ("gradient", "coefficient")
 
 def branch_and_bound_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, budget: float,
                           batch: int = 4, split_steps: int | None = None, stop_at_cap: int = 2,
-                          max_rounds: int | None = None, branching: str = "gradient") -> BranchResult:
+                          max_rounds: int | None = None, branching: str = "gradient", leaf_bound: str = "plain"
+                          ) -> BranchResult:
     """A sound bound of max_δ R(δ) per initial state by branch and bound on the δ-box (module docstring).
 
     Args:
@@ -168,6 +317,9 @@ def branch_and_bound_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int
             run can be reproduced exactly.
         branching: ``"gradient"``: split the coordinate of largest r_{t,i}·|∂R/∂δ_{t,i}| at the leaf's centre
             (first-order influence); ``"coefficient"``: of largest |A_{t,i}|·r_{t,i} in the leaf's CROWN pass.
+        leaf_bound: how a leaf is bounded (:data:`LEAF_BOUNDS`): ``"plain"``, :func:`box_bounds` on the perturbed
+            loop; ``"difference"``, :func:`difference_rise` on the loop's difference graph around the leaf's
+            centre.
 
     Returns:
         A :class:`BranchResult`; ``rise`` is sound (≥ max R(δ) over the box) for every budget.
@@ -178,6 +330,8 @@ def branch_and_bound_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int
         raise ValueError(f"batch must be >= 2 (two children per split), got {batch}")
     if branching not in BRANCHINGS:
         raise ValueError(f"branching must be one of {', '.join(BRANCHINGS)}, got {branching!r}")
+    if leaf_bound not in LEAF_BOUNDS:
+        raise ValueError(f"leaf_bound must be one of {', '.join(LEAF_BOUNDS)}, got {leaf_bound!r}")
     if max_rounds is not None and int(max_rounds) < 0:
         raise ValueError(f"max_rounds must be >= 0 or None, got {max_rounds}")
     if split_steps is not None and not 1 <= int(split_steps) <= int(horizon):
@@ -189,7 +343,8 @@ def branch_and_bound_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int
     with torch.no_grad():
         c0 = torch.zeros(B, T, n, dtype=torch.float64)
         r0 = torch.full((B, T, n), float(eps), dtype=torch.float64)
-        bound, score, iv = box_bounds(loop, s0, eps, T, c0, r0, None, stop_at_cap)
+        leaf = functools.partial(LEAF_BOUNDS[leaf_bound], loop, eps=eps, horizon=T, stop_at_cap=stop_at_cap)
+        bound, score, iv = leaf(s0, centers=c0, radii=r0, parent=None)
         root = bound.clone()
         # the leaves of every state, as flat tensors: owner state, box, bound, score, intervals
         owner = torch.arange(B)
@@ -204,7 +359,7 @@ def branch_and_bound_rise(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int
             kids_c, kids_r = _split(centers[worst], radii[worst], sc, split_steps)
             pick = worst.repeat_interleave(2)
             parent = ({j: v[pick] for j, v in iv[0].items()}, {j: v[pick] for j, v in iv[1].items()})
-            kb, ks, kiv = box_bounds(loop, s0[owner[pick]], eps, T, kids_c, kids_r, parent, stop_at_cap)
+            kb, ks, kiv = leaf(s0[owner[pick]], centers=kids_c, radii=kids_r, parent=parent)
             kb = torch.minimum(kb, bound[pick])  # a parent's bound holds on its children's boxes
             keep = torch.ones(owner.numel(), dtype=torch.bool)
             keep[worst] = False
