@@ -11,6 +11,8 @@ For one env, horizon T and budgets ε, on the shipped models and the initial sta
   above, the loss is in the intermediate intervals, not in the relaxation of the objective;
 * per step t: the median over coordinates of the width of CROWN's interval of s_t divided by the sampled
   range's (≥ 1 up to sampling: at t = 1, where the interval is nearly exact, it shows the sampling deficit);
+* ``--difference``: the same per-step ratio for the loop's difference graph (the interval of s_t − s_t^nom,
+  :mod:`certify.propagation.difference`), whose intervals the ``--difference`` certificate uses;
 * ``--alpha-rows K``: optimised slopes (α-CROWN, per row) on the K widest coordinates of s_T, each bounded
   as its own objective: what optimising the intermediate intervals' slopes would pay, and what one row costs.
 
@@ -29,6 +31,7 @@ from certify.app import store
 from certify.bridge import initial_states
 from certify.closed_loop import ClosedLoop
 from certify.propagation.crown import Bounds, crown_bounds, ibp_bounds, upper_bound
+from certify.propagation.difference import difference_graph
 from certify.propagation.graph import Graph
 from certify.propagation.loop import unrolled_graph
 from certify.sequence_attack import sequence_attack
@@ -57,6 +60,7 @@ def main() -> None:
     ap.add_argument("--alpha-rows", type=int, default=0)
     ap.add_argument("--alpha-steps", type=int, default=30)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--difference", action="store_true", help="also the difference graph's per-step widths")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     models = {r: store.load_role(args.env, r) for r in ("expert", "dynamics", "constraint")}
@@ -68,7 +72,8 @@ def main() -> None:
     print(f"{args.env}, T = {T}, {args.states} states; max over states")
     print("| ε | found | crown | sampled-intervals (not a bound) | crown / found | sampled / found |")
     print("|---|---|---|---|---|---|")
-    widths = {}
+    widths: dict[float, list[float]] = {}
+    diff_widths: dict[float, list[float]] = {}
     for eps in (float(e) for e in args.eps.split(",")):
         graph, objective, states = unrolled_graph(loop, s0, eps, T)
         attack = sequence_attack(loop, s0, eps, T)
@@ -89,6 +94,8 @@ def main() -> None:
         print(f"| {eps:g} | {f:.4g} | {c:.4g} | {r:.4g} | {c / f:.3g} | {r / f:.3g} |")
         widths[eps] = [float(((crown_b.upper[s] - crown_b.lower[s])
                               / (sampled.upper[s] - sampled.lower[s]).clamp(min=1e-12)).median()) for s in states]
+        if args.difference:
+            diff_widths[eps] = _difference_widths(graph, states, sampled)
         if args.alpha_rows:
             last = states[-1]
             w = (crown_b.upper[last] - crown_b.lower[last]).mean(0)
@@ -108,6 +115,24 @@ def main() -> None:
     print("\nmedian width of CROWN's interval of s_t ÷ the sampled range's, t = 1 … T:")
     for eps, ws in widths.items():
         print(f"  ε = {eps:g}: " + " ".join(f"{w:.2g}" for w in ws))
+    if args.difference:
+        print("\nthe same for the difference graph's interval of s_t − s_t^nom:")
+        for eps, ws in diff_widths.items():
+            print(f"  ε = {eps:g}: " + " ".join(f"{w:.2g}" for w in ws))
+
+
+def _difference_widths(graph: Graph, states: list[int], sampled: Bounds) -> list[float]:
+    """Per step, the median over coordinates of the width of the difference graph's interval of s_t − s_t^nom
+    divided by the sampled range of s_t (the same range, shifted by the nominal)."""
+    moving = [j for j, node in enumerate(graph.nodes) if node.kind == "input" and j > 0]
+    diff, same, delta = difference_graph(graph, moving)
+    ibp = ibp_bounds(diff)
+    bounds = Bounds(dict(ibp.lower), dict(ibp.upper))
+    bounds.refined.update(same)                              # a point reference is exact
+    with torch.no_grad():
+        bounds = crown_bounds(diff, cuts=tuple(delta[s] for s in states), bounds=bounds)
+    return [float(((bounds.upper[delta[s]] - bounds.lower[delta[s]])
+                   / (sampled.upper[s] - sampled.lower[s]).clamp(min=1e-12)).median()) for s in states]
 
 
 if __name__ == "__main__":

@@ -33,7 +33,7 @@ from torch import Tensor
 from certify.closed_loop import ClosedLoop
 from certify.parallel import Executor, check_device, chunk_slices
 from certify.propagation.branch import BranchResult, branch_and_bound_rise, difference_rise
-from certify.propagation.crown import Bounds, ibp_bounds, reaches_cap, stepwise_passes, upper_bound
+from certify.propagation.crown import Bounds, CapStop, ibp_bounds, reaches_cap, stepwise_passes, upper_bound
 from certify.propagation.loop import least_split, unrolled_graph
 from certify.sequence_attack import SequenceAttackResult, random_starts, sequence_attack
 
@@ -261,14 +261,13 @@ def _propagation_batch(loop: ClosedLoop, eps: float, horizon: int, disturbance: 
         cap = loop.cost_sup() - nominal                       # per step
         best = cap.sum(1).clone()                             # P_0
         ibp = ibp_bounds(graph)
-        bounds, at_cap, k = Bounds(dict(ibp.lower), dict(ibp.upper)), 0, 0
+        bounds, k, stop = Bounds(dict(ibp.lower), dict(ibp.upper)), 0, CapStop(config.stop_at_cap, T)
         for step in stepwise_passes(graph, [[c] for c in costs], bounds, cuts=tuple(states)):
             k, bounds = step.k, step.bounds
             ub = torch.minimum(step.upper, sum(bounds.upper[c][:, 0] for c in costs[:k]))  # ≤ the intervals' sum
             p_k = ub - nominal[:, :k].sum(1) + cap[:, k:].sum(1)
             best = torch.minimum(best, torch.where(torch.isfinite(p_k), p_k, torch.full_like(p_k, math.inf)))
-            at_cap = at_cap + 1 if reaches_cap(graph, bounds, costs[k - 1], nominal[:, k - 1], cap[:, k - 1]) else 0
-            if config.stop_at_cap and at_cap >= config.stop_at_cap and k < T:
+            if stop(k, reaches_cap(graph, bounds, costs[k - 1], nominal[:, k - 1], cap[:, k - 1])):
                 break
     crown = best.clone()
     if config.alpha_steps > 0 and k == T:

@@ -41,7 +41,7 @@ from attacks.base import check_eps
 from certify.certificate import CertificateConfig, TorchThreads, check_target, found_rise
 from certify.closed_loop import ClosedLoop
 from certify.propagation.branch import difference_rise
-from certify.propagation.crown import Bounds, ibp_bounds, node_interval, reaches_cap, stepwise_passes
+from certify.propagation.crown import Bounds, CapStop, ibp_bounds, node_interval, reaches_cap, stepwise_passes
 from certify.propagation.loop import least_split, unrolled_graph
 from envs.initial_set import InitialSet
 
@@ -93,14 +93,14 @@ def set_propagation_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, h
         bounds = Bounds(dict(ibp.lower), dict(ibp.upper))
         partial: list[Tensor] = []                            # CROWN(Σ_{t≤k} …) for k = 1, 2, …
         influence = torch.zeros_like(lo)
-        at_cap = 0
+        stop = CapStop(config.stop_at_cap, T)
         for step in stepwise_passes(graph, [terms[2 * t:2 * t + 2] for t in range(T)], bounds):
             bounds, ub, last = step.bounds, step.upper, terms[2 * step.k - 1]
             partial.append(torch.where(torch.isfinite(ub), ub, torch.full_like(ub, math.inf)))
             influence = step.per_input[0][:, 0].abs() * radius     # node 0 is s_0
             nom_lo = node_interval(graph, bounds, graph.nodes[last].parents[0])[0]
-            at_cap = at_cap + 1 if reaches_cap(graph, bounds, terms[2 * step.k - 2], nom_lo, sup - nom_lo) else 0
-            if config.stop_at_cap and at_cap >= config.stop_at_cap and step.k < T or bool((partial[-1] > give_up_above).all()):
+            if stop(step.k, reaches_cap(graph, bounds, terms[2 * step.k - 2], nom_lo, sup - nom_lo)) \
+                    or bool((partial[-1] > give_up_above).all()):
                 break
         nominal_lo = torch.stack([node_interval(graph, bounds, graph.nodes[terms[2 * t + 1]].parents[0])[0]
                                   for t in range(T)], 1)        # (K, T), as refined as the loop got

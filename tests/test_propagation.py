@@ -256,3 +256,17 @@ def test_backward_with_extra_terms_bounds_their_sum_in_one_pass() -> None:
     assert bool((together <= apart + 1e-12).all())
     with pytest.raises(ValueError, match="before the start node"):
         backward(g, costs[0], ones, b, extra={costs[1]: ones})
+
+
+def test_the_cap_stop_waits_for_its_patience_in_a_row_and_never_stops_at_the_last_step() -> None:
+    """CapStop (the ``stop_at_cap`` rule of every P_k loop): a run of ``patience`` steps at the cap stops, a step
+    off the cap resets the run, step T never stops (nothing is left to save) and patience 0 never stops."""
+    from certify.propagation.crown import CapStop
+    stop = CapStop(2, 5)
+    assert [stop(k, at) for k, at in [(1, True), (2, False), (3, True), (4, True)]] == [False, False, False, True]
+    stop = CapStop(2, 3)
+    assert [stop(k, True) for k in (1, 2, 3)] == [False, True, False]
+    stop = CapStop(1, 3)
+    assert [stop(k, at) for k, at in [(1, False), (2, False), (3, True)]] == [False, False, False]
+    stop = CapStop(0, 3)
+    assert not any(stop(k, True) for k in (1, 2, 3))

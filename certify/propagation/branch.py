@@ -36,7 +36,7 @@ import torch
 from torch import Tensor
 
 from certify.closed_loop import ClosedLoop
-from certify.propagation.crown import Bounds, ibp_bounds, node_interval, reaches_cap, stepwise_passes
+from certify.propagation.crown import Bounds, CapStop, ibp_bounds, node_interval, reaches_cap, stepwise_passes
 from certify.propagation.difference import difference_graph
 from certify.propagation.loop import least_split, unrolled_graph
 
@@ -113,7 +113,7 @@ def box_bounds(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, centers: 
     N, n = s0.shape
     best = cap.sum(1).clone()
     score = torch.zeros(N, T, n, dtype=torch.float64)
-    at_cap = 0
+    stop = CapStop(stop_at_cap, T)
     for step in stepwise_passes(graph, [[c] for c in costs], _inherit(ibp_bounds(graph), parent), cuts=tuple(states)):
         k, bounds = step.k, step.bounds
         this = torch.zeros(N, T, n, dtype=torch.float64)
@@ -126,8 +126,7 @@ def box_bounds(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, centers: 
         better = p_k < best
         best = torch.where(better, p_k, best)
         score = torch.where(better[:, None, None], this, score)
-        at_cap = at_cap + 1 if reaches_cap(graph, bounds, costs[k - 1], nominal[:, k - 1], cap[:, k - 1]) else 0
-        if stop_at_cap and at_cap >= stop_at_cap and k < T:
+        if stop(k, reaches_cap(graph, bounds, costs[k - 1], nominal[:, k - 1], cap[:, k - 1])):
             break
     return best, score, (bounds.lower, bounds.upper)
 
@@ -219,7 +218,7 @@ def difference_rise(loop: ClosedLoop, center: Tensor, radius: Tensor | float, ep
     partial: list[Tensor] = []
     scores: list[Tensor] = []
     influence = torch.zeros_like(r0)
-    at_cap = 0
+    stop = CapStop(stop_at_cap, T)
     for step in stepwise_passes(graph, [[delta[c]] for c in psi], bounds):
         k, bounds = step.k, step.bounds
         ub = torch.minimum(step.upper, sum(node_interval(graph, bounds, delta[c])[1] for c in psi[:k]))
@@ -231,9 +230,8 @@ def difference_rise(loop: ClosedLoop, center: Tensor, radius: Tensor | float, ep
                                    else torch.zeros(B, n, dtype=torch.float64, device=center.device)
                                    for m in moves], 1))
         ref_lo = node_interval(graph, bounds, same[psi[k - 1]])[0]
-        at_cap = at_cap + 1 if reaches_cap(graph, bounds, delta[psi[k - 1]], torch.zeros_like(ref_lo),
-                                           sup - ref_lo) else 0
-        if stop_at_cap and at_cap >= stop_at_cap and k < T or bool((partial[-1] > give_up_above).all()):
+        if stop(k, reaches_cap(graph, bounds, delta[psi[k - 1]], torch.zeros_like(ref_lo), sup - ref_lo)) \
+                or bool((partial[-1] > give_up_above).all()):
             break
     reference_lo = torch.stack([node_interval(graph, bounds, same[c])[0] for c in psi], 1)   # (B, T)
     best, cap = least_split(partial, sup - (reference_lo - offset))   # the nominal: the reference less its move

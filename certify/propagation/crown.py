@@ -393,3 +393,17 @@ def reaches_cap(graph: Graph, bounds: Bounds, node: int, floor: Tensor, cap: Ten
     ``floor + cap``) for every batch element: the step-by-step refinement's sign that later steps cannot be
     bounded below their cap (``stop_at_cap``)."""
     return bool((node_interval(graph, bounds, node)[1] >= floor + 0.99 * cap).all())
+
+
+class CapStop:
+    """When the step-by-step refinement stops (``stop_at_cap``): after ``patience`` consecutive steps k < T whose ψ
+    interval reaches its cap (:func:`reaches_cap`; the intervals only widen later, so later steps cannot be bounded
+    below their cap in practice).  0: never.  The one home of that rule for every P_k loop."""
+
+    def __init__(self, patience: int, horizon: int) -> None:
+        self.patience, self.horizon, self.run = int(patience), int(horizon), 0
+
+    def __call__(self, k: int, at_cap: bool) -> bool:
+        """Record step k (``at_cap``: whether its interval reached the cap); whether to stop after it."""
+        self.run = self.run + 1 if at_cap else 0
+        return bool(self.patience) and self.run >= self.patience and k < self.horizon
