@@ -102,7 +102,7 @@ def budgets_section(loop: ClosedLoop, s0: torch.Tensor, T: int, split_budgets: l
     print("| leaf bound | split budget | ε* | ε*/ε_found | time s |")
     print("|---|---|---|---|---|")
     for leaf in args.leaf_bounds:
-        for budget in [0.0, *split_budgets]:
+        for budget in sorted({0.0, *split_budgets}):
             t0 = time.perf_counter()
             config = dataclasses.replace(base, split_budget=budget, difference=leaf == "difference")
             star = eps_star(loop, s0, target, T, config)["eps_star"]
@@ -125,7 +125,7 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=400)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--budget-target", default="", help="split budgets for ε*(C) at T = 20, C = 10 %% of the cap "
-                    "(comma-separated; empty: skip)")
+                    "(comma-separated, beside 0, the unsplit bound; 0 alone: only that; empty: skip)")
     ap.add_argument("--rel-tol", type=float, default=0.25, help="the bisections' relative precision")
     ap.add_argument("--skip-table", action="store_true", help="only the ε* section")
     args = ap.parse_args()

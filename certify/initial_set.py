@@ -42,10 +42,12 @@ from certify.certificate import CertificateConfig, TorchThreads, check_target, f
 from certify.closed_loop import ClosedLoop
 from certify.propagation.branch import difference_rise
 from certify.propagation.crown import Bounds, CapStop, ibp_bounds, node_interval, reaches_cap, stepwise_passes
+from certify.propagation.difference import difference_graph
+from certify.propagation.graph import Graph
 from certify.propagation.loop import least_split, unrolled_graph
 from envs.initial_set import InitialSet
 
-__all__ = ["SetBound", "set_propagation_rise", "set_difference_rise", "SET_BOUNDS", "SetBox", "InitialSetCertificate", "certify_initial_set"]
+__all__ = ["SetBound", "set_propagation_rise", "set_difference_rise", "set_centered_rise", "set_difference_or_centered_rise", "SET_BOUNDS", "SetBox", "InitialSetCertificate", "certify_initial_set"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,6 +127,90 @@ def set_difference_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, ho
     return SetBound(res.rise, res.cap, res.influence + 1e-12 * radius)
 
 
+def set_centered_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, horizon: int,
+                      config: CertificateConfig = CertificateConfig(), give_up_above: float = math.inf) -> SetBound:
+    """A sound bound of max_{s_0 ∈ [lo, hi], δ_t ∈ B∞(ε)} R(s_0, δ) per box, on the difference graph of both runs
+    around the box's center.
+
+    The perturbed and the clean loop from the same s_0 (``unrolled_graph(..., nominal=True)``) go into one
+    difference graph (:mod:`certify.propagation.difference`) whose reference is that graph at the box's center
+    s̄_0 with δ = 0 (a point, so exact), and where s_0 moves in its box as well as the δ_t in theirs.  The two
+    reference runs are the same run, so
+
+        R(s_0, δ) = Σ_t [ψ(x_t) − ψ(x̄_t)] − [ψ(x_t^nom) − ψ(x̄_t^nom)] + Σ_t [ψ(x̄_t) − ψ(x̄_t^nom)],
+
+    the last sum 0 up to rounding (added as computed), the others the Δ nodes of both runs, bounded in one
+    backward pass, where their shared move Δs_0 cancels to first order.  Every relaxation is around an exact
+    point, so its gap grows with the square of the *move* (the box's radius and ε), not with the clean loop's
+    intervals over the box.  P_k and the cap are as for :func:`set_propagation_rise`, with min ψ(x_t^nom) ≥
+    ψ(x̄_t^nom) + min Δψ_t^nom.
+
+    Arguments and ``give_up_above`` as for :func:`set_propagation_rise`.
+    """
+    lo, hi = _corners(lo, hi)
+    T = int(horizon)
+    sup = loop.cost_sup()
+    with TorchThreads(config.threads), torch.no_grad():
+        radius = 0.5 * (hi - lo)
+        plain, objective, _ = unrolled_graph(loop, 0.5 * (lo + hi), check_eps(eps), T, s0_radius=radius,
+                                             nominal=True)
+        terms = list(plain.nodes[objective].parents)         # ψ(x_1), −ψ(x_1^nom), ψ(x_2), …
+        nominal = [plain.nodes[terms[2 * t + 1]].parents[0] for t in range(T)]   # the ψ(x_t^nom) nodes
+        graph, same, delta = difference_graph(plain, [j for j, nd in enumerate(plain.nodes) if nd.kind == "input"])
+        ibp = ibp_bounds(graph)
+        bounds = Bounds(dict(ibp.lower), dict(ibp.upper))
+        bounds.refined.update(same)                           # the reference is a point: its IBP is exact
+        reference = torch.stack([bounds.lower[same[terms[2 * t]]][:, 0] + bounds.lower[same[terms[2 * t + 1]]][:, 0]
+                                 for t in range(T)], 1)      # ψ(x̄_t) − ψ(x̄_t^nom) (K, T): 0 up to rounding
+        partial: list[Tensor] = []
+        influence = torch.zeros_like(lo)
+        stop = CapStop(config.stop_at_cap, T)
+        for step in stepwise_passes(graph, [[delta[terms[2 * t]], delta[terms[2 * t + 1]]] for t in range(T)], bounds):
+            bounds, k = step.bounds, step.k
+            ub = torch.minimum(step.upper, sum(node_interval(graph, bounds, delta[c])[1] for c in terms[:2 * k]))
+            ub = ub + reference[:, :k].sum(1)
+            partial.append(torch.where(torch.isfinite(ub), ub, torch.full_like(ub, math.inf)))
+            influence = step.per_input[delta[0]][:, 0].abs() * radius     # node 0 is s_0
+            psi_ref = node_interval(graph, bounds, same[terms[2 * k - 2]])[0]
+            nom_lo = _nominal_lo(graph, bounds, same, delta, nominal[k - 1])
+            if stop(k, reaches_cap(graph, bounds, delta[terms[2 * k - 2]], nom_lo - psi_ref, sup - nom_lo)) \
+                    or bool((partial[-1] > give_up_above).all()):
+                break
+        nominal_lo = torch.stack([_nominal_lo(graph, bounds, same, delta, c) for c in nominal], 1)   # (K, T)
+        best, cap = least_split(partial, sup - nominal_lo)
+    return SetBound(best, cap, influence + 1e-12 * radius)
+
+
+def set_difference_or_centered_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, horizon: int,
+                                    config: CertificateConfig = CertificateConfig(),
+                                    give_up_above: float = math.inf) -> SetBound:
+    """The smaller of :func:`set_difference_rise` and :func:`set_centered_rise` per box (both sound), the second
+    computed only for the boxes where the first is above ``give_up_above`` (a search's C: a box certified by the
+    first needs no second).  The difference graph is the tighter on boxes where the clean loop's intervals stay
+    narrow (its gaps grow with the box times ε); the centered one where they do not (it never bounds the clean
+    loop over the box), measured in ``docs/certificates.md``, "Whole initial sets".
+
+    Arguments as for :func:`set_propagation_rise`; ``influence`` is that of the bound kept.
+    """
+    first = set_difference_rise(loop, lo, hi, eps, horizon, config, give_up_above)
+    again = (first.rise > give_up_above).nonzero()[:, 0]
+    if again.numel() == 0:
+        return first
+    lo, hi = _corners(lo, hi)
+    second = set_centered_rise(loop, lo[again], hi[again], eps, horizon, config, give_up_above)
+    rise, cap, influence = first.rise.clone(), first.cap.clone(), first.influence.clone()
+    better = second.rise < rise[again]
+    rise[again] = torch.minimum(rise[again], second.rise)
+    cap[again] = torch.minimum(cap[again], second.cap)
+    influence[again] = torch.where(better[:, None], second.influence, influence[again])
+    return SetBound(rise, cap, influence)
+
+
+def _nominal_lo(graph: Graph, bounds: Bounds, same: list[int], delta: list[int], node: int) -> Tensor:
+    """min ψ(x_t^nom) over the box: the reference's value plus the least move of the node."""
+    return node_interval(graph, bounds, same[node])[0] + node_interval(graph, bounds, delta[node])[0]
+
+
 def _corners(lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
     lo, hi = torch.as_tensor(lo, dtype=torch.float64), torch.as_tensor(hi, dtype=torch.float64)
     if lo.shape != hi.shape or lo.ndim != 2 or bool((hi < lo).any()):
@@ -133,7 +219,9 @@ def _corners(lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
 
 
 #: The bounds of a box of initial states, by name (the first is the search's default).
-SET_BOUNDS: dict[str, Callable[..., SetBound]] = {"difference": set_difference_rise, "joint": set_propagation_rise}
+SET_BOUNDS: dict[str, Callable[..., SetBound]] = {"difference": set_difference_rise, "joint": set_propagation_rise,
+                                                  "centered": set_centered_rise,
+                                                  "difference+centered": set_difference_or_centered_rise}
 
 
 @dataclasses.dataclass(frozen=True)

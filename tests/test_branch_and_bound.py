@@ -138,6 +138,10 @@ def test_the_cli_passes_split_budget_to_the_configuration(command: str, monkeypa
     result = CliRunner().invoke(cli_module.cli, [command, "--env", "ball_circle", *extra, "--split-budget", "7.5"])
     assert result.exit_code == 0, result.output
     assert [c.split_budget for c in seen] == [7.5]
+    result = CliRunner().invoke(cli_module.cli, [command, "--env", "ball_circle", *extra, "--split-budget", "7.5",
+                                                 "--difference"])
+    assert result.exit_code == 0, result.output
+    assert [(c.split_budget, c.difference) for c in seen[1:]] == [(7.5, True)]
     result = CliRunner().invoke(cli_module.cli, [command, "--env", "ball_circle", *extra, "--split-budget", "-1"])
     assert result.exit_code == 2 and "split-budget" in result.output
 

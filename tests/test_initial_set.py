@@ -25,7 +25,8 @@ from certify.app.cli import cli
 from certify.bridge import initial_states
 from certify.certificate import CertificateConfig, found_rise, propagation_rise
 from certify.closed_loop import ClosedLoop
-from certify.initial_set import SET_BOUNDS, certify_initial_set, set_difference_rise, set_propagation_rise
+from certify.initial_set import (SET_BOUNDS, certify_initial_set, set_centered_rise, set_difference_rise,
+                                 set_propagation_rise)
 from envs.initial_set import BallStartSet, disk_rectangle_area, initial_set_of
 
 CONFIG = CertificateConfig(threads=1)
@@ -104,6 +105,28 @@ def test_the_set_bound_at_a_point_is_the_per_state_bound(env: str) -> None:
     diff = set_difference_rise(loop, s0, s0, 1e-3, 4, CONFIG)
     assert bool((diff.rise <= point * (1 + 1e-9) + 1e-12).all())
     assert bool((diff.rise >= found_rise(loop, s0, 1e-3, 4, CONFIG) - 1e-12).all())
+    centered = set_centered_rise(loop, s0, s0, 1e-3, 4, CONFIG)   # s_0 does not move: the same planes, and a
+    assert torch.allclose(centered.rise, diff.rise, rtol=1e-8, atol=1e-12)   # clean chain that never moves
+
+
+@pytest.mark.parametrize("method", sorted(SET_BOUNDS))
+@settings(max_examples=4, deadline=None)
+@given(u=st.tuples(st.floats(0, 1), st.floats(0, 1)), width=st.floats(0.0, 0.2), seed=st.integers(0, 2**31 - 1))
+def test_every_set_bound_holds_for_sampled_starts_of_its_box(method: str, u: tuple[float, float], width: float,
+                                                             seed: int) -> None:
+    """Each set bound of a box of Ball-Circle's annulus is above the rise of sampled observations of the box's
+    observation box (uniform, and corners of the moving coordinates) under sampled perturbation sequences."""
+    loop = _loop("ball_circle")
+    start = initial_set_of(envs.make("ball_circle"))
+    xy = start.project(start.lo + np.asarray(u)[None] * (start.hi - start.lo))
+    lo, hi = (torch.as_tensor(x) for x in start.observation_box(xy - width / 2, xy + width / 2))
+    bound = SET_BOUNDS[method](loop, lo, hi, 1e-3, 3, CONFIG)
+    g = torch.Generator().manual_seed(seed)
+    a = torch.rand(64, lo.shape[1], generator=g, dtype=torch.float64)
+    a[:32] = a[:32].round()
+    s0 = lo + a * (hi - lo)
+    d = 1e-3 * (torch.rand(64, 3, lo.shape[1], generator=g, dtype=torch.float64) * 2 - 1).sign()
+    assert float(loop.rise(s0, d).max()) <= float(bound.rise[0]) + 1e-9
 
 
 @pytest.mark.parametrize("method", sorted(SET_BOUNDS))
