@@ -8,8 +8,12 @@ of one box.  On an env that offers an initial set (the Ball envs) the box is the
 envs, whose reset draws 8 joint angles) it is the resets' observed range, which is inside the support, so a
 vacuous bound there says the support's certificate needs at least that many splits.
 
-Run: ``python bench/initial_set.py --env ant_velocity --shrink 1,0.5,0.2,0.1``
-(the numbers in ``docs/certificates.md``, "Whole initial sets").
+With ``--boxes "x,y,w;…"`` (an env with an initial set), the boxes are instead the squares of side w around the
+start positions (x, y), each bound on the observation box of its starts.
+
+Run: ``python bench/initial_set.py --env ant_velocity --shrink 1,0.5,0.2,0.1``, or ``python bench/initial_set.py
+--env ball_circle --boxes "3,0,0.1;2.2,2.2,0.3;0,-3,0.1;0,-3,0.03;-1.06,1.74,0.01"`` (the numbers in
+``docs/certificates.md``, "Whole initial sets").
 """
 
 from __future__ import annotations
@@ -37,6 +41,8 @@ def main() -> None:
     ap.add_argument("--shrink", default="1,0.5,0.2,0.1")
     ap.add_argument("--resets", type=int, default=200)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--boxes", default="", help="squares of the start parameter, 'x,y,w;…' (an env with an "
+                    "initial set): each bounded instead of the shrunk boxes")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     config = CertificateConfig(threads=args.threads)
@@ -51,10 +57,19 @@ def main() -> None:
           f"box: {'the initial set' if start is not None else f'the range of {args.resets} resets'}, "
           f"{int((hi > lo).sum())} coordinates wide")
     names = list(SET_BOUNDS)
-    print("| shrink | " + " | ".join(f"{m}: bound | cap | ≤ C | s per box" for m in names) + " |")
+    if args.boxes and start is None:
+        ap.error(f"{args.env} offers no initial set, so --boxes has nothing to place; use --shrink")
+    boxes = []
+    for f in (float(x) for x in args.shrink.split(",")) if not args.boxes else ():
+        boxes.append((f"{f:g}", mid - f * (mid - lo), mid + f * (hi - mid)))
+    for spec in args.boxes.split(";") if args.boxes else ():
+        x, y, w = (float(v) for v in spec.split(","))
+        o_lo, o_hi = start.observation_box(np.array([[x - w / 2, y - w / 2]]), np.array([[x + w / 2, y + w / 2]]))
+        boxes.append((f"({x:g}, {y:g}) ± {w / 2:g}", o_lo[0], o_hi[0]))
+    print(f"| {'shrink' if not args.boxes else 'start square'} | "
+          + " | ".join(f"{m}: bound | cap | ≤ C | s per box" for m in names) + " |")
     print("|---|" + "---|---|---|---|" * len(names))
-    for f in (float(x) for x in args.shrink.split(",")):
-        b_lo, b_hi = mid - f * (mid - lo), mid + f * (hi - mid)
+    for label, b_lo, b_hi in boxes:
         cells = []
         for m in names:
             t0 = time.perf_counter()
@@ -62,7 +77,7 @@ def main() -> None:
                               args.horizon, config)
             cells.append(f"{float(b.rise):.4g} | {float(b.cap):.4g} | {'yes' if float(b.rise) <= target else 'no'} "
                          f"| {time.perf_counter() - t0:.2f}")
-        print(f"| {f:g} | " + " | ".join(cells) + " |")
+        print(f"| {label} | " + " | ".join(cells) + " |", flush=True)
 
 if __name__ == "__main__":
     main()

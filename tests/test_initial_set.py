@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from torch import nn
 from click.testing import CliRunner
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -27,7 +28,9 @@ from certify.certificate import CertificateConfig, found_rise, propagation_rise
 from certify.closed_loop import ClosedLoop
 from certify.initial_set import (SET_BOUNDS, certify_initial_set, set_centered_rise, set_difference_rise,
                                  set_propagation_rise)
+from certify.sequence_attack import sequence_attack
 from envs.initial_set import BallStartSet, disk_rectangle_area, initial_set_of
+from tests.test_propagation import _tiny_loop
 
 CONFIG = CertificateConfig(threads=1)
 
@@ -107,6 +110,30 @@ def test_the_set_bound_at_a_point_is_the_per_state_bound(env: str) -> None:
     assert bool((diff.rise >= found_rise(loop, s0, 1e-3, 4, CONFIG) - 1e-12).all())
     centered = set_centered_rise(loop, s0, s0, 1e-3, 4, CONFIG)   # s_0 does not move: the same planes, and a
     assert torch.allclose(centered.rise, diff.rise, rtol=1e-8, atol=1e-12)   # clean chain that never moves
+
+
+@pytest.mark.parametrize("method", sorted(SET_BOUNDS))
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 2**16), radius=st.floats(0.0, 0.5), eps=st.floats(0.01, 0.3), horizon=st.integers(1, 3),
+       psi_input=st.sampled_from(["state", "state_action", "transition"]))
+def test_every_set_bound_holds_on_small_random_loops(method: str, seed: int, radius: float, eps: float, horizon: int,
+                                                     psi_input: str) -> None:
+    """On small random loops (where the bounds are near what sampling reaches, so a wrong plane shows), each set
+    bound is above the rise of sampled starts of its box (corners and uniform) under sampled δ (corners and
+    uniform), and above the sequence attack's rise from the box's center."""
+    loop = _tiny_loop(seed, 3, 1, nn.Tanh, psi_input)
+    g = torch.Generator().manual_seed(seed)
+    mid = torch.randn(2, 3, dtype=torch.float64, generator=g)
+    lo, hi = mid - radius, mid + radius
+    bound = SET_BOUNDS[method](loop, lo, hi, eps, horizon, CONFIG).rise
+    a = torch.rand(256, 2, 3, generator=g, dtype=torch.float64)
+    a[:128] = a[:128].round()
+    d = eps * (torch.rand(256, 2, horizon, 3, generator=g, dtype=torch.float64) * 2 - 1)
+    d[::2] = d[::2].sign() * eps
+    for i in range(256):
+        assert bool((loop.rise(lo + a[i] * (hi - lo), d[i]) <= bound + 1e-9).all()), (i, bound)
+    found = sequence_attack(loop, mid, eps, horizon, iterations=20, restarts=4, seed=seed).rise
+    assert bool((found <= bound + 1e-9).all()), (found, bound)
 
 
 @pytest.mark.parametrize("method", sorted(SET_BOUNDS))
