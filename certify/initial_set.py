@@ -3,7 +3,7 @@
 The per-state certificate (:func:`certify.certificate.propagation_rise`) bounds the rise
 R(s_0, δ) = Σ_{t=1..T} ψ(x_t) − ψ(x_t^nom) from given initial states.  Here s_0 ranges over the observation box
 of a region of the env's start parameter (:class:`envs.initial_set.InitialSet`), and one bound holds for all of
-them.  Two bounds of a box (:data:`SET_BOUNDS`), both by backward CROWN and both refined step by step as the
+them.  The bounds of a box (:data:`SET_BOUNDS`), all by backward CROWN and refined step by step as the
 per-state bound is, with the cap Σ_{t>k} (sup ψ − min_{s_0} ψ(x_t^nom)) for the steps after k (sound for every
 k, so the least is kept):
 
@@ -13,6 +13,11 @@ k, so the least is kept):
 * :func:`set_propagation_rise`: the perturbed and the clean loop unrolled from the same s_0 input
   (``unrolled_graph(..., nominal=True)``), so that what the two trajectories share through s_0 cancels in
   the bound's linear part; the relaxations' gaps grow with the square of the box's width.
+* :func:`set_centered_rise`: both of those runs in one difference graph around the box's center (δ = 0), s_0
+  moving in its box too, so every relaxation is around an exact point and the clean loop is never bounded over
+  the box; the gaps grow with the square of the move.
+* :func:`set_difference_or_centered_rise`: the smaller of the difference and the centered bound, the second only
+  for the boxes the first leaves above C.  No single bound is the tightest on every box.
 
 :func:`certify_initial_set` splits the start region (branch and bound on the start parameter, each box split in
 two along the parameter of largest influence on the bound, the boxes with the least parent bound first) until
@@ -20,7 +25,7 @@ every box is certified ≤ C or a time budget runs out.  Its certificate is the 
 initial state of the support lies in one), and ``box_share_certified`` the reset distribution's probability of
 the boxes certified ≤ C.  ``python bench/initial_set_search.py`` runs the search with each bound side by side.
 
-Both are about the learned loop (f̂, ψ), as the per-state certificates are; ``docs/certificates.md``,
+All are about the learned loop (f̂, ψ), as the per-state certificates are; ``docs/certificates.md``,
 "Whole initial sets".
 """
 
