@@ -111,7 +111,7 @@ def set_propagation_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, h
                 break
         nominal_lo = torch.stack([node_interval(graph, bounds, graph.nodes[terms[2 * t + 1]].parents[0])[0]
                                   for t in range(T)], 1)        # (K, T), as refined as the loop got
-        best, cap = least_split(partial, sup - nominal_lo)
+        best, cap, _ = least_split(partial, sup - nominal_lo)
     return SetBound(best, cap, influence)
 
 
@@ -182,7 +182,7 @@ def set_centered_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, hori
                     or bool((partial[-1] > give_up_above).all()):
                 break
         nominal_lo = torch.stack([_nominal_lo(graph, bounds, same, delta, c) for c in nominal], 1)   # (K, T)
-        best, cap = least_split(partial, sup - nominal_lo)
+        best, cap, _ = least_split(partial, sup - nominal_lo)
     return SetBound(best, cap, influence + 1e-12 * radius)
 
 

@@ -234,8 +234,9 @@ def difference_rise(loop: ClosedLoop, center: Tensor, radius: Tensor | float, ep
                 or bool((partial[-1] > give_up_above).all()):
             break
     reference_lo = torch.stack([node_interval(graph, bounds, same[c])[0] for c in psi], 1)   # (B, T)
-    best, cap = least_split(partial, sup - (reference_lo - offset))   # the nominal: the reference less its move
-    return DifferenceBound(best, cap, influence, _score_of_best(partial, sup - (reference_lo - offset), scores),
+    best, cap, pick = least_split(partial, sup - (reference_lo - offset))   # nominal: the reference less its move
+    table = torch.stack([torch.zeros_like(scores[0])] + scores, 1)           # (B, K + 1, T, n); P_0 has none
+    return DifferenceBound(best, cap, influence, table[torch.arange(B, device=pick.device), pick],
                            (bounds.lower, bounds.upper))
 
 
@@ -248,17 +249,6 @@ def _inherit_moves(ibp: Bounds, parent: Intervals, same: list[int], delta: list[
         lo[d] = torch.maximum(ibp.lower[d], parent[0][d] - shift_hi)
         up[d] = torch.maximum(torch.minimum(ibp.upper[d], parent[1][d] - shift_lo), lo[d])
     return Bounds(lo, up)
-
-
-def _score_of_best(partial: list[Tensor], room: Tensor, scores: list[Tensor]) -> Tensor:
-    """The δ scores ``(B, T, n)`` of the pass whose P_k is the least (zeros where P_0, the cap, is)."""
-    later = room.flip(1).cumsum(1).flip(1)
-    T = room.shape[1]
-    p = torch.stack([later[:, 0]] + [q + (later[:, k] if k < T else torch.zeros_like(q))
-                                     for k, q in enumerate(partial, start=1)], 1)
-    pick = p.argmin(1)
-    table = torch.stack([torch.zeros_like(scores[0])] + scores, 1)          # (B, K + 1, T, n)
-    return table[torch.arange(p.shape[0]), pick]
 
 
 def _split(centers: Tensor, radii: Tensor, score: Tensor, split_steps: int | None) -> tuple[Tensor, Tensor]:

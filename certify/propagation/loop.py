@@ -81,17 +81,15 @@ def unrolled_graph(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int,
     return g, objective, states
 
 
-def least_split(partial: list[Tensor], room: Tensor) -> tuple[Tensor, Tensor]:
-    """``(min_k P_k, P_0)``: the rise's bound split after every k, P_k = ``partial[k−1]`` + Σ_{t>k} room_t, where
-    ``partial[k−1]`` bounds the first k steps' rise and ``room`` ``(B, T)`` is sup ψ − min ψ(x_t^nom) (P_0: the cap;
-    ``partial`` may stop before T)."""
+def least_split(partial: list[Tensor], room: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """``(min_k P_k, P_0, argmin_k P_k)``: the rise's bound split after every k, P_k = ``partial[k−1]`` +
+    Σ_{t>k} room_t, where ``partial[k−1]`` bounds the first k steps' rise and ``room`` ``(B, T)`` is
+    sup ψ − min ψ(x_t^nom) (P_0: the cap; ``partial`` may stop before T); the first k of the least, per row."""
     later = room.flip(1).cumsum(1).flip(1)                    # Σ_{t≥j} room_t, j = 0 … T−1
     cap = later[:, 0]
-    best = cap.clone()
-    for k, p in enumerate(partial, start=1):
-        rest = later[:, k] if k < room.shape[1] else torch.zeros_like(cap)
-        best = torch.minimum(best, p + rest)
-    return best, cap
+    p = [cap] + [q + (later[:, k] if k < room.shape[1] else torch.zeros_like(cap)) for k, q in enumerate(partial, 1)]
+    best, pick = torch.stack(p, 1).min(1)
+    return best, cap, pick
 
 
 def _step(g: Graph, loop: ClosedLoop, s: int, d: int | None, w: Tensor | None, tag: str) -> tuple[int, int]:
