@@ -186,19 +186,28 @@ def set_centered_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, hori
     return SetBound(best, cap, influence + 1e-12 * radius)
 
 
+#: :func:`set_difference_or_centered_rise` tries the centered bound on a box whose difference bound is above C and at
+#: most this many times C (on Ball-Circle the centered bound certified a 1 cm square at 2.3 C and lost at 8 C).
+CENTERED_WITHIN = 3.0
+
+
 def set_difference_or_centered_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, horizon: int,
                                     config: CertificateConfig = CertificateConfig(),
                                     give_up_above: float = math.inf) -> SetBound:
     """The smaller of :func:`set_difference_rise` and :func:`set_centered_rise` per box (both sound), the second
-    computed only for the boxes where the first is above a finite ``give_up_above`` (a search's C: a box certified
-    by the first needs no second), and for every box without one.  The difference graph is the tighter on boxes where the clean loop's intervals stay
+    computed only where the first is above a finite ``give_up_above`` (a search's C: a box certified by the first
+    needs no second) and at most :data:`CENTERED_WITHIN` times it (a box far above C is split either way: there
+    the centered bound was measured no tighter), and for every box without ``give_up_above``.  The difference graph is the tighter on boxes where the clean loop's intervals stay
     narrow (its gaps grow with the box times ε); the centered one where they do not (it never bounds the clean
     loop over the box), measured in ``docs/certificates.md``, "Whole initial sets".
 
     Arguments as for :func:`set_propagation_rise`; ``influence`` is that of the bound kept.
     """
     first = set_difference_rise(loop, lo, hi, eps, horizon, config, give_up_above)
-    again = (first.rise > give_up_above if math.isfinite(give_up_above) else first.rise >= 0).nonzero()[:, 0]
+    if math.isfinite(give_up_above):
+        again = ((first.rise > give_up_above) & (first.rise <= CENTERED_WITHIN * give_up_above)).nonzero()[:, 0]
+    else:
+        again = torch.arange(first.rise.shape[0], device=first.rise.device)
     if again.numel() == 0:
         return first
     lo, hi = _corners(lo, hi)
