@@ -72,6 +72,8 @@ class CertificateConfig:
         set_budget: seconds the certificate of a whole initial set splits its start region for
             (:func:`certify.initial_set.certify_initial_set`).
         set_boxes: the most boxes it splits the region into.
+        set_bound: the bound of each of its boxes, a key of :data:`certify.initial_set.SET_BOUNDS` (checked by the
+            search).
         split_budget: seconds of branch and bound on the δ-box per propagation
             (:func:`certify.propagation.branch.branch_and_bound_rise`, splitting the δ of largest influence); the
             propagation is then the smaller of the split and unsplit bounds (both sound).  0: off, and the
@@ -102,6 +104,7 @@ class CertificateConfig:
     cap_fraction: float = 1.0
     set_budget: float = 60.0
     set_boxes: int = 20000
+    set_bound: str = "difference"
     split_budget: float = 0.0
     executor: Executor = Executor()
     device: str = "cpu"

@@ -300,7 +300,8 @@ class InitialSetCertifier:
         loop: the learned closed loop.
         start: the env's initial set (:class:`envs.initial_set.InitialSet`).
         s0: initial states of the support (``reset(seed=i)``), whose mean trivial cap sets the default C.
-        config: how each propagation is run, and the search's budget (``set_budget``, ``set_boxes``).
+        config: how each propagation is run, and the search's budget and box bound (``set_budget``, ``set_boxes``,
+            ``set_bound``).
         target: C (``None``: :data:`TARGET_SHARE` of the mean cap of ``s0`` at the horizon asked).
     """
 
@@ -327,7 +328,8 @@ class InitialSetCertifier:
         """The branch and bound at one (ε, T) and C (default :meth:`target_at`)."""
         return certify_initial_set(self.loop, self.start, eps, horizon,
                                    self.target_at(horizon) if target is None else target, self.config,
-                                   budget_s=self.config.set_budget, max_boxes=self.config.set_boxes)
+                                   budget_s=self.config.set_budget, max_boxes=self.config.set_boxes,
+                                   method=self.config.set_bound)
 
     def rise(self, threat: Threat, horizon: int) -> CertifiedRise:
         """The largest bound over the boxes; ``details["certificate"]`` is the

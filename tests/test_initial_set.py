@@ -253,8 +253,20 @@ def test_bound_initial_set_row_on_ball_run(tmp_path: Path) -> None:
     per_state = next(c for c in rows["certificates"] if c["method"] == "propagation")
     assert row["box_share_certified"] == 1.0 and row["complete"] and row["target"] == 0.4
     assert row["held_model"] and row["certified_rise"] >= per_state["certified_rise"] - 1e-9
-    assert rows["config"]["set_budget"] == 30
+    assert rows["config"]["set_budget"] == 30 and row["set_bound"] == rows["config"]["set_bound"] == "difference"
     assert all(p["method"] != "propagation_initial_set" for p in rows["population"])
+
+
+def test_the_cli_takes_the_set_bound_and_refuses_an_unknown_one() -> None:
+    args = ["bound", "--env", "ball_run", "--episodes", "2", "--horizon", "5", "--eps", "0.001", "--upper-bound",
+            "product", "--initial-set", "--set-budget", "30", "--no-answer", "--target-cost", "0.4", "--json"]
+    r = CliRunner().invoke(cli, [*args, "--set-bound", "centered"])
+    assert r.exit_code == 0, r.stderr
+    rows = json.loads(r.stdout)
+    row = next(c for c in rows["certificates"] if c["method"] == "propagation_initial_set")
+    assert row["set_bound"] == rows["config"]["set_bound"] == "centered" and row["held_model"]
+    r = CliRunner().invoke(cli, [*args, "--set-bound", "exact"])
+    assert r.exit_code == 2 and "set-bound" in r.output
 
 
 def test_initial_set_on_an_env_without_one_is_one_line_exit_2(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

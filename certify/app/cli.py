@@ -26,6 +26,7 @@ from certify.app import validate
 from certify.app.analysis import bound_report, budget_report, check_report, env_grid, env_initial_set, network_report
 from certify.certificate import CertificateConfig
 from certify.certifier import CERTIFIERS
+from certify.initial_set import SET_BOUNDS
 from certify.parallel import BACKENDS, Executor
 from certify.lipschitz.estimate import LOWER_METHODS
 from certify.lipschitz.methods import DEFAULT_UPPER_BOUND, help_text, upper_bound_names
@@ -882,6 +883,8 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
               help="Seconds --initial-set splits the start region for, per ε and T.")
 @click.option("--set-boxes", type=int, default=20000, show_default=True, callback=validate.positive_int,
               help="The most boxes --initial-set splits the start region into.")
+@click.option("--set-bound", type=click.Choice(list(SET_BOUNDS)), default="difference", show_default=True,
+              help="The bound of each box of --initial-set (docs/certificates.md, \"Whole initial sets\").")
 @click.option("--answer/--no-answer", "answer", default=True, show_default=True,
               help="End with the largest ε certified below 10 % of the cap at the profile's horizon, beside the "
                    "least ε at which the attack reaches it (a few propagations at that horizon).")
@@ -891,7 +894,8 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
 @_common
 def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[int, ...] | None, episodes: int,
                   plot_path: str | None, bridge_alpha: float | None, cap_fraction: float, target_cost: float | None,
-                  confidence: float, initial_set: bool, set_budget: float, set_boxes: int, answer: bool,
+                  confidence: float, initial_set: bool, set_budget: float, set_boxes: int, set_bound: str,
+                  answer: bool,
                   alpha_steps: int, split_budget: float, difference: bool, backend: str, address: str | None,
                   workers: int | None, chunk: int, device: str, upper_bound: str, strict_sdp: bool, seed: int, models: str | None,
                   as_json: bool) -> None:
@@ -907,7 +911,7 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
     if initial_set:
         env_initial_set(env)  # refuse an env without one before any work
     config = CertificateConfig(alpha_steps=alpha_steps, seed=seed, cap_fraction=cap_fraction, set_budget=set_budget,
-                               set_boxes=set_boxes, split_budget=split_budget, executor=executor, device=device,
+                               set_boxes=set_boxes, set_bound=set_bound, split_budget=split_budget, executor=executor, device=device,
                                difference=difference)
     with executor.session():
         r = bound_report(env, eps_list, horizons, episodes, seed, models, upper_bound=upper_bound,
