@@ -33,7 +33,8 @@ from torch import Tensor
 from certify.closed_loop import ClosedLoop
 from certify.parallel import Executor, check_device, chunk_slices
 from certify.propagation.branch import BranchResult, branch_and_bound_rise, difference_rise
-from certify.propagation.crown import Bounds, CapStop, ibp_bounds, reaches_cap, stepwise_passes, upper_bound
+from certify.propagation.crown import (Bounds, CapStop, ibp_bounds, no_bound_if_not_finite, reaches_cap, stepwise_passes,
+                                      upper_bound)
 from certify.propagation.loop import least_split, unrolled_graph
 from certify.sequence_attack import SequenceAttackResult, random_starts, sequence_attack
 
@@ -269,7 +270,7 @@ def _propagation_batch(loop: ClosedLoop, eps: float, horizon: int, disturbance: 
             k, bounds = step.k, step.bounds
             ub = torch.minimum(step.upper, sum(bounds.upper[c][:, 0] for c in costs[:k]))  # ≤ the intervals' sum
             p_k = ub - nominal[:, :k].sum(1) + cap[:, k:].sum(1)
-            best = torch.minimum(best, torch.where(torch.isfinite(p_k), p_k, torch.full_like(p_k, math.inf)))
+            best = torch.minimum(best, no_bound_if_not_finite(p_k))
             if stop(k, reaches_cap(graph, bounds, costs[k - 1], nominal[:, k - 1], cap[:, k - 1])):
                 break
     crown = best.clone()

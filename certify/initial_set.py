@@ -46,13 +46,15 @@ from attacks.base import check_eps
 from certify.certificate import CertificateConfig, TorchThreads, check_target, found_rise
 from certify.closed_loop import ClosedLoop
 from certify.propagation.branch import difference_rise
-from certify.propagation.crown import Bounds, CapStop, ibp_bounds, node_interval, reaches_cap, stepwise_passes
+from certify.propagation.crown import (Bounds, CapStop, ibp_bounds, no_bound_if_not_finite, node_interval, reaches_cap,
+                                      stepwise_passes)
 from certify.propagation.difference import difference_graph
 from certify.propagation.graph import Graph
 from certify.propagation.loop import least_split, unrolled_graph
 from envs.initial_set import InitialSet
 
-__all__ = ["SetBound", "set_propagation_rise", "set_difference_rise", "set_centered_rise", "set_difference_or_centered_rise", "SET_BOUNDS", "SetBox", "InitialSetCertificate", "certify_initial_set"]
+__all__ = ["SetBound", "set_propagation_rise", "set_difference_rise", "set_centered_rise",
+           "set_difference_or_centered_rise", "SET_BOUNDS", "SetBox", "InitialSetCertificate", "certify_initial_set"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,7 +105,7 @@ def set_propagation_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, h
         stop = CapStop(config.stop_at_cap, T)
         for step in stepwise_passes(graph, [terms[2 * t:2 * t + 2] for t in range(T)], bounds):
             bounds, ub, last = step.bounds, step.upper, terms[2 * step.k - 1]
-            partial.append(torch.where(torch.isfinite(ub), ub, torch.full_like(ub, math.inf)))
+            partial.append(no_bound_if_not_finite(ub))
             influence = step.per_input[0][:, 0].abs() * radius     # node 0 is s_0
             nom_lo = node_interval(graph, bounds, graph.nodes[last].parents[0])[0]
             if stop(step.k, reaches_cap(graph, bounds, terms[2 * step.k - 2], nom_lo, sup - nom_lo)) \
@@ -117,8 +119,9 @@ def set_propagation_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, h
 
 def set_difference_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, horizon: int,
                         config: CertificateConfig = CertificateConfig(), give_up_above: float = math.inf) -> SetBound:
-    """A sound bound of max_{s_0 ∈ [lo, hi], δ_t ∈ B∞(ε)} R(s_0, δ) per box: :func:`certify.propagation.branch.difference_rise`
-    on the box, the clean loop from it beside the loop's difference graph, whose objective is the rise itself.
+    """A sound bound of max_{s_0 ∈ [lo, hi], δ_t ∈ B∞(ε)} R(s_0, δ) per box:
+    :func:`certify.propagation.branch.difference_rise` on the box, the clean loop from it beside the loop's
+    difference graph, whose objective is the rise itself.
 
     Arguments and ``give_up_above`` as for :func:`set_propagation_rise`; ``influence`` comes from s_0's
     coefficients through the joint planes (plus 1e-12 of the radius, so that a box with none splits its widest
@@ -174,7 +177,7 @@ def set_centered_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, eps: float, hori
             bounds, k = step.bounds, step.k
             ub = torch.minimum(step.upper, sum(node_interval(graph, bounds, delta[c])[1] for c in terms[:2 * k]))
             ub = ub + reference[:, :k].sum(1)
-            partial.append(torch.where(torch.isfinite(ub), ub, torch.full_like(ub, math.inf)))
+            partial.append(no_bound_if_not_finite(ub))
             influence = step.per_input[delta[0]][:, 0].abs() * radius     # node 0 is s_0
             psi_ref = node_interval(graph, bounds, same[terms[2 * k - 2]])[0]
             nom_lo = _nominal_lo(graph, bounds, same, delta, nominal[k - 1])
@@ -197,9 +200,10 @@ def set_difference_or_centered_rise(loop: ClosedLoop, lo: Tensor, hi: Tensor, ep
     """The smaller of :func:`set_difference_rise` and :func:`set_centered_rise` per box (both sound), the second
     computed only where the first is above a finite ``give_up_above`` (a search's C: a box certified by the first
     needs no second) and at most :data:`CENTERED_WITHIN` times it (a box far above C is split either way: there
-    the centered bound was measured no tighter), and for every box without ``give_up_above``.  The difference graph is the tighter on boxes where the clean loop's intervals stay
-    narrow (its gaps grow with the box times ε); the centered one where they do not (it never bounds the clean
-    loop over the box), measured in ``docs/certificates.md``, "Whole initial sets".
+    the centered bound was measured no tighter), and for every box without ``give_up_above``.  The difference
+    graph is the tighter on boxes where the clean loop's intervals stay narrow (its gaps grow with the box times
+    ε); the centered one where they do not (it never bounds the clean loop over the box), measured in
+    ``docs/certificates.md``, "Whole initial sets".
 
     Arguments as for :func:`set_propagation_rise`; ``influence`` is that of the bound kept.
     """

@@ -895,8 +895,7 @@ def _certificate_options(func: Callable[..., Any]) -> Callable[..., Any]:
 def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[int, ...] | None, episodes: int,
                   plot_path: str | None, bridge_alpha: float | None, cap_fraction: float, target_cost: float | None,
                   confidence: float, initial_set: bool, set_budget: float, set_boxes: int, set_bound: str,
-                  answer: bool,
-                  alpha_steps: int, split_budget: float, difference: bool, backend: str, address: str | None,
+                  answer: bool, alpha_steps: int, split_budget: float, difference: bool, backend: str, address: str | None,
                   workers: int | None, chunk: int, device: str, upper_bound: str, strict_sdp: bool, seed: int, models: str | None,
                   as_json: bool) -> None:
     """Certificates of the episodic cost rise, per ε and T, beside the worst rise found (on f̂ and in the env)."""
@@ -911,8 +910,8 @@ def bound_command(env: str, eps_list: tuple[float, ...] | None, horizons: tuple[
     if initial_set:
         env_initial_set(env)  # refuse an env without one before any work
     config = CertificateConfig(alpha_steps=alpha_steps, seed=seed, cap_fraction=cap_fraction, set_budget=set_budget,
-                               set_boxes=set_boxes, set_bound=set_bound, split_budget=split_budget, executor=executor, device=device,
-                               difference=difference)
+                               set_boxes=set_boxes, set_bound=set_bound, split_budget=split_budget, executor=executor,
+                               device=device, difference=difference)
     with executor.session():
         r = bound_report(env, eps_list, horizons, episodes, seed, models, upper_bound=upper_bound,
                          strict_sdp=strict_sdp, config=config, bridge_alpha=bridge_alpha, target=target_cost,

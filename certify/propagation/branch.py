@@ -36,7 +36,8 @@ import torch
 from torch import Tensor
 
 from certify.closed_loop import ClosedLoop
-from certify.propagation.crown import Bounds, CapStop, ibp_bounds, node_interval, reaches_cap, stepwise_passes
+from certify.propagation.crown import (Bounds, CapStop, ibp_bounds, no_bound_if_not_finite, node_interval, reaches_cap,
+                                      stepwise_passes)
 from certify.propagation.difference import difference_graph
 from certify.propagation.loop import least_split, unrolled_graph
 
@@ -122,7 +123,7 @@ def box_bounds(loop: ClosedLoop, s0: Tensor, eps: float, horizon: int, centers: 
                 this[:, deltas.index(i)] = a[:, 0].abs() * graph.nodes[i].radius
         ub = torch.minimum(step.upper, sum(bounds.upper[c][:, 0] for c in costs[:k]))
         p_k = ub - nominal[:, :k].sum(1) + cap[:, k:].sum(1)
-        p_k = torch.where(torch.isfinite(p_k), p_k, torch.full_like(p_k, math.inf))
+        p_k = no_bound_if_not_finite(p_k)
         better = p_k < best
         best = torch.where(better, p_k, best)
         score = torch.where(better[:, None, None], this, score)
@@ -223,7 +224,7 @@ def difference_rise(loop: ClosedLoop, center: Tensor, radius: Tensor | float, ep
         k, bounds = step.k, step.bounds
         ub = torch.minimum(step.upper, sum(node_interval(graph, bounds, delta[c])[1] for c in psi[:k]))
         ub = ub + offset[:, :k].sum(1)
-        partial.append(torch.where(torch.isfinite(ub), ub, torch.full_like(ub, math.inf)))
+        partial.append(no_bound_if_not_finite(ub))
         if same[0] in step.per_input:
             influence = step.per_input[same[0]][:, 0].abs() * r0
         scores.append(torch.stack([step.per_input[m][:, 0].abs() * graph.nodes[m].radius if m in step.per_input

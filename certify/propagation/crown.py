@@ -27,7 +27,7 @@ from certify.propagation.graph import Graph, Node, act_interval
 from certify.propagation.relax import default_slopes, relax, relax_difference, slope_range
 
 __all__ = ["Bounds", "ibp_bounds", "crown_bounds", "backward", "upper_bound", "StepPass", "stepwise_passes",
-           "node_interval", "reaches_cap"]
+           "node_interval", "reaches_cap", "CapStop", "no_bound_if_not_finite"]
 
 
 @dataclasses.dataclass
@@ -325,7 +325,7 @@ def upper_bound(graph: Graph, objective: int, bounds: Bounds | None = None, alph
         with torch.no_grad():
             best = torch.minimum(best, backward(graph, objective, ones, bounds, params)[:, 0])
     if not bool(torch.isfinite(best).all()):
-        best = torch.where(torch.isfinite(best), best, torch.full_like(best, math.inf))
+        best = no_bound_if_not_finite(best)
     return best, crown
 
 
@@ -407,3 +407,9 @@ class CapStop:
         """Record step k (``at_cap``: whether its interval reached the cap); whether to stop after it."""
         self.run = self.run + 1 if at_cap else 0
         return bool(self.patience) and self.run >= self.patience and k < self.horizon
+
+
+def no_bound_if_not_finite(bound: Tensor) -> Tensor:
+    """``bound`` with every entry that is not finite (NaN or −inf from a pass that overflowed) read as +inf: no
+    bound, so that a minimum over bounds never picks it."""
+    return torch.where(torch.isfinite(bound), bound, torch.full_like(bound, math.inf))
