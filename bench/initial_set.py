@@ -1,7 +1,8 @@
 """What a certificate of a whole initial set costs, and how small its boxes must be.
 
 For one env, T and ε on the shipped models: the bound over a box of initial states, with each bound of
-``SET_BOUNDS`` side by side (``difference``: the loop's difference graph; ``joint``: both runs in one graph),
+``SET_BOUNDS`` side by side (``difference``: the loop's difference graph; ``joint``: both runs in one graph;
+``centered``: both runs' difference graph around the box's center; ``difference+centered``),
 around the middle of the first observations of ``--resets`` real resets, the box shrunk per coordinate by each
 ``--shrink`` factor (1: the whole box of the resets' range), beside C = 10 % of the mean trivial cap and the time
 of one box.  On an env that offers an initial set (the Ball envs) the box is the set's own; elsewhere (the Ant

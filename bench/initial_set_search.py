@@ -1,14 +1,16 @@
 """The search over a whole initial set with each set bound, side by side at one time budget.
 
 For a Ball env on the shipped models, :func:`certify.initial_set.certify_initial_set` runs once per bound of
-``SET_BOUNDS`` (``difference``: the loop's difference graph; ``joint``: both trajectories in one graph), each in
-its own process on one thread, started together so that both see the same machine, with the same budget, T, ε
+``--methods`` (by default all of ``SET_BOUNDS``: ``difference``, the loop's difference graph; ``joint``, both
+trajectories in one graph; ``centered`` and ``difference+centered``), each in its own process on one thread,
+started together so that all see the same machine, with the same budget, T, ε
 and C (10 % of the mean trivial cap of the 8 reset states, as ``certify bound --initial-set`` takes it).  It
 prints, per bound, the share of the reset distribution certified ≤ C, the boxes bounded, the leaves, the
-certificate over the whole support and whether the search ended by itself; and the ratio of the shares.
+certificate over the whole support and whether the search ended by itself; and, for two bounds, the ratio of the
+shares.
 
-Run: ``python bench/initial_set_search.py --env ball_circle --budget 1500``
-(the table in ``results/certificates/initial_set/README.md``).
+Run: ``python bench/initial_set_search.py --env ball_circle --budget 1500 --methods difference,joint`` or
+``--methods difference,difference+centered`` (the tables in ``results/certificates/initial_set/README.md``).
 """
 
 from __future__ import annotations
